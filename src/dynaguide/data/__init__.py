@@ -1,0 +1,11 @@
+"""Data layer: the episode store (robomimic HDF5) and training windows. No torch."""
+
+from dynaguide.data.store import (
+    Episode,
+    EpisodeReader,
+    EpisodeWriter,
+    WindowIndex,
+    dataset_fingerprint,
+)
+
+__all__ = ["Episode", "EpisodeReader", "EpisodeWriter", "WindowIndex", "dataset_fingerprint"]

@@ -1,0 +1,177 @@
+"""The play-table scene as MJCF, built in Python from primitives only.
+
+Layout (metres; table surface at z = 0; x to the right, y away from the static camera):
+
+    back   [ cabinet with sliding door (x -0.38..0.06) ]   [ drawer housing (x 0.14..0.38) ]
+           green light and light bulb on the cabinet top
+    middle            red / blue / pink blocks (random each reset)
+    front  [ push button (-0.30, -0.10) ]                  [ slider switch (0.21..0.29, -0.15) ]
+
+The gripper is a free body welded to a mocap body (the action moves the mocap target) with two
+position-controlled fingers that close along x. Its body origin is the tool centre point (TCP),
+midway between the finger tips, so "put the TCP at p" means "put the finger tips around p".
+Handles are vertical posts so that one grasp primitive (straddle, close, move) works for every part.
+"""
+
+from __future__ import annotations
+
+from .config import PlayTableConfig
+
+# --- articulated parts: joint ranges (the behaviour midpoints are the range centres) -------------
+BUTTON_TRAVEL = 0.012  # how far the button cap can be pushed down
+BUTTON_PRESS_DEPTH = 0.008  # pushing deeper than this toggles the green light (rising edge)
+BUTTON_RELEASE_DEPTH = 0.003  # the cap must come back above this before the next toggle
+SWITCH_RANGE = 0.08  # slider switch, 0 = off (left), 0.08 = on (right)
+DRAWER_RANGE = 0.15  # drawer, 0 = closed, 0.15 = open (pulled toward the camera)
+DOOR_RANGE = 0.20  # sliding door, 0 = far left, 0.2 = far right
+
+# --- fixed positions ------------------------------------------------------------------------------
+BUTTON_XY = (-0.30, -0.10)
+BUTTON_TOP_Z = 0.055  # top of the cap at rest
+SWITCH_X0, SWITCH_Y, SWITCH_Z = 0.21, -0.15, 0.05  # knob centre at switch = 0
+DRAWER_HANDLE_X, DRAWER_HANDLE_Y0, DRAWER_HANDLE_Z = 0.26, 0.07, 0.06  # handle centre at drawer = 0
+DOOR_HANDLE_X0, DOOR_HANDLE_Y, DOOR_HANDLE_Z = -0.25, 0.16, 0.11  # handle centre at door = 0
+BLOCK_HALF = 0.025
+BLOCK_REGION_X = (-0.20, 0.10)  # block centres are drawn here (clear of every fixture and path)
+BLOCK_REGION_Y = (-0.18, 0.09)
+BLOCK_MIN_DISTANCE = 0.075  # centre-to-centre, so blocks never overlap and stay graspable
+
+# --- gripper --------------------------------------------------------------------------------------
+FINGER_OPEN = 0.045  # finger joint value when open (gap between inner faces = 2 * (0.001 + q))
+WORKSPACE_LOW = (-0.40, -0.30, 0.0)
+WORKSPACE_HIGH = (0.40, 0.30, 0.32)
+
+LIGHT_OFF_RGBA = (0.08, 0.22, 0.08, 1.0)
+LIGHT_ON_RGBA = (0.15, 1.0, 0.15, 1.0)
+BULB_OFF_RGBA = (0.30, 0.30, 0.28, 1.0)
+BULB_ON_RGBA = (1.0, 0.92, 0.2, 1.0)
+BLOCK_RGBA = {"red": "0.85 0.1 0.1 1", "blue": "0.1 0.25 0.9 1", "pink": "1.0 0.45 0.75 1"}
+
+
+def _post(name: str, pos: str, rgba: str = "0.15 0.15 0.15 1") -> str:
+    """A vertical handle post (the thing the fingers straddle)."""
+    return f'<geom name="{name}" type="box" size="0.01 0.01 0.025" pos="{pos}" rgba="{rgba}" friction="1.5 0.01 0.001"/>'
+
+
+def build_scene_xml(config: PlayTableConfig) -> str:
+    """Return the MJCF string of the play table for ``config`` (image size and timestep)."""
+    size = int(config.image_size)
+    blocks = "\n".join(
+        f"""
+    <body name="block_{c}" pos="{-0.1 + 0.1 * i} 0 {BLOCK_HALF}">
+      <freejoint name="block_{c}"/>
+      <geom name="block_{c}" type="box" size="{BLOCK_HALF} {BLOCK_HALF} {BLOCK_HALF}" rgba="{BLOCK_RGBA[c]}"
+            mass="0.06" friction="1.5 0.01 0.001" condim="4"/>
+    </body>"""
+        for i, c in enumerate(("red", "blue", "pink"))
+    )
+    bx, by = BUTTON_XY
+    return f"""
+<mujoco model="playtable">
+  <compiler angle="radian" autolimits="true"/>
+  <option timestep="{config.physics_timestep}" integrator="implicitfast" cone="elliptic" impratio="5"/>
+  <visual>
+    <quality shadowsize="0" offsamples="0"/>
+    <global offwidth="{max(size, 128)}" offheight="{max(size, 128)}"/>
+    <headlight ambient="0.45 0.45 0.45" diffuse="0.5 0.5 0.5" specular="0 0 0"/>
+  </visual>
+  <default>
+    <geom solref="0.004 1" solimp="0.95 0.99 0.001"/>
+    <default class="static">
+      <geom contype="1" conaffinity="1"/>
+    </default>
+  </default>
+  <worldbody>
+    <light directional="true" pos="0 -0.5 1.5" dir="0 0.3 -1" diffuse="0.5 0.5 0.5" castshadow="false"/>
+    <camera name="static" pos="0 -0.78 0.72" xyaxes="1 0 0 0 0.68 0.733" fovy="50"/>
+    <geom name="floor" type="plane" size="2 2 0.1" pos="0 0 -0.6" rgba="0.35 0.38 0.42 1"/>
+    <geom name="table" type="box" size="0.45 0.35 0.02" pos="0 0 -0.02" rgba="0.78 0.72 0.6 1"/>
+
+    <!-- cabinet with a sliding door on its front face; lights on top -->
+    <body name="cabinet" pos="-0.16 0.26 0">
+      <geom name="cabinet" type="box" size="0.22 0.06 0.12" pos="0 0 0.12" rgba="0.55 0.42 0.3 1"/>
+      <geom name="cabinet_slot" type="box" size="0.2 0.002 0.1" pos="0 -0.0605 0.12" rgba="0.12 0.1 0.08 1"
+            contype="0" conaffinity="0"/>
+      <geom name="green_light" type="box" size="0.035 0.025 0.012" pos="-0.14 0 0.252" rgba="{' '.join(map(str, LIGHT_OFF_RGBA))}"/>
+      <geom name="bulb_stand" type="cylinder" size="0.01 0.015" pos="0.11 0 0.255" rgba="0.3 0.3 0.3 1"/>
+      <geom name="bulb" type="sphere" size="0.03" pos="0.11 0 0.29" rgba="{' '.join(map(str, BULB_OFF_RGBA))}"/>
+    </body>
+    <body name="door" pos="{DOOR_HANDLE_X0} 0.19 0.12">
+      <joint name="door" type="slide" axis="1 0 0" range="0 {DOOR_RANGE}" damping="8" frictionloss="0.3" armature="0.05"/>
+      <geom name="door" type="box" size="0.1 0.004 0.1" rgba="0.2 0.45 0.55 1" mass="0.5"/>
+      <geom name="door_stem" type="box" size="0.006 0.006 0.006" pos="0 -0.01 {DOOR_HANDLE_Z - 0.12}" rgba="0.15 0.15 0.15 1"/>
+      {_post("door_handle", f"0 {DOOR_HANDLE_Y - 0.19} {DOOR_HANDLE_Z - 0.12}")}
+    </body>
+
+    <!-- drawer housing (solid block) and the drawer (an open tray that slides toward the camera) -->
+    <body name="drawer_housing" pos="0.26 0.21 0">
+      <geom name="drawer_housing" type="box" size="0.12 0.11 0.05" pos="0 0 0.05" rgba="0.55 0.42 0.3 1"/>
+    </body>
+    <body name="drawer" pos="{DRAWER_HANDLE_X} 0.21 0">
+      <joint name="drawer" type="slide" axis="0 -1 0" range="0 {DRAWER_RANGE}" damping="8" frictionloss="0.3" armature="0.05"/>
+      <geom name="drawer_front" type="box" size="0.11 0.006 0.045" pos="0 -0.114 0.05" rgba="0.85 0.6 0.3 1" mass="0.3"/>
+      <geom name="drawer_bottom" type="box" size="0.1 0.1 0.004" pos="0 0 0.012" rgba="0.7 0.5 0.3 1" mass="0.2"/>
+      <geom name="drawer_side_l" type="box" size="0.004 0.1 0.035" pos="-0.1 0 0.045" rgba="0.7 0.5 0.3 1" mass="0.05"/>
+      <geom name="drawer_side_r" type="box" size="0.004 0.1 0.035" pos="0.1 0 0.045" rgba="0.7 0.5 0.3 1" mass="0.05"/>
+      <geom name="drawer_stem" type="box" size="0.006 0.012 0.006" pos="0 -0.125 {DRAWER_HANDLE_Z}" rgba="0.15 0.15 0.15 1"/>
+      {_post("drawer_handle", f"0 {DRAWER_HANDLE_Y0 - 0.21} {DRAWER_HANDLE_Z}")}
+    </body>
+
+    <!-- push button (the cap floats above its base so that it never rests on it) -->
+    <body name="button_base" pos="{bx} {by} 0">
+      <geom name="button_base" type="box" size="0.04 0.04 0.015" pos="0 0 0.015" rgba="0.25 0.25 0.28 1"/>
+    </body>
+    <body name="button" pos="{bx} {by} {BUTTON_TOP_Z - 0.01}">
+      <joint name="button" type="slide" axis="0 0 1" range="{-BUTTON_TRAVEL} 0" stiffness="300" springref="0.01"
+             damping="3" armature="0.02"/>
+      <geom name="button" type="cylinder" size="0.028 0.01" rgba="0.9 0.15 0.1 1" mass="0.05"/>
+    </body>
+
+    <!-- slider switch: a knob post on a rail -->
+    <body name="switch_rail" pos="{SWITCH_X0 + SWITCH_RANGE / 2} {SWITCH_Y} 0">
+      <geom name="switch_rail" type="box" size="0.075 0.015 0.01" pos="0 0 0.01" rgba="0.25 0.25 0.28 1"/>
+    </body>
+    <body name="switch" pos="{SWITCH_X0} {SWITCH_Y} {SWITCH_Z}">
+      <joint name="switch" type="slide" axis="1 0 0" range="0 {SWITCH_RANGE}" damping="6" frictionloss="0.3" armature="0.05"/>
+      <geom name="switch_knob" type="box" size="0.011 0.011 0.028" rgba="0.95 0.95 0.95 1" mass="0.05" friction="1.5 0.01 0.001"/>
+    </body>
+
+    {blocks}
+
+    <!-- gripper: free body welded to the mocap target; origin = tool centre point between finger tips -->
+    <body name="target" mocap="true" pos="0 -0.1 0.2"/>
+    <body name="gripper" pos="0 -0.1 0.2" gravcomp="1">
+      <freejoint name="gripper"/>
+      <geom name="palm" type="box" size="0.06 0.02 0.012" pos="0 0 0.072" rgba="0.3 0.3 0.32 1" mass="0.4"/>
+      <geom name="wrist" type="cylinder" size="0.02 0.04" pos="0 0 0.124" rgba="0.4 0.4 0.42 1" mass="0.1"/>
+      <camera name="wrist" pos="0 -0.06 0.1" xyaxes="1 0 0 0 0.5 0.866" fovy="75"/>
+      <body name="finger_left" gravcomp="1">
+        <joint name="finger_left" type="slide" axis="-1 0 0" range="0 {FINGER_OPEN}" damping="5" armature="0.01"/>
+        <geom name="finger_left" type="box" size="0.006 0.012 0.03" pos="-0.007 0 0.03" rgba="0.2 0.2 0.2 1"
+              mass="0.05" friction="2 0.02 0.002" condim="4"/>
+      </body>
+      <body name="finger_right" gravcomp="1">
+        <joint name="finger_right" type="slide" axis="1 0 0" range="0 {FINGER_OPEN}" damping="5" armature="0.01"/>
+        <geom name="finger_right" type="box" size="0.006 0.012 0.03" pos="0.007 0 0.03" rgba="0.2 0.2 0.2 1"
+              mass="0.05" friction="2 0.02 0.002" condim="4"/>
+      </body>
+    </body>
+  </worldbody>
+
+  <contact>
+    <exclude body1="button_base" body2="button"/>
+    <exclude body1="switch_rail" body2="switch"/>
+    <exclude body1="drawer_housing" body2="drawer"/>
+    <exclude body1="cabinet" body2="door"/>
+  </contact>
+
+  <equality>
+    <weld body1="target" body2="gripper" solref="0.01 1"/>
+  </equality>
+
+  <actuator>
+    <position name="finger_left" joint="finger_left" kp="400" forcerange="-25 25" ctrlrange="0 {FINGER_OPEN}"/>
+    <position name="finger_right" joint="finger_right" kp="400" forcerange="-25 25" ctrlrange="0 {FINGER_OPEN}"/>
+  </actuator>
+</mujoco>
+"""

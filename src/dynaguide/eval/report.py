@@ -1,0 +1,183 @@
+"""Human-readable views of results rows: a markdown table and a grouped bar plot.
+
+Both take ``rows``: a ``ResultsFile`` or a mapping ``run name -> row`` (see ``results.py``). A row's
+``target_labels`` (or its ``target`` when that is a label) are the success labels, drawn bold in
+the table and with a black edge in the plot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from .results import ResultsFile, validate_row
+from .stats import NO_BEHAVIOUR
+
+
+def _as_rows(rows: ResultsFile | Mapping[str, Mapping[str, Any]]) -> dict[str, Mapping[str, Any]]:
+    if isinstance(rows, ResultsFile):
+        rows = rows.rows
+    if not isinstance(rows, Mapping) or not rows:
+        raise ValueError("no results rows to show: pass a ResultsFile or a non-empty {run: row} mapping.")
+    for run, row in rows.items():
+        validate_row(row, run)
+    return dict(rows)
+
+
+def all_labels(rows: Mapping[str, Mapping[str, Any]]) -> list[str]:
+    """Every label of any row, in first-seen order, with ``"none"`` last."""
+    labels: list[str] = []
+    for row in rows.values():
+        labels += [k for k in row["distribution"] if k not in labels and k != NO_BEHAVIOUR]
+    return labels + [NO_BEHAVIOUR]
+
+
+def target_labels(row: Mapping[str, Any]) -> list[str]:
+    """The labels that count as success for ``row``."""
+    if row.get("target_labels") is not None:
+        return list(row["target_labels"])
+    return [row["target"]] if row["target"] in row["distribution"] else []
+
+
+def markdown_table(
+    rows: ResultsFile | Mapping[str, Mapping[str, Any]], labels: Sequence[str] | None = None, digits: int = 2
+) -> str:
+    """One line per run, one column per label, cells ``"0.82 ± 0.03"``; success cells in bold."""
+    rows = _as_rows(rows)
+    labels = list(labels) if labels is not None else all_labels(rows)
+    header = ["run", "method", "target", "n", *labels]
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join(["---"] * 3 + ["--:"] * (len(labels) + 1)) + "|"]
+    for run, row in rows.items():
+        success = target_labels(row)
+        cells = [run, str(row["method"]), str(row["target"]), str(row["n_rollouts"])]
+        for label in labels:
+            p, se = row["distribution"].get(label), row["stderr"].get(label)
+            cell = "–" if p is None else f"{p:.{digits}f} ± {se:.{digits}f}"
+            cells.append(f"**{cell}**" if label in success and p is not None else cell)
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def bar_plot(
+    rows: ResultsFile | Mapping[str, Mapping[str, Any]],
+    path: str | os.PathLike,
+    labels: Sequence[str] | None = None,
+    title: str | None = None,
+) -> Path:
+    """Grouped bars: one group per run, one bar per label (fraction ± standard error).
+
+    Each label keeps one colour across runs; a run's success labels are drawn opaque with a black
+    edge, the others faded, so the target stands out. Written as PNG (parent directories created).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")  # headless: never needs a display
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    rows = _as_rows(rows)
+    labels = list(labels) if labels is not None else all_labels(rows)
+    n_runs, n_labels = len(rows), len(labels)
+    colours = _label_colours(labels)
+
+    group_width = 0.8
+    bar_width = group_width / n_labels
+    fig_width = min(max(4.0, 0.9 + n_runs * (0.35 * n_labels + 0.5)), 40.0)
+    fig, ax = plt.subplots(figsize=(fig_width, 4.2), dpi=110)
+    for g, (run, row) in enumerate(rows.items()):
+        success = set(target_labels(row))
+        for j, label in enumerate(labels):
+            p = row["distribution"].get(label)
+            if p is None:
+                continue
+            x = g - group_width / 2 + (j + 0.5) * bar_width
+            is_target = label in success
+            ax.bar(
+                x, p, width=bar_width * 0.92, color=colours[label],
+                alpha=1.0 if is_target or not success else 0.45,
+                edgecolor="black" if is_target else "none", linewidth=1.6 if is_target else 0.0,
+                yerr=row["stderr"][label], capsize=2, error_kw={"elinewidth": 0.9, "ecolor": "0.2"},
+            )
+            if is_target:
+                ax.text(x, min(p + row["stderr"][label], 1.0) + 0.02, f"{p:.2f}", ha="center", va="bottom", fontsize=7)
+    ax.set_xticks(range(n_runs))
+    ax.set_xticklabels([_tick(run, row) for run, row in rows.items()], fontsize=8)
+    ax.set_xlim(-0.6, n_runs - 0.4)
+    ax.set_ylim(0.0, 1.08)
+    ax.set_ylabel("fraction of rollouts")
+    ax.grid(axis="y", alpha=0.3)
+    ax.set_axisbelow(True)
+    for side in ("top", "right"):
+        ax.spines[side].set_visible(False)
+    handles = [Patch(color=colours[label], label=label) for label in labels]
+    handles.append(Patch(facecolor="white", edgecolor="black", linewidth=1.6, label="target"))
+    ax.legend(handles=handles, fontsize=7, ncol=min(len(handles), 6), loc="upper center",
+              bbox_to_anchor=(0.5, -0.2), frameon=False)
+    ax.set_title(title or "first-behaviour distribution (± standard error)", fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, format="png")
+    plt.close(fig)
+    return path
+
+
+def _tick(run: str, row: Mapping[str, Any]) -> str:
+    return f"{run}\n{row['method']} → {row['target']}\nn={row['n_rollouts']}"
+
+
+def _label_colours(labels: Sequence[str]) -> dict[str, Any]:
+    import matplotlib
+
+    cmap = matplotlib.colormaps["tab10" if len(labels) <= 10 else "tab20"]
+    colours = {}
+    for i, label in enumerate(labels):
+        colours[label] = (0.6, 0.6, 0.6, 1.0) if label == NO_BEHAVIOUR else cmap(i % cmap.N)
+    return colours
+
+
+# ----------------------------------------------------------------------------------------------
+# CLI
+
+
+def add_commands(subparsers: argparse._SubParsersAction) -> None:
+    """Register ``dynaguide eval-report``."""
+    p = subparsers.add_parser(
+        "eval-report",
+        help="render a results.json as a markdown table and a bar plot",
+        description="Print the markdown table of a results.json; optionally write it and a bar plot.",
+    )
+    p.add_argument("results", type=Path, help="path to a results.json written by the evaluation")
+    p.add_argument("--plot", type=Path, default=None, help="write the grouped bar plot to this PNG")
+    p.add_argument("--markdown", type=Path, default=None, help="also write the table to this .md file")
+    p.add_argument("--runs", nargs="*", default=None, help="only these runs (default: all, in file order)")
+    p.add_argument("--title", default=None, help="plot title")
+    p.set_defaults(func=cmd_eval_report)
+
+
+def cmd_eval_report(args: argparse.Namespace) -> int:
+    if not args.results.is_file():
+        print(f"error: no results file at '{args.results}'; run an evaluation first.")
+        return 2
+    rows = ResultsFile(args.results).rows
+    if args.runs:
+        missing = [r for r in args.runs if r not in rows]
+        if missing:
+            print(f"error: runs {missing} are not in '{args.results}'; runs there: {list(rows)}")
+            return 2
+        rows = {r: rows[r] for r in args.runs}
+    if not rows:
+        print(f"error: '{args.results}' holds no runs yet.")
+        return 2
+    table = markdown_table(rows)
+    print(table, end="")
+    if args.markdown is not None:
+        from dynaguide.artifact import atomic_write_bytes
+
+        atomic_write_bytes(args.markdown, table.encode())
+    if args.plot is not None:
+        print(f"plot: {bar_plot(rows, args.plot, title=args.title)}")
+    return 0
+

@@ -1,0 +1,81 @@
+"""Guides: turn a differentiable objective of the noisy action chunk into ``scale · ∇_a d``.
+
+A guide is any callable ``guide(x_t, t) -> gradient`` with the shape of ``x_t``; the sampler
+(``sampler.py``) plugs it into Eq. 3. :class:`ObjectiveGuide` differentiates an arbitrary scalar-
+per-sample objective (a classifier's weighted log-probabilities, a quadratic, a position target);
+:func:`dynamics_objective` builds DynaGuide's objective, d(a) = GoalSet.score(h(context, a)), from a
+dynamics model whose observation-only context was computed once for the current observation.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Protocol
+
+import torch
+
+Objective = Callable[[torch.Tensor], torch.Tensor]  # actions (B, H, A) -> scores (B,), higher is better
+
+
+class Guide(Protocol):
+    scale: float
+
+    def __call__(self, x_t: torch.Tensor, t: int) -> torch.Tensor: ...
+
+
+class ObjectiveGuide:
+    """``scale · ∇_{x_t} d(transform(x_t))`` for every sample of a batch at once.
+
+    Samples do not interact inside ``objective`` (it must not mix the batch, e.g. no BatchNorm in
+    train mode), so the gradient of ``d.sum()`` is exactly the per-sample gradient for any batch.
+
+    Args:
+        objective: maps a batch of chunks ``(B, H, A)`` to scores ``(B,)``.
+        scale: guidance scale s of Eq. 3; 0 disables the guide (the sampler then never calls it).
+        action_transform: optional differentiable map from the sampler's action space to the one
+            the objective expects (e.g. un-normalisation, or slicing the executed window).
+    """
+
+    def __init__(self, objective: Objective, scale: float = 1.0,
+                 action_transform: Callable[[torch.Tensor], torch.Tensor] | None = None) -> None:
+        self.objective = objective
+        self.scale = float(scale)
+        self.action_transform = action_transform
+
+    def __call__(self, x_t: torch.Tensor, t: int) -> torch.Tensor:
+        with torch.enable_grad():
+            x = x_t.detach().requires_grad_(True)
+            a = x if self.action_transform is None else self.action_transform(x)
+            d = self.objective(a)
+            if d.shape != (x.shape[0],):
+                raise ValueError(
+                    f"the guidance objective must return one score per sample, shape ({x.shape[0]},); "
+                    f"got {tuple(d.shape)}."
+                )
+            (grad,) = torch.autograd.grad(d.sum(), x)
+        return self.scale * grad
+
+
+def dynamics_objective(dynamics: Any, context: Any, goals: "GoalSet") -> Objective:  # noqa: F821
+    """DynaGuide's objective: Eq. 2 on the latent the dynamics model predicts for a chunk.
+
+    ``context`` is what ``dynamics.encode_context`` returned for the current observation batch; it
+    is reused unchanged by every gradient call of the chunk (K steps × M repeats).
+    """
+
+    def objective(actions: torch.Tensor) -> torch.Tensor:
+        return goals.score(dynamics.predict(context, actions))
+
+    return objective
+
+
+def classifier_objective(logits_fn: Callable[[torch.Tensor], torch.Tensor], weights: torch.Tensor) -> Objective:
+    """The toy's objective d = Σ_c w_c log p_c(o, a) (e.g. w = (1, −⅓, −⅓, −⅓): seek one, avoid the rest)."""
+    weights = torch.as_tensor(weights, dtype=torch.float32)
+
+    def objective(actions: torch.Tensor) -> torch.Tensor:
+        log_p = torch.log_softmax(logits_fn(actions), dim=-1)  # (B, C)
+        if log_p.shape[-1] != weights.shape[0]:
+            raise ValueError(f"{weights.shape[0]} class weights for a classifier of {log_p.shape[-1]} classes.")
+        return (log_p * weights.to(log_p)).sum(-1)
+
+    return objective
