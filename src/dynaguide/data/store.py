@@ -308,6 +308,31 @@ def _attr_str(attrs: h5py.AttributeManager, key: str, default: str) -> str:
     return str(value)
 
 
+def _scan_episode(data: h5py.Group, name: str) -> dict[str, Any]:
+    """Shapes and labels of one demo group, via h5py's low-level API.
+
+    The high-level API costs ~0.1-0.3 ms per object; opening a 3000-episode file touches ~15k
+    objects, so the low-level calls make opening (and fingerprinting) a few times faster.
+    """
+    gid = h5py.h5g.open(data.id, name.encode())
+    keys = [k.decode() for k in gid]
+    out: dict[str, Any] = {"keys": keys, "actions": None, "states": None, "obs": {}, "obs_dtypes": {}}
+    if "actions" in keys:
+        out["actions"] = h5py.h5d.open(gid, b"actions").shape
+    if "states" in keys:
+        out["states"] = h5py.h5d.open(gid, b"states").shape
+    if "obs" in keys:
+        obs_id = h5py.h5g.open(gid, b"obs")
+        for key in obs_id:
+            ds = h5py.h5d.open(obs_id, key)
+            out["obs"][key.decode()] = ds.shape
+            out["obs_dtypes"][key.decode()] = ds.dtype
+    attrs = h5py.Group(gid).attrs
+    out["commanded"] = _attr_str(attrs, "commanded", UNKNOWN)
+    out["detected"] = _attr_str(attrs, "detected", UNKNOWN)
+    return out
+
+
 class EpisodeReader:
     """Read a robomimic-layout HDF5 file (ours, or one written by robomimic tools).
 
@@ -357,12 +382,13 @@ class EpisodeReader:
         self.names = _sorted_demo_names(data)
         lengths, commanded, detected = [], [], []
         self._obs_shapes: list[dict[str, tuple[int, ...]]] = []
+        self._obs_dtypes: list[dict[str, np.dtype]] = []
         action_dim = None
         for name in self.names:
-            group = data[name]
-            if "actions" not in group:
-                raise ValueError(f"{self.path}: episode {name} has no 'actions' dataset (keys: {sorted(group.keys())})")
-            a_shape = group["actions"].shape
+            scan = _scan_episode(data, name)
+            if scan["actions"] is None:
+                raise ValueError(f"{self.path}: episode {name} has no 'actions' dataset (keys: {scan['keys']})")
+            a_shape = scan["actions"]
             if len(a_shape) != 2:
                 raise ValueError(f"{self.path}: {name}/actions has shape {a_shape}; expected (T, action_dim)")
             if action_dim is None:
@@ -372,21 +398,19 @@ class EpisodeReader:
                     f"{self.path}: action dim mismatch: {name} has {a_shape[1]}, {first_name} has {action_dim}"
                 )
             T = a_shape[0]
-            shapes = {}
-            if "obs" in group:
-                for key, ds in group["obs"].items():
-                    if ds.shape[0] != T:
-                        raise ValueError(
-                            f"{self.path}: {name}/obs/{key} has {ds.shape[0]} frames but {name}/actions has {T}; "
-                            "obs and actions must have the same length"
-                        )
-                    shapes[key] = ds.shape
-            if "states" in group and group["states"].shape[0] != T:
-                raise ValueError(f"{self.path}: {name}/states has {group['states'].shape[0]} rows, actions {T}")
-            self._obs_shapes.append(shapes)
+            for key, shape in scan["obs"].items():
+                if shape[0] != T:
+                    raise ValueError(
+                        f"{self.path}: {name}/obs/{key} has {shape[0]} frames but {name}/actions has {T}; "
+                        "obs and actions must have the same length"
+                    )
+            if scan["states"] is not None and scan["states"][0] != T:
+                raise ValueError(f"{self.path}: {name}/states has {scan['states'][0]} rows, actions {T}")
+            self._obs_shapes.append(scan["obs"])
+            self._obs_dtypes.append(scan["obs_dtypes"])
             lengths.append(T)
-            commanded.append(_attr_str(group.attrs, "commanded", UNKNOWN))
-            detected.append(_attr_str(group.attrs, "detected", UNKNOWN))
+            commanded.append(scan["commanded"])
+            detected.append(scan["detected"])
         self.lengths = np.asarray(lengths, dtype=np.int64)
         self.commanded = commanded
         self.detected = detected
@@ -609,10 +633,8 @@ def dataset_fingerprint(path: str | os.PathLike, num_sampled_episodes: int = 8) 
         h.update(json.dumps([reader.env_name, reader.env_config], sort_keys=True).encode())
         data = reader._file()["data"]
         for i, name in enumerate(reader.names):
-            group = data[name]
-            parts = [name, reader.commanded[i], reader.detected[i], str(group["actions"].shape)]
-            if "obs" in group:
-                parts += [f"{k}:{ds.shape}:{ds.dtype}" for k, ds in sorted(group["obs"].items())]
+            parts = [name, reader.commanded[i], reader.detected[i], str(int(reader.lengths[i]))]
+            parts += [f"{k}:{shape}:{reader._obs_dtypes[i][k]}" for k, shape in sorted(reader._obs_shapes[i].items())]
             h.update("|".join(parts).encode())
         if len(reader):
             picks = np.unique(np.linspace(0, len(reader) - 1, num=min(num_sampled_episodes, len(reader))).astype(int))

@@ -1,0 +1,30 @@
+"""Evaluation harness shared by every environment: batched rollouts through any chunk policy,
+first-behaviour labels, distributions with standard errors, results.json, plots and videos.
+
+Talks to environments and policies only through the ``VecEnv`` / ``ChunkPolicy`` protocols of
+``docs/interfaces.md``; imports no model code.
+"""
+
+from .report import add_commands, bar_plot, markdown_table
+from .results import ResultsFile, make_row
+from .rollout import ChunkPolicy, RolloutResult, RolloutVideo, VecEnv, rollout
+from .stats import NO_BEHAVIOUR, summarize
+from .video import save_rollout_gif, tile_rollouts, write_gif
+
+__all__ = [
+    "NO_BEHAVIOUR",
+    "ChunkPolicy",
+    "ResultsFile",
+    "RolloutResult",
+    "RolloutVideo",
+    "VecEnv",
+    "add_commands",
+    "bar_plot",
+    "make_row",
+    "markdown_table",
+    "rollout",
+    "save_rollout_gif",
+    "summarize",
+    "tile_rollouts",
+    "write_gif",
+]

@@ -67,9 +67,10 @@ class RolloutVideo:
         seed: the environment seed of the rollout.
         label: its first behaviour, or ``"none"``.
         frames: ``(steps + 1, H, W, 3)`` uint8, ``env.render()`` at reset and after every step.
-        outcome_frames: ``(steps + 1, h, w, 3)`` uint8 or ``None``. Frame ``i`` is the policy's
-            ``last_outcome_image`` for the chunk that was being executed at frame ``i`` (black where
-            the policy returned none for that chunk); ``None`` if the policy never gave one.
+        outcome_frames: ``(steps + 1, h, w, 3)`` uint8 or ``None``. Frame ``i`` holds the policy's
+            ``last_outcome_image`` of the chunk executed from state ``i`` on (predicted from frame
+            ``i`` at a replanning step; the last frame keeps the last chunk's); black where the
+            policy gave none for that chunk; ``None`` if it never gave one.
     """
 
     seed: int
@@ -225,12 +226,13 @@ def _run_batch(
     outcomes: dict[int, list[np.ndarray | None]] = {i: [] for i in recorded}
     outcome: np.ndarray | None = None
 
-    def record_frames(was_active: np.ndarray) -> None:
-        if not any(was_active[i] for i in recorded):
+    def record_frames(mask: np.ndarray) -> None:
+        """Append the current frame (and the outcome picture of the current chunk) of envs in mask."""
+        if not any(mask[i] for i in recorded):
             return
         image = _check_render(env.render(), num_envs)
         for i in recorded:
-            if was_active[i]:
+            if mask[i]:
                 frames[i].append(image[i].copy())
                 outcomes[i].append(None if outcome is None else outcome[i].copy())
 
@@ -251,8 +253,8 @@ def _run_batch(
             action_dim = chunk.shape[2]
             if recorded:
                 outcome = _check_outcome(getattr(policy, "last_outcome_image", None), num_envs)
-        if t == 0:
-            record_frames(active)  # frame 0, drawn beside the outcome of the first chunk
+        # Frame t beside the outcome the policy predicts from it (or the chunk still executing).
+        record_frames(active)
 
         was_active = active.copy()
         t0 = time.perf_counter()
@@ -268,11 +270,11 @@ def _run_batch(
             if labels[i] is None and found[i] is not None:
                 labels[i] = found[i]  # the first behaviour wins; later ones are ignored
         active &= ~done
-        finished = int((was_active[:n_real] & ~active[:n_real]).sum())
-        record_frames(was_active)
-        if finished:
-            bar.update(finished)
-    bar.update(int(active[:n_real].sum()))  # rollouts that ran to the horizon
+        just_done = was_active & ~active
+        record_frames(just_done)  # the final frame of rollouts that ended at this step
+        bar.update(int(just_done[:n_real].sum()))
+    record_frames(active)  # the final frame of rollouts that ran to the horizon
+    bar.update(int(active[:n_real].sum()))
 
     videos = []
     for i in recorded:

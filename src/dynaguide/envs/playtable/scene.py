@@ -29,7 +29,7 @@ DOOR_RANGE = 0.20  # sliding door, 0 = far left, 0.2 = far right
 BUTTON_XY = (-0.30, -0.10)
 BUTTON_TOP_Z = 0.055  # top of the cap at rest
 SWITCH_X0, SWITCH_Y, SWITCH_Z = 0.21, -0.15, 0.05  # knob centre at switch = 0
-DRAWER_HANDLE_X, DRAWER_HANDLE_Y0, DRAWER_HANDLE_Z = 0.26, 0.07, 0.06  # handle centre at drawer = 0
+DRAWER_HANDLE_X, DRAWER_HANDLE_Y0, DRAWER_HANDLE_Z = 0.26, 0.0725, 0.06  # handle centre at drawer = 0
 DOOR_HANDLE_X0, DOOR_HANDLE_Y, DOOR_HANDLE_Z = -0.25, 0.16, 0.11  # handle centre at door = 0
 BLOCK_HALF = 0.025
 BLOCK_REGION_X = (-0.20, 0.10)  # block centres are drawn here (clear of every fixture and path)
@@ -83,7 +83,7 @@ def build_scene_xml(config: PlayTableConfig) -> str:
   </default>
   <worldbody>
     <light directional="true" pos="0 -0.5 1.5" dir="0 0.3 -1" diffuse="0.5 0.5 0.5" castshadow="false"/>
-    <camera name="static" pos="0 -0.78 0.72" xyaxes="1 0 0 0 0.68 0.733" fovy="50"/>
+    <camera name="static" pos="0 -0.66 0.66" xyaxes="1 0 0 0 0.64 0.768" fovy="52"/>
     <geom name="floor" type="plane" size="2 2 0.1" pos="0 0 -0.6" rgba="0.35 0.38 0.42 1"/>
     <geom name="table" type="box" size="0.45 0.35 0.02" pos="0 0 -0.02" rgba="0.78 0.72 0.6 1"/>
 
@@ -99,7 +99,7 @@ def build_scene_xml(config: PlayTableConfig) -> str:
     <body name="door" pos="{DOOR_HANDLE_X0} 0.19 0.12">
       <joint name="door" type="slide" axis="1 0 0" range="0 {DOOR_RANGE}" damping="8" frictionloss="0.3" armature="0.05"/>
       <geom name="door" type="box" size="0.1 0.004 0.1" rgba="0.2 0.45 0.55 1" mass="0.5"/>
-      <geom name="door_stem" type="box" size="0.006 0.006 0.006" pos="0 -0.01 {DOOR_HANDLE_Z - 0.12}" rgba="0.15 0.15 0.15 1"/>
+      <geom name="door_stem" type="box" size="0.006 0.009 0.006" pos="0 -0.013 {DOOR_HANDLE_Z - 0.12}" rgba="0.15 0.15 0.15 1"/>
       {_post("door_handle", f"0 {DOOR_HANDLE_Y - 0.19} {DOOR_HANDLE_Z - 0.12}")}
     </body>
 
@@ -113,8 +113,12 @@ def build_scene_xml(config: PlayTableConfig) -> str:
       <geom name="drawer_bottom" type="box" size="0.1 0.1 0.004" pos="0 0 0.012" rgba="0.7 0.5 0.3 1" mass="0.2"/>
       <geom name="drawer_side_l" type="box" size="0.004 0.1 0.035" pos="-0.1 0 0.045" rgba="0.7 0.5 0.3 1" mass="0.05"/>
       <geom name="drawer_side_r" type="box" size="0.004 0.1 0.035" pos="0.1 0 0.045" rgba="0.7 0.5 0.3 1" mass="0.05"/>
-      <geom name="drawer_stem" type="box" size="0.006 0.012 0.006" pos="0 -0.125 {DRAWER_HANDLE_Z}" rgba="0.15 0.15 0.15 1"/>
-      {_post("drawer_handle", f"0 {DRAWER_HANDLE_Y0 - 0.21} {DRAWER_HANDLE_Z}")}
+      <!-- handle: a thin neck the fingers close around and a wide plate in front of it, so a pull
+           hooks the fingers behind the plate instead of relying on friction -->
+      <geom name="drawer_handle" type="box" size="0.006 0.0175 0.025" pos="0 {DRAWER_HANDLE_Y0 - 0.21} {DRAWER_HANDLE_Z}"
+            rgba="0.15 0.15 0.15 1" friction="1.5 0.01 0.001"/>
+      <geom name="drawer_plate" type="box" size="0.022 0.005 0.025" pos="0 {DRAWER_HANDLE_Y0 - 0.0225 - 0.21} {DRAWER_HANDLE_Z}"
+            rgba="0.15 0.15 0.15 1"/>
     </body>
 
     <!-- push button (the cap floats above its base so that it never rests on it) -->
@@ -144,7 +148,7 @@ def build_scene_xml(config: PlayTableConfig) -> str:
       <freejoint name="gripper"/>
       <geom name="palm" type="box" size="0.06 0.02 0.012" pos="0 0 0.072" rgba="0.3 0.3 0.32 1" mass="0.4"/>
       <geom name="wrist" type="cylinder" size="0.02 0.04" pos="0 0 0.124" rgba="0.4 0.4 0.42 1" mass="0.1"/>
-      <camera name="wrist" pos="0 -0.06 0.1" xyaxes="1 0 0 0 0.5 0.866" fovy="75"/>
+      <camera name="wrist" pos="0 -0.06 0.1" xyaxes="1 0 0 0 0.866 0.5" fovy="75"/>
       <body name="finger_left" gravcomp="1">
         <joint name="finger_left" type="slide" axis="-1 0 0" range="0 {FINGER_OPEN}" damping="5" armature="0.01"/>
         <geom name="finger_left" type="box" size="0.006 0.012 0.03" pos="-0.007 0 0.03" rgba="0.2 0.2 0.2 1"

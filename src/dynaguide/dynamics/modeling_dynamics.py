@@ -1,0 +1,123 @@
+"""The latent dynamics model of DynaGuide (Eq. 1): observation tokens + action chunk -> future latent.
+
+Two architectures (see ``DynamicsConfig.architecture``) behind one interface used by the guide:
+
+    context = model.encode_context(tokens, proprio)   # once per observation, no action involved
+    latent  = model.predict(context, actions)         # per guidance call, differentiable in actions
+
+``model(tokens, proprio, actions)`` is the two in a row (training).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn as nn
+
+from .configuration_dynamics import DynamicsConfig
+
+
+@dataclass
+class DynamicsContext:
+    """The observation-only part of the computation, reused by every gradient call of a chunk."""
+
+    tokens: torch.Tensor   # (B, N, D_enc) encoder tokens of o_t (for the residual prediction)
+    hidden: torch.Tensor   # (B, N + P, d) embedded ("full") or encoded ("cached") observation tokens
+
+
+class LatentDynamicsModel(nn.Module):
+    def __init__(self, config: DynamicsConfig) -> None:
+        super().__init__()
+        self.config = c = config
+        self.token_in = nn.Linear(c.token_dim, c.d_model)
+        n_obs = c.num_tokens + (1 if c.proprio_dim else 0)
+        self.obs_pos = nn.Parameter(torch.zeros(1, n_obs, c.d_model))
+        self.proprio_in = nn.Linear(c.proprio_dim, c.d_model) if c.proprio_dim else None
+        layer = lambda: nn.TransformerEncoderLayer(  # noqa: E731
+            c.d_model, c.num_heads, c.mlp_ratio * c.d_model, c.dropout, activation="gelu",
+            batch_first=True, norm_first=True)
+        self.blocks = nn.TransformerEncoder(layer(), c.num_layers, enable_nested_tensor=False)
+        if c.architecture == "full":
+            # paper: each action step embedded, concatenated into ONE action token
+            self.action_in = nn.Sequential(nn.Linear(c.horizon * c.action_dim, c.d_model), nn.GELU(),
+                                           nn.Linear(c.d_model, c.d_model))
+            self.action_pos = nn.Parameter(torch.zeros(1, 1, c.d_model))
+        else:
+            self.action_in = nn.Sequential(nn.Linear(c.action_dim, c.d_model), nn.GELU(), nn.Linear(c.d_model, c.d_model))
+            self.action_pos = nn.Parameter(torch.zeros(1, c.horizon, c.d_model))
+            self.decoder = nn.ModuleList(CrossBlock(c) for _ in range(c.num_decoder_layers))
+        self.norm_out = nn.LayerNorm(c.d_model)
+        self.token_out = nn.Linear(c.d_model, c.token_dim)
+        nn.init.normal_(self.obs_pos, std=0.02)
+        nn.init.normal_(self.action_pos, std=0.02)
+        if c.residual:  # start as the identity map ẑ = z_t
+            nn.init.zeros_(self.token_out.weight)
+            nn.init.zeros_(self.token_out.bias)
+
+    def encode_context(self, tokens: torch.Tensor, proprio: torch.Tensor | None = None) -> DynamicsContext:
+        c = self.config
+        if tokens.ndim != 3 or tuple(tokens.shape[1:]) != (c.num_tokens, c.token_dim):
+            raise ValueError(
+                f"observation tokens must be (B, {c.num_tokens}, {c.token_dim}) from the encoder the model "
+                f"was trained with; got {tuple(tokens.shape)}."
+            )
+        h = self.token_in(tokens)  # (B, N, d)
+        if self.proprio_in is not None:
+            if proprio is None or proprio.shape[-1] != c.proprio_dim:
+                raise ValueError(f"this dynamics model needs a proprio vector of size {c.proprio_dim}; got "
+                                 f"{None if proprio is None else tuple(proprio.shape)}.")
+            h = torch.cat([h, self.proprio_in(proprio)[:, None]], dim=1)  # (B, N+1, d)
+        h = h + self.obs_pos
+        if c.architecture == "cached":
+            h = self.blocks(h)  # the expensive, action-free part: once per observation
+        return DynamicsContext(tokens=tokens, hidden=h)
+
+    def predict(self, context: DynamicsContext, actions: torch.Tensor) -> torch.Tensor:
+        """Predicted latent of the target frame, (B, N, D_enc), for chunks ``actions`` (B, H, A)."""
+        c = self.config
+        if actions.ndim != 3 or tuple(actions.shape[1:]) != (c.horizon, c.action_dim):
+            raise ValueError(
+                f"action chunks must be (B, {c.horizon}, {c.action_dim}) — the horizon and action dimension "
+                f"the dynamics model was trained on; got {tuple(actions.shape)}."
+            )
+        hidden = _expand_batch(context.hidden, actions.shape[0])
+        if c.architecture == "full":
+            a = self.action_in(actions.flatten(1))[:, None] + self.action_pos  # (B, 1, d)
+            h = self.blocks(torch.cat([hidden, a], dim=1))[:, : c.num_tokens]
+        else:
+            a = self.action_in(actions) + self.action_pos  # (B, H, d)
+            h = hidden
+            for block in self.decoder:
+                h = block(h, a)
+            h = h[:, : c.num_tokens]
+        delta = self.token_out(self.norm_out(h))  # (B, N, D_enc)
+        return _expand_batch(context.tokens, actions.shape[0]) + delta if c.residual else delta
+
+    def forward(self, tokens: torch.Tensor, proprio: torch.Tensor | None, actions: torch.Tensor) -> torch.Tensor:
+        return self.predict(self.encode_context(tokens, proprio), actions)
+
+
+class CrossBlock(nn.Module):
+    """Observation tokens attend to the action tokens, then an MLP (pre-norm residual block)."""
+
+    def __init__(self, c: DynamicsConfig) -> None:
+        super().__init__()
+        self.norm_q, self.norm_kv, self.norm_mlp = nn.LayerNorm(c.d_model), nn.LayerNorm(c.d_model), nn.LayerNorm(c.d_model)
+        self.attn = nn.MultiheadAttention(c.d_model, c.num_heads, dropout=c.dropout, batch_first=True)
+        self.mlp = nn.Sequential(nn.Linear(c.d_model, c.mlp_ratio * c.d_model), nn.GELU(),
+                                 nn.Linear(c.mlp_ratio * c.d_model, c.d_model))
+
+    def forward(self, q: torch.Tensor, kv: torch.Tensor) -> torch.Tensor:
+        kv = self.norm_kv(kv)
+        q = q + self.attn(self.norm_q(q), kv, kv, need_weights=False)[0]
+        return q + self.mlp(self.norm_mlp(q))
+
+
+def _expand_batch(x: torch.Tensor, batch: int) -> torch.Tensor:
+    """Context computed for one observation may serve a batch of chunks (e.g. ranking N samples)."""
+    if x.shape[0] == batch:
+        return x
+    if x.shape[0] == 1:
+        return x.expand(batch, *x.shape[1:])
+    raise ValueError(f"context for {x.shape[0]} observations cannot serve {batch} action chunks.")

@@ -1,0 +1,323 @@
+"""A small convolutional autoencoder: a cheap, CPU-trainable frozen encoder with a decoder for videos.
+
+DINOv2 at 224 px costs ~1 s per frame on these CPUs; for the toy environments a 64 px
+autoencoder gives a spatial latent that is fast to compute and, unlike DINOv2, can be decoded
+back to a picture (``ChunkPolicy.last_outcome_image``: the predicted outcome drawn beside a
+rollout). Tokens are the spatial positions of the latent grid and their dimension is the latent
+channel count: 64 px, downsample 8, 8 latent channels -> 8×8 = 64 tokens × 8.
+
+Architecture (per stage, DCGAN/VQGAN-like, no attention)::
+
+    encoder: conv3×3(3->c0) SiLU | [conv4×4 stride 2 -> GroupNorm -> SiLU] × log2(downsample) | conv1×1 -> latent
+    decoder: conv3×3(latent->c_last) SiLU | [nearest ×2 -> conv3×3 -> GroupNorm -> SiLU] × log2(downsample)
+             | conv3×3 -> 3, sigmoid
+
+Training (:func:`train_autoencoder`): loss = MSE(x̂, x) + latent_l2 · mean(z²), Adam, seeded,
+checkpointed (artifact + optimiser state) so a killed run resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from tqdm.auto import tqdm
+
+from dynaguide.artifact import atomic_write_bytes, load_artifact, read_meta, save_artifact
+from dynaguide.encoders.base import FrozenEncoder, artifact_kind
+from dynaguide.encoders.images import resize_images, to_model_images, to_uint8_images
+
+logger = logging.getLogger(__name__)
+
+TRAINING_STATE = "training_state.pt"
+
+
+@dataclass
+class AutoencoderConfig:
+    image_size: int = 64  # input side (images are resized to it); multiple of downsample (64 or 96 typical)
+    downsample: int = 8  # power of 2: latent grid side = image_size / downsample (64 px -> 8×8)
+    base_channels: int = 32  # channels after the stem; doubled at each stride-2 stage ...
+    max_channels: int = 128  # ... up to this cap (keeps the 2-core CPU step well under a second)
+    latent_channels: int = 8  # token dimension D (8×8×8 = 512 numbers for a 64 px frame)
+
+    def __post_init__(self) -> None:
+        for name in ("image_size", "downsample", "base_channels", "max_channels", "latent_channels"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or isinstance(value, bool) or value <= 0:
+                raise ValueError(f"AutoencoderConfig.{name} must be a positive int, got {value!r}.")
+        if self.downsample < 2 or self.downsample & (self.downsample - 1):
+            raise ValueError(f"AutoencoderConfig.downsample must be a power of 2 >= 2, got {self.downsample}.")
+        if self.image_size % self.downsample:
+            raise ValueError(
+                f"AutoencoderConfig.image_size ({self.image_size}) must be a multiple of downsample "
+                f"({self.downsample}); e.g. 64 or 96 with downsample 8."
+            )
+
+    @property
+    def num_stages(self) -> int:
+        return int(math.log2(self.downsample))
+
+    @property
+    def grid(self) -> int:
+        return self.image_size // self.downsample
+
+    @property
+    def stage_channels(self) -> list[int]:
+        """Channels after the stem and after each stride-2 stage: [c0, c1, ..., c_last]."""
+        return [min(self.base_channels * 2**i, self.max_channels) for i in range(self.num_stages + 1)]
+
+
+def _norm(channels: int) -> nn.GroupNorm:
+    return nn.GroupNorm(math.gcd(8, channels), channels)
+
+
+class ConvAutoencoder(nn.Module):
+    """Encoder images (B,3,S,S) in [0,1] -> latent (B,C,g,g); decoder latent -> images in [0,1]."""
+
+    def __init__(self, config: AutoencoderConfig):
+        super().__init__()
+        self.config = config
+        ch = config.stage_channels
+        enc: list[nn.Module] = [nn.Conv2d(3, ch[0], 3, padding=1), nn.SiLU()]
+        for c_in, c_out in zip(ch[:-1], ch[1:]):
+            enc += [nn.Conv2d(c_in, c_out, 4, stride=2, padding=1), _norm(c_out), nn.SiLU()]
+        enc.append(nn.Conv2d(ch[-1], config.latent_channels, 1))
+        self.encoder = nn.Sequential(*enc)
+
+        dec: list[nn.Module] = [nn.Conv2d(config.latent_channels, ch[-1], 3, padding=1), nn.SiLU()]
+        for c_in, c_out in zip(ch[:0:-1], ch[-2::-1]):
+            dec += [nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv2d(c_in, c_out, 3, padding=1), _norm(c_out), nn.SiLU()]
+        dec.append(nn.Conv2d(ch[0], 3, 3, padding=1))
+        self.decoder = nn.Sequential(*dec)
+
+    def encode(self, images: torch.Tensor) -> torch.Tensor:
+        return self.encoder(images)  # (B, C, g, g)
+
+    def decode(self, latent: torch.Tensor) -> torch.Tensor:
+        return torch.sigmoid(self.decoder(latent))  # (B, 3, S, S) in (0, 1)
+
+    def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        latent = self.encode(images)
+        return self.decode(latent), latent
+
+
+class AutoencoderEncoder(FrozenEncoder):
+    """Frozen wrapper: tokens = latent grid positions ``(B, g*g, latent_channels)``; can decode back."""
+
+    name = "autoencoder"
+
+    def __init__(self, autoencoder: ConvAutoencoder):
+        super().__init__()
+        self.autoencoder = autoencoder
+        self.config = autoencoder.config
+        self.freeze()
+
+    @classmethod
+    def from_config(cls, config: AutoencoderConfig, seed: int | None = 0) -> "AutoencoderEncoder":
+        with torch.random.fork_rng(devices=[]):
+            if seed is not None:
+                torch.manual_seed(seed)
+            return cls(ConvAutoencoder(config))
+
+    @property
+    def latent_shape(self) -> tuple[int, int]:
+        return (self.config.grid**2, self.config.latent_channels)
+
+    def encode(self, images: torch.Tensor) -> torch.Tensor:
+        x = resize_images(images, self.config.image_size)
+        latent = self.autoencoder.encode(x)  # (B, C, g, g)
+        return latent.flatten(2).transpose(1, 2)  # (B, g*g, C): one token per grid position
+
+    def decode(self, tokens: torch.Tensor) -> torch.Tensor:
+        """Tokens ``(B, N, D)`` (or flattened ``(B, N*D)``) -> images float ``(B, 3, S, S)`` in [0, 1]."""
+        n, d = self.latent_shape
+        if not isinstance(tokens, torch.Tensor):
+            tokens = torch.as_tensor(np.asarray(tokens, dtype=np.float32))
+        if tokens.ndim == 2 and tokens.shape[1] == n * d:
+            tokens = tokens.reshape(-1, n, d)
+        if tokens.ndim != 3 or tuple(tokens.shape[1:]) != (n, d):
+            raise ValueError(
+                f"decode expects tokens of shape (B, {n}, {d}) or (B, {n * d}), got {tuple(tokens.shape)}."
+            )
+        g = self.config.grid
+        latent = tokens.to(self.device, torch.float32).transpose(1, 2).reshape(-1, d, g, g)  # (B, C, g, g)
+        return self.autoencoder.decode(latent)
+
+    @torch.no_grad()
+    def decode_uint8(self, tokens: torch.Tensor) -> np.ndarray:
+        """Tokens -> uint8 ``(B, S, S, 3)`` pictures (for ``last_outcome_image`` and videos)."""
+        return to_uint8_images(self.decode(tokens))
+
+    @torch.no_grad()
+    def reconstruct(self, images: np.ndarray | torch.Tensor) -> torch.Tensor:
+        """Encode and decode: float ``(B, 3, S, S)``."""
+        return self.decode(self(images))
+
+    def save(self, directory: str | os.PathLike, data_fingerprint: str | None = None, extra: dict | None = None) -> Path:
+        return save_artifact(
+            directory, artifact_kind(self.name), self.config, self.autoencoder.state_dict(), data_fingerprint, extra
+        )
+
+    @classmethod
+    def load(cls, directory: str | os.PathLike) -> "AutoencoderEncoder":
+        config, state, _ = load_artifact(directory, artifact_kind(cls.name), AutoencoderConfig)
+        model = ConvAutoencoder(config)
+        model.load_state_dict(state)
+        return cls(model)
+
+
+@dataclass
+class AutoencoderTrainResult:
+    encoder: AutoencoderEncoder  # the trained, frozen encoder (decoder included)
+    start_step: int  # step the run started from (> 0 when resumed)
+    step: int  # final step
+    losses: list[float] = field(default_factory=list)  # per-step training loss of the whole run (incl. resumed part)
+    path: Path | None = None  # artifact directory, if out_dir was given
+
+
+def _prepare_images(images_uint8: np.ndarray, size: int, chunk: int = 512) -> torch.Tensor:
+    """Validate once and resize to the training size, kept as uint8 (B, H, W, 3) to save memory."""
+    if not isinstance(images_uint8, np.ndarray) or images_uint8.dtype != np.uint8:
+        raise ValueError(
+            "train_autoencoder expects a uint8 numpy array (N, H, W, 3) of frames, got "
+            f"{type(images_uint8).__name__} {getattr(images_uint8, 'dtype', '')} {getattr(images_uint8, 'shape', '')}; "
+            "load the frames into memory with np.asarray(...)."
+        )
+    if len(images_uint8) == 0:
+        raise ValueError("train_autoencoder got zero images; check the dataset and the observation key.")
+    to_model_images(images_uint8[:1])  # raises a layout error naming the problem
+    if images_uint8.shape[1:3] == (size, size):
+        return torch.from_numpy(np.ascontiguousarray(images_uint8))
+    out = []
+    for start in range(0, len(images_uint8), chunk):
+        x = resize_images(to_model_images(images_uint8[start : start + chunk]), size)
+        out.append(torch.from_numpy(to_uint8_images(x)))
+    return torch.cat(out)
+
+
+def _save_checkpoint(
+    out_dir: Path,
+    model: ConvAutoencoder,
+    optimizer: torch.optim.Optimizer,
+    generator: torch.Generator,
+    step: int,
+    seed: int,
+    losses: list[float],
+    data_fingerprint: str | None,
+) -> None:
+    # 1. the artifact (the deliverable); save_artifact swaps the whole directory in atomically,
+    #    which removes the previous training state, so that is written right after.
+    extra = {"step": step, "seed": seed, "final_loss": losses[-1] if losses else None}
+    save_artifact(out_dir, artifact_kind("autoencoder"), model.config, model.state_dict(), data_fingerprint, extra)
+    # 2. everything needed to continue bit-for-bit: weights, Adam moments, batch-sampler RNG, history.
+    state = {
+        "step": step,
+        "seed": seed,
+        "model": model.state_dict(),
+        "optimizer": optimizer.state_dict(),
+        "generator": generator.get_state(),
+        "losses": torch.tensor(losses, dtype=torch.float64),
+    }
+    buf = io.BytesIO()
+    torch.save(state, buf)
+    atomic_write_bytes(out_dir / TRAINING_STATE, buf.getvalue())
+
+
+def train_autoencoder(
+    images_uint8: np.ndarray,
+    config: AutoencoderConfig,
+    steps: int,
+    batch_size: int = 32,
+    out_dir: str | os.PathLike | None = None,
+    seed: int = 0,
+    resume: bool = True,
+    *,
+    lr: float = 2e-3,
+    latent_l2: float = 0.0,
+    checkpoint_every: int = 200,
+    data_fingerprint: str | None = None,
+    device: str | torch.device = "cpu",
+    progress: bool = True,
+) -> AutoencoderTrainResult:
+    """Train the autoencoder on uint8 frames ``(N, H, W, 3)`` for ``steps`` total optimiser steps.
+
+    Loss per batch: ``MSE(decode(encode(x)), x) + latent_l2 * mean(z²)``; the optional latent L2 keeps
+    the latent scale bounded (distances in Eq. 2 are measured in it). Batches are drawn uniformly with
+    a generator seeded by ``seed``. With ``out_dir``, an artifact (loadable by ``load_encoder``) and
+    ``training_state.pt`` are written every ``checkpoint_every`` steps and at the end; with ``resume``
+    a run continues from the saved step (``steps`` is the total, so re-running a finished command is
+    a no-op). ``resume=False`` starts over and overwrites.
+    """
+    if not isinstance(steps, int) or steps < 0:
+        raise ValueError(f"steps must be a non-negative int, got {steps!r}.")
+    if not isinstance(batch_size, int) or batch_size <= 0:
+        raise ValueError(f"batch_size must be a positive int, got {batch_size!r}.")
+    if checkpoint_every <= 0:
+        raise ValueError(f"checkpoint_every must be positive, got {checkpoint_every}.")
+    data = _prepare_images(images_uint8, config.image_size)  # uint8 (N, S, S, 3)
+
+    with torch.random.fork_rng(devices=[]):  # seeded weight init without touching the caller's RNG
+        torch.manual_seed(seed)
+        model = ConvAutoencoder(config).to(device)
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
+    generator = torch.Generator().manual_seed(seed)
+    start_step, losses = 0, []
+
+    out_path = Path(out_dir) if out_dir is not None else None
+    if out_path is not None and resume:
+        state_file = out_path / TRAINING_STATE
+        if state_file.is_file():
+            state = torch.load(state_file, map_location=device, weights_only=True)
+            if AutoencoderConfig(**read_meta(out_path, artifact_kind("autoencoder"))["config"]) != config:
+                raise ValueError(
+                    f"Cannot resume in '{out_path}': it was trained with a different AutoencoderConfig. "
+                    "Use the same settings, another --out directory, or resume=False to start over."
+                )
+            model.load_state_dict(state["model"])
+            optimizer.load_state_dict(state["optimizer"])
+            generator.set_state(state["generator"])
+            start_step, losses = int(state["step"]), state["losses"].tolist()
+            logger.info("resuming autoencoder training in %s from step %d", out_path, start_step)
+        elif (out_path / "config.json").is_file():
+            # Killed between the artifact swap and the state write: keep the weights, restart Adam.
+            encoder = AutoencoderEncoder.load(out_path)
+            if encoder.config != config:
+                raise ValueError(f"Cannot resume in '{out_path}': different AutoencoderConfig; use resume=False.")
+            model.load_state_dict(encoder.autoencoder.state_dict())
+            start_step = int(read_meta(out_path)["extra"].get("step", 0))
+            logger.warning("no %s in %s: resuming weights from step %d with a fresh optimiser", TRAINING_STATE, out_path, start_step)
+
+    model.train()
+    n = len(data)
+    bar = tqdm(range(start_step, steps), initial=start_step, total=steps, disable=not progress, desc="train autoencoder")
+    for step in bar:
+        idx = torch.randint(0, n, (batch_size,), generator=generator)
+        x = to_model_images(data[idx]).to(device)  # (B, 3, S, S) in [0, 1]
+        recon, latent = model(x)
+        loss = F.mse_loss(recon, x)
+        if latent_l2 > 0:
+            loss = loss + latent_l2 * latent.pow(2).mean()
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+        losses.append(float(loss))
+        done = step + 1
+        if step % 10 == 0:
+            bar.set_postfix(loss=f"{losses[-1]:.5f}")
+        if out_path is not None and (done % checkpoint_every == 0 or done == steps):
+            _save_checkpoint(out_path, model, optimizer, generator, done, seed, losses, data_fingerprint)
+    bar.close()
+
+    final_step = max(start_step, steps)
+    model.eval()
+    return AutoencoderTrainResult(
+        encoder=AutoencoderEncoder(model), start_step=start_step, step=final_step, losses=losses, path=out_path
+    )

@@ -1,0 +1,169 @@
+"""Scripted play data into the episode store (``dynaguide.data.store``).
+
+Episodes: one scripted behaviour per episode, reset with that behaviour as the target (so it is
+possible), recorded until the script has released and retreated. Behaviours are balanced; one may
+be under-represented (the paper's Exp 5: the base policy sees only a percentage of switch_on
+demos). Each episode stores its ``commanded`` behaviour and the ``detected`` first behaviour.
+
+Streams: continuous multi-behaviour play without resets, stored raw (one stream per store entry,
+labels joined by "+") and cut by ``segment_stream`` into a second store of labelled segments.
+
+Seeds: episode i of a collection with seed s uses ``episode_seed(s, i)`` for its reset and script,
+so a collection is reproducible and ``resume`` continues exactly where it stopped. Held-out seeds
+(guidance conditions) use ``HELD_OUT_SEED_OFFSET`` and never collide with collection seeds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+
+from .config import BEHAVIOURS, PlayTableConfig
+from .env import PlayTableEnv
+from .experts import run_expert
+from .streams import SegmenterConfig, run_stream, segment_stream
+
+ENV_NAME = "playtable"
+HELD_OUT_SEED_OFFSET = 1 << 40
+
+
+def episode_seed(seed: int, index: int) -> int:
+    return int(seed) * 1_000_003 + int(index)
+
+
+def parse_underrepresent(spec: str | None) -> dict[str, float]:
+    """"switch_on=10" -> {"switch_on": 10.0} (percent of the share every other behaviour gets)."""
+    if not spec:
+        return {}
+    result = {}
+    for item in spec.split(","):
+        name, sep, pct = item.partition("=")
+        if not sep:
+            raise ValueError(f"--underrepresent expects BEHAVIOUR=PCT (e.g. switch_on=10), got {item!r}")
+        name = name.strip()
+        if name not in BEHAVIOURS:
+            raise ValueError(f"--underrepresent: unknown behaviour {name!r}; expected one of {BEHAVIOURS}")
+        try:
+            value = float(pct)
+        except ValueError as exc:
+            raise ValueError(f"--underrepresent: {pct!r} is not a percentage") from exc
+        if not 0 <= value <= 100:
+            raise ValueError(f"--underrepresent: percentage must be in [0, 100], got {value}")
+        result[name] = value
+    return result
+
+
+def behaviour_schedule(num_episodes: int, seed: int, underrepresent: dict[str, float] | None = None) -> list[str]:
+    """Commanded behaviour of each episode: balanced counts (largest remainder), the
+    under-represented behaviours weighted by pct / 100, in a seeded random order."""
+    underrepresent = underrepresent or {}
+    weights = np.array([underrepresent.get(b, 100.0) / 100.0 for b in BEHAVIOURS])
+    if weights.sum() <= 0:
+        raise ValueError("every behaviour is under-represented to 0%; nothing to collect")
+    exact = num_episodes * weights / weights.sum()
+    counts = np.floor(exact).astype(int)
+    for i in np.argsort(-(exact - counts), kind="stable")[: num_episodes - counts.sum()]:
+        counts[i] += 1
+    schedule = [b for b, n in zip(BEHAVIOURS, counts) for _ in range(n)]
+    np.random.default_rng(seed).shuffle(schedule)
+    return schedule
+
+
+def record_demo(env: PlayTableEnv, behaviour: str, seed: int) -> dict:
+    """Reset for ``behaviour`` with ``seed`` and record one scripted demonstration."""
+    env.reset(seed, target=behaviour)
+    return run_expert(env, behaviour, np.random.default_rng([seed, 1]), record=True)
+
+
+def _env_config_dict(config: PlayTableConfig, extra: dict) -> dict:
+    return {**dataclasses.asdict(config), **extra}
+
+
+def collect_episodes(
+    out: str | Path,
+    num_episodes: int,
+    seed: int = 0,
+    config: PlayTableConfig | None = None,
+    underrepresent: dict[str, float] | None = None,
+    resume: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Write ``num_episodes`` scripted single-behaviour episodes to ``out``; returns a summary."""
+    from dynaguide.data.store import EpisodeWriter
+
+    config = config or PlayTableConfig()
+    schedule = behaviour_schedule(num_episodes, seed, underrepresent)
+    env = PlayTableEnv(config)
+    env_config = _env_config_dict(config, {"kind": "episodes", "seed": seed, "underrepresent": underrepresent or {}})
+    matched = 0
+    with EpisodeWriter(out, ENV_NAME, env_config, resume=resume) as writer:
+        start = len(writer)
+        iterator = range(start, num_episodes)
+        if progress:
+            from tqdm import tqdm
+
+            iterator = tqdm(iterator, total=num_episodes, initial=start, desc="playtable episodes")
+        for i in iterator:
+            demo = record_demo(env, schedule[i], episode_seed(seed, i))
+            matched += demo["detected"] == schedule[i]
+            writer.add_episode(demo["actions"], demo["obs"], demo["states"], schedule[i], demo["detected"])
+    env.close()
+    counts = {b: schedule.count(b) for b in BEHAVIOURS}
+    return {"path": str(out), "episodes": num_episodes, "written_now": num_episodes - start, "matched_now": matched, "commanded_counts": counts}
+
+
+def collect_streams(
+    out: str | Path,
+    num_streams: int,
+    behaviours_per_stream: int = 6,
+    seed: int = 0,
+    config: PlayTableConfig | None = None,
+    segmenter: SegmenterConfig | None = None,
+    resume: bool = False,
+    progress: bool = True,
+) -> dict:
+    """Record continuous streams to ``<out>`` and their segments to ``<out stem>_segments<suffix>``."""
+    from dynaguide.data.store import EpisodeWriter
+
+    config = config or PlayTableConfig()
+    out = Path(out)
+    seg_path = out.with_name(f"{out.stem}_segments{out.suffix}")
+    env = PlayTableEnv(config)
+    extra = {"kind": "streams", "seed": seed, "behaviours_per_stream": behaviours_per_stream}
+    summary = {"streams": str(out), "segments": str(seg_path), "num_segments_now": 0, "segment_labels_now": {}}
+    with EpisodeWriter(out, ENV_NAME, _env_config_dict(config, extra), resume=resume) as streams, EpisodeWriter(
+        seg_path, ENV_NAME, _env_config_dict(config, {**extra, "kind": "segments"}), resume=resume
+    ) as segments:
+        start = len(streams)
+        iterator = range(start, num_streams)
+        if progress:
+            from tqdm import tqdm
+
+            iterator = tqdm(iterator, total=num_streams, initial=start, desc="playtable streams")
+        for i in iterator:
+            s = episode_seed(seed, i) + (1 << 30)  # disjoint from episode seeds of the same collection
+            env.reset(s)
+            stream = run_stream(env, np.random.default_rng([s, 2]), behaviours_per_stream)
+            commanded = [b for _, b in stream["commanded"]]
+            cuts = segment_stream(stream["obs"]["state"], segmenter)
+            streams.add_episode(
+                stream["actions"], stream["obs"], stream["states"], "+".join(commanded), "+".join(c.label for c in cuts)
+            )
+            starts = [t for t, _ in stream["commanded"]]
+            for cut in cuts:
+                # commanded = the script running at the segment's event (its last step before end)
+                script = commanded[max(0, np.searchsorted(starts, cut.end, side="right") - 1)]
+                sl = slice(cut.start, cut.end + 1)
+                segments.add_episode(
+                    stream["actions"][sl],
+                    {k: v[sl] for k, v in stream["obs"].items()},
+                    stream["states"][sl],
+                    script if cut.label != "none" else "none",
+                    cut.label,
+                )
+                summary["num_segments_now"] += 1
+                summary["segment_labels_now"][cut.label] = summary["segment_labels_now"].get(cut.label, 0) + 1
+    env.close()
+    return summary

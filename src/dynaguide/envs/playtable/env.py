@@ -1,0 +1,370 @@
+"""One play-table environment: MuJoCo physics, CALVIN-style resets, behaviour detection, rendering.
+
+Action = (dx, dy, dz, gripper) in [-1, 1]^4. The xyz part moves the gripper's mocap target by
+``action_scale`` metres per unit per step; gripper -1 is open and +1 closed (finger targets in
+between are linear). Observations: ``image`` (static camera, uint8), optional ``wrist_image``,
+``agent_pos`` = (tcp x, y, z, finger opening) float32 and the privileged ``state`` (see
+``behaviours.STATE_FIELDS``).
+"""
+
+from __future__ import annotations
+
+import os
+import weakref
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import mujoco  # noqa: E402
+import numpy as np  # noqa: E402
+
+from . import scene  # noqa: E402
+from .behaviours import STATE_DIM, STATE_SLICES, detect_behaviour  # noqa: E402
+from .config import BEHAVIOURS, BLOCK_COLOURS, PlayTableConfig  # noqa: E402
+
+ACTION_DIM = 4
+MAX_TARGET_LEAD = 0.03  # the mocap target never runs further than this ahead of the gripper (no wind-up)
+
+
+def build_model(config: PlayTableConfig) -> mujoco.MjModel:
+    return mujoco.MjModel.from_xml_string(scene.build_scene_xml(config))
+
+
+class SceneRenderer:
+    """Renders any ``PlayTableEnv`` that shares its ``MjModel`` (one GL context for a whole batch)."""
+
+    def __init__(self, model: mujoco.MjModel, size: int):
+        self.model = model
+        self.size = int(size)
+        self._renderer = mujoco.Renderer(model, height=self.size, width=self.size)
+        # Close the GL context before interpreter teardown (otherwise EGL prints noisy errors).
+        self._finalizer = weakref.finalize(self, self._renderer.close)
+        self._light = model.geom("green_light").id
+        self._bulb = model.geom("bulb").id
+
+    def render(self, env: "PlayTableEnv", camera: str = "static") -> np.ndarray:
+        # Lights are not physical: paint them from the env's state into the shared model before the
+        # scene is copied (update_scene reads geom_rgba then).
+        self.model.geom_rgba[self._light] = scene.LIGHT_ON_RGBA if env.light_on else scene.LIGHT_OFF_RGBA
+        self.model.geom_rgba[self._bulb] = scene.BULB_ON_RGBA if env.bulb_on else scene.BULB_OFF_RGBA
+        self._renderer.update_scene(env.data, camera=camera)
+        return self._renderer.render().copy()
+
+    def close(self) -> None:
+        self._finalizer()
+
+
+def _required_part_value(target: str | None) -> dict[str, float]:
+    """Reset value of the part a target behaviour needs (CALVIN: the targeted part starts where its
+    behaviour is possible)."""
+    return {
+        "button_on": {"light": 0.0},
+        "button_off": {"light": 1.0},
+        "switch_on": {"switch": 0.0},
+        "switch_off": {"switch": scene.SWITCH_RANGE},
+        "drawer_open": {"drawer": 0.0},
+        "drawer_close": {"drawer": scene.DRAWER_RANGE},
+        "door_left": {"door": scene.DOOR_RANGE},
+        "door_right": {"door": 0.0},
+    }.get(target or "", {})
+
+
+class PlayTableEnv:
+    """A single play-table environment.
+
+    Args:
+        config: the environment configuration.
+        model: share an already built ``MjModel`` (the vectorised env builds one for all envs).
+        renderer: share a ``SceneRenderer`` built for ``model``; by default one is made lazily.
+    """
+
+    behaviours: tuple[str, ...] = BEHAVIOURS
+
+    def __init__(
+        self,
+        config: PlayTableConfig | None = None,
+        model: mujoco.MjModel | None = None,
+        renderer: SceneRenderer | None = None,
+    ):
+        self.config = config or PlayTableConfig()
+        self.model = model if model is not None else build_model(self.config)
+        self.data = mujoco.MjData(self.model)
+        self._renderer = renderer
+        self._owns_renderer = renderer is None
+        m = self.model
+        self._qadr = {
+            name: int(m.joint(name).qposadr[0])
+            for name in ("door", "drawer", "button", "switch", "finger_left", "finger_right", "gripper")
+        }
+        self._qadr.update({f"block_{c}": int(m.joint(f"block_{c}").qposadr[0]) for c in BLOCK_COLOURS})
+        self._dofadr_gripper = int(m.joint("gripper").dofadr[0])
+        self._gripper_body = m.body("gripper").id
+        self._block_bodies = [m.body(f"block_{c}").id for c in BLOCK_COLOURS]
+        self._block_geoms = [m.geom(f"block_{c}").id for c in BLOCK_COLOURS]
+        self._finger_geoms = {m.geom("finger_left").id, m.geom("finger_right").id}
+        self._handle_geoms = {
+            "drawer": m.geom("drawer_handle").id,
+            "door": m.geom("door_handle").id,
+            "switch": m.geom("switch_knob").id,
+        }
+        self._state_size = mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_INTEGRATION)
+        self.light_on = False
+        self._button_latched = False
+        self.steps = 0
+        self.done = False
+        self.first_behaviour: str | None = None
+        self._scene_state = np.zeros(STATE_DIM, np.float32)
+
+    # ------------------------------------------------------------------ state access
+    @property
+    def bulb_on(self) -> bool:
+        return bool(self.data.qpos[self._qadr["switch"]] > scene.SWITCH_RANGE / 2)
+
+    @property
+    def tcp(self) -> np.ndarray:
+        return self.data.xpos[self._gripper_body].copy()
+
+    def part_value(self, part: str) -> float:
+        if part == "light":
+            return float(self.light_on)
+        return float(self.data.qpos[self._qadr[part]])
+
+    def handle_position(self, part: str) -> np.ndarray:
+        """World xyz of a part's handle (drawer / door / switch) or of the button top centre."""
+        if part == "button":
+            return np.array([*scene.BUTTON_XY, scene.BUTTON_TOP_Z + self.data.qpos[self._qadr["button"]]])
+        return self.data.geom_xpos[self._handle_geoms[part]].copy()
+
+    def block_position(self, colour: str) -> np.ndarray:
+        return self.data.xpos[self._block_bodies[BLOCK_COLOURS.index(colour)]].copy()
+
+    def _touches(self) -> np.ndarray:
+        touch = np.zeros(3, np.float32)
+        d = self.data
+        for i in range(d.ncon):
+            g1, g2 = int(d.contact.geom1[i]), int(d.contact.geom2[i])
+            if g1 in self._finger_geoms or g2 in self._finger_geoms:
+                for k, g in enumerate(self._block_geoms):
+                    if g in (g1, g2):
+                        touch[k] = 1.0
+        return touch
+
+    def _compute_scene_state(self) -> np.ndarray:
+        q = self.data.qpos
+        s = np.zeros(STATE_DIM, np.float32)
+        s[STATE_SLICES["tcp"]] = self.data.xpos[self._gripper_body]
+        s[STATE_SLICES["opening"]] = self.finger_opening()
+        s[STATE_SLICES["button"]] = -q[self._qadr["button"]]
+        s[STATE_SLICES["light"]] = float(self.light_on)
+        s[STATE_SLICES["switch"]] = q[self._qadr["switch"]]
+        s[STATE_SLICES["bulb"]] = float(self.bulb_on)
+        s[STATE_SLICES["drawer"]] = q[self._qadr["drawer"]]
+        s[STATE_SLICES["door"]] = q[self._qadr["door"]]
+        for c, body in zip(BLOCK_COLOURS, self._block_bodies):
+            s[STATE_SLICES[f"block_{c}"]] = self.data.xpos[body]
+        s[STATE_SLICES["touch"]] = self._touches()
+        return s
+
+    def finger_opening(self) -> float:
+        q = self.data.qpos
+        return float(2 * (0.001 + 0.5 * (q[self._qadr["finger_left"]] + q[self._qadr["finger_right"]])))
+
+    def scene_state(self) -> np.ndarray:
+        """The privileged scene-state vector of the current state (``obs["state"]``)."""
+        return self._scene_state.copy()
+
+    def get_sim_state(self) -> np.ndarray:
+        """Full simulator state (MuJoCo integration state + light + button latch), float64."""
+        buf = np.empty(self._state_size, np.float64)
+        mujoco.mj_getState(self.model, self.data, buf, mujoco.mjtState.mjSTATE_INTEGRATION)
+        return np.concatenate([buf, [float(self.light_on), float(self._button_latched)]])
+
+    def set_sim_state(self, sim_state: np.ndarray) -> None:
+        sim_state = np.asarray(sim_state, np.float64)
+        if sim_state.shape != (self._state_size + 2,):
+            raise ValueError(
+                f"sim_state must have shape ({self._state_size + 2},) as returned by get_sim_state, got {sim_state.shape}"
+            )
+        mujoco.mj_setState(self.model, self.data, sim_state[:-2], mujoco.mjtState.mjSTATE_INTEGRATION)
+        self.light_on = bool(sim_state[-2] > 0.5)
+        self._button_latched = bool(sim_state[-1] > 0.5)
+        mujoco.mj_forward(self.model, self.data)
+        self._scene_state = self._compute_scene_state()
+
+    # ------------------------------------------------------------------ reset
+    def reset(self, seed: int, target: str | None = None) -> dict[str, np.ndarray]:
+        """CALVIN-style reset: parts at random extremes (the ``target`` behaviour's part where that
+        behaviour is possible), blocks at random non-overlapping spots, gripper from the start range."""
+        if target is not None and target not in BEHAVIOURS:
+            raise ValueError(f"unknown target behaviour {target!r}; expected one of {BEHAVIOURS} or None")
+        rng = np.random.default_rng(seed)
+        parts = {
+            "light": float(rng.integers(2)),
+            "switch": float(rng.integers(2)) * scene.SWITCH_RANGE,
+            "drawer": float(rng.integers(2)) * scene.DRAWER_RANGE,
+            "door": float(rng.integers(2)) * scene.DOOR_RANGE,
+        }
+        parts.update(_required_part_value(target))
+        blocks = sample_block_layout(rng)
+        tcp = np.array([rng.uniform(*self.config.start_x), rng.uniform(*self.config.start_y), rng.uniform(*self.config.start_z)])
+        self.set_layout(parts, blocks, tcp, gripper_open=True)
+        return self._observation()
+
+    def set_layout(
+        self,
+        parts: dict[str, float],
+        blocks: dict[str, tuple[float, float, float, float]],
+        tcp: np.ndarray,
+        gripper_open: bool = True,
+    ) -> None:
+        """Put the scene in a given configuration (used by reset and for rendering goal images).
+
+        Args:
+            parts: light (0/1), switch, drawer, door values; missing parts keep their current value.
+            blocks: colour -> (x, y, z, yaw) of block centres; missing blocks keep their pose.
+            tcp: gripper tool-centre point xyz.
+        """
+        m, d = self.model, self.data
+        if not parts.keys() <= {"light", "switch", "drawer", "door"}:
+            raise ValueError(f"parts may only set light/switch/drawer/door, got {sorted(parts)}")
+        if not blocks.keys() <= set(BLOCK_COLOURS):
+            raise ValueError(f"blocks must be keyed by {BLOCK_COLOURS}, got {sorted(blocks)}")
+        keep = {k: self.part_value(k) for k in ("light", "switch", "drawer", "door")}
+        keep_blocks = {c: d.qpos[self._qadr[f"block_{c}"] : self._qadr[f"block_{c}"] + 7].copy() for c in BLOCK_COLOURS}
+        mujoco.mj_resetData(m, d)
+        keep.update(parts)
+        self.light_on = bool(keep["light"] > 0.5)
+        self._button_latched = False
+        for name in ("switch", "drawer", "door"):
+            d.qpos[self._qadr[name]] = keep[name]
+        for c in BLOCK_COLOURS:
+            adr = self._qadr[f"block_{c}"]
+            if c in blocks:
+                x, y, z, yaw = blocks[c]
+                d.qpos[adr : adr + 7] = [x, y, z, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+            else:
+                d.qpos[adr : adr + 7] = keep_blocks[c]
+        adr = self._qadr["gripper"]
+        d.qpos[adr : adr + 7] = [*tcp, 1, 0, 0, 0]
+        d.mocap_pos[0] = tcp
+        finger = scene.FINGER_OPEN if gripper_open else 0.0
+        d.qpos[self._qadr["finger_left"]] = finger
+        d.qpos[self._qadr["finger_right"]] = finger
+        d.ctrl[:] = finger
+        mujoco.mj_forward(m, d)
+        self.steps = 0
+        self.done = False
+        self.first_behaviour = None
+        self._scene_state = self._compute_scene_state()
+
+    # ------------------------------------------------------------------ step
+    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], bool, str | None]:
+        """Apply one action; returns (obs, done, first behaviour detected at this step or None)."""
+        action = check_action(action)
+        if self.done:
+            return self._observation(), True, None
+        self.apply_action(action)
+        behaviour = self._advance()
+        obs = self._observation()
+        return obs, self.done, behaviour
+
+    def apply_action(self, action: np.ndarray) -> None:
+        """Physics only (no observation): move the target, set the fingers, run the substeps."""
+        d = self.data
+        tcp = d.xpos[self._gripper_body]
+        target = d.mocap_pos[0] + np.clip(action[:3], -1.0, 1.0) * self.config.action_scale
+        target = np.clip(target, tcp - MAX_TARGET_LEAD, tcp + MAX_TARGET_LEAD)
+        d.mocap_pos[0] = np.clip(target, scene.WORKSPACE_LOW, scene.WORKSPACE_HIGH)
+        closed = 0.5 * (np.clip(action[3], -1.0, 1.0) + 1.0)  # -1 open .. +1 closed
+        d.ctrl[:] = scene.FINGER_OPEN * (1.0 - closed)
+        mujoco.mj_step(self.model, d, nstep=self.config.substeps)
+        # Push button: a press past BUTTON_PRESS_DEPTH flips the light once, until it is released.
+        depression = -d.qpos[self._qadr["button"]]
+        if not self._button_latched and depression > scene.BUTTON_PRESS_DEPTH:
+            self.light_on = not self.light_on
+            self._button_latched = True
+        elif self._button_latched and depression < scene.BUTTON_RELEASE_DEPTH:
+            self._button_latched = False
+
+    def step_free(self, action: np.ndarray) -> str | None:
+        """Step without rollout bookkeeping (no done, no horizon): for scripted demos and streams
+        that continue past a behaviour. Returns the first behaviour detected at this step."""
+        self.apply_action(check_action(action))
+        prev = self._scene_state
+        self._scene_state = self._compute_scene_state()
+        return detect_behaviour(prev, self._scene_state, self.config.lift_height)
+
+    def _advance(self) -> str | None:
+        prev = self._scene_state
+        self._scene_state = self._compute_scene_state()
+        behaviour = detect_behaviour(prev, self._scene_state, self.config.lift_height)
+        self.steps += 1
+        if behaviour is not None and self.first_behaviour is None:
+            self.first_behaviour = behaviour
+        if self.steps >= self.config.max_steps or (self.config.stop_at_first_behaviour and behaviour is not None):
+            self.done = True
+        return behaviour
+
+    # ------------------------------------------------------------------ observation / rendering
+    def _ensure_renderer(self) -> SceneRenderer:
+        if self._renderer is None:
+            self._renderer = SceneRenderer(self.model, self.config.image_size)
+        return self._renderer
+
+    def render(self, camera: str = "static") -> np.ndarray:
+        """(H, W, 3) uint8 picture of the current state from ``camera`` ("static" or "wrist")."""
+        if camera not in ("static", "wrist"):
+            raise ValueError(f"camera must be 'static' or 'wrist', got {camera!r}")
+        return self._ensure_renderer().render(self, camera)
+
+    def _observation(self) -> dict[str, np.ndarray]:
+        s = self._scene_state
+        obs = {
+            "agent_pos": np.concatenate([s[STATE_SLICES["tcp"]], s[STATE_SLICES["opening"]]]).astype(np.float32),
+            "state": s.copy(),
+        }
+        if self.config.render:
+            obs["image"] = self.render("static")
+            if self.config.wrist_camera:
+                obs["wrist_image"] = self.render("wrist")
+        return obs
+
+    def observation(self) -> dict[str, np.ndarray]:
+        return self._observation()
+
+    def close(self) -> None:
+        if self._owns_renderer and self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def check_action(action: np.ndarray, batch: int | None = None) -> np.ndarray:
+    """Validate an env action (or a batch of them) and return it as float64."""
+    expected = (ACTION_DIM,) if batch is None else (batch, ACTION_DIM)
+    try:
+        arr = np.asarray(action, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"action must be a numeric array of shape {expected}, got {type(action).__name__}") from exc
+    if arr.shape != expected:
+        raise ValueError(
+            f"action must have shape {expected} = (dx, dy, dz, gripper){' per env' if batch else ''}, got {arr.shape}"
+        )
+    if not np.all(np.isfinite(arr)):
+        raise ValueError("action contains NaN or inf; actions must be finite values in [-1, 1]")
+    return arr
+
+
+def sample_block_layout(rng: np.random.Generator, max_tries: int = 1000) -> dict[str, tuple[float, float, float, float]]:
+    """Random non-overlapping block poses inside the reachable block region (x, y, z, yaw)."""
+    placed: list[np.ndarray] = []
+    blocks = {}
+    for colour in BLOCK_COLOURS:
+        for _ in range(max_tries):
+            xy = np.array([rng.uniform(*scene.BLOCK_REGION_X), rng.uniform(*scene.BLOCK_REGION_Y)])
+            if all(np.linalg.norm(xy - p) >= scene.BLOCK_MIN_DISTANCE for p in placed):
+                break
+        else:  # pragma: no cover - the region fits three blocks easily
+            raise RuntimeError("could not place the blocks without overlap")
+        placed.append(xy)
+        # Yaw is kept within +-25 degrees: the parallel gripper does not rotate (CALVIN's does).
+        blocks[colour] = (float(xy[0]), float(xy[1]), scene.BLOCK_HALF, float(rng.uniform(-0.44, 0.44)))
+    return blocks

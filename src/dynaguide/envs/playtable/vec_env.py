@@ -1,0 +1,96 @@
+"""``PlayTableVecEnv``: a batch of play-table envs behind the VecEnv protocol (docs/interfaces.md).
+
+All envs share one ``MjModel`` and one offscreen renderer (one GL context); each has its own
+``MjData``. Stepping is a plain loop: the per-env cost is a few milliseconds of MuJoCo and
+rendering, so vectorising the Python around it would buy nothing.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from .config import BEHAVIOURS, PlayTableConfig
+from .env import ACTION_DIM, PlayTableEnv, SceneRenderer, build_model, check_action
+
+
+class PlayTableVecEnv:
+    """``num_envs`` play-table envs stepped in lockstep.
+
+    Args:
+        num_envs: batch size.
+        config: shared configuration (``max_steps`` is the rollout horizon; rollouts stop at the
+            first behaviour when ``stop_at_first_behaviour``).
+        targets: optional target behaviour per env (or one for all): the targeted part is reset
+            where its behaviour is possible (CALVIN evaluation protocol). Can be changed per reset.
+    """
+
+    behaviours: tuple[str, ...] = BEHAVIOURS
+    action_dim: int = ACTION_DIM
+
+    def __init__(
+        self,
+        num_envs: int,
+        config: PlayTableConfig | None = None,
+        targets: str | Sequence[str | None] | None = None,
+    ):
+        if int(num_envs) < 1:
+            raise ValueError(f"num_envs must be >= 1, got {num_envs}")
+        self.num_envs = int(num_envs)
+        self.config = config or PlayTableConfig()
+        self.max_steps = self.config.max_steps
+        self.model = build_model(self.config)
+        self._renderer = SceneRenderer(self.model, self.config.image_size)
+        self.envs = [PlayTableEnv(self.config, model=self.model, renderer=self._renderer) for _ in range(self.num_envs)]
+        self.targets = self._check_targets(targets)
+        self._last_obs: list[dict[str, np.ndarray]] | None = None
+
+    def _check_targets(self, targets: str | Sequence[str | None] | None) -> list[str | None]:
+        if targets is None or isinstance(targets, str):
+            targets = [targets] * self.num_envs
+        targets = list(targets)
+        if len(targets) != self.num_envs:
+            raise ValueError(f"targets must have one entry per env ({self.num_envs}), got {len(targets)}")
+        for t in targets:
+            if t is not None and t not in BEHAVIOURS:
+                raise ValueError(f"unknown target behaviour {t!r}; expected one of {BEHAVIOURS} or None")
+        return targets
+
+    def reset(self, seeds: Sequence[int], targets: str | Sequence[str | None] | None = None) -> dict[str, np.ndarray]:
+        """Reset every env with its own seed; returns the stacked observation batch."""
+        seeds = list(seeds)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"reset needs one seed per env ({self.num_envs}), got {len(seeds)}")
+        if targets is not None:
+            self.targets = self._check_targets(targets)
+        self._last_obs = [env.reset(int(s), target=t) for env, s, t in zip(self.envs, seeds, self.targets)]
+        return _stack(self._last_obs)
+
+    def step(self, actions: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, list[str | None]]:
+        if self._last_obs is None:
+            raise RuntimeError("call reset(seeds) before step(actions)")
+        actions = check_action(actions, batch=self.num_envs)
+        done = np.zeros(self.num_envs, dtype=bool)
+        behaviours: list[str | None] = [None] * self.num_envs
+        for i, env in enumerate(self.envs):
+            if env.done:  # finished envs ignore their actions
+                done[i] = True
+                continue
+            self._last_obs[i], done[i], behaviours[i] = env.step(actions[i])
+        return _stack(self._last_obs), done, behaviours
+
+    def render(self) -> np.ndarray:
+        return np.stack([env.render() for env in self.envs])
+
+    @property
+    def first_behaviours(self) -> list[str]:
+        """Label of each env's rollout so far: its first behaviour, or "none"."""
+        return [env.first_behaviour or "none" for env in self.envs]
+
+    def close(self) -> None:
+        self._renderer.close()
+
+
+def _stack(obs_list: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
+    return {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}

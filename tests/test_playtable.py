@@ -1,0 +1,236 @@
+"""Play-table benchmark: detectors, resets, experts, segmenter, VecEnv, collection."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("mujoco")
+
+from dynaguide.envs.playtable import (  # noqa: E402
+    BEHAVIOURS,
+    PlayTableConfig,
+    PlayTableEnv,
+    PlayTableVecEnv,
+    behaviour_schedule,
+    detect_behaviour,
+    detect_behaviours,
+    parse_underrepresent,
+    run_expert,
+    segment_stream,
+)
+from dynaguide.envs.playtable import scene  # noqa: E402
+from dynaguide.envs.playtable.behaviours import STATE_DIM, STATE_SLICES  # noqa: E402
+
+
+def make_state(**values) -> np.ndarray:
+    """A scene state with every part at its low extreme, blocks resting, nothing touched."""
+    s = np.zeros(STATE_DIM, np.float32)
+    s[STATE_SLICES["tcp"]] = (0, -0.1, 0.2)
+    for i, c in enumerate(("red", "blue", "pink")):
+        s[STATE_SLICES[f"block_{c}"]] = (-0.1 + 0.1 * i, 0.0, scene.BLOCK_HALF)
+    for name, v in values.items():
+        s[STATE_SLICES[name]] = v
+    return s
+
+
+@pytest.fixture(scope="module")
+def env():
+    e = PlayTableEnv(PlayTableConfig(render=False))
+    yield e
+    e.close()
+
+
+# ---------------------------------------------------------------- detectors
+PART_CASES = {
+    "button_on": ("light", 0.0, 1.0),
+    "button_off": ("light", 1.0, 0.0),
+    "switch_on": ("switch", 0.03, 0.05),
+    "switch_off": ("switch", 0.05, 0.03),
+    "drawer_open": ("drawer", 0.07, 0.08),
+    "drawer_close": ("drawer", 0.08, 0.07),
+    "door_right": ("door", 0.09, 0.11),
+    "door_left": ("door", 0.11, 0.09),
+}
+
+
+@pytest.mark.parametrize("behaviour", list(PART_CASES))
+def test_part_detector_fires_only_on_midpoint_crossing(behaviour):
+    part, before, after = PART_CASES[behaviour]
+    assert detect_behaviour(make_state(**{part: before}), make_state(**{part: after})) == behaviour
+    # moving without crossing, or the reverse crossing, is not this behaviour
+    assert detect_behaviour(make_state(**{part: before}), make_state(**{part: before})) is None
+    assert detect_behaviour(make_state(**{part: after}), make_state(**{part: before})) != behaviour
+
+
+@pytest.mark.parametrize("index,colour", list(enumerate(("red", "blue", "pink"))))
+def test_lift_detector_needs_height_and_touch(index, colour):
+    key = f"block_{colour}"
+    rest = make_state()
+    high = rest.copy()
+    high[STATE_SLICES[key].start + 2] = scene.BLOCK_HALF + 0.05
+    touched = high.copy()
+    touched[STATE_SLICES["touch"].start + index] = 1.0
+    assert detect_behaviour(rest, high) is None  # lifted but not held (e.g. knocked into the air)
+    assert detect_behaviour(rest, touched) == f"lift_{colour}"
+    assert detect_behaviour(touched, touched) is None  # already lifted: no new event
+    low_touched = rest.copy()
+    low_touched[STATE_SLICES["touch"].start + index] = 1.0
+    low_touched[STATE_SLICES[key].start + 2] = scene.BLOCK_HALF + 0.02  # below the 4 cm threshold
+    assert detect_behaviour(rest, low_touched) is None
+
+
+def test_simultaneous_behaviours_are_ordered_and_shape_is_checked():
+    both = detect_behaviours(make_state(light=0.0, door=0.2), make_state(light=1.0, door=0.0))
+    assert both == ["button_on", "door_left"]
+    with pytest.raises(ValueError, match="shape"):
+        detect_behaviour(np.zeros(3), np.zeros(3))
+
+
+# ---------------------------------------------------------------- resets
+@pytest.mark.parametrize("target", BEHAVIOURS)
+def test_reset_makes_target_feasible_and_places_blocks_apart(env, target):
+    from dynaguide.envs.playtable.streams import feasible_behaviours
+
+    for seed in range(4):
+        env.reset(seed, target=target)
+        assert target in feasible_behaviours(env)
+        for part, extremes in (("switch", (0, scene.SWITCH_RANGE)), ("drawer", (0, scene.DRAWER_RANGE)), ("door", (0, scene.DOOR_RANGE))):
+            assert min(abs(env.part_value(part) - e) for e in extremes) < 1e-6
+        xy = np.stack([env.block_position(c)[:2] for c in ("red", "blue", "pink")])
+        dists = [np.linalg.norm(xy[i] - xy[j]) for i in range(3) for j in range(i + 1, 3)]
+        assert min(dists) >= scene.BLOCK_MIN_DISTANCE - 1e-6
+        assert np.all(xy[:, 0] >= scene.BLOCK_REGION_X[0]) and np.all(xy[:, 0] <= scene.BLOCK_REGION_X[1])
+
+
+def test_reset_is_deterministic_under_a_seed(env):
+    a = env.reset(7)["state"]
+    trajectory_a = [env.step(np.array([0.3, -0.2, -0.5, 1.0]))[0]["state"] for _ in range(5)]
+    b = env.reset(7)["state"]
+    trajectory_b = [env.step(np.array([0.3, -0.2, -0.5, 1.0]))[0]["state"] for _ in range(5)]
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(np.stack(trajectory_a), np.stack(trajectory_b))
+    assert not np.array_equal(env.reset(8)["state"], a)
+
+
+def test_bad_actions_raise_clear_errors(env):
+    env.reset(0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros(3))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.array([0.0, np.nan, 0.0, 0.0]))
+    with pytest.raises(TypeError):
+        env.step("left")
+    with pytest.raises(ValueError, match="unknown target"):
+        env.reset(0, target="open_fridge")
+
+
+def test_sim_state_round_trip(env):
+    env.reset(3)
+    for _ in range(3):
+        env.step(np.array([0.5, 0.5, -0.5, 0.0]))
+    saved, scene_state = env.get_sim_state(), env.scene_state()
+    env.reset(4)
+    env.set_sim_state(saved)
+    np.testing.assert_allclose(env.scene_state(), scene_state, atol=1e-6)
+
+
+# ---------------------------------------------------------------- experts
+def _expert_successes(env, behaviour, seeds):
+    ok = 0
+    for seed in seeds:
+        env.reset(10_000 + seed, target=behaviour)
+        ok += run_expert(env, behaviour, np.random.default_rng(seed))["detected"] == behaviour
+    return ok
+
+
+@pytest.mark.parametrize("behaviour", BEHAVIOURS)
+def test_expert_succeeds_fast(env, behaviour):
+    assert _expert_successes(env, behaviour, range(3)) == 3
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("behaviour", BEHAVIOURS)
+def test_expert_success_rate_at_least_95_percent(env, behaviour):
+    assert _expert_successes(env, behaviour, range(100, 120)) >= 19  # >= 95% of 20
+
+
+# ---------------------------------------------------------------- segmenter
+def test_segmenter_cuts_a_constructed_stream():
+    frames = [make_state()] * 5
+    for v in np.linspace(0, 0.15, 10):  # drawer opens, then rests
+        frames.append(make_state(drawer=v))
+    frames += [make_state(drawer=0.15)] * 6
+    lifted = make_state(drawer=0.15, touch=(0, 1, 0))
+    lifted[STATE_SLICES["block_blue"].start + 2] = 0.1
+    frames += [make_state(drawer=0.15)] * 4 + [lifted] * 6
+    frames += [make_state(drawer=0.15)] * 10  # block put back, nothing happens
+    segments = segment_stream(np.stack(frames))
+    assert [s.label for s in segments] == ["drawer_open", "lift_blue", "none"]
+    drawer, lift, none = segments
+    assert drawer.start == 0 and 9 < drawer.end < 21  # ends once the drawer has settled
+    assert lift.start == drawer.end + 1 and lift.end == 25 + 3  # lift event at step 25, tail of 3
+    assert none.start == lift.end + 1 and none.end == len(frames) - 1
+
+
+def test_segmenter_on_a_recorded_stream_matches_the_scripts():
+    from dynaguide.envs.playtable.streams import run_stream
+
+    env = PlayTableEnv(PlayTableConfig(render=False))
+    env.reset(5)
+    stream = run_stream(env, np.random.default_rng(5), num_behaviours=3)
+    labels = [s.label for s in segment_stream(stream["obs"]["state"]) if s.label != "none"]
+    assert labels == [b for _, b in stream["commanded"]]
+
+
+# ---------------------------------------------------------------- vec env and data
+def test_vec_env_protocol_and_first_behaviour_stop():
+    venv = PlayTableVecEnv(2, PlayTableConfig(image_size=64, max_steps=40), targets=["button_on", None])
+    obs = venv.reset([0, 1])
+    assert obs["image"].shape == (2, 64, 64, 3) and obs["image"].dtype == np.uint8
+    assert obs["agent_pos"].shape == (2, 4) and obs["state"].shape == (2, STATE_DIM)
+    # Env 0 presses the button straight down; env 1 idles.
+    pos = venv.envs[0].handle_position("button")
+    venv.envs[0].set_layout({}, {}, pos + np.array([0, 0, 0.03]))
+    seen = []
+    for _ in range(10):
+        obs, done, behaviours = venv.step(np.array([[0, 0, -1, 1], [0, 0, 0, 0]], np.float32))
+        seen.append(behaviours[0])
+        if done[0]:
+            break
+    assert "button_on" in seen and done[0] and not done[1]
+    obs, done, behaviours = venv.step(np.zeros((2, 4), np.float32))
+    assert done[0] and behaviours[0] is None  # finished envs stay done
+    assert venv.render().shape == (2, 64, 64, 3)
+    assert venv.first_behaviours == ["button_on", "none"]
+    with pytest.raises(ValueError, match="shape"):
+        venv.step(np.zeros((3, 4)))
+    venv.close()
+
+
+def test_schedule_is_balanced_and_underrepresents():
+    schedule = behaviour_schedule(110, seed=0)
+    assert all(schedule.count(b) == 10 for b in BEHAVIOURS)
+    under = behaviour_schedule(1000, seed=0, underrepresent=parse_underrepresent("switch_on=10"))
+    others = [under.count(b) for b in BEHAVIOURS if b != "switch_on"]
+    assert len(under) == 1000 and abs(under.count("switch_on") - 0.1 * np.mean(others)) <= 1
+    with pytest.raises(ValueError, match="BEHAVIOUR=PCT"):
+        parse_underrepresent("switch_on")
+
+
+def test_collect_writes_and_resumes(tmp_path):
+    from dynaguide.data.store import EpisodeReader
+    from dynaguide.envs.playtable.collect import collect_episodes
+
+    path = tmp_path / "play.hdf5"
+    cfg = PlayTableConfig(image_size=64)
+    collect_episodes(path, 1, seed=3, config=cfg, progress=False)
+    collect_episodes(path, 2, seed=3, config=cfg, resume=True, progress=False)
+    reader = EpisodeReader(path)
+    assert len(reader) == 2 and reader.env_name == "playtable"
+    schedule = behaviour_schedule(2, seed=3)
+    for i in range(2):
+        ep = reader.episode(i)
+        assert ep.commanded == schedule[i] and ep.detected == schedule[i]
+        assert ep.obs["image"].shape[1:] == (64, 64, 3) and ep.obs["agent_pos"].shape[1] == 4
+        assert len(ep.actions) == len(ep.obs["state"]) == len(ep.states)
