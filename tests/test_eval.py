@@ -161,6 +161,7 @@ def test_executes_exactly_the_first_n_action_steps_of_each_chunk():
         # step t executes index t % 3 of the chunk predicted at call t // 3 (never indices 3..7).
         assert markers == [100 * (t // 3) + t % 3 for t in range(len(markers))]
     assert result.n_chunks == math.ceil(max(result.steps) / 3)
+    assert result.timings()["n_chunks"] == result.n_chunks and result.timings()["env_steps"] == 21
 
 
 def test_batches_more_seeds_than_envs_in_seed_order():
@@ -363,6 +364,9 @@ def test_markdown_table_cells():
     # dynaguide→right: right fractions 0.75 / 1.0 -> 0.875 ± 0.125 (rounded half-even), in bold as the target.
     assert "| **0.88 ± 0.12** |" in lines[3] and "| 0.12 ± 0.12 |" in lines[3]
     assert lines[2].count("**") == 2  # base: only its target cell is bold
+    assert lines[4].count("**") == 6  # avoid-left: three success labels
+    as_list = markdown_table(list(_rows().values())).splitlines()
+    assert as_list[2].startswith("| base → right | base |")
 
 
 def test_bar_plot_writes_a_png(tmp_path):

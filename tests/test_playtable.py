@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # before mujoco is first imported (headless rendering)
+
 import numpy as np
 import pytest
 
@@ -144,12 +148,7 @@ def _expert_successes(env, behaviour, seeds):
     return ok
 
 
-@pytest.mark.parametrize("behaviour", BEHAVIOURS)
-def test_expert_succeeds_fast(env, behaviour):
-    assert _expert_successes(env, behaviour, range(3)) == 3
-
-
-@pytest.mark.slow
+# 20 seeded episodes per behaviour without rendering take about 10 s in all, so no slow marker.
 @pytest.mark.parametrize("behaviour", BEHAVIOURS)
 def test_expert_success_rate_at_least_95_percent(env, behaviour):
     assert _expert_successes(env, behaviour, range(100, 120)) >= 19  # >= 95% of 20
@@ -214,6 +213,7 @@ def test_schedule_is_balanced_and_underrepresents():
     under = behaviour_schedule(1000, seed=0, underrepresent=parse_underrepresent("switch_on=10"))
     others = [under.count(b) for b in BEHAVIOURS if b != "switch_on"]
     assert len(under) == 1000 and abs(under.count("switch_on") - 0.1 * np.mean(others)) <= 1
+    assert behaviour_schedule(30, seed=4) == behaviour_schedule(50, seed=4)[:30]  # resume-safe prefix
     with pytest.raises(ValueError, match="BEHAVIOUR=PCT"):
         parse_underrepresent("switch_on")
 
@@ -234,3 +234,27 @@ def test_collect_writes_and_resumes(tmp_path):
         assert ep.commanded == schedule[i] and ep.detected == schedule[i]
         assert ep.obs["image"].shape[1:] == (64, 64, 3) and ep.obs["agent_pos"].shape[1] == 4
         assert len(ep.actions) == len(ep.obs["state"]) == len(ep.states)
+
+
+def test_stream_collection_writes_labelled_segments(tmp_path):
+    from dynaguide.data.store import EpisodeReader
+    from dynaguide.envs.playtable.collect import collect_streams
+
+    summary = collect_streams(tmp_path / "s.hdf5", 1, behaviours_per_stream=2, seed=1, config=PlayTableConfig(image_size=64), progress=False)
+    stream, segments = EpisodeReader(summary["streams"]), EpisodeReader(summary["segments"])
+    commanded = stream.episode(0).commanded.split("+")
+    labels = [segments.episode(i).detected for i in range(len(segments))]
+    assert [lab for lab in labels if lab != "none"] == commanded
+    assert sum(len(segments.episode(i)) for i in range(len(segments))) <= len(stream.episode(0))
+
+
+def test_goal_sets_show_the_target_outcome():
+    from dynaguide.envs.playtable.goals import build_goal_sets, underspecified_frame
+
+    sets = build_goal_sets(1, config=PlayTableConfig(image_size=64), behaviours=("drawer_open", "lift_red"))
+    assert set(sets) == {f"{k}/{b}" for k in ("demo_final", "underspecified") for b in ("drawer_open", "lift_red")}
+    assert all(v.shape == (1, 64, 64, 3) and v.dtype == np.uint8 for v in sets.values())
+    env = PlayTableEnv(PlayTableConfig(image_size=64))
+    underspecified_frame(env, "door_right", np.random.default_rng(0))
+    assert env.part_value("door") == pytest.approx(scene.DOOR_RANGE)
+    env.close()

@@ -173,6 +173,9 @@ def test_gym_env_terminated_vs_truncated_and_spaces():
     obs, _ = env.reset(options={"state": state((0.0, 0.0), [0.15, 0.0, 5, 5, 5, -5, -5, -5])})
     _, _, term, trunc, info = env.step(np.array([0.15, 0.0], np.float32))
     assert term and not trunc and info["behaviour"] == "blue" and info["label"] == "blue"
+    env.reset(options={"state": state((0.999, 0.0), vel=(1.0, 0.0))})
+    _, _, term, trunc, info = env.step(np.array([1.0, 0.0], np.float32))
+    assert term and not trunc and info["behaviour"] is None and info["label"] == "none"
 
 
 # -- bad actions ----------------------------------------------------------------------------------
@@ -328,6 +331,7 @@ def test_collect_command_writes_resumes_and_reads(tmp_path, capsys):
     assert args.func(args) == 0
     reader = EpisodeReader(out)
     assert len(reader) == 5 and set(reader.commanded) == {"red"} and reader.env_name == "touchcubes"
+    assert TouchCubesConfig.from_dict(reader.env_config) == TouchCubesConfig()
     direct = list(collect_demos(5, seed=2, proportions="blue=0,red=1"))
     for i in range(5):
         assert np.array_equal(reader.episode(i).actions, direct[i].actions)

@@ -23,31 +23,12 @@ from typing import Any, TypeVar
 import torch
 from safetensors.torch import load_file, save_file
 
+from .atomic import atomic_write_bytes, atomic_write_json  # noqa: F401  (re-exported)
+
 C = TypeVar("C")
 
 WEIGHTS = "model.safetensors"
 CONFIG = "config.json"
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see either the old file or the new one."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
-    atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
 
 
 def fingerprint_arrays(*arrays: Any) -> str:

@@ -134,28 +134,24 @@ class EpisodeWriter:
         self._config_json = json.dumps(self.env_config, sort_keys=True)
         self.path.parent.mkdir(parents=True, exist_ok=True)
 
-        if resume:
-            if not self.partial_path.exists() and self.path.exists():
+        existing = self.partial_path if self.partial_path.exists() else self.path if self.path.exists() else None
+        if existing is not None and not resume:
+            raise FileExistsError(f"{existing} already exists; pass resume=True to append to it or delete it first")
+        if existing is not None:
+            self._check_resume_matches(existing)
+            if existing == self.path:
                 # Extending a finished file: move it back to .partial so it is unpublished while we write.
                 os.replace(self.path, self.partial_path)
-            mode = "a" if self.partial_path.exists() else "w"
-        else:
-            for existing in (self.path, self.partial_path):
-                if existing.exists():
-                    raise FileExistsError(
-                        f"{existing} already exists; pass resume=True to append to it or delete it first"
-                    )
-            mode = "w"
         try:
-            self._file = h5py.File(self.partial_path, mode)
+            self._file = h5py.File(self.partial_path, "a" if existing is not None else "w")
         except OSError as exc:
+            if existing == self.path:
+                os.replace(self.partial_path, self.path)  # put the finished file back where it was
             raise ValueError(
-                f"cannot open {self.partial_path} for resuming ({exc}); the interrupted file is corrupt, "
-                "delete it and collect again"
+                f"cannot open {self.partial_path} for writing ({exc}); close any EpisodeReader of this file first"
             ) from exc
         self._data = self._file.require_group("data")
-        if mode == "a":
-            self._check_resume_matches()
+        if existing is not None:
             self._drop_incomplete_episodes()
         self._num_episodes = len(_sorted_demo_names(self._data))
         self._action_dim: int | None = None
@@ -167,16 +163,24 @@ class EpisodeWriter:
 
     # -- resume helpers ---------------------------------------------------------------------
 
-    def _check_resume_matches(self) -> None:
-        old_env = self._data.attrs.get("env")
-        old_cfg = self._data.attrs.get("env_config")
-        if old_env is not None and str(old_env) != self.env_name:
-            raise ValueError(f"cannot resume {self.partial_path}: it holds env {old_env!r}, not {self.env_name!r}")
-        if old_cfg is not None and json.loads(str(old_cfg)) != json.loads(self._config_json):
+    def _check_resume_matches(self, existing: Path) -> None:
+        """Refuse to append to a file of another env or config (it would mix two datasets)."""
+        try:
+            f = h5py.File(existing, "r")
+        except OSError as exc:
             raise ValueError(
-                f"cannot resume {self.partial_path}: its env_config {old_cfg} differs from {self._config_json}; "
-                "resume with the same settings or write a new file"
-            )
+                f"cannot reopen {existing} to resume ({exc}); if an interrupted write corrupted it, delete it"
+            ) from exc
+        with f:
+            attrs = f["data"].attrs if "data" in f else {}
+            old_env, old_cfg = attrs.get("env"), attrs.get("env_config")
+            if old_env is not None and str(old_env) != self.env_name:
+                raise ValueError(f"cannot resume {existing}: it holds env {old_env!r}, not {self.env_name!r}")
+            if old_cfg is not None and json.loads(str(old_cfg)) != json.loads(self._config_json):
+                raise ValueError(
+                    f"cannot resume {existing}: its env_config {old_cfg} differs from {self._config_json}; "
+                    "resume with the same settings or write a new file"
+                )
 
     def _drop_incomplete_episodes(self) -> None:
         # num_samples is written last in add_episode, so a group without it was cut off mid-write.

@@ -53,7 +53,10 @@ class TouchCubesConfig:
         min_separation: minimum distance between any two of the 5 spawn points (agent + 4 squares).
             0.5 keeps squares apart so that a path to one rarely grazes another.
         spawn_extent: spawn points are uniform in [-spawn_extent, spawn_extent]^2.
-        agent_radius: radius of the agent disc.
+        agent_radius: radius of the agent disc (physics and touch detection).
+        agent_draw_radius: radius the disc is drawn with. A bit larger than agent_radius because at
+            64 px a 0.04 disc is only 2-4 pixels; 0.06 gives ~11 px, easier for an image encoder.
+            The drawn disc overlaps the square slightly at a touch, a visible contact cue.
         square_half_size: half the side of each square.
         control_dt: seconds per control step (one action).
         substeps: physics substeps per control step; touches are detected at every substep so a
@@ -70,6 +73,7 @@ class TouchCubesConfig:
     min_separation: float = 0.5
     spawn_extent: float = 0.8
     agent_radius: float = 0.04
+    agent_draw_radius: float = 0.06
     square_half_size: float = 0.08
     control_dt: float = 0.1
     substeps: int = 8
@@ -94,7 +98,8 @@ class TouchCubesConfig:
                 f"min_separation {self.min_separation} cannot be met by 5 points in "
                 f"[-{self.spawn_extent}, {self.spawn_extent}]^2; use <= {0.45 * 2 * self.spawn_extent:.2f}"
             )
-        for name in ("agent_radius", "square_half_size", "control_dt", "kp", "kd", "max_accel", "max_speed"):
+        positive = ("agent_radius", "agent_draw_radius", "square_half_size", "control_dt", "kp", "kd")
+        for name in positive + ("max_accel", "max_speed"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
         dt = self.control_dt / self.substeps
@@ -110,6 +115,9 @@ class TouchCubesConfig:
 
     @classmethod
     def from_dict(cls, d: Mapping[str, Any]) -> "TouchCubesConfig":
+        """Inverse of to_dict. Also accepts a demo file's ``env_config`` (it adds a "collection" entry
+        describing how the demos were made), so ``from_dict(EpisodeReader(path).env_config)`` rebuilds the env."""
+        d = {k: v for k, v in d.items() if k != "collection"}
         unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
         if unknown:
             raise ValueError(f"unknown TouchCubesConfig fields {sorted(unknown)}")
@@ -188,7 +196,7 @@ def render_states(states: np.ndarray, config: TouchCubesConfig | None = None) ->
         index[mask] = k + 1
     dx2 = (xs[None, :] - pos[:, 0:1]) ** 2  # (B, S)
     dy2 = (ys[None, :] - pos[:, 1:2]) ** 2  # (B, S)
-    disc = dy2[:, :, None] + dx2[:, None, :] <= np.float32(cfg.agent_radius) ** 2  # (B, S, S)
+    disc = dy2[:, :, None] + dx2[:, None, :] <= np.float32(cfg.agent_draw_radius) ** 2  # (B, S, S)
     index[disc] = 5  # agent drawn last, on top
     images = np.take(_PALETTE, index, axis=0)  # (B, S, S, 3); take is ~4x faster than _PALETTE[index]
     return images[0] if single else images
@@ -245,6 +253,7 @@ class TouchCubesVecEnv:
     Attributes:
         num_envs, max_steps, behaviours: as the protocol says.
         done: (num_envs,) bool, episode finished.
+        left_arena: (num_envs,) bool, finished by leaving the arena.
         labels: per env the episode's label once done ("none" for timeout / leaving), None while running.
         elapsed_steps: (num_envs,) int, control steps taken.
     """
@@ -290,6 +299,7 @@ class TouchCubesVecEnv:
         self._vel = states[:, 2:4].copy()
         self._centres = states[:, 4:12].reshape(self.num_envs, 4, 2).copy()
         self.done = np.zeros(self.num_envs, dtype=bool)
+        self.left_arena = np.zeros(self.num_envs, dtype=bool)
         self.elapsed_steps = np.zeros(self.num_envs, dtype=np.int64)
         self.labels: list[str | None] = [None] * self.num_envs
         return self.observe()
@@ -363,6 +373,7 @@ class TouchCubesVecEnv:
                 behaviour[b] = BEHAVIOURS[touched[b]]
             self.labels[b] = behaviour[b] or NONE
         self.done = self.done | finished
+        self.left_arena = self.left_arena | left_arena
         return self.observe(), self.done.copy(), behaviour
 
 
@@ -418,15 +429,13 @@ class TouchCubesEnv(gym.Env):
             raise ValueError(f"action must have shape ({ACTION_DIM},) (xy target in [-1, 1]), got {action.shape}")
         was_done = bool(self._vec.done[0])
         obs, _, behaviour = self._vec.step(action[None])
-        terminated = bool(self._vec.done[0]) and (behaviour[0] is not None or self._left_arena())
+        # terminated: the episode reached an end state (touch, left the arena); truncated: time limit.
+        terminated = bool(self._vec.done[0]) and (self._vec.labels[0] != NONE or bool(self._vec.left_arena[0]))
         truncated = bool(self._vec.done[0]) and not terminated
         if was_done:
             terminated, truncated = True, False
         info = {"behaviour": behaviour[0], "label": self._vec.labels[0] or NONE}
         return self._unbatch(obs), 0.0, terminated, truncated, info
-
-    def _left_arena(self) -> bool:
-        return bool((np.abs(self._vec._pos[0]) > 1.0).any())
 
     def render(self):
         if self.render_mode == "rgb_array":
@@ -517,7 +526,8 @@ class ScriptedReacher:
 
     def _path_is_clear(self, path: np.ndarray, centres: np.ndarray, target: int) -> bool:
         others = np.delete(centres, target, axis=0)  # (3, 2)
-        dist = box_distance(path, np.broadcast_to(others, (path.shape[0],) + others.shape), self.env_config.square_half_size)
+        others = np.broadcast_to(others, (path.shape[0],) + others.shape)  # (n, 3, 2)
+        dist = box_distance(path, others, self.env_config.square_half_size)
         if (dist <= self.env_config.agent_radius + self.config.clearance).any():
             return False
         return bool((np.abs(path) <= 1.0 - self.env_config.agent_radius - self.config.clearance).all())

@@ -52,7 +52,7 @@ def cmd_touchcubes_collect(args: argparse.Namespace) -> int:
     if args.episodes < 1:
         raise ValueError(f"--episodes must be >= 1, got {args.episodes}")
     config = collection_config(args)
-    env_config = TouchCubesConfig.from_dict({k: v for k, v in config.items() if k != "collection"})
+    env_config = TouchCubesConfig.from_dict(config)
     with EpisodeWriter(args.out, ENV_NAME, config, resume=args.resume) as writer:
         already = len(writer)
         if already >= args.episodes:
@@ -72,7 +72,7 @@ def cmd_touchcubes_collect(args: argparse.Namespace) -> int:
         attempts = frames = 0
         counts = dict.fromkeys(BEHAVIOURS, 0)
         t0 = time.perf_counter()
-        for demo in tqdm(demos, total=args.episodes - already, desc="touchcubes demos", unit="demo"):
+        for demo in tqdm(demos, total=args.episodes, initial=already, desc="touchcubes demos", unit="demo"):
             writer.add_episode(demo.actions, demo.obs, demo.states, demo.commanded, demo.detected)
             attempts += demo.attempts
             frames += len(demo.actions)

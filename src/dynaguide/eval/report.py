@@ -1,6 +1,7 @@
 """Human-readable views of results rows: a markdown table and a grouped bar plot.
 
-Both take ``rows``: a ``ResultsFile`` or a mapping ``run name -> row`` (see ``results.py``). A row's
+Both take ``rows``: a ``ResultsFile``, a mapping ``run name -> row`` or a list of rows (see
+``results.py``). A row's
 ``target_labels`` (or its ``target`` when that is a label) are the success labels, drawn bold in
 the table and with a black edge in the plot.
 """
@@ -16,9 +17,15 @@ from .results import ResultsFile, validate_row
 from .stats import NO_BEHAVIOUR
 
 
-def _as_rows(rows: ResultsFile | Mapping[str, Mapping[str, Any]]) -> dict[str, Mapping[str, Any]]:
+Rows = ResultsFile | Mapping[str, Mapping[str, Any]] | Sequence[Mapping[str, Any]]
+
+
+def _as_rows(rows: Rows) -> dict[str, Mapping[str, Any]]:
+    """``run -> row``; a plain list of rows is named by each row's "run" or "method → target"."""
     if isinstance(rows, ResultsFile):
         rows = rows.rows
+    elif isinstance(rows, Sequence) and not isinstance(rows, str):
+        rows = {str(r.get("run") or f"{r.get('method')} → {r.get('target')}"): r for r in rows}
     if not isinstance(rows, Mapping) or not rows:
         raise ValueError("no results rows to show: pass a ResultsFile or a non-empty {run: row} mapping.")
     for run, row in rows.items():
@@ -42,7 +49,7 @@ def target_labels(row: Mapping[str, Any]) -> list[str]:
 
 
 def markdown_table(
-    rows: ResultsFile | Mapping[str, Mapping[str, Any]], labels: Sequence[str] | None = None, digits: int = 2
+    rows: Rows, labels: Sequence[str] | None = None, digits: int = 2
 ) -> str:
     """One line per run, one column per label, cells ``"0.82 ± 0.03"``; success cells in bold."""
     rows = _as_rows(rows)
@@ -61,7 +68,7 @@ def markdown_table(
 
 
 def bar_plot(
-    rows: ResultsFile | Mapping[str, Mapping[str, Any]],
+    rows: Rows,
     path: str | os.PathLike,
     labels: Sequence[str] | None = None,
     title: str | None = None,
@@ -84,7 +91,7 @@ def bar_plot(
 
     group_width = 0.8
     bar_width = group_width / n_labels
-    fig_width = min(max(4.0, 0.9 + n_runs * (0.35 * n_labels + 0.5)), 40.0)
+    fig_width = min(max(4.5, 1.0 + n_runs * (0.26 * n_labels + 0.45)), 40.0)
     fig, ax = plt.subplots(figsize=(fig_width, 4.2), dpi=110)
     for g, (run, row) in enumerate(rows.items()):
         success = set(target_labels(row))
@@ -125,7 +132,7 @@ def bar_plot(
 
 
 def _tick(run: str, row: Mapping[str, Any]) -> str:
-    return f"{run}\n{row['method']} → {row['target']}\nn={row['n_rollouts']}"
+    return f"{run}\ntarget: {row['target']}\nn={row['n_rollouts']}"
 
 
 def _label_colours(labels: Sequence[str]) -> dict[str, Any]:
@@ -174,7 +181,7 @@ def cmd_eval_report(args: argparse.Namespace) -> int:
     table = markdown_table(rows)
     print(table, end="")
     if args.markdown is not None:
-        from dynaguide.artifact import atomic_write_bytes
+        from dynaguide.atomic import atomic_write_bytes
 
         atomic_write_bytes(args.markdown, table.encode())
     if args.plot is not None:

@@ -27,7 +27,7 @@ from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from dynaguide.artifact import atomic_write_json
+from dynaguide.atomic import atomic_write_json
 
 from .stats import summarize
 

@@ -211,6 +211,7 @@ def _run_batch(
     num_envs = len(seeds)
     t0 = time.perf_counter()
     obs = _check_obs(env.reset(seeds), num_envs, "env.reset(seeds)")
+    obs = {key: value.copy() for key, value in obs.items()}
     timing["env"] += time.perf_counter() - t0
     policy.reset(num_envs)
 
@@ -261,9 +262,12 @@ def _run_batch(
         obs, done, found = env.step(np.ascontiguousarray(chunk[:, k], dtype=np.float32))
         timing["env"] += time.perf_counter() - t0
         obs = _check_obs(obs, num_envs, "env.step(actions)[0]")
+        if obs.keys() != history[0].keys():
+            raise ValueError(f"env.step returned obs keys {sorted(obs)}, but reset returned {sorted(history[0])}.")
         done = _check_done(done, num_envs)
         found = _check_found(found, num_envs, behaviours)
-        history.append(obs)
+        # Copy: an env may hand out views of buffers it overwrites on the next step.
+        history.append({key: value.copy() for key, value in obs.items()})
 
         for i in np.flatnonzero(was_active[:n_real]):
             steps[i] += 1

@@ -24,7 +24,7 @@ from typing import Sequence
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from dynaguide.artifact import atomic_write_bytes
+from dynaguide.atomic import atomic_write_bytes
 
 from .rollout import RolloutResult, RolloutVideo
 

@@ -48,6 +48,11 @@ class SamplerConfig:
         mode: what happens between repeats, see the module docstring.
         langevin_snr: target signal-to-noise ratio r of the ``"langevin"`` corrector.
         eta: DDIM's η (0 = deterministic DDIM); ignored by DDPM.
+        clipped_model_output: DDIM's ``use_clipped_model_output``. ``"auto"`` (default) turns it on
+            while guidance is active: with ``clip_sample=True`` a clipped x̂₀ cancels the guidance's
+            move of x̂₀ but DDIM's "direction to x_t" term still carries −sqrt(1−ᾱ_t')·sqrt(1−ᾱ_t)·∇d,
+            which points *away* from the goal; re-deriving ε from the clipped x̂₀ removes it. Unguided
+            sampling keeps the plain loop (so scale 0 reproduces it exactly).
         on_nonfinite: ``"zero"`` drops the guidance of samples whose gradient is NaN/inf at that
             step (with a warning); ``"raise"`` stops with an error.
     """
@@ -57,6 +62,7 @@ class SamplerConfig:
     mode: Mode = "renoise"
     langevin_snr: float = 0.16
     eta: float = 0.0
+    clipped_model_output: Literal["auto", True, False] = "auto"
     on_nonfinite: Literal["zero", "raise"] = "zero"
 
     def __post_init__(self) -> None:
@@ -109,8 +115,12 @@ def guided_sample(
     _check_scheduler_steps_match_list(scheduler, timesteps)
     alphas_cumprod = scheduler.alphas_cumprod.to(torch.float64)
     final_alpha = float(getattr(scheduler, "final_alpha_cumprod", torch.tensor(1.0)))
-    step_kwargs = {"eta": config.eta} if "eta" in _step_params(scheduler) else {}
     active = guide is not None and guide.scale != 0.0
+    params = _step_params(scheduler)
+    step_kwargs = {"eta": config.eta} if "eta" in params else {}
+    if "use_clipped_model_output" in params:
+        clipped = active if config.clipped_model_output == "auto" else bool(config.clipped_model_output)
+        step_kwargs["use_clipped_model_output"] = clipped
 
     x = noise * getattr(scheduler, "init_noise_sigma", 1.0)
     batch = x.shape[0]

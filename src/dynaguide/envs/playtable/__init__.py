@@ -1,0 +1,44 @@
+"""Play table: a CALVIN-like MuJoCo desk (button + light, switch + bulb, drawer, sliding door,
+red/blue/pink blocks) with eleven detected behaviours, scripted experts and play data.
+
+Importing this package never imports torch. Rendering is headless (``MUJOCO_GL=egl`` by default).
+"""
+
+import os
+
+os.environ.setdefault("MUJOCO_GL", "egl")  # must precede the first `import mujoco` in the process
+
+from .behaviours import STATE_DIM, STATE_FIELDS, behaviour_events, detect_behaviour, detect_behaviours
+from .collect import behaviour_schedule, collect_episodes, collect_streams, parse_underrepresent
+from .config import ARTICULATED_BEHAVIOURS, BEHAVIOURS, BLOCK_COLOURS, NONE, PlayTableConfig
+from .env import ACTION_DIM, PlayTableEnv
+from .experts import ExpertConfig, ScriptedExpert, run_expert
+from .streams import Segment, SegmenterConfig, run_stream, segment_stream
+from .vec_env import PlayTableVecEnv
+
+__all__ = [
+    "ACTION_DIM",
+    "ARTICULATED_BEHAVIOURS",
+    "BEHAVIOURS",
+    "BLOCK_COLOURS",
+    "NONE",
+    "STATE_DIM",
+    "STATE_FIELDS",
+    "ExpertConfig",
+    "PlayTableConfig",
+    "PlayTableEnv",
+    "PlayTableVecEnv",
+    "ScriptedExpert",
+    "Segment",
+    "SegmenterConfig",
+    "behaviour_events",
+    "behaviour_schedule",
+    "collect_episodes",
+    "collect_streams",
+    "detect_behaviour",
+    "detect_behaviours",
+    "parse_underrepresent",
+    "run_expert",
+    "run_stream",
+    "segment_stream",
+]

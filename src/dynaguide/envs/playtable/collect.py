@@ -56,19 +56,31 @@ def parse_underrepresent(spec: str | None) -> dict[str, float]:
 
 
 def behaviour_schedule(num_episodes: int, seed: int, underrepresent: dict[str, float] | None = None) -> list[str]:
-    """Commanded behaviour of each episode: balanced counts (largest remainder), the
-    under-represented behaviours weighted by pct / 100, in a seeded random order."""
+    """Commanded behaviour of each episode.
+
+    Episodes come in rounds; each round holds every behaviour once, in a seeded random order,
+    except that a behaviour under-represented to p % joins round r only when floor((r+1) p / 100)
+    > floor(r p / 100), i.e. in p % of the rounds. The schedule is therefore balanced to within one
+    round and prefix-stable: the first n episodes are the same whatever the total, which is what
+    lets ``resume`` extend a collection.
+    """
+    if num_episodes < 0:
+        raise ValueError(f"num_episodes must be >= 0, got {num_episodes}")
     underrepresent = underrepresent or {}
-    weights = np.array([underrepresent.get(b, 100.0) / 100.0 for b in BEHAVIOURS])
-    if weights.sum() <= 0:
+    if all(underrepresent.get(b, 100.0) <= 0 for b in BEHAVIOURS):
         raise ValueError("every behaviour is under-represented to 0%; nothing to collect")
-    exact = num_episodes * weights / weights.sum()
-    counts = np.floor(exact).astype(int)
-    for i in np.argsort(-(exact - counts), kind="stable")[: num_episodes - counts.sum()]:
-        counts[i] += 1
-    schedule = [b for b, n in zip(BEHAVIOURS, counts) for _ in range(n)]
-    np.random.default_rng(seed).shuffle(schedule)
-    return schedule
+    schedule: list[str] = []
+    r = 0
+    while len(schedule) < num_episodes:
+        members = []
+        for b in BEHAVIOURS:
+            p = underrepresent.get(b, 100.0)
+            if np.floor((r + 1) * p / 100.0 + 1e-9) > np.floor(r * p / 100.0 + 1e-9):
+                members.append(b)
+        np.random.default_rng([int(seed), r]).shuffle(members)
+        schedule += members
+        r += 1
+    return schedule[:num_episodes]
 
 
 def record_demo(env: PlayTableEnv, behaviour: str, seed: int) -> dict:

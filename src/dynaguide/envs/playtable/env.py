@@ -277,6 +277,9 @@ class PlayTableEnv:
         closed = 0.5 * (np.clip(action[3], -1.0, 1.0) + 1.0)  # -1 open .. +1 closed
         d.ctrl[:] = scene.FINGER_OPEN * (1.0 - closed)
         mujoco.mj_step(self.model, d, nstep=self.config.substeps)
+        # mj_step leaves positions/contacts of the last substep's start; recompute them so the scene
+        # state is a pure function of the simulator state (get_sim_state / set_sim_state agree).
+        mujoco.mj_forward(self.model, d)
         # Push button: a press past BUTTON_PRESS_DEPTH flips the light once, until it is released.
         depression = -d.qpos[self._qadr["button"]]
         if not self._button_latched and depression > scene.BUTTON_PRESS_DEPTH:

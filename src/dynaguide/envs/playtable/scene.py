@@ -83,7 +83,7 @@ def build_scene_xml(config: PlayTableConfig) -> str:
   </default>
   <worldbody>
     <light directional="true" pos="0 -0.5 1.5" dir="0 0.3 -1" diffuse="0.5 0.5 0.5" castshadow="false"/>
-    <camera name="static" pos="0 -0.66 0.66" xyaxes="1 0 0 0 0.64 0.768" fovy="52"/>
+    <camera name="static" pos="0 -0.56 0.6" xyaxes="1 0 0 0 0.669 0.743" fovy="54"/>
     <geom name="floor" type="plane" size="2 2 0.1" pos="0 0 -0.6" rgba="0.35 0.38 0.42 1"/>
     <geom name="table" type="box" size="0.45 0.35 0.02" pos="0 0 -0.02" rgba="0.78 0.72 0.6 1"/>
 
@@ -92,9 +92,9 @@ def build_scene_xml(config: PlayTableConfig) -> str:
       <geom name="cabinet" type="box" size="0.22 0.06 0.12" pos="0 0 0.12" rgba="0.55 0.42 0.3 1"/>
       <geom name="cabinet_slot" type="box" size="0.2 0.002 0.1" pos="0 -0.0605 0.12" rgba="0.12 0.1 0.08 1"
             contype="0" conaffinity="0"/>
-      <geom name="green_light" type="box" size="0.035 0.025 0.012" pos="-0.14 0 0.252" rgba="{' '.join(map(str, LIGHT_OFF_RGBA))}"/>
+      <geom name="green_light" type="box" size="0.05 0.035 0.012" pos="-0.14 0 0.252" rgba="{' '.join(map(str, LIGHT_OFF_RGBA))}"/>
       <geom name="bulb_stand" type="cylinder" size="0.01 0.015" pos="0.11 0 0.255" rgba="0.3 0.3 0.3 1"/>
-      <geom name="bulb" type="sphere" size="0.03" pos="0.11 0 0.29" rgba="{' '.join(map(str, BULB_OFF_RGBA))}"/>
+      <geom name="bulb" type="sphere" size="0.035" pos="0.11 0 0.29" rgba="{' '.join(map(str, BULB_OFF_RGBA))}"/>
     </body>
     <body name="door" pos="{DOOR_HANDLE_X0} 0.19 0.12">
       <joint name="door" type="slide" axis="1 0 0" range="0 {DOOR_RANGE}" damping="8" frictionloss="0.3" armature="0.05"/>

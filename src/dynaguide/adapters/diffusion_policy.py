@@ -1,0 +1,199 @@
+"""Steer a Diffusion Policy of Chi et al. (real-stanford/diffusion_policy layout) in place.
+
+Those policies (``DiffusionUnetLowdimPolicy``, ``DiffusionUnetImagePolicy``,
+``DiffusionUnetHybridImagePolicy``) share one loop::
+
+    conditional_sample(condition_data, condition_mask, local_cond=None, global_cond=None,
+                       generator=None, **scheduler_step_kwargs) -> trajectory (B, T, D)
+
+with ``self.model`` a ``ConditionalUnet1D(sample, timestep, local_cond, global_cond)``,
+``self.noise_scheduler``, ``self.num_inference_steps``, ``self.action_dim`` and a
+``LinearNormalizer`` in ``self.normalizer``. When observations are inpainted into the trajectory
+(``obs_as_global_cond=False``) it is ``(B, T, action_dim + obs_dim)``; the known entries
+(``condition_mask``) are written back before every model call and once at the end. The adapter keeps
+exactly that, and guides only the action dimensions ``[..., :action_dim]``: the guide sees an action
+chunk ``(B, T, action_dim)`` in the policy's normalised action space.
+
+``attach`` swaps the instance's ``conditional_sample`` and wraps ``predict_action(obs_dict)`` to
+capture the raw (un-normalised: the normaliser runs inside ``predict_action``) observation dict for
+``guide_factory(obs_dict) -> Guide | None``, called once per chunk.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import weakref
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterator
+
+import torch
+
+from ..guidance.guide import Guide
+from ..guidance.sampler import SamplerConfig, Trace, guided_sample
+from .errors import AlreadySteeredError, FlowMatchingPolicyError, NotADiffusionPolicyError
+from .patching import CheckedGuide, InstancePatches, check_prediction_type
+
+GuideFactory = Callable[[Any], "Guide | None"]
+
+_STEERED: "weakref.WeakKeyDictionary[Any, DiffusionPolicySteering]" = weakref.WeakKeyDictionary()
+
+
+@dataclass(eq=False)
+class DiffusionPolicySteering:
+    """Handle returned by :func:`attach` (fields as in :class:`dynaguide.adapters.lerobot.LeRobotSteering`)."""
+
+    policy: Any
+    guide_factory: GuideFactory
+    sampler_config: SamplerConfig
+    record_trace: bool = False
+    last_guide: Guide | None = None
+    last_trace: Trace | None = None
+    chunks_sampled: int = 0
+    _patches: InstancePatches = field(default_factory=InstancePatches, repr=False)
+    _obs_dict: Any = field(default=None, repr=False)
+
+    @property
+    def attached(self) -> bool:
+        return _STEERED.get(self.policy) is self
+
+
+class ActionDimsGuide:
+    """Apply a guide to the first ``action_dim`` channels of an inpainted trajectory; zero elsewhere."""
+
+    def __init__(self, guide: Guide, num_action_channels: int) -> None:
+        self.guide = guide
+        self.num_action_channels = int(num_action_channels)
+
+    @property
+    def scale(self) -> float:
+        return self.guide.scale
+
+    def __call__(self, x_t: torch.Tensor, t: int) -> torch.Tensor:
+        grad = torch.zeros_like(x_t)
+        grad[..., : self.num_action_channels] = self.guide(x_t[..., : self.num_action_channels], t)
+        return grad
+
+
+def attach(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: SamplerConfig | None = None,
+           *, record_trace: bool = False) -> DiffusionPolicySteering:
+    """Steer ``policy`` until :func:`detach`. Same contract as :func:`dynaguide.adapters.lerobot.attach`;
+    the factory receives the ``obs_dict`` of the ``predict_action`` call in progress (or None)."""
+    _check_policy(policy)
+    if policy in _STEERED:
+        raise AlreadySteeredError(f"this {type(policy).__name__} is already steered; detach(handle) first.")
+    if hasattr(guide_factory, "scale") and callable(guide_factory):
+        fixed_guide = guide_factory
+        guide_factory = lambda obs_dict: fixed_guide  # noqa: E731
+    if sampler_config is None:
+        sampler_config = SamplerConfig(num_inference_steps=int(policy.num_inference_steps))
+    handle = DiffusionPolicySteering(policy, guide_factory, sampler_config, record_trace)
+    if hasattr(policy, "predict_action"):
+        original_predict = getattr(policy, "predict_action")
+
+        def predict_action(self, obs_dict, *args, **kwargs):
+            handle._obs_dict = obs_dict
+            try:
+                return original_predict(obs_dict, *args, **kwargs)
+            finally:
+                handle._obs_dict = None
+
+        handle._patches.bind(policy, "predict_action", predict_action)
+    handle._patches.bind(policy, "conditional_sample", _make_guided_conditional_sample(handle))
+    _STEERED[policy] = handle
+    return handle
+
+
+def detach(handle: DiffusionPolicySteering) -> None:
+    """Undo :func:`attach`; the policy is bit-for-bit what it was."""
+    handle._patches.restore()
+    if _STEERED.get(handle.policy) is handle:
+        del _STEERED[handle.policy]
+    handle._obs_dict = None
+
+
+@contextlib.contextmanager
+def steer(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: SamplerConfig | None = None,
+          *, record_trace: bool = False) -> Iterator[DiffusionPolicySteering]:
+    handle = attach(policy, guide_factory, sampler_config, record_trace=record_trace)
+    try:
+        yield handle
+    finally:
+        detach(handle)
+
+
+def executed_window(policy: Any) -> slice:
+    """``[n_obs_steps − 1 : n_obs_steps − 1 + n_action_steps]``: the part ``predict_action`` returns as 'action'."""
+    start = int(policy.n_obs_steps) - 1
+    return slice(start, start + int(policy.n_action_steps))
+
+
+def make_action_transform(policy: Any, unnormalize: bool = True, window: str = "executed") -> Callable[[torch.Tensor], torch.Tensor]:
+    """Map the guided (normalised, full-horizon) action chunk to raw executed actions, differentiably:
+    ``policy.normalizer['action'].unnormalize(x[:, executed_window])``."""
+    if window not in ("executed", "full"):
+        raise ValueError(f"window must be 'executed' or 'full', got {window!r}.")
+    part = executed_window(policy) if window == "executed" else slice(None)
+
+    def transform(x: torch.Tensor) -> torch.Tensor:
+        x = x[:, part]
+        return policy.normalizer["action"].unnormalize(x) if unnormalize else x
+
+    return transform
+
+
+def _check_policy(policy: Any) -> None:
+    missing = [a for a in ("conditional_sample", "model", "num_inference_steps", "action_dim") if not hasattr(policy, a)]
+    if missing:
+        raise NotADiffusionPolicyError(
+            f"{type(policy).__name__} lacks {missing}: expected a Diffusion Policy (Chi et al.) with "
+            "conditional_sample(condition_data, condition_mask, ...), .model, .noise_scheduler, "
+            ".num_inference_steps and .action_dim. For LeRobot policies use dynaguide.adapters.lerobot."
+        )
+    scheduler = getattr(policy, "noise_scheduler", None)
+    if scheduler is None or not hasattr(scheduler, "alphas_cumprod"):
+        found = "no noise_scheduler" if scheduler is None else f"a {type(scheduler).__name__} without alphas_cumprod"
+        raise FlowMatchingPolicyError(
+            f"{type(policy).__name__} has {found}: guidance needs a diffusers DDPM/DDIM scheduler."
+        )
+    check_prediction_type(scheduler, f"{type(policy).__name__}'s {type(scheduler).__name__}")
+
+
+def _make_guided_conditional_sample(handle: DiffusionPolicySteering) -> Callable[..., torch.Tensor]:
+    def conditional_sample(self, condition_data: torch.Tensor, condition_mask: torch.Tensor,
+                           local_cond: torch.Tensor | None = None, global_cond: torch.Tensor | None = None,
+                           generator: torch.Generator | None = None, **scheduler_kwargs: Any) -> torch.Tensor:
+        config = handle.sampler_config
+        if "eta" in scheduler_kwargs:
+            config = dataclasses.replace(config, eta=float(scheduler_kwargs.pop("eta")))
+        if scheduler_kwargs:
+            raise TypeError(
+                f"scheduler.step keyword arguments {sorted(scheduler_kwargs)} are not supported while steered "
+                "(only eta, through SamplerConfig.eta)."
+            )
+        # the prior exactly as the original loop draws it
+        noise = torch.randn(condition_data.shape, dtype=condition_data.dtype, device=condition_data.device,
+                            generator=generator)
+        action_dim = int(self.action_dim)
+        guide = handle.guide_factory(handle._obs_dict)
+        checked = None
+        if guide is not None:
+            actions_shape = (*condition_data.shape[:-1], action_dim)
+            checked = CheckedGuide(guide, f"Diffusion Policy normalised actions {actions_shape}")
+            if condition_data.shape[-1] != action_dim:  # observations inpainted after the action channels
+                checked = ActionDimsGuide(checked, action_dim)
+        trace = Trace() if handle.record_trace else None
+
+        def denoiser(x: torch.Tensor, t: torch.Tensor, cond: Any) -> torch.Tensor:
+            # inpainting, as the original loop does it: the known entries are written into the sampler's
+            # own x_t (in place) before the model, the guide and the scheduler step see it
+            x[condition_mask] = condition_data[condition_mask]
+            return self.model(x, t, local_cond=local_cond, global_cond=global_cond)
+
+        trajectory = guided_sample(denoiser, self.noise_scheduler, noise, None, checked, config, generator, trace)
+        trajectory[condition_mask] = condition_data[condition_mask]
+        handle.last_guide, handle.last_trace = guide, trace
+        handle.chunks_sampled += 1
+        return trajectory
+
+    return conditional_sample

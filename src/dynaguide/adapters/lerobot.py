@@ -1,0 +1,358 @@
+"""Steer a LeRobot ``DiffusionPolicy`` (lerobot 0.4.x and 0.6.x) without forking or subclassing it.
+
+``attach`` replaces one instance's ``policy.diffusion.conditional_sample`` — the denoising loop every
+call path goes through (``select_action``, ``predict_action_chunk``, the async server) — with
+:func:`dynaguide.guidance.guided_sample` run on the policy's own ``unet``, ``noise_scheduler``,
+``num_inference_steps``, ``horizon`` and action dimension. ``detach`` removes the instance attributes
+again, so the policy is bit-for-bit its old self. Nothing on the class is touched.
+
+Once per sampled chunk the adapter calls ``guide_factory(raw_batch) -> Guide | None`` so the guide can
+compute its observation context (e.g. the dynamics model's image tokens) once, not K·M times.
+``raw_batch`` is, in this order of preference:
+
+1. the batch last given to :meth:`LeRobotSteering.observe` (use this when a preprocessor pipeline
+   normalises images before the policy sees them: pass the raw observation here);
+2. the batch given to the outermost ``select_action`` / ``predict_action_chunk`` call in progress
+   (the current step's observation, exactly as the caller passed it);
+3. the batch given to ``policy.diffusion.generate_actions`` (``n_obs_steps``-stacked, policy space);
+4. ``None`` when ``conditional_sample`` is called directly.
+
+The guide works on LeRobot's *normalised* action chunk ``(B, horizon, action_dim)``. A dynamics model
+trained on raw executed chunks needs :func:`make_action_transform` (executed window + differentiable
+un-normalisation); autograd then applies the chain rule through it. LeRobot's ``select_action`` and
+``predict_action_chunk`` run under ``@torch.no_grad``; guides re-enable gradients themselves
+(:class:`~dynaguide.guidance.ObjectiveGuide` does).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import weakref
+from dataclasses import dataclass, field
+from typing import Any, Callable, Iterator, Mapping
+
+import torch
+
+from ..guidance.guide import Guide
+from ..guidance.sampler import SamplerConfig, Trace, guided_sample
+from .errors import (
+    ActionShapeMismatchError,
+    AlreadySteeredError,
+    FlowMatchingPolicyError,
+    NotADiffusionPolicyError,
+)
+from .patching import CheckedGuide, InstancePatches, check_prediction_type
+
+GuideFactory = Callable[[Any], "Guide | None"]  # raw observation batch (or None) -> guide for this chunk
+
+# LeRobot policies that sample with flow matching / other non-DDPM samplers (policy.name values)
+FLOW_MATCHING_POLICIES = ("pi0", "pi05", "pi0_fast", "smolvla", "groot", "xvla", "wall_x", "evo1")
+ENTRY_POINTS = ("select_action", "predict_action_chunk")
+
+_STEERED: "weakref.WeakKeyDictionary[Any, LeRobotSteering]" = weakref.WeakKeyDictionary()
+
+
+@dataclass(eq=False)
+class LeRobotSteering:
+    """The handle ``attach`` returns: what is steered, with what, and what the last chunk did.
+
+    Attributes:
+        policy: the steered ``DiffusionPolicy``.
+        guide_factory: called once per chunk with the raw observation batch; returns a Guide or None
+            (None samples that chunk unguided).
+        sampler_config: K levels, M repeats and the repeat mode used for every chunk.
+        record_trace: keep the per-step :class:`~dynaguide.guidance.Trace` of the last chunk.
+        last_guide: the guide the factory returned for the last chunk (None if unguided).
+        last_trace: that chunk's trace when ``record_trace``.
+        chunks_sampled: how many chunks went through the guided loop since ``attach``.
+    """
+
+    policy: Any
+    guide_factory: GuideFactory
+    sampler_config: SamplerConfig
+    record_trace: bool = False
+    last_guide: Guide | None = None
+    last_trace: Trace | None = None
+    chunks_sampled: int = 0
+    _patches: InstancePatches = field(default_factory=InstancePatches, repr=False)
+    _observation: Any = field(default=None, repr=False)
+    _observe_mode: bool = field(default=False, repr=False)
+    _entry_batch: Any = field(default=None, repr=False)
+    _entry_depth: int = field(default=0, repr=False)
+    _model_batch: Any = field(default=None, repr=False)
+
+    @property
+    def attached(self) -> bool:
+        return _STEERED.get(self.policy) is self
+
+    def observe(self, raw_batch: Mapping[str, Any]) -> None:
+        """Give the raw (un-normalised) observation that the *next* chunk's guide factory receives.
+
+        Once used, it must be called before every chunk (an observation is used for one chunk only),
+        so a stale observation is never steered on silently.
+        """
+        self._observation = raw_batch
+        self._observe_mode = True
+
+    def _raw_batch_for_chunk(self) -> Any:
+        if self._observe_mode:
+            if self._observation is None:
+                raise ValueError(
+                    "LeRobotSteering.observe() was used before but not called since the last chunk: call "
+                    "handle.observe(raw_observation) before every select_action/predict_action_chunk."
+                )
+            raw, self._observation = self._observation, None
+            return raw
+        if self._entry_batch is not None:
+            return self._entry_batch
+        return self._model_batch
+
+
+def attach(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: SamplerConfig | None = None,
+           *, record_trace: bool = False) -> LeRobotSteering:
+    """Steer ``policy`` (a LeRobot ``DiffusionPolicy``) until :func:`detach`.
+
+    Args:
+        policy: the policy instance; only this instance is patched.
+        guide_factory: ``guide_factory(raw_batch) -> Guide | None``, called once per chunk. A Guide
+            object itself (anything with a ``scale`` attribute) is accepted and used for every chunk.
+        sampler_config: defaults to the policy's own ``num_inference_steps`` with one repeat (plain
+            guided DDIM/DDPM). A given config is used as is: set its ``num_inference_steps`` to
+            ``policy.diffusion.num_inference_steps`` to keep the policy's step count.
+        record_trace: keep the last chunk's per-step trace on the handle.
+    """
+    diffusion = _diffusion_model(policy)
+    if policy in _STEERED:
+        raise AlreadySteeredError(
+            f"this {type(policy).__name__} is already steered; call detach(handle) before attaching again."
+        )
+    if hasattr(guide_factory, "scale") and callable(guide_factory):
+        fixed_guide = guide_factory
+        guide_factory = lambda raw_batch: fixed_guide  # noqa: E731
+    elif not callable(guide_factory):
+        raise TypeError(f"guide_factory must be callable (raw_batch -> Guide | None); got {type(guide_factory).__name__}.")
+    if sampler_config is None:
+        sampler_config = SamplerConfig(num_inference_steps=int(diffusion.num_inference_steps))
+    handle = LeRobotSteering(policy, guide_factory, sampler_config, record_trace)
+    _bind_entry_points(handle, policy, diffusion)
+    handle._patches.bind(diffusion, "conditional_sample", _make_guided_conditional_sample(handle, policy))
+    _STEERED[policy] = handle
+    return handle
+
+
+def detach(handle: LeRobotSteering) -> None:
+    """Undo :func:`attach`: the instance attributes it set are removed (or earlier ones put back)."""
+    handle._patches.restore()
+    if _STEERED.get(handle.policy) is handle:
+        del _STEERED[handle.policy]
+    handle._observation = handle._entry_batch = handle._model_batch = None
+
+
+@contextlib.contextmanager
+def steer(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: SamplerConfig | None = None,
+          *, record_trace: bool = False) -> Iterator[LeRobotSteering]:
+    """``with steer(policy, factory) as handle: ...`` — attach, and detach on exit (also on errors)."""
+    handle = attach(policy, guide_factory, sampler_config, record_trace=record_trace)
+    try:
+        yield handle
+    finally:
+        detach(handle)
+
+
+def executed_window(policy: Any) -> slice:
+    """The part of the horizon LeRobot executes: ``[n_obs_steps − 1 : n_obs_steps − 1 + n_action_steps]``.
+
+    (LeRobot's horizon starts at the oldest observation; ``generate_actions`` returns this slice.)
+    """
+    start = int(policy.config.n_obs_steps) - 1
+    return slice(start, start + int(policy.config.n_action_steps))
+
+
+def action_unnormalizer(stats: Any, mode: str = "MIN_MAX", eps: float = 1e-8) -> Callable[[torch.Tensor], torch.Tensor]:
+    """The inverse of LeRobot's action normalisation, as a differentiable map normalised -> raw actions.
+
+    Args:
+        stats: the action statistics: a mapping with ``min``/``max`` (MIN_MAX), ``mean``/``std``
+            (MEAN_STD), ``q01``/``q99`` (QUANTILES) or ``q10``/``q90`` (QUANTILE10) — e.g.
+            ``dataset.meta.stats["action"]``; a whole stats dict with an ``"action"`` entry; or the
+            post-processor pipeline from ``make_pre_post_processors`` (its un-normaliser step's stats
+            and mode are used, and ``mode`` is ignored).
+        mode: LeRobot's ``NormalizationMode`` for actions (name or enum).
+        eps: the denominator LeRobot substitutes when max == min (its ``eps``, default 1e-8).
+    """
+    stats, mode = _action_stats_and_mode(stats, mode)
+    name = str(getattr(mode, "value", mode)).upper()
+
+    def tensor(key: str) -> torch.Tensor:
+        if key not in stats:
+            raise ValueError(f"{name} un-normalisation needs action stats {key!r}; got keys {sorted(stats)}.")
+        return torch.as_tensor(_to_numpy_like(stats[key]), dtype=torch.float32)
+
+    if name == "IDENTITY":
+        return lambda x: x
+    if name == "MEAN_STD":
+        mean, std = tensor("mean"), tensor("std")
+        return lambda x: x * std.to(x) + mean.to(x)  # x_raw = x·std + mean
+    bounds = {"MIN_MAX": ("min", "max"), "QUANTILES": ("q01", "q99"), "QUANTILE10": ("q10", "q90")}
+    if name not in bounds:
+        raise ValueError(f"unknown action normalisation mode {name!r}; LeRobot's are IDENTITY, MEAN_STD, {', '.join(bounds)}.")
+    low, high = (tensor(k) for k in bounds[name])
+    span = torch.where(high - low == 0, torch.full_like(low, eps), high - low)
+    return lambda x: (x + 1) / 2 * span.to(x) + low.to(x)  # x_raw = (x + 1)/2 · (high − low) + low
+
+
+def make_action_transform(policy: Any, stats: Any = None, mode: str | None = None,
+                          window: str = "executed") -> Callable[[torch.Tensor], torch.Tensor]:
+    """Map the sampler's chunk (normalised, full horizon) to what a dynamics model trained on executed
+    raw chunks sees: ``unnormalize(x[:, executed_window])``.
+
+    Args:
+        policy: the LeRobot policy (for the window and the default normalisation mode).
+        stats: action statistics as for :func:`action_unnormalizer`; None keeps normalised actions.
+        mode: normalisation mode; defaults to ``policy.config.normalization_mapping["ACTION"]``.
+        window: ``"executed"`` (the n_action_steps LeRobot runs) or ``"full"`` (the whole horizon).
+    """
+    if window not in ("executed", "full"):
+        raise ValueError(f"window must be 'executed' or 'full', got {window!r}.")
+    part = executed_window(policy) if window == "executed" else slice(None)
+    if mode is None:
+        mapping = getattr(policy.config, "normalization_mapping", {}) or {}
+        mode = mapping.get("ACTION", "MIN_MAX")
+    unnormalize = (lambda x: x) if stats is None else action_unnormalizer(stats, mode)
+
+    def transform(x: torch.Tensor) -> torch.Tensor:
+        return unnormalize(x[:, part])
+
+    return transform
+
+
+# ----------------------------------------------------------------------------------------------------
+
+
+def _diffusion_model(policy: Any) -> Any:
+    """Find ``policy.diffusion`` and check it is a DDPM/DDIM loop we can replace; errors name what was found."""
+    name = getattr(policy, "name", None) or type(policy).__name__
+    diffusion = getattr(policy, "diffusion", None)
+    if diffusion is None:
+        model = getattr(policy, "model", None)
+        if name in FLOW_MATCHING_POLICIES or hasattr(model, "sample_actions"):
+            raise FlowMatchingPolicyError(
+                f"{type(policy).__name__} (name={name!r}) samples actions with flow matching "
+                f"(policy.model.sample_actions integrates a velocity field); DynaGuide's ε-guidance needs a "
+                "DDPM/DDIM diffusion policy such as LeRobot's DiffusionPolicy."
+            )
+        raise NotADiffusionPolicyError(
+            f"{type(policy).__name__} has no `diffusion` attribute with a denoising loop; expected a LeRobot "
+            "DiffusionPolicy (policy.diffusion.conditional_sample, .unet, .noise_scheduler). For Diffusion "
+            "Policy (Chi et al.) use dynaguide.adapters.diffusion_policy."
+        )
+    missing = [a for a in ("conditional_sample", "unet") if not hasattr(diffusion, a)]
+    if missing:
+        raise NotADiffusionPolicyError(
+            f"{type(policy).__name__}.diffusion ({type(diffusion).__name__}) lacks {missing}: not a LeRobot "
+            "DiffusionModel with a denoising loop."
+        )
+    scheduler = getattr(diffusion, "noise_scheduler", None)
+    if scheduler is None or not hasattr(scheduler, "alphas_cumprod"):
+        found = "no noise_scheduler" if scheduler is None else f"a {type(scheduler).__name__} without alphas_cumprod"
+        raise FlowMatchingPolicyError(
+            f"{type(policy).__name__}.diffusion has {found}: that is a flow-matching (or other non-DDPM) "
+            "sampler; guidance needs a diffusers DDPMScheduler/DDIMScheduler."
+        )
+    check_prediction_type(scheduler, f"{type(policy).__name__}'s {type(scheduler).__name__}")
+    return diffusion
+
+
+def _chunk_shape(policy: Any, diffusion: Any) -> tuple[int, int]:
+    config = getattr(diffusion, "config", None) or policy.config
+    return int(config.horizon), int(config.action_feature.shape[0])
+
+
+def _bind_entry_points(handle: LeRobotSteering, policy: Any, diffusion: Any) -> None:
+    """Record the batch of the outermost entry-point call, for the guide factory (see module docstring)."""
+    for name in ENTRY_POINTS:
+        if not hasattr(policy, name):
+            continue
+        original = getattr(policy, name)  # bound method (or an earlier instance attribute)
+
+        def entry(self, *args, _original=original, **kwargs):
+            outermost = handle._entry_depth == 0
+            if outermost:
+                batch = args[0] if args else kwargs.get("batch")
+                # a shallow copy: select_action pops "action" from the caller's dict in place
+                handle._entry_batch = dict(batch) if isinstance(batch, Mapping) else batch
+            handle._entry_depth += 1
+            try:
+                return _original(*args, **kwargs)
+            finally:
+                handle._entry_depth -= 1
+                if outermost:
+                    handle._entry_batch = None
+
+        handle._patches.bind(policy, name, entry)
+
+    if hasattr(diffusion, "generate_actions"):
+        original_generate = getattr(diffusion, "generate_actions")
+
+        def generate_actions(self, batch, *args, **kwargs):
+            handle._model_batch = batch
+            try:
+                return original_generate(batch, *args, **kwargs)
+            finally:
+                handle._model_batch = None
+
+        handle._patches.bind(diffusion, "generate_actions", generate_actions)
+
+
+def _make_guided_conditional_sample(handle: LeRobotSteering, policy: Any) -> Callable[..., torch.Tensor]:
+    def conditional_sample(self, batch_size: int, global_cond: torch.Tensor | None = None,
+                           generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+        horizon, action_dim = _chunk_shape(policy, self)
+        if noise is None:
+            # the prior exactly as LeRobot draws it, so equal seeds give equal chunks at scale 0
+            parameter = next(self.parameters())
+            noise = torch.randn((batch_size, horizon, action_dim), dtype=parameter.dtype,
+                                device=parameter.device, generator=generator)
+        elif tuple(noise.shape[1:]) != (horizon, action_dim):
+            raise ActionShapeMismatchError(
+                f"noise has shape {tuple(noise.shape)} but this policy samples chunks of "
+                f"(batch, horizon={horizon}, action_dim={action_dim})."
+            )
+        guide = handle.guide_factory(handle._raw_batch_for_chunk())
+        checked = None
+        if guide is not None:
+            checked = CheckedGuide(guide, f"LeRobot normalised actions, horizon {horizon}, action_dim {action_dim}")
+        trace = Trace() if handle.record_trace else None
+
+        def denoiser(x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor | None) -> torch.Tensor:
+            return self.unet(x, t, global_cond=cond)
+
+        sample = guided_sample(denoiser, self.noise_scheduler, noise, global_cond, checked,
+                               handle.sampler_config, generator, trace)
+        handle.last_guide, handle.last_trace = guide, trace
+        handle.chunks_sampled += 1
+        return sample
+
+    return conditional_sample
+
+
+def _action_stats_and_mode(stats: Any, mode: Any) -> tuple[Mapping[str, Any], Any]:
+    steps = getattr(stats, "steps", None)
+    if steps is not None:  # a LeRobot processor pipeline: use its un-normaliser step
+        for step in steps:
+            step_stats = getattr(step, "stats", None)
+            if step_stats and "action" in step_stats and hasattr(step, "norm_map"):
+                step_mode = next((m for k, m in step.norm_map.items() if str(getattr(k, "value", k)) == "ACTION"), mode)
+                return step_stats["action"], step_mode
+        raise ValueError("the processor pipeline has no normalisation step holding 'action' stats.")
+    if not isinstance(stats, Mapping):
+        raise TypeError(f"action stats must be a mapping (e.g. dataset.meta.stats['action']); got {type(stats).__name__}.")
+    if "action" in stats and isinstance(stats["action"], Mapping):
+        stats = stats["action"]
+    return stats, mode
+
+
+def _to_numpy_like(value: Any) -> Any:
+    if isinstance(value, torch.Tensor):
+        return value.detach().cpu()
+    return value

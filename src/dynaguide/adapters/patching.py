@@ -1,0 +1,115 @@
+"""What every adapter shares: reversible instance-level patches and a shape-checking guide wrapper.
+
+Patches are set on one object's ``__dict__`` only (never on its class), so other policies in the
+process are untouched, and removing them makes attribute lookup fall back to the class again: the
+object is bit-for-bit what it was.
+"""
+
+from __future__ import annotations
+
+import types
+from typing import Any, Callable
+
+import torch
+
+from ..guidance.guide import Guide
+from ..guidance.parameterization import PREDICTION_TYPES
+from .errors import ActionShapeMismatchError, UnsupportedPredictionTypeError
+
+_MISSING = object()
+
+
+class InstancePatches:
+    """A set of methods bound onto single instances, undone in reverse order by :meth:`restore`."""
+
+    def __init__(self) -> None:
+        self._saved: list[tuple[Any, str, Any]] = []
+
+    def bind(self, obj: Any, name: str, function: Callable[..., Any]) -> None:
+        """Set ``obj.name = function`` bound to ``obj`` (``types.MethodType``), remembering what was there."""
+        self._saved.append((obj, name, obj.__dict__.get(name, _MISSING)))
+        # object.__setattr__: nn.Module.__setattr__ would be fine too, but this keeps it a plain attribute
+        object.__setattr__(obj, name, types.MethodType(function, obj))
+
+    def restore(self) -> None:
+        while self._saved:
+            obj, name, previous = self._saved.pop()
+            if previous is _MISSING:
+                obj.__dict__.pop(name, None)
+            else:  # someone else had an instance attribute there before us: put theirs back
+                obj.__dict__[name] = previous
+
+
+def check_prediction_type(scheduler: Any, where: str) -> str:
+    prediction_type = getattr(getattr(scheduler, "config", None), "prediction_type", None)
+    if prediction_type not in PREDICTION_TYPES:
+        raise UnsupportedPredictionTypeError(
+            f"{where} uses prediction_type={prediction_type!r}; guidance converts the model output to ε "
+            f"and back, which is defined for {PREDICTION_TYPES} only."
+        )
+    return prediction_type
+
+
+class CheckedGuide:
+    """Wraps a guide so that a chunk the guide's model cannot take fails with a message naming both shapes.
+
+    If the guide (or its objective) declares ``action_dim`` (and optionally ``horizon``), the chunk that
+    reaches it after its ``action_transform`` is checked against them before the first call. Shape
+    errors raised inside the objective are re-raised as :class:`ActionShapeMismatchError` too.
+    """
+
+    def __init__(self, guide: Guide, chunk_description: str) -> None:
+        self.guide = guide
+        self.chunk_description = chunk_description
+        self._checked = False
+
+    @property
+    def scale(self) -> float:
+        return self.guide.scale
+
+    def __call__(self, x_t: torch.Tensor, t: int) -> torch.Tensor:
+        if not self._checked:
+            self._check_declared_shape(x_t)
+            self._checked = True
+        try:
+            return self.guide(x_t, t)
+        except (RuntimeError, ValueError) as err:
+            text = str(err)
+            if isinstance(err, ActionShapeMismatchError) or not any(w in text for w in ("shape", "size", "dim")):
+                raise
+            raise ActionShapeMismatchError(
+                f"the guide failed on a chunk of shape {tuple(x_t.shape)} ({self.chunk_description}); "
+                f"after its action_transform the model sees {self._seen_shape(x_t)}. If the dynamics model "
+                f"was trained on another action dimension or chunk length, fix action_transform. Cause: {text}"
+            ) from err
+
+    def _seen_shape(self, x_t: torch.Tensor) -> tuple[int, ...] | str:
+        transform = getattr(self.guide, "action_transform", None)
+        if transform is None:
+            return tuple(x_t.shape)
+        try:
+            with torch.no_grad():
+                return tuple(transform(x_t).shape)
+        except Exception as err:  # noqa: BLE001 - only for the message
+            return f"<action_transform failed: {err}>"
+
+    def _check_declared_shape(self, x_t: torch.Tensor) -> None:
+        holders = (self.guide, getattr(self.guide, "objective", None))
+        action_dim = next((getattr(h, "action_dim") for h in holders if getattr(h, "action_dim", None)), None)
+        horizon = next((getattr(h, "horizon") for h in holders if getattr(h, "horizon", None)), None)
+        if action_dim is None and horizon is None:
+            return
+        seen = self._seen_shape(x_t)
+        if isinstance(seen, str):
+            raise ActionShapeMismatchError(f"cannot check the guide's action shape: {seen}")
+        if action_dim is not None and seen[-1] != action_dim:
+            raise ActionShapeMismatchError(
+                f"the guide expects action_dim={action_dim} but receives chunks of shape {seen} "
+                f"({self.chunk_description}): the dynamics model was trained on another action space; "
+                "map the policy's actions into it with action_transform."
+            )
+        if horizon is not None and len(seen) >= 3 and seen[-2] != horizon:
+            raise ActionShapeMismatchError(
+                f"the guide expects chunks of {horizon} steps but receives shape {seen} "
+                f"({self.chunk_description}): slice the executed window in action_transform."
+            )

@@ -1,0 +1,95 @@
+"""Guidance-condition images for the play table.
+
+Two kinds, as in the paper:
+
+- ``demo_final``: the final frame of held-out scripted demonstrations of a behaviour (only demos
+  whose detected behaviour is the commanded one). Held-out seeds start at
+  ``collect.HELD_OUT_SEED_OFFSET``, so they never coincide with a collection's episodes.
+- ``underspecified`` (Exp 3): the target part in its goal state, everything else randomised -
+  a fresh reset (random parts and blocks) with the gripper anywhere in the workspace, not touching
+  anything. For lifts the block is shown held in the air at a random spot, the gripper around it.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from . import scene
+from .collect import HELD_OUT_SEED_OFFSET, record_demo
+from .config import BEHAVIOURS, PlayTableConfig
+from .env import PlayTableEnv
+
+GOAL_VALUE = {
+    "button_on": ("light", 1.0),
+    "button_off": ("light", 0.0),
+    "switch_on": ("switch", scene.SWITCH_RANGE),
+    "switch_off": ("switch", 0.0),
+    "drawer_open": ("drawer", scene.DRAWER_RANGE),
+    "drawer_close": ("drawer", 0.0),
+    "door_left": ("door", 0.0),
+    "door_right": ("door", scene.DOOR_RANGE),
+}
+
+
+def demo_final_frames(env: PlayTableEnv, behaviour: str, count: int, seed: int = 0, max_tries: int | None = None) -> np.ndarray:
+    """(count, H, W, 3) final frames of successful held-out demos of ``behaviour``."""
+    frames = []
+    tries = 0
+    max_tries = max_tries or 3 * count + 10
+    while len(frames) < count:
+        if tries >= max_tries:
+            raise RuntimeError(f"only {len(frames)} of {count} held-out {behaviour} demos succeeded in {tries} tries")
+        demo_seed = HELD_OUT_SEED_OFFSET + int(seed) * 1_000_003 + BEHAVIOURS.index(behaviour) * 10_007 + tries
+        tries += 1
+        if record_demo(env, behaviour, demo_seed)["detected"] == behaviour:
+            frames.append(env.render())
+    return np.stack(frames)
+
+
+def underspecified_frame(env: PlayTableEnv, behaviour: str, rng: np.random.Generator) -> np.ndarray:
+    """One picture with ``behaviour``'s outcome and everything else random."""
+    env.reset(int(rng.integers(2**62)))
+    low, high = np.array(scene.WORKSPACE_LOW), np.array(scene.WORKSPACE_HIGH)
+    tcp = rng.uniform(low + [0.05, 0.05, 0.2], high - [0.05, 0.05, 0.0])  # high enough to touch nothing
+    if behaviour in GOAL_VALUE:
+        part, value = GOAL_VALUE[behaviour]
+        env.set_layout({part: value}, {}, tcp)
+    else:
+        colour = behaviour.removeprefix("lift_")
+        x = rng.uniform(*scene.BLOCK_REGION_X)
+        y = rng.uniform(*scene.BLOCK_REGION_Y)
+        z = scene.BLOCK_HALF + rng.uniform(0.06, 0.12)
+        # Gripper closed around the block (its TCP sits 1.2 cm below the block centre in a grasp).
+        env.set_layout({}, {colour: (x, y, z, 0.0)}, np.array([x, y, z - 0.012]), gripper_open=False)
+        for name in ("finger_left", "finger_right"):
+            env.data.qpos[env.model.joint(name).qposadr[0]] = scene.BLOCK_HALF - 0.001
+        mujoco.mj_forward(env.model, env.data)
+    return env.render()
+
+
+def underspecified_frames(env: PlayTableEnv, behaviour: str, count: int, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng([HELD_OUT_SEED_OFFSET % (2**32), int(seed), BEHAVIOURS.index(behaviour)])
+    return np.stack([underspecified_frame(env, behaviour, rng) for _ in range(count)])
+
+
+def build_goal_sets(
+    per_behaviour: int = 20,
+    seed: int = 0,
+    config: PlayTableConfig | None = None,
+    kinds: tuple[str, ...] = ("demo_final", "underspecified"),
+    behaviours: tuple[str, ...] = BEHAVIOURS,
+) -> dict[str, np.ndarray]:
+    """{"<kind>/<behaviour>": (per_behaviour, H, W, 3) uint8} for every kind and behaviour."""
+    unknown = set(kinds) - {"demo_final", "underspecified"}
+    if unknown:
+        raise ValueError(f"unknown goal kinds {sorted(unknown)}; use demo_final and/or underspecified")
+    env = PlayTableEnv(config or PlayTableConfig())
+    sets = {}
+    for behaviour in behaviours:
+        if "demo_final" in kinds:
+            sets[f"demo_final/{behaviour}"] = demo_final_frames(env, behaviour, per_behaviour, seed)
+        if "underspecified" in kinds:
+            sets[f"underspecified/{behaviour}"] = underspecified_frames(env, behaviour, per_behaviour, seed)
+    env.close()
+    return sets

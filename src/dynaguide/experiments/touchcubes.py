@@ -1,0 +1,482 @@
+"""The touch-cubes experiment (paper App. A.1): a base policy that goes to any of four coloured
+squares, steered to the one we ask for — by the paper's toy method (an outcome classifier) and by
+the general latent dynamics model with goal images.
+
+Pipeline, each step resumable and written under ``ToyConfig.root``::
+
+    collect        train.hdf5 (scripted demos, balanced colours), heldout.hdf5 (goal images)
+    policy/        reference diffusion policy on the demos (agent-relative targets, state features)
+    classifier/    outcome classifier p(colour | o, a^k), noise-augmented
+    encoder/       convolutional autoencoder on the demo frames (the latent guidance space)
+    dynamics/      latent dynamics model: autoencoder tokens of o_t + agent position + chunk -> final frame
+    evaluate       results.json, plot, GIF for every run of `toy_runs`
+
+Observation features: the policy sees the square layout relative to the agent (privileged state,
+`rel_state`) and the agent position; the dynamics model and goal images work on pixels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from ..artifact import load_artifact, save_artifact
+from ..data.store import EpisodeReader, EpisodeWriter, WindowIndex, dataset_fingerprint
+from ..dynamics.configuration_dynamics import DynamicsConfig
+from ..dynamics.diagnostics import action_sensitivity, error_by_progress
+from ..dynamics.modeling_dynamics import LatentDynamicsModel
+from ..dynamics.outcome_classifier import OutcomeClassifier, OutcomeClassifierConfig
+from ..dynamics.training import DynamicsData, noise_augment, train_dynamics
+from ..envs.touchcubes import BEHAVIOURS, TouchCubesConfig, TouchCubesVecEnv, absolute_to_relative, collect_demos, relative_to_absolute
+from ..guidance import GoalSet, ObjectiveGuide, SamplerConfig, classifier_objective, dynamics_objective
+from ..policy import DiffusionPolicy, PolicyConfig, PolicyRunner, load_policy, train_policy
+from ..training import TrainConfig
+
+RELATIVE_SCALE = 0.85  # agent-relative action range: targets up to 0.85 units from the agent
+
+
+@dataclass
+class ToyConfig:
+    """Sizes of the toy pipeline (defaults: the committed results; `tiny()` for tests)."""
+
+    root: str = "runs/touchcubes"
+    train_episodes: int = 3000
+    heldout_episodes: int = 400
+    image_size: int = 64
+    seed: int = 0
+    horizon: int = 16
+    n_action_steps: int = 8
+    down_dims: tuple[int, ...] = (32, 64, 128)
+    policy: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=6000, batch_size=64, lr=1e-3, warmup_steps=200, checkpoint_every=500))
+    classifier: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=6000, batch_size=256, lr=1e-3, ema_decay=None, checkpoint_every=2000))
+    encoder_steps: int = 3000
+    dynamics: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=6000, batch_size=128, lr=1e-3, checkpoint_every=2000))
+    dynamics_d_model: int = 128
+    goals_per_target: int = 20
+
+    @classmethod
+    def tiny(cls, root: str) -> "ToyConfig":
+        small = lambda steps, bs: TrainConfig(steps=steps, batch_size=bs, lr=2e-3, warmup_steps=5, checkpoint_every=steps, log_every=5)  # noqa: E731
+        return cls(root=root, train_episodes=48, heldout_episodes=24, down_dims=(16, 32), policy=small(30, 16),
+                   classifier=small(30, 32), encoder_steps=20, dynamics=small(20, 16), dynamics_d_model=32,
+                   goals_per_target=4)
+
+    def path(self, name: str) -> Path:
+        return Path(self.root) / name
+
+
+# ---------------------------------------------------------------- features and action space
+def rel_state(state: np.ndarray) -> np.ndarray:
+    """(…, 12) privileged state -> (…, 10): the four square centres relative to the agent, and its velocity."""
+    pos, vel, centres = state[..., 0:2], state[..., 2:4], state[..., 4:12]
+    rel = centres - np.tile(pos, 4)
+    return np.concatenate([rel, vel], axis=-1).astype(np.float32)
+
+
+def obs_features(obs_history: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The policy's observation features from a raw observation history (B, n_obs, …)."""
+    return {"agent_pos": obs_history["agent_pos"], "rel_state": rel_state(obs_history["state"])}
+
+
+def window_features(batch: dict[str, Any]) -> dict[str, Any]:
+    """A store window batch in the policy's terms: features + agent-relative action chunks."""
+    pos_t = batch["obs/agent_pos"][:, -1]  # agent position when the chunk starts (B, 2)
+    out = dict(batch)
+    out["obs/rel_state"] = rel_state(batch["obs/state"])
+    out["actions"] = absolute_to_relative(batch["actions"], pos_t, RELATIVE_SCALE)
+    return out
+
+
+def to_env_actions(actions: np.ndarray, obs_history: dict[str, np.ndarray]) -> np.ndarray:
+    return np.clip(relative_to_absolute(actions, obs_history["agent_pos"][:, -1], RELATIVE_SCALE), -1, 1)
+
+
+def classifier_features(agent_pos: np.ndarray, state: np.ndarray) -> np.ndarray:
+    """(B, 12): agent position + relative layout of the latest frame."""
+    return np.concatenate([agent_pos, rel_state(state)], axis=-1).astype(np.float32)
+
+
+# ---------------------------------------------------------------- pipeline steps
+def collect(cfg: ToyConfig, progress: bool = True) -> None:
+    env_config = TouchCubesConfig(image_size=cfg.image_size)
+    for name, n, seed in (("train.hdf5", cfg.train_episodes, cfg.seed), ("heldout.hdf5", cfg.heldout_episodes, cfg.seed + 1)):
+        path = cfg.path(name)
+        if path.exists():
+            continue
+        with EpisodeWriter(path, "touchcubes", {**env_config.to_dict(), "collection": {"seed": seed}}, resume=True) as w:
+            from tqdm.auto import tqdm
+
+            for demo in tqdm(collect_demos(n, seed, env_config, start=len(w)), total=n, initial=len(w),
+                             desc=f"collect {name}", disable=not progress):
+                # the privileged state is stored as an observation too, so windows can serve it as features
+                w.add_episode(demo.actions, {**demo.obs, "state": demo.states}, demo.states, demo.commanded, demo.detected)
+
+
+def policy_config(cfg: ToyConfig) -> PolicyConfig:
+    return PolicyConfig(action_dim=2, horizon=cfg.horizon, n_obs_steps=2, n_action_steps=cfg.n_action_steps,
+                        image_keys=(), lowdim_keys=("agent_pos", "rel_state"), lowdim_dims=(2, 10),
+                        down_dims=cfg.down_dims)
+
+
+def windows(cfg: ToyConfig, name: str = "train.hdf5", horizon: int | None = None) -> WindowIndex:
+    return WindowIndex(EpisodeReader(cfg.path(name)), ["image", "agent_pos", "state"], n_obs_steps=2,
+                       horizon=horizon or cfg.horizon, target="segment_end", target_key="image")
+
+
+def train_toy_policy(cfg: ToyConfig, progress: bool = True) -> DiffusionPolicy:
+    return train_policy(policy_config(cfg), windows(cfg), cfg.policy, cfg.path("policy"),
+                        window_transform=window_features, data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
+                        progress=progress)
+
+
+def _normalised_chunks(policy: DiffusionPolicy, batch: dict[str, Any]) -> torch.Tensor:
+    return policy.normalize_actions(torch.as_tensor(window_features(batch)["actions"]))
+
+
+def train_classifier(cfg: ToyConfig, policy: DiffusionPolicy, progress: bool = True) -> OutcomeClassifier:
+    from ..training import train
+
+    w = windows(cfg)
+    cache = w.load()
+    scheduler = policy.make_scheduler()
+    labels = np.array([BEHAVIOURS.index(lab) for lab in w.labels])
+    config = OutcomeClassifierConfig(feature_dim=12, action_dim=2, horizon=cfg.horizon, classes=BEHAVIOURS)
+    torch.manual_seed(cfg.classifier.seed)
+    model = OutcomeClassifier(config)
+
+    def sample(g):
+        idx = torch.randint(len(w), (cfg.classifier.batch_size,), generator=g).numpy()
+        b = w.get(idx)
+        a = noise_augment(_normalised_chunks(policy, b), scheduler, g)
+        feats = classifier_features(b["obs/agent_pos"][:, -1], b["obs/state"][:, -1])
+        return {"features": torch.as_tensor(feats), "actions": a, "label": torch.as_tensor(labels[w.window_episode[idx]])}
+
+    def save(m, info):
+        save_artifact(cfg.path("classifier") / "model", "outcome_classifier", config, m.state_dict(),
+                      dataset_fingerprint(cfg.path("train.hdf5")), {"step": info["step"]})
+
+    train(model, lambda m, b: m.loss(b), sample, cfg.classifier, cfg.path("classifier"), save, progress=progress,
+          desc="classifier")
+    del cache
+    return load_classifier(cfg.path("classifier") / "model")
+
+
+def load_classifier(path) -> OutcomeClassifier:
+    config, state, _ = load_artifact(path, "outcome_classifier", OutcomeClassifierConfig)
+    model = OutcomeClassifier(config)
+    model.load_state_dict(state)
+    return model.eval()
+
+
+def train_encoder(cfg: ToyConfig, progress: bool = True):
+    from ..encoders.autoencoder import AutoencoderConfig, train_autoencoder
+
+    frames = windows(cfg).load()["image"]
+    train_autoencoder(frames, AutoencoderConfig(image_size=cfg.image_size), cfg.encoder_steps, batch_size=64,
+                      out_dir=cfg.path("encoder"), seed=cfg.seed, data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
+                      progress=progress)
+    return load_toy_encoder(cfg)
+
+
+def load_toy_encoder(cfg: ToyConfig):
+    from ..encoders.base import load_encoder
+
+    return load_encoder(cfg.path("encoder"))
+
+
+def encode_frames(encoder, frames: np.ndarray, batch: int = 512) -> torch.Tensor:
+    with torch.no_grad():
+        return torch.cat([encoder(frames[i : i + batch]) for i in range(0, len(frames), batch)])
+
+
+def dynamics_data(cfg: ToyConfig, policy: DiffusionPolicy, encoder, name: str = "train.hdf5") -> DynamicsData:
+    w = windows(cfg, name)
+    cache = w.load()
+    tokens = encode_frames(encoder, cache["image"])
+    ep, t = w.window_episode, w.window_t
+    start, last = w.starts[ep], w.starts[ep] + w.lengths[ep] - 1
+    b = w.get(np.arange(len(w)))
+    return DynamicsData(
+        frame_tokens=tokens, obs_frame=torch.as_tensor(start + t), target_frame=torch.as_tensor(last),
+        actions=_normalised_chunks(policy, b), proprio=torch.as_tensor(cache["agent_pos"][start + t]),
+        progress=torch.as_tensor(b["progress"]), episode=torch.as_tensor(ep))
+
+
+def dynamics_config(cfg: ToyConfig, encoder, architecture: str = "cached") -> DynamicsConfig:
+    n, d = encoder.latent_shape
+    return DynamicsConfig(architecture=architecture, num_tokens=n, token_dim=d, proprio_dim=2, action_dim=2,
+                          horizon=cfg.horizon, d_model=cfg.dynamics_d_model, num_heads=4, num_layers=3, num_decoder_layers=2)
+
+
+def train_toy_dynamics(cfg: ToyConfig, policy: DiffusionPolicy, encoder, progress: bool = True) -> LatentDynamicsModel:
+    data = dynamics_data(cfg, policy, encoder)
+    model = train_dynamics(dynamics_config(cfg, encoder), data, policy.make_scheduler(), cfg.dynamics, cfg.path("dynamics"),
+                           data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress)
+    held = dynamics_data(cfg, policy, encoder, "heldout.hdf5")
+    report = {"action_sensitivity": action_sensitivity(model, held), "error_by_progress": error_by_progress(model, held)}
+    from ..atomic import atomic_write_json
+
+    atomic_write_json(cfg.path("dynamics") / "diagnostics.json", report)
+    return model
+
+
+def load_dynamics_model(path) -> LatentDynamicsModel:
+    config, state, _ = load_artifact(path, "dynamics", DynamicsConfig)
+    model = LatentDynamicsModel(config)
+    model.load_state_dict(state)
+    return model.eval()
+
+
+def goal_latents(cfg: ToyConfig, encoder) -> dict[str, torch.Tensor]:
+    """Final frames of held-out demos, `goals_per_target` per colour, embedded with φ (the paper's choice)."""
+    reader = EpisodeReader(cfg.path("heldout.hdf5"))
+    out = {}
+    for colour in BEHAVIOURS:
+        eps = [i for i, lab in enumerate(reader.detected) if lab == colour][: cfg.goals_per_target]
+        if not eps:
+            raise ValueError(f"no held-out demo ended in {colour!r}: collect more held-out episodes.")
+        frames = np.stack([reader.episode(i, ["image"]).obs["image"][-1] for i in eps])
+        out[colour] = encode_frames(encoder, frames)
+    return out
+
+
+# ---------------------------------------------------------------- guides
+def classifier_guide_factory(classifier: OutcomeClassifier, weights, scale: float) -> Callable:
+    weights = torch.as_tensor(weights, dtype=torch.float32)
+
+    def factory(obs_history):
+        feats = torch.as_tensor(classifier_features(obs_history["agent_pos"][:, -1], obs_history["state"][:, -1]))
+        return ObjectiveGuide(classifier_objective(lambda a: classifier(feats, a), weights), scale)
+
+    return factory
+
+
+def latent_guide_factory(encoder, dynamics: LatentDynamicsModel, goals: GoalSet, scale: float) -> Callable:
+    def factory(obs_history):
+        with torch.no_grad():
+            tokens = encoder(obs_history["image"][:, -1])
+            ctx = dynamics.encode_context(tokens, torch.as_tensor(obs_history["agent_pos"][:, -1]))
+        return ObjectiveGuide(dynamics_objective(dynamics, ctx, goals), scale)
+
+    return factory
+
+
+def class_weights(seek: tuple[str, ...] = (), avoid: tuple[str, ...] = ()) -> list[float]:
+    """d = Σ w_c log p_c: +1 on sought colours; avoided ones share −1 (the paper's (1, −⅓, −⅓, −⅓) is seek-one-avoid-rest)."""
+    w = [0.0] * len(BEHAVIOURS)
+    for c in seek:
+        w[BEHAVIOURS.index(c)] += 1.0
+    for c in avoid:
+        w[BEHAVIOURS.index(c)] -= 1.0 / len(avoid) if seek else 1.0
+    return w
+
+
+def latent_goal_set(latents: dict[str, torch.Tensor], seek=(), avoid=(), sigma: float = 1.0) -> GoalSet:
+    pos = torch.cat([latents[c] for c in seek]) if seek else None
+    neg = torch.cat([latents[c] for c in avoid]) if avoid else None
+    return GoalSet(pos, neg, sigma=sigma)
+
+
+# ---------------------------------------------------------------- evaluation
+@dataclass
+class ToyRun:
+    """One evaluated setting: a method, what it seeks/avoids, and the sampler settings.
+
+    method: ``"base"`` (no guidance), ``"classifier"`` (the paper's toy method: d = Σ w_c log p_c) or
+    ``"dynaguide"`` (latent dynamics model + goal images, Eq. 2).
+    """
+
+    name: str
+    method: str
+    seek: tuple[str, ...] = ()
+    avoid: tuple[str, ...] = ()
+    scale: float = 0.0
+    repeats: int = 1
+    mode: str = "renoise"
+    sigma: float = 1.0
+
+    @property
+    def target(self) -> str:
+        parts = [f"seek {'+'.join(self.seek)}"] if self.seek else []
+        parts += [f"avoid {'+'.join(self.avoid)}"] if self.avoid else []
+        return self.seek[0] if len(self.seek) == 1 and not self.avoid else (", ".join(parts) or "none")
+
+    @property
+    def target_labels(self) -> list[str]:
+        if self.seek:
+            return list(self.seek)
+        return []
+
+
+def default_runs(classifier_scale: float = 2.0, latent_scale: float = 2.0, sigma: float = 1.0) -> list[ToyRun]:
+    runs = [ToyRun("base", "base")]
+    for c in BEHAVIOURS:
+        runs.append(ToyRun(f"classifier-{c}", "classifier", (c,), scale=classifier_scale, repeats=4))
+    runs += [
+        ToyRun("classifier-blue-not-red", "classifier", ("blue",), ("red",), classifier_scale, 4),
+        ToyRun("classifier-not-red", "classifier", (), ("red",), classifier_scale, 4),
+        ToyRun("classifier-blue-repeat", "classifier", ("blue",), scale=classifier_scale, repeats=4, mode="repeat"),
+        ToyRun("classifier-blue-m1", "classifier", ("blue",), scale=classifier_scale, repeats=1),
+    ]
+    for c in BEHAVIOURS:
+        runs.append(ToyRun(f"dynaguide-{c}", "dynaguide", (c,), scale=latent_scale, repeats=4, sigma=sigma))
+    runs += [
+        ToyRun("dynaguide-blue-not-red", "dynaguide", ("blue",), ("red",), latent_scale, 4, sigma=sigma),
+        ToyRun("dynaguide-not-red", "dynaguide", (), ("red",), latent_scale, 4, sigma=sigma),
+        ToyRun("dynaguide-blue-repeat", "dynaguide", ("blue",), scale=latent_scale, repeats=4, mode="repeat", sigma=sigma),
+    ]
+    return runs
+
+
+@dataclass
+class ToyModels:
+    policy: DiffusionPolicy
+    classifier: OutcomeClassifier | None = None
+    encoder: Any = None
+    dynamics: LatentDynamicsModel | None = None
+    goals: dict[str, torch.Tensor] | None = None
+
+    @classmethod
+    def load(cls, root: str | Path) -> "ToyModels":
+        root = Path(root)
+        encoder = None
+        if (root / "encoder").exists():
+            from ..encoders.base import load_encoder
+
+            encoder = load_encoder(root / "encoder")
+        goals = torch.load(root / "goals.pt") if (root / "goals.pt").exists() else None
+        return cls(
+            policy=load_policy(root / "policy" / "model"),
+            classifier=load_classifier(root / "classifier" / "model") if (root / "classifier" / "model").exists() else None,
+            encoder=encoder,
+            dynamics=load_dynamics_model(root / "dynamics" / "model") if (root / "dynamics" / "model").exists() else None,
+            goals=goals,
+        )
+
+
+def make_runner(models: ToyModels, run: ToyRun, seed: int = 0) -> PolicyRunner:
+    factory = None
+    if run.method == "classifier":
+        factory = classifier_guide_factory(models.classifier, class_weights(run.seek, run.avoid), run.scale)
+    elif run.method == "dynaguide":
+        goals = latent_goal_set(models.goals, run.seek, run.avoid, run.sigma)
+        factory = latent_guide_factory(models.encoder, models.dynamics, goals, run.scale)
+    elif run.method != "base":
+        raise ValueError(f"unknown toy method {run.method!r}; use base, classifier or dynaguide.")
+    sampler = SamplerConfig(models.policy.config.num_inference_steps, run.repeats, run.mode)
+    painter = _outcome_painter(models) if run.method == "dynaguide" and hasattr(models.encoder, "decode_uint8") else None
+    return PolicyRunner(models.policy, factory, sampler, obs_features, to_env_actions, painter, seed=seed)
+
+
+def _outcome_painter(models: ToyModels):
+    """Decode the dynamics model's predicted final frame for the sampled chunk (shown beside rollouts)."""
+
+    def paint(obs_history, chunk):
+        with torch.no_grad():
+            tokens = models.encoder(obs_history["image"][:, -1])
+            ctx = models.dynamics.encode_context(tokens, torch.as_tensor(obs_history["agent_pos"][:, -1]))
+            return models.encoder.decode_uint8(models.dynamics.predict(ctx, chunk))
+
+    return paint
+
+
+def evaluate(models: ToyModels, runs: list[ToyRun], out_dir: str | Path, n_rollouts: int = 200, seed_base: int = 100_000,
+             env_config: TouchCubesConfig | None = None, num_envs: int = 200, video_rollouts: int = 4,
+             command: str = "", progress: bool = True) -> Path:
+    """Roll out every run on the same scenes (seeds ``seed_base + i``); resumable per run."""
+    from ..eval import ResultsFile, bar_plot, make_row, markdown_table, rollout, save_rollout_gif
+
+    out_dir = Path(out_dir)
+    results = ResultsFile(out_dir / "results.json")
+    seeds = [seed_base + i for i in range(n_rollouts)]
+    env = TouchCubesVecEnv(min(num_envs, n_rollouts), env_config or TouchCubesConfig())
+    for run in runs:
+        if results.has(run.name):
+            continue
+        runner = make_runner(models, run)
+        t0 = time.time()
+        res = rollout(env, runner, seeds, record_video=video_rollouts, progress=progress)
+        row = make_row(run.method, run.target, [res.labels], BEHAVIOURS, target_labels=run.target_labels,
+                       config=dataclasses.asdict(run), seeds=[seeds[0], seeds[-1]], command=command,
+                       wall_s=time.time() - t0, **{"timings": res.timings()})
+        results.put(run.name, row)
+        if video_rollouts:
+            save_rollout_gif(res, out_dir / "videos" / f"{run.name}.gif", target=run.target_labels[0] if run.target_labels else None)
+    rows = {name: results.get(name) for name in [r.name for r in runs] if results.has(name)}
+    bar_plot(rows, out_dir / "distribution.png", title="touch-cubes: first square touched")
+    (out_dir / "results.md").write_text(markdown_table(rows) + "\n")
+    return out_dir / "results.json"
+
+
+# ---------------------------------------------------------------- commands
+def _toy_config(args) -> ToyConfig:
+    cfg = ToyConfig(root=args.root)
+    return cfg
+
+
+def cmd_train(args) -> int:
+    """Run the whole toy training pipeline (each step skipped when its artifact exists; all resumable)."""
+    torch.set_num_threads(args.threads) if args.threads else None
+    cfg = _toy_config(args)
+    collect(cfg)
+    policy = load_policy(cfg.path("policy") / "model") if _done(cfg, "policy") else train_toy_policy(cfg)
+    if "classifier" in args.steps and not _done(cfg, "classifier"):
+        train_classifier(cfg, policy)
+    if "encoder" in args.steps and not (cfg.path("encoder") / "config.json").exists():
+        train_encoder(cfg)
+    if "dynamics" in args.steps:
+        encoder = load_toy_encoder(cfg)
+        if not _done(cfg, "dynamics"):
+            train_toy_dynamics(cfg, policy, encoder)
+        torch.save(goal_latents(cfg, encoder), cfg.path("goals.pt"))
+    return 0
+
+
+def _done(cfg: ToyConfig, name: str) -> bool:
+    state = cfg.path(name) / "train_state.pt"
+    if not state.exists():
+        return False
+    return torch.load(state, weights_only=False)["step"] >= getattr(cfg, name).steps
+
+
+def cmd_evaluate(args) -> int:
+    torch.set_num_threads(args.threads) if args.threads else None
+    models = ToyModels.load(args.root)
+    runs = default_runs(args.classifier_scale, args.latent_scale, args.sigma)
+    if args.runs:
+        runs = [r for r in runs if r.name in args.runs]
+    path = evaluate(models, runs, args.out, args.rollouts, args.seed_base, num_envs=args.num_envs,
+                    command="dynaguide " + " ".join(args.argv))
+    print((Path(args.out) / "results.md").read_text())
+    print(f"wrote {path}")
+    return 0
+
+
+def add_commands(subparsers) -> None:
+    import sys
+
+    p = subparsers.add_parser("touchcubes-train", help="train the toy's policy, classifier, encoder and dynamics model")
+    p.add_argument("--root", default="runs/touchcubes", help="directory for data and artifacts")
+    p.add_argument("--steps", nargs="+", default=["policy", "classifier", "encoder", "dynamics"])
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.set_defaults(func=cmd_train)
+    p = subparsers.add_parser("touchcubes-eval", help="evaluate base / classifier / DynaGuide steering on the toy")
+    p.add_argument("--root", default="runs/touchcubes")
+    p.add_argument("--out", default="results/touchcubes")
+    p.add_argument("--rollouts", type=int, default=200)
+    p.add_argument("--num-envs", type=int, default=200)
+    p.add_argument("--seed-base", type=int, default=100_000, help="scene seeds are seed_base + i (validation: use another base)")
+    p.add_argument("--classifier-scale", type=float, default=2.0)
+    p.add_argument("--latent-scale", type=float, default=2.0)
+    p.add_argument("--sigma", type=float, default=1.0)
+    p.add_argument("--runs", nargs="*", help="only these run names")
+    p.add_argument("--threads", type=int, default=0)
+    p.set_defaults(func=cmd_evaluate, argv=sys.argv[1:])

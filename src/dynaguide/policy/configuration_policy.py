@@ -1,0 +1,66 @@
+"""Configuration of the reference diffusion policy (Chi et al.-style conditional 1-D UNet over chunks)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass
+class PolicyConfig:
+    """The reference policy our experiments steer. Defaults follow the paper's CALVIN policy.
+
+    Args:
+        action_dim: size of one action.
+        horizon: actions per predicted chunk (paper 16). A multiple of 2**(len(down_dims) - 1).
+        n_obs_steps: observation history length (paper 2).
+        n_action_steps: actions executed before replanning (paper 14).
+        image_keys: observation keys holding RGB images (uint8 HWC at the env boundary).
+        image_size: side of the (square) images the encoder sees.
+        lowdim_keys / lowdim_dims: observation keys holding vectors, and their sizes.
+        image_channels: widths of the small GroupNorm CNN, one per stride-2 stage.
+        image_feature_dim: image embedding size per frame.
+        down_dims: UNet widths per resolution level (Chi et al. use 256/512/1024; 64/128/256 ≈ 5 M params).
+        kernel_size / n_groups: UNet convolution kernel and GroupNorm groups.
+        diffusion_step_embed_dim: sinusoidal timestep embedding size.
+        num_train_timesteps / num_inference_steps / beta_schedule / clip_sample / prediction_type:
+            the diffusers DDIM scheduler (paper: 100 / 10 / squaredcos_cap_v2 / True / epsilon).
+    """
+
+    action_dim: int = 2
+    horizon: int = 16
+    n_obs_steps: int = 2
+    n_action_steps: int = 14
+    image_keys: tuple[str, ...] = ("image",)
+    image_size: int = 64
+    lowdim_keys: tuple[str, ...] = ()
+    lowdim_dims: tuple[int, ...] = ()
+    image_channels: tuple[int, ...] = (32, 64, 128, 256)
+    image_feature_dim: int = 128
+    down_dims: tuple[int, ...] = (64, 128, 256)
+    kernel_size: int = 5
+    n_groups: int = 8
+    diffusion_step_embed_dim: int = 128
+    num_train_timesteps: int = 100
+    num_inference_steps: int = 10
+    beta_schedule: str = "squaredcos_cap_v2"
+    clip_sample: bool = True
+    prediction_type: str = "epsilon"
+    scheduler: str = "ddim"
+
+    def __post_init__(self) -> None:
+        if len(self.lowdim_keys) != len(self.lowdim_dims):
+            raise ValueError("lowdim_keys and lowdim_dims must have the same length (one size per key).")
+        if not self.image_keys and not self.lowdim_keys:
+            raise ValueError("the policy needs at least one observation key (image_keys or lowdim_keys).")
+        if self.horizon % (2 ** (len(self.down_dims) - 1)):
+            raise ValueError(f"horizon={self.horizon} must be a multiple of {2 ** (len(self.down_dims) - 1)} "
+                             f"for a UNet with {len(self.down_dims)} levels.")
+        if not 1 <= self.n_action_steps <= self.horizon:
+            raise ValueError(f"n_action_steps must be in [1, horizon={self.horizon}], got {self.n_action_steps}.")
+        if self.scheduler not in ("ddim", "ddpm"):
+            raise ValueError(f"scheduler must be 'ddim' or 'ddpm', got {self.scheduler!r}.")
+
+    @property
+    def cond_dim(self) -> int:
+        per_frame = len(self.image_keys) * self.image_feature_dim + sum(self.lowdim_dims)
+        return per_frame * self.n_obs_steps

@@ -1,0 +1,153 @@
+"""The reference diffusion policy: observation encoder + conditional 1-D UNet + DDIM, with min-max
+normalisation stored inside the artifact. Sampling is the guided sampler with no guide.
+
+    cond  = [CNN(image_k) for frames, keys] ⊕ [normalised low-dim obs]     (B, cond_dim)
+    chunk = guided_sample(unet(·, t, cond), DDIM, noise, guide)            (B, H, A) in [−1, 1]
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from diffusers import DDIMScheduler, DDPMScheduler
+
+from ..encoders.images import to_model_images
+from ..guidance import SamplerConfig, guided_sample
+from .configuration_policy import PolicyConfig
+from .unet import ConditionalUnet1D
+
+
+class SpatialSoftmax(nn.Module):
+    """Feature map (B, C, H, W) -> expected (x, y) of each channel's softmax, (B, 2C) (Levine et al.)."""
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, c, h, w = x.shape
+        p = F.softmax(x.flatten(2), dim=-1).view(b, c, h, w)
+        ys, xs = torch.linspace(-1, 1, h, device=x.device), torch.linspace(-1, 1, w, device=x.device)
+        return torch.cat([(p.sum(2) * xs).sum(-1), (p.sum(3) * ys).sum(-1)], dim=1)
+
+
+class ImageEncoder(nn.Module):
+    """Small GroupNorm CNN (no BatchNorm: EMA and tiny batches) + spatial softmax + linear."""
+
+    def __init__(self, channels: tuple[int, ...], out_dim: int, groups: int = 8) -> None:
+        super().__init__()
+        layers, cin = [], 3
+        for cout in channels:
+            layers += [nn.Conv2d(cin, cout, 3, 2, 1), nn.GroupNorm(min(groups, cout), cout), nn.Mish(),
+                       nn.Conv2d(cout, cout, 3, 1, 1), nn.GroupNorm(min(groups, cout), cout), nn.Mish()]
+            cin = cout
+        self.conv = nn.Sequential(*layers)
+        self.pool = SpatialSoftmax()
+        self.out = nn.Sequential(nn.Linear(2 * cin, out_dim), nn.LayerNorm(out_dim))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.out(self.pool(self.conv(x)))
+
+
+class DiffusionPolicy(nn.Module):
+    def __init__(self, config: PolicyConfig) -> None:
+        super().__init__()
+        self.config = c = config
+        self.image_encoders = nn.ModuleDict(
+            {k.replace(".", "_"): ImageEncoder(c.image_channels, c.image_feature_dim, c.n_groups) for k in c.image_keys})
+        self.unet = ConditionalUnet1D(c.action_dim, c.cond_dim, c.down_dims, c.kernel_size, c.n_groups,
+                                      c.diffusion_step_embed_dim)
+        # min-max statistics; set from the training data by `set_normalization`
+        self.register_buffer("action_min", -torch.ones(c.action_dim))
+        self.register_buffer("action_max", torch.ones(c.action_dim))
+        lowdim = sum(c.lowdim_dims)
+        self.register_buffer("lowdim_min", -torch.ones(lowdim))
+        self.register_buffer("lowdim_max", torch.ones(lowdim))
+
+    # ---- normalisation: [min, max] <-> [−1, 1] (differentiable, so guides can map through it)
+    def set_normalization(self, actions: torch.Tensor, lowdim: torch.Tensor | None = None) -> None:
+        self.action_min.copy_(actions.reshape(-1, self.config.action_dim).amin(0))
+        self.action_max.copy_(actions.reshape(-1, self.config.action_dim).amax(0))
+        if lowdim is not None and lowdim.numel():
+            self.lowdim_min.copy_(lowdim.reshape(-1, lowdim.shape[-1]).amin(0))
+            self.lowdim_max.copy_(lowdim.reshape(-1, lowdim.shape[-1]).amax(0))
+
+    def normalize_actions(self, a: torch.Tensor) -> torch.Tensor:
+        return 2 * (a - self.action_min) / (self.action_max - self.action_min).clamp_min(1e-6) - 1
+
+    def unnormalize_actions(self, a: torch.Tensor) -> torch.Tensor:
+        return (a + 1) / 2 * (self.action_max - self.action_min).clamp_min(1e-6) + self.action_min
+
+    def make_scheduler(self) -> DDIMScheduler | DDPMScheduler:
+        c = self.config
+        cls = DDIMScheduler if c.scheduler == "ddim" else DDPMScheduler
+        return cls(num_train_timesteps=c.num_train_timesteps, beta_schedule=c.beta_schedule,
+                   clip_sample=c.clip_sample, prediction_type=c.prediction_type)
+
+    # ---- conditioning
+    def global_cond(self, obs: dict[str, Any]) -> torch.Tensor:
+        """obs[key]: (B, n_obs, H, W, 3) uint8 images or (B, n_obs, D) vectors -> (B, cond_dim)."""
+        c = self.config
+        device = self.action_min.device
+        feats = []
+        for key in c.image_keys:
+            x = _require(obs, key, c.n_obs_steps)
+            b = x.shape[0]
+            frames = to_model_images(x.reshape(-1, *x.shape[2:])).to(device)  # (B·n_obs, 3, H, W)
+            if frames.shape[-1] != c.image_size or frames.shape[-2] != c.image_size:
+                frames = F.interpolate(frames, size=(c.image_size, c.image_size), mode="bilinear", align_corners=False)
+            feats.append(self.image_encoders[key.replace(".", "_")](frames).view(b, -1))
+        if c.lowdim_keys:
+            parts = []
+            for key, dim in zip(c.lowdim_keys, c.lowdim_dims):
+                v = torch.as_tensor(_require(obs, key, c.n_obs_steps), dtype=torch.float32, device=device)
+                if v.shape[-1] != dim:
+                    raise ValueError(f"observation {key!r} has {v.shape[-1]} values per step; the policy was built for {dim}.")
+                parts.append(v)
+            v = torch.cat(parts, dim=-1)  # (B, n_obs, D)
+            v = 2 * (v - self.lowdim_min) / (self.lowdim_max - self.lowdim_min).clamp_min(1e-6) - 1
+            feats.append(v.flatten(1))
+        return torch.cat(feats, dim=-1)
+
+    def denoiser(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
+        return self.unet(x, t, cond)
+
+    # ---- sampling and training
+    @torch.no_grad()
+    def sample(self, obs: dict[str, Any], guide=None, sampler_config: SamplerConfig | None = None,
+               generator: torch.Generator | None = None, noise: torch.Tensor | None = None, trace=None,
+               scheduler=None) -> torch.Tensor:
+        """A batch of normalised chunks (B, H, A); un-normalise with :meth:`unnormalize_actions`."""
+        c = self.config
+        cond = self.global_cond(obs)
+        if noise is None:
+            noise = torch.randn((cond.shape[0], c.horizon, c.action_dim), generator=generator).to(cond)
+        sampler_config = sampler_config or SamplerConfig(num_inference_steps=c.num_inference_steps)
+        return guided_sample(self.denoiser, scheduler or self.make_scheduler(), noise, cond, guide,
+                             sampler_config, generator, trace)
+
+    def loss(self, batch: dict[str, Any], scheduler, generator: torch.Generator | None = None) -> torch.Tensor:
+        """ε-prediction (or x₀ / v) MSE on normalised action chunks."""
+        a0 = self.normalize_actions(batch["actions"])
+        cond = self.global_cond({k[4:]: v for k, v in batch.items() if k.startswith("obs/")})
+        b = a0.shape[0]
+        noise = torch.randn(a0.shape, generator=generator).to(a0)
+        t = torch.randint(0, self.config.num_train_timesteps, (b,), generator=generator).to(a0.device)
+        x_t = scheduler.add_noise(a0, noise, t)
+        pred = self.unet(x_t, t, cond)
+        if self.config.prediction_type == "epsilon":
+            target = noise
+        elif self.config.prediction_type == "sample":
+            target = a0
+        else:
+            target = scheduler.get_velocity(a0, noise, t)
+        return F.mse_loss(pred, target)
+
+
+def _require(obs: dict[str, Any], key: str, n_obs: int):
+    if key not in obs:
+        raise KeyError(f"observation key {key!r} is missing; the batch has {sorted(obs)}.")
+    x = obs[key]
+    if x.shape[1] != n_obs:
+        raise ValueError(f"observation {key!r} has a history of {x.shape[1]} frames; the policy needs n_obs_steps={n_obs} "
+                         "(shape (B, n_obs_steps, ...)).")
+    return x

@@ -1,0 +1,70 @@
+"""Training the reference policy on episode-store windows, and loading it back."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from ..artifact import load_artifact, save_artifact
+from ..training import TrainConfig, train
+from .configuration_policy import PolicyConfig
+from .modeling_policy import DiffusionPolicy
+
+KIND = "policy"
+WindowTransform = Callable[[dict[str, Any]], dict[str, Any]]
+
+
+def train_policy(config: PolicyConfig, windows, train_config: TrainConfig, out_dir, episodes: np.ndarray | None = None,
+                 window_transform: WindowTransform | None = None, data_fingerprint: str | None = None,
+                 resume: bool = True, progress: bool = True, extra: dict | None = None) -> DiffusionPolicy:
+    """Train on a ``dynaguide.data.WindowIndex`` (optionally only the windows of ``episodes``).
+
+    ``window_transform`` maps a numpy window batch to the policy's observation features and action
+    space (e.g. agent-relative targets); the runner must apply the same map at inference.
+    """
+    if windows.horizon != config.horizon or windows.n_obs_steps != config.n_obs_steps:
+        raise ValueError(f"windows have horizon {windows.horizon} and history {windows.n_obs_steps} but the policy "
+                         f"config has {config.horizon} and {config.n_obs_steps}: build the WindowIndex with the same.")
+    pool = np.arange(len(windows)) if episodes is None else windows.indices_of_episodes(episodes)
+    transform = window_transform or (lambda b: b)
+    probe = transform(windows.get(pool[np.linspace(0, len(pool) - 1, min(len(pool), 20000)).astype(int)]))
+    missing = {f"obs/{k}" for k in config.image_keys + config.lowdim_keys} - set(probe)
+    if missing:
+        raise ValueError(f"the policy needs observation keys {sorted(missing)} the windows do not provide.")
+    if probe["actions"].shape[-1] != config.action_dim:
+        raise ValueError(f"the dataset's actions have {probe['actions'].shape[-1]} dims; the config says {config.action_dim}.")
+    torch.manual_seed(train_config.seed)
+    policy = DiffusionPolicy(config)
+    lowdim = [torch.as_tensor(probe[f"obs/{k}"]) for k in config.lowdim_keys]
+    policy.set_normalization(torch.as_tensor(probe["actions"]), torch.cat(lowdim, -1) if lowdim else None)
+    scheduler = policy.make_scheduler()
+
+    def sample(generator: torch.Generator):
+        idx = pool[torch.randint(len(pool), (train_config.batch_size,), generator=generator).numpy()]
+        b = transform(windows.get(idx))
+        out = {k: torch.as_tensor(v) for k, v in b.items() if k.startswith("obs/")}
+        out["actions"] = torch.as_tensor(b["actions"])
+        out["generator"] = generator
+        return out
+
+    def loss_fn(model, batch):
+        return model.loss(batch, scheduler, batch["generator"])
+
+    def save(m, info):
+        save_artifact(Path(out_dir) / "model", KIND, config, m.state_dict(), data_fingerprint,
+                      {**(extra or {}), "step": info["step"], "final_loss": info["history"]["loss"][-1]})
+
+    history = train(policy, loss_fn, sample, train_config, out_dir, save, resume, progress, desc="policy")
+    policy = load_policy(Path(out_dir) / "model")
+    policy.history = history
+    return policy
+
+
+def load_policy(directory) -> DiffusionPolicy:
+    config, state, _ = load_artifact(directory, KIND, PolicyConfig)
+    policy = DiffusionPolicy(config)
+    policy.load_state_dict(state)
+    return policy.eval()

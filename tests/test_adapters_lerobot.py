@@ -1,0 +1,301 @@
+"""The LeRobot adapter against a REAL (tiny, random-weight) lerobot DiffusionPolicy.
+
+Skipped only when lerobot is not installed (see requirements-lerobot.txt for the lean recipe).
+
+Import shims, for this test only and only when needed (documented in docs/lerobot.md):
+- torchvision is not installable beside this project's torch. lerobot imports it at module level
+  (``lerobot.datasets.utils``, ``modeling_diffusion``, transforms). When it is absent, a fake
+  ``torchvision`` package is put in ``sys.modules`` for the duration of the lerobot import only:
+  every attribute is a placeholder class that raises if used, except ``models.resnet18`` — a
+  two-conv backbone with BatchNorm (which lerobot replaces by GroupNorm) — so the real
+  ``DiffusionRgbEncoder`` (SpatialSoftmax, projection, camera stacking) runs on images.
+- transformers >= 5 breaks lerobot 0.4's groot config dataclass at import (lerobot pins
+  transformers < 5). The diffusion policy does not use transformers, so lerobot is told it is
+  absent (``lerobot.utils.import_utils._transformers_available = False``) during the import.
+"""
+
+from __future__ import annotations
+
+import importlib
+import importlib.machinery
+import sys
+import types
+
+import pytest
+import torch
+from torch import nn
+
+pytest.importorskip("lerobot")
+
+from dynaguide.adapters import lerobot as adapter  # noqa: E402
+from dynaguide.adapters.errors import (  # noqa: E402
+    ActionShapeMismatchError,
+    AlreadySteeredError,
+    UnsupportedPredictionTypeError,
+)
+from dynaguide.guidance import ObjectiveGuide, SamplerConfig  # noqa: E402
+
+TV_NAMES = ("torchvision", "torchvision.transforms", "torchvision.transforms.functional",
+            "torchvision.transforms.v2", "torchvision.models")
+
+
+def tiny_resnet18(weights=None):
+    """Stands in for torchvision.models.resnet18: lerobot keeps children()[:-2] as the backbone."""
+    assert weights is None, "the test backbone has no pretrained weights"
+    return nn.Sequential(nn.Conv2d(3, 16, 3, 2, 1), nn.BatchNorm2d(16), nn.ReLU(),
+                         nn.Conv2d(16, 32, 3, 2, 1), nn.BatchNorm2d(32), nn.ReLU(),
+                         nn.AdaptiveAvgPool2d(1), nn.Flatten())
+
+
+def _fake_torchvision() -> dict[str, types.ModuleType]:
+    def placeholder(name):
+        def init(self, *args, **kwargs):
+            raise RuntimeError(f"{name} is part of the test's fake torchvision and cannot be used")
+        return type(name.rsplit(".", 1)[-1], (), {"__init__": init})
+
+    modules = {}
+    for name in TV_NAMES:
+        module = types.ModuleType(name)
+        module.__spec__ = importlib.machinery.ModuleSpec(name, None, is_package=True)
+        module.__path__ = []
+
+        def getattr_(attr, _name=name):
+            if attr.startswith("__"):
+                raise AttributeError(attr)
+            return placeholder(f"{_name}.{attr}")
+
+        module.__getattr__ = getattr_
+        modules[name] = module
+    modules["torchvision"].transforms = modules["torchvision.transforms"]
+    modules["torchvision"].models = modules["torchvision.models"]
+    modules["torchvision.transforms"].functional = modules["torchvision.transforms.functional"]
+    modules["torchvision.transforms"].v2 = modules["torchvision.transforms.v2"]
+    modules["torchvision.models"].resnet18 = tiny_resnet18
+    return modules
+
+
+def import_lerobot_diffusion():
+    """Import lerobot's DiffusionPolicy, with the shims described in the module docstring if needed."""
+    has_torchvision = importlib.util.find_spec("torchvision") is not None
+    saved = {name: sys.modules.get(name) for name in TV_NAMES}
+    if not has_torchvision:
+        try:  # settle transformers' cached "torchvision absent" answer before the fake exists
+            import transformers.utils.import_utils as hf_imports
+            hf_imports.is_torchvision_available()
+        except ImportError:
+            pass
+        sys.modules.update(_fake_torchvision())
+    try:
+        import lerobot.utils.import_utils as lerobot_imports
+        saved_flag = lerobot_imports._transformers_available
+        try:
+            import transformers
+            if int(transformers.__version__.split(".")[0]) >= 5:
+                lerobot_imports._transformers_available = False
+        except ImportError:
+            pass
+        try:
+            from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
+            from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+            from lerobot.policies.diffusion.modeling_diffusion import DiffusionModel, DiffusionPolicy
+            from lerobot.processor.normalize_processor import UnnormalizerProcessorStep
+        finally:
+            lerobot_imports._transformers_available = saved_flag
+    finally:
+        if not has_torchvision:
+            for name, module in saved.items():
+                if module is None:
+                    sys.modules.pop(name, None)
+                else:
+                    sys.modules[name] = module
+    return types.SimpleNamespace(**locals())
+
+
+LR = import_lerobot_diffusion()
+STATE, ACTION, HORIZON, N_OBS, N_ACT = 3, 2, 8, 2, 4
+TARGET = torch.tensor([0.4, -0.3])  # inside LeRobot's clip range [-1, 1]
+
+
+def make_policy(scheduler="DDIM", images=True, seed=0, **overrides):
+    torch.manual_seed(seed)
+    inputs = {"observation.state": LR.PolicyFeature(LR.FeatureType.STATE, (STATE,))}
+    if images:
+        inputs["observation.image"] = LR.PolicyFeature(LR.FeatureType.VISUAL, (3, 32, 32))
+    else:
+        inputs["observation.environment_state"] = LR.PolicyFeature(LR.FeatureType.ENV, (4,))
+    config = LR.DiffusionConfig(
+        input_features=inputs, output_features={"action": LR.PolicyFeature(LR.FeatureType.ACTION, (ACTION,))},
+        n_obs_steps=N_OBS, horizon=HORIZON, n_action_steps=N_ACT, down_dims=(16, 32), kernel_size=3, n_groups=4,
+        diffusion_step_embed_dim=16, spatial_softmax_num_keypoints=4, noise_scheduler_type=scheduler,
+        num_inference_steps=5, device="cpu", **overrides)
+    return LR.DiffusionPolicy(config).eval()
+
+
+@pytest.fixture(scope="module")
+def policy():
+    return make_policy()
+
+
+def observation(batch=3, seed=1):
+    g = torch.Generator().manual_seed(seed)
+    return {"observation.state": torch.randn(batch, STATE, generator=g),
+            "observation.image": torch.rand(batch, 3, 32, 32, generator=g)}
+
+
+def prior(batch=3, seed=2):
+    return torch.randn(batch, HORIZON, ACTION, generator=torch.Generator().manual_seed(seed))
+
+
+def chunk_via_select_action(policy, obs, noise, seed=0):
+    """The executed chunk LeRobot queues on a fresh episode (first action popped + the rest)."""
+    policy.reset()
+    torch.manual_seed(seed)  # DDPM's step noise comes from the global RNG
+    first = policy.select_action(dict(obs), noise=noise)
+    return torch.cat([first[:, None], torch.stack(list(policy._queues["action"]), dim=1)], dim=1)
+
+
+def closeness(actions):  # higher is better: −‖a − target‖² over the executed chunk
+    return -((actions - TARGET) ** 2).sum(dim=(1, 2))
+
+
+def guide_factory(policy, scale, seen=None):
+    def factory(raw_batch):
+        if seen is not None:
+            seen.append(raw_batch)
+        return ObjectiveGuide(closeness, scale, action_transform=adapter.make_action_transform(policy))
+    return factory
+
+
+@pytest.mark.parametrize("scheduler", ["DDIM", "DDPM"])
+def test_scale_zero_reproduces_the_unpatched_policy(scheduler):
+    policy = make_policy(scheduler)
+    obs, noise = observation(), prior()
+    reference = chunk_via_select_action(policy, obs, noise)
+    with adapter.steer(policy, guide_factory(policy, 0.0)) as handle:
+        steered = chunk_via_select_action(policy, obs, noise)
+    assert handle.chunks_sampled == 1
+    assert torch.equal(steered, reference)
+
+
+def test_guidance_improves_the_objective_for_every_sample(policy):
+    obs, noise = observation(batch=4), prior(batch=4)
+    unguided = chunk_via_select_action(policy, obs, noise)
+    seen = []
+    with adapter.steer(policy, guide_factory(policy, 1.0, seen)):
+        guided = chunk_via_select_action(policy, obs, noise)
+    # LeRobot's default clip_sample=True caps how far x0 can move; 1.0 still improves every sample clearly
+    assert (closeness(guided) > closeness(unguided) + 0.5).all(), (closeness(unguided), closeness(guided))
+    # the factory ran once for the chunk, on the observation exactly as it was passed in
+    assert len(seen) == 1 and set(seen[0]) == set(obs)
+    assert seen[0]["observation.image"] is obs["observation.image"]
+
+
+def test_batched_guidance_equals_per_sample_guidance(policy):
+    obs, noise = observation(batch=3), prior(batch=3)
+    config = SamplerConfig(num_inference_steps=5, repeats=2, mode="repeat")  # deterministic
+    with adapter.steer(policy, guide_factory(policy, 0.5), config):
+        batched = chunk_via_select_action(policy, obs, noise)
+        singles = [chunk_via_select_action(policy, {k: v[i:i + 1] for k, v in obs.items()}, noise[i:i + 1])
+                   for i in range(3)]
+    torch.testing.assert_close(batched, torch.cat(singles), atol=1e-5, rtol=1e-5)
+
+
+def test_detach_leaves_the_policy_bit_for_bit_as_it_was(policy):
+    obs, noise = observation(), prior()
+    before_out = chunk_via_select_action(policy, obs, noise)
+    before_state = {k: v.clone() for k, v in policy.state_dict().items()}
+    policy_keys, model_keys = set(policy.__dict__), set(policy.diffusion.__dict__)
+    class_loop = LR.DiffusionModel.conditional_sample
+
+    handle = adapter.attach(policy, guide_factory(policy, 0.5))
+    assert "conditional_sample" in policy.diffusion.__dict__  # instance-level swap only
+    assert LR.DiffusionModel.conditional_sample is class_loop
+    chunk_via_select_action(policy, obs, noise)
+    adapter.detach(handle)
+
+    assert not handle.attached
+    assert set(policy.__dict__) == policy_keys and set(policy.diffusion.__dict__) == model_keys
+    assert policy.state_dict().keys() == before_state.keys()
+    assert all(torch.equal(v, before_state[k]) for k, v in policy.state_dict().items())
+    assert torch.equal(chunk_via_select_action(policy, obs, noise), before_out)
+
+
+def test_steer_detaches_on_error_and_refuses_double_attach(policy):
+    keys = set(policy.diffusion.__dict__)
+    with pytest.raises(AlreadySteeredError, match="already steered"):
+        with adapter.steer(policy, guide_factory(policy, 0.5)):
+            adapter.attach(policy, guide_factory(policy, 0.5))
+    assert set(policy.diffusion.__dict__) == keys
+
+
+def test_observe_supplies_the_raw_observation_and_must_be_repeated(policy):
+    obs, raw = observation(batch=2), {"raw": "unnormalised camera frame"}
+    seen = []
+    with adapter.steer(policy, guide_factory(policy, 0.5, seen)) as handle:
+        handle.observe(raw)
+        chunk_via_select_action(policy, obs, prior(batch=2))
+        assert seen == [raw]
+        with pytest.raises(ValueError, match="observe"):
+            chunk_via_select_action(policy, obs, prior(batch=2))
+
+
+def test_state_only_policy_and_predict_action_chunk_path():
+    policy = make_policy(images=False)
+    obs = {"observation.state": torch.randn(2, STATE), "observation.environment_state": torch.randn(2, 4)}
+    noise = prior(batch=2)
+    policy.reset()
+    policy.select_action(dict(obs), noise=noise)  # fills the observation queues
+    reference = policy.predict_action_chunk(dict(obs), noise=noise)
+    with adapter.steer(policy, guide_factory(policy, 0.0)):
+        same = policy.predict_action_chunk(dict(obs), noise=noise)
+    with adapter.steer(policy, guide_factory(policy, 1.0)):
+        guided = policy.predict_action_chunk(dict(obs), noise=noise)
+    assert torch.equal(same, reference) and reference.shape == (2, N_ACT, ACTION)
+    assert (closeness(guided) > closeness(reference)).all()
+
+
+def test_action_transform_matches_lerobots_own_unnormalizer(policy):
+    stats = {"action": {"min": torch.tensor([-2.0, 0.0]), "max": torch.tensor([2.0, 10.0]),
+                        "mean": torch.tensor([0.5, 3.0]), "std": torch.tensor([1.5, 2.0])}}
+    x = torch.rand(3, HORIZON, ACTION) * 2 - 1
+    for mode in (LR.NormalizationMode.MIN_MAX, LR.NormalizationMode.MEAN_STD):
+        step = LR.UnnormalizerProcessorStep(
+            features={"action": LR.PolicyFeature(LR.FeatureType.ACTION, (ACTION,))},
+            norm_map={LR.FeatureType.ACTION: mode}, stats=stats)
+        expected = step._normalize_action(x[:, adapter.executed_window(policy)], inverse=True)
+        ours = adapter.make_action_transform(policy, stats, mode)(x)
+        from_pipeline = adapter.make_action_transform(policy, types.SimpleNamespace(steps=[step]))(x)
+        torch.testing.assert_close(ours, expected)
+        torch.testing.assert_close(from_pipeline, expected)
+    assert adapter.executed_window(policy) == slice(N_OBS - 1, N_OBS - 1 + N_ACT)
+
+
+def test_errors_name_what_they_found(policy):
+    obs, noise = observation(), prior()
+
+    class WrongDimGuide(ObjectiveGuide):
+        action_dim = 7
+
+    with adapter.steer(policy, lambda raw: WrongDimGuide(closeness, 0.5)):
+        with pytest.raises(ActionShapeMismatchError, match="action_dim=7"):
+            chunk_via_select_action(policy, obs, noise)
+
+    weight = torch.randn(5, 1)  # a "dynamics model" built for 5-dim actions
+    with adapter.steer(policy, lambda raw: ObjectiveGuide(lambda a: (a @ weight).sum((1, 2)), 0.5)):
+        with pytest.raises(ActionShapeMismatchError, match=r"\(3, 8, 2\)"):
+            chunk_via_select_action(policy, obs, noise)
+
+    other = make_policy(images=False)
+    other.diffusion.noise_scheduler.register_to_config(prediction_type="flow")
+    with pytest.raises(UnsupportedPredictionTypeError, match="'flow'"):
+        adapter.attach(other, guide_factory(other, 0.5))
+
+
+def test_action_transform_from_a_real_postprocessor_pipeline(policy):
+    from lerobot.policies.factory import make_pre_post_processors
+
+    stats = {"action": {"min": torch.tensor([-2.0, 0.0]), "max": torch.tensor([2.0, 10.0])}}
+    _, postprocessor = make_pre_post_processors(policy.config, dataset_stats=stats)
+    x = torch.rand(3, HORIZON, ACTION) * 2 - 1
+    expected = postprocessor(x[:, adapter.executed_window(policy)])  # what LeRobot sends to the robot
+    torch.testing.assert_close(adapter.make_action_transform(policy, postprocessor)(x), expected)
