@@ -118,3 +118,19 @@ def test_bad_inputs_name_the_problem(tmp_path):
         train_dynamics(DynamicsConfig(**{**SMALL, "action_dim": 3}), data, scheduler(), TrainConfig(steps=1), tmp_path)
     with pytest.raises(FileNotFoundError, match="No artifact"):
         load_artifact(tmp_path / "missing", "dynamics", DynamicsConfig)
+
+
+def test_encoded_dynamics_saves_loads_and_checks_the_encoder(tmp_path):
+    from dynaguide.dynamics import EncodedDynamics, load_dynamics
+    from dynaguide.encoders.identity import IdentityEncoder
+
+    cfg = DynamicsConfig(num_tokens=1, token_dim=5, proprio_dim=0, action_dim=2, horizon=4, d_model=16, num_heads=2,
+                         num_layers=1, num_decoder_layers=1, residual=False)
+    model = EncodedDynamics(IdentityEncoder(5), LatentDynamicsModel(cfg))
+    model.save(tmp_path / "dyn")
+    loaded = load_dynamics(tmp_path / "dyn")
+    state, actions = torch.randn(3, 5), torch.randn(3, 4, 2)
+    assert torch.equal(loaded.predict(loaded.encode_context(state), actions), model.predict(model.encode_context(state), actions))
+    assert loaded.embed_goals(state).shape == (3, 1, 5)
+    with pytest.raises(ValueError, match="trained with"):
+        EncodedDynamics(IdentityEncoder(4), LatentDynamicsModel(cfg))

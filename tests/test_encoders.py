@@ -252,7 +252,11 @@ def test_autoencoder_trains_and_reconstruction_improves(tmp_path):
     first, last = np.mean(result.losses[:10]), np.mean(result.losses[-10:])
     assert last < first / 3, (first, last)
     mse_after = float(((result.encoder.reconstruct(held_out) - x) ** 2).mean())
-    assert mse_after < mse_before / 3, (mse_before, mse_after)
+    assert mse_after < mse_before / 10, (mse_before, mse_after)
+    # it learned the squares, not just the background: 3x better than painting the mean colour
+    mean_colour = to_model_images(train).mean(dim=(0, 2, 3), keepdim=True)
+    mse_mean_colour = float(((mean_colour - x) ** 2).mean())
+    assert mse_after < mse_mean_colour / 3, (mse_mean_colour, mse_after)
 
     # the artifact round-trips through load_encoder: same tokens, same decoded pictures
     loaded = load_encoder(tmp_path / "ae")
@@ -352,15 +356,17 @@ def test_train_encoder_command_on_an_episode_file(tmp_path):
     add_commands(parser.add_subparsers())
     out = tmp_path / "enc"
     argv = ["train-encoder", "--data", str(path), "--out", str(out), "--steps", "4", "--batch-size", "4",
-            "--downsample", "4", "--base-channels", "8", "--checkpoint-every", "2", "--every", "2"]
+            "--downsample", "4", "--base-channels", "8", "--checkpoint-every", "2", "--every", "2", "--threads", "1"]
     args = parser.parse_args(argv)
     assert args.func(args) == 0
     enc = load_encoder(out)
     assert enc.config.image_size == 32 and enc.latent_shape == (64, 8)
     assert json.loads((out / "config.json").read_text())["data_fingerprint"]
-    args = parser.parse_args(argv[:-4] + ["--steps", "6", "--resume"])
+    with pytest.raises(FileExistsError, match="--resume"):  # never silently overwrite a trained encoder
+        args.func(args)
+    args = parser.parse_args(argv + ["--steps", "6", "--resume"])
     assert args.func(args) == 0
     assert json.loads((out / "config.json").read_text())["extra"]["step"] == 6
-    bad = parser.parse_args(["train-encoder", "--data", str(path), "--obs-key", "pos", "--out", str(out)])
+    bad = parser.parse_args(["train-encoder", "--data", str(path), "--obs-key", "pos", "--out", str(tmp_path / "x")])
     with pytest.raises(ValueError, match="RGB images"):
         bad.func(bad)

@@ -7,6 +7,7 @@ the same loop runs on this CPU and under ``accelerate launch`` on many GPUs or n
 
 Resuming: ``<out_dir>/train_state.pt`` (weights, EMA, optimiser, step, RNG, history) is written
 atomically every ``checkpoint_every`` steps; a new call with the same ``out_dir`` continues from it.
+A call with a larger ``steps`` extends a finished run (the cosine schedule is stretched to the new total).
 """
 
 from __future__ import annotations
@@ -75,10 +76,12 @@ def train(
     state_path = out_dir / STATE_FILE
     if resume and state_path.exists():
         state = torch.load(state_path, map_location="cpu", weights_only=False)
-        if state["config"] != asdict(config):
+        saved = dict(state["config"], steps=config.steps)
+        if saved != asdict(config):  # only the total may change: a finished run can be extended
+            changed = sorted(k for k in saved if saved[k] != asdict(config)[k])
             raise ValueError(
-                f"{state_path} was written with a different training config; pass a new --out directory "
-                "or --no-resume to start over."
+                f"{state_path} was written with a different training config ({changed} differ); pass a new "
+                "output directory, or the same settings, to resume."
             )
         model.load_state_dict(state["model"])
         optimizer.load_state_dict(state["optimizer"])

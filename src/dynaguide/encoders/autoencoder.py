@@ -44,8 +44,8 @@ TRAINING_STATE = "training_state.pt"
 class AutoencoderConfig:
     image_size: int = 64  # input side (images are resized to it); multiple of downsample (64 or 96 typical)
     downsample: int = 8  # power of 2: latent grid side = image_size / downsample (64 px -> 8×8)
-    base_channels: int = 32  # channels after the stem; doubled at each stride-2 stage ...
-    max_channels: int = 128  # ... up to this cap (keeps the 2-core CPU step well under a second)
+    base_channels: int = 16  # channels after the stem, doubled per stride-2 stage (16: ~2 min on 2 CPU cores)...
+    max_channels: int = 128  # ... up to this cap
     latent_channels: int = 8  # token dimension D (8×8×8 = 512 numbers for a 64 px frame)
 
     def __post_init__(self) -> None:
@@ -94,7 +94,8 @@ class ConvAutoencoder(nn.Module):
 
         dec: list[nn.Module] = [nn.Conv2d(config.latent_channels, ch[-1], 3, padding=1), nn.SiLU()]
         for c_in, c_out in zip(ch[:0:-1], ch[-2::-1]):
-            dec += [nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv2d(c_in, c_out, 3, padding=1), _norm(c_out), nn.SiLU()]
+            dec += [nn.Upsample(scale_factor=2, mode="nearest"), nn.Conv2d(c_in, c_out, 3, padding=1)]
+            dec += [_norm(c_out), nn.SiLU()]
         dec.append(nn.Conv2d(ch[0], 3, 3, padding=1))
         self.decoder = nn.Sequential(*dec)
 
@@ -235,14 +236,14 @@ def train_autoencoder(
     images_uint8: np.ndarray,
     config: AutoencoderConfig,
     steps: int,
-    batch_size: int = 32,
+    batch_size: int = 16,
     out_dir: str | os.PathLike | None = None,
     seed: int = 0,
     resume: bool = True,
     *,
     lr: float = 2e-3,
     latent_l2: float = 0.0,
-    checkpoint_every: int = 200,
+    checkpoint_every: int = 100,
     data_fingerprint: str | None = None,
     device: str | torch.device = "cpu",
     progress: bool = True,
@@ -289,6 +290,8 @@ def train_autoencoder(
                 )
             model.load_state_dict(state["model"])
             optimizer.load_state_dict(state["optimizer"])
+            for group in optimizer.param_groups:  # the lr passed now wins over the saved one
+                group["lr"] = lr
             generator.set_state(state["generator"])
             start_step, losses = int(state["step"]), state["losses"].tolist()
             logger.info("resuming autoencoder training in %s from step %d", out_path, start_step)
@@ -299,18 +302,25 @@ def train_autoencoder(
                 raise ValueError(f"Cannot resume in '{out_path}': different AutoencoderConfig; use resume=False.")
             model.load_state_dict(encoder.autoencoder.state_dict())
             start_step = int(read_meta(out_path)["extra"].get("step", 0))
-            logger.warning("no %s in %s: resuming weights from step %d with a fresh optimiser", TRAINING_STATE, out_path, start_step)
+            logger.warning(
+                "no %s in %s: resuming weights from step %d with a fresh optimiser", TRAINING_STATE, out_path, start_step
+            )
 
     model.train()
     n = len(data)
-    bar = tqdm(range(start_step, steps), initial=start_step, total=steps, disable=not progress, desc="train autoencoder")
+    bar = tqdm(
+        range(start_step, steps), initial=start_step, total=steps, disable=not progress, desc="train autoencoder"
+    )
     for step in bar:
         idx = torch.randint(0, n, (batch_size,), generator=generator)
-        x = to_model_images(data[idx]).to(device).contiguous(memory_format=torch.channels_last)  # (B,3,S,S) in [0,1]
+        x = to_model_images(data[idx]).to(device)  # (B, 3, S, S) in [0, 1]
+        x = x.contiguous(memory_format=torch.channels_last)
         recon, latent = model(x)
-        loss = F.mse_loss(recon, x)
+        loss = F.mse_loss(recon, x)  # reconstruction term
         if latent_l2 > 0:
-            loss = loss + latent_l2 * latent.pow(2).mean()
+            loss = loss + latent_l2 * latent.pow(2).mean()  # + latent_l2 * mean(z²)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(f"autoencoder loss became {loss.item()} at step {step}; lower lr.")
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+from pathlib import Path
 
 import numpy as np
 
@@ -24,19 +25,24 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--data", required=True, help="episode file (.hdf5, robomimic layout)")
     p.add_argument("--obs-key", default="image", help="image observation key, uint8 (T, H, W, 3) (default: image)")
     p.add_argument("--out", required=True, help="output artifact directory")
-    p.add_argument("--steps", type=int, default=1000, help="total optimiser steps (default: 1000)")
+    p.add_argument("--steps", type=int, default=800, help="total optimiser steps (default: 800, ~2-3 min on 2 cores)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out if there is one")
-    p.add_argument("--batch-size", type=int, default=32)
+    p.add_argument("--overwrite", action="store_true", help="start over even if --out already holds an encoder")
+    p.add_argument("--batch-size", type=int, default=16)
     p.add_argument("--lr", type=float, default=2e-3)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--image-size", type=int, default=None, help="training side in px (default: the frames' height)")
     p.add_argument("--downsample", type=int, default=8, help="latent grid = image size / downsample (default: 8)")
-    p.add_argument("--base-channels", type=int, default=32)
+    p.add_argument("--base-channels", type=int, default=16)
     p.add_argument("--latent-channels", type=int, default=8, help="token dimension (default: 8)")
     p.add_argument("--latent-l2", type=float, default=0.0, help="weight of the mean(z^2) penalty (default: 0)")
     p.add_argument("--every", type=int, default=1, help="use every k-th frame of each episode (default: 1)")
     p.add_argument("--max-images", type=int, default=None, help="cap on the number of training frames")
-    p.add_argument("--checkpoint-every", type=int, default=200)
+    p.add_argument("--checkpoint-every", type=int, default=100)
+    p.add_argument(
+        "--threads", type=int, default=None,
+        help="torch CPU threads (default: torch's choice; 1 is often faster on a busy shared machine)",
+    )
     p.set_defaults(func=cmd_train_encoder)
 
 
@@ -71,6 +77,15 @@ def cmd_train_encoder(args: argparse.Namespace) -> int:
     from dynaguide.data.store import dataset_fingerprint
     from dynaguide.encoders.autoencoder import AutoencoderConfig, train_autoencoder
 
+    out = Path(args.out)
+    if (out / "config.json").exists() and not (args.resume or args.overwrite):
+        raise FileExistsError(
+            f"{out} already holds an encoder; pass --resume to continue its training or --overwrite to start over."
+        )
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
     images = load_frames(args.data, args.obs_key, args.every, args.max_images)
     if images.shape[1] != images.shape[2] and args.image_size is None:
         raise ValueError(

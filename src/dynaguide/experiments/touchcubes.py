@@ -32,6 +32,7 @@ from ..artifact import load_artifact, save_artifact
 from ..data.store import EpisodeReader, EpisodeWriter, WindowIndex, dataset_fingerprint
 from ..dynamics.configuration_dynamics import DynamicsConfig
 from ..dynamics.diagnostics import action_sensitivity, error_by_progress
+from ..dynamics.encoded import EncodedDynamics, load_dynamics_model
 from ..dynamics.modeling_dynamics import LatentDynamicsModel
 from ..dynamics.outcome_classifier import OutcomeClassifier, OutcomeClassifierConfig
 from ..dynamics.training import DynamicsData, noise_augment, train_dynamics
@@ -55,10 +56,10 @@ class ToyConfig:
     horizon: int = 16
     n_action_steps: int = 8
     down_dims: tuple[int, ...] = (32, 64, 128)
-    policy: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=6000, batch_size=64, lr=1e-3, warmup_steps=200, checkpoint_every=500))
+    policy: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=16000, batch_size=64, lr=1e-3, warmup_steps=200, checkpoint_every=500))
     classifier: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=6000, batch_size=256, lr=1e-3, ema_decay=None, checkpoint_every=2000))
-    encoder_steps: int = 3000
-    dynamics: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=6000, batch_size=128, lr=1e-3, checkpoint_every=2000))
+    encoder_steps: int = 1500
+    dynamics: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=4000, batch_size=128, lr=1e-3, checkpoint_every=500))
     dynamics_d_model: int = 128
     goals_per_target: int = 20
 
@@ -180,7 +181,7 @@ def train_encoder(cfg: ToyConfig, progress: bool = True):
     from ..encoders.autoencoder import AutoencoderConfig, train_autoencoder
 
     frames = windows(cfg).load()["image"]
-    train_autoencoder(frames, AutoencoderConfig(image_size=cfg.image_size), cfg.encoder_steps, batch_size=64,
+    train_autoencoder(frames, AutoencoderConfig(image_size=cfg.image_size), cfg.encoder_steps, batch_size=32,
                       out_dir=cfg.path("encoder"), seed=cfg.seed, data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
                       progress=progress)
     return load_toy_encoder(cfg)
@@ -228,13 +229,6 @@ def train_toy_dynamics(cfg: ToyConfig, policy: DiffusionPolicy, encoder, progres
     return model
 
 
-def load_dynamics_model(path) -> LatentDynamicsModel:
-    config, state, _ = load_artifact(path, "dynamics", DynamicsConfig)
-    model = LatentDynamicsModel(config)
-    model.load_state_dict(state)
-    return model.eval()
-
-
 def goal_latents(cfg: ToyConfig, encoder) -> dict[str, torch.Tensor]:
     """Final frames of held-out demos, `goals_per_target` per colour, embedded with φ (the paper's choice)."""
     reader = EpisodeReader(cfg.path("heldout.hdf5"))
@@ -259,12 +253,10 @@ def classifier_guide_factory(classifier: OutcomeClassifier, weights, scale: floa
     return factory
 
 
-def latent_guide_factory(encoder, dynamics: LatentDynamicsModel, goals: GoalSet, scale: float) -> Callable:
+def latent_guide_factory(model: EncodedDynamics, goals: GoalSet, scale: float) -> Callable:
     def factory(obs_history):
-        with torch.no_grad():
-            tokens = encoder(obs_history["image"][:, -1])
-            ctx = dynamics.encode_context(tokens, torch.as_tensor(obs_history["agent_pos"][:, -1]))
-        return ObjectiveGuide(dynamics_objective(dynamics, ctx, goals), scale)
+        ctx = model.encode_context(obs_history["image"][:, -1], obs_history["agent_pos"][:, -1])
+        return ObjectiveGuide(dynamics_objective(model, ctx, goals), scale)
 
     return factory
 
@@ -368,7 +360,7 @@ def make_runner(models: ToyModels, run: ToyRun, seed: int = 0) -> PolicyRunner:
         factory = classifier_guide_factory(models.classifier, class_weights(run.seek, run.avoid), run.scale)
     elif run.method == "dynaguide":
         goals = latent_goal_set(models.goals, run.seek, run.avoid, run.sigma)
-        factory = latent_guide_factory(models.encoder, models.dynamics, goals, run.scale)
+        factory = latent_guide_factory(EncodedDynamics(models.encoder, models.dynamics), goals, run.scale)
     elif run.method != "base":
         raise ValueError(f"unknown toy method {run.method!r}; use base, classifier or dynaguide.")
     sampler = SamplerConfig(models.policy.config.num_inference_steps, run.repeats, run.mode)
@@ -378,12 +370,12 @@ def make_runner(models: ToyModels, run: ToyRun, seed: int = 0) -> PolicyRunner:
 
 def _outcome_painter(models: ToyModels):
     """Decode the dynamics model's predicted final frame for the sampled chunk (shown beside rollouts)."""
+    model = EncodedDynamics(models.encoder, models.dynamics)
 
     def paint(obs_history, chunk):
         with torch.no_grad():
-            tokens = models.encoder(obs_history["image"][:, -1])
-            ctx = models.dynamics.encode_context(tokens, torch.as_tensor(obs_history["agent_pos"][:, -1]))
-            return models.encoder.decode_uint8(models.dynamics.predict(ctx, chunk))
+            ctx = model.encode_context(obs_history["image"][:, -1], obs_history["agent_pos"][:, -1])
+            return models.encoder.decode_uint8(model.predict(ctx, chunk))
 
     return paint
 

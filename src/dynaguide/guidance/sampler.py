@@ -129,15 +129,14 @@ def guided_sample(
         alpha_prev = float(alphas_cumprod[timesteps[i + 1]]) if i + 1 < len(timesteps) else final_alpha
         t_batch = torch.full((batch,), t, dtype=torch.long, device=x.device)
         for m in range(config.repeats):
-            eps, eps_hat, grad = _guided_epsilon(denoiser, x, t, t_batch, cond, guide if active else None,
-                                                 alpha_t, prediction_type, config)
+            model_output, eps, eps_hat, grad = _guided_output(denoiser, x, t, t_batch, cond, guide if active else None,
+                                                              alpha_t, prediction_type, config)
             if trace is not None:
                 trace.steps.append(TraceStep(t, x.clone(), eps, eps_hat, grad, m))
             last = m == config.repeats - 1
             if config.mode == "langevin" and not last:
                 x = _langevin_correct(x, eps_hat, alpha_t, config.langevin_snr, generator)
                 continue
-            model_output = from_epsilon(eps_hat, x, alpha_t, prediction_type)
             x_next = scheduler.step(model_output, t, x, generator=generator, **step_kwargs).prev_sample
             if last:
                 x = x_next
@@ -156,11 +155,13 @@ def guided_sample(
     return x
 
 
-def _guided_epsilon(denoiser, x, t, t_batch, cond, guide, alpha_t, prediction_type, config):
+def _guided_output(denoiser, x, t, t_batch, cond, guide, alpha_t, prediction_type, config):
+    """(model output for the scheduler, ε, ε̂, s·∇d); unguided, the raw output passes through untouched."""
     with torch.no_grad():
-        eps = to_epsilon(denoiser(x, t_batch, cond), x, alpha_t, prediction_type)
+        output = denoiser(x, t_batch, cond)
+    eps = to_epsilon(output, x, alpha_t, prediction_type)
     if guide is None:
-        return eps, eps, None
+        return output, eps, eps, None
     grad = guide(x, t).detach()
     if grad.shape != x.shape:
         raise ValueError(f"the guide returned shape {tuple(grad.shape)} for a chunk of shape {tuple(x.shape)}.")
@@ -174,7 +175,7 @@ def _guided_epsilon(denoiser, x, t, t_batch, cond, guide, alpha_t, prediction_ty
         warnings.warn(f"non-finite guidance at t={t} for {int(bad.sum())} sample(s); guidance dropped for them.")
         grad = torch.where(bad.view(-1, *[1] * (grad.ndim - 1)), torch.zeros_like(grad), grad)
     eps_hat = eps - math.sqrt(1 - alpha_t) * grad  # Eq. 3: ε̂ = ε − s·sqrt(1 − ᾱ_t)·∇d
-    return eps, eps_hat, grad
+    return from_epsilon(eps_hat, x, alpha_t, prediction_type), eps, eps_hat, grad
 
 
 def _langevin_correct(x, eps_hat, alpha_t, snr, generator):

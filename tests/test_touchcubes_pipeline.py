@@ -1,0 +1,63 @@
+"""A smoke run of the toy pipeline at toy sizes: collect, train every model, steer, evaluate, report."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from dynaguide.experiments import touchcubes as tc
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    torch.set_num_threads(2)
+    root = tmp_path_factory.mktemp("toy")
+    cfg = tc.ToyConfig.tiny(str(root))
+    tc.collect(cfg, progress=False)
+    policy = tc.train_toy_policy(cfg, progress=False)
+    tc.train_classifier(cfg, policy, progress=False)
+    encoder = tc.train_encoder(cfg, progress=False)
+    tc.train_toy_dynamics(cfg, policy, encoder, progress=False)
+    torch.save(tc.goal_latents(cfg, encoder), cfg.path("goals.pt"))
+    return cfg
+
+
+def test_features_and_relative_actions_round_trip():
+    state = np.zeros((1, 2, 12), dtype=np.float32)
+    state[..., 0:2] = 0.5
+    state[..., 4:6] = [0.7, 0.1]
+    rel = tc.rel_state(state)
+    assert rel.shape == (1, 2, 10) and np.allclose(rel[0, 0, :2], [0.2, -0.4])
+    batch = {"obs/agent_pos": np.full((1, 2, 2), 0.5, np.float32), "obs/state": state,
+             "actions": np.full((1, 16, 2), 0.6, np.float32)}
+    rel_actions = tc.window_features(batch)["actions"]
+    back = tc.to_env_actions(rel_actions, {"agent_pos": batch["obs/agent_pos"]})
+    assert np.allclose(back, 0.6, atol=1e-6)
+
+
+def test_class_weights_for_seek_and_avoid():
+    assert tc.class_weights(("blue",), ("red",)) == [1.0, -1.0, 0.0, 0.0]
+    assert tc.class_weights((), ("red",)) == [0.0, -1.0, 0.0, 0.0]
+    assert tc.class_weights(("blue",), ("red", "green", "yellow")) == pytest.approx([1, -1 / 3, -1 / 3, -1 / 3])
+
+
+def test_pipeline_trains_steers_and_reports(trained, tmp_path):
+    cfg = trained
+    diag = json.loads((cfg.path("dynamics") / "diagnostics.json").read_text())
+    assert diag["action_sensitivity"]["ratio"] > 0
+    models = tc.ToyModels.load(cfg.root)
+    assert set(models.goals) == {"blue", "red", "green", "yellow"}
+    runs = [tc.ToyRun("base", "base"), tc.ToyRun("classifier-blue", "classifier", ("blue",), scale=1.0, repeats=2),
+            tc.ToyRun("dynaguide-blue", "dynaguide", ("blue",), ("red",), scale=1.0, repeats=2)]
+    path = tc.evaluate(models, runs, tmp_path, n_rollouts=6, num_envs=6, video_rollouts=2, progress=False)
+    results = json.loads(path.read_text())["runs"]
+    assert set(results) == {"base", "classifier-blue", "dynaguide-blue"}
+    for row in results.values():
+        assert row["n_rollouts"] == 6 and abs(sum(row["distribution"].values()) - 1) < 1e-6
+    assert (tmp_path / "distribution.png").stat().st_size > 0
+    assert (tmp_path / "videos" / "dynaguide-blue.gif").stat().st_size > 0
+    # resume: a second call finds every run done and rolls out nothing
+    before = path.stat().st_mtime_ns
+    tc.evaluate(models, runs, tmp_path, n_rollouts=6, num_envs=6, video_rollouts=0, progress=False)
+    assert json.loads(path.read_text())["runs"] == results
