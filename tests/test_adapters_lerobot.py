@@ -95,10 +95,7 @@ def import_lerobot_diffusion():
         except ImportError:
             pass
         try:
-            from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
-            from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
-            from lerobot.policies.diffusion.modeling_diffusion import DiffusionModel, DiffusionPolicy
-            from lerobot.processor.normalize_processor import UnnormalizerProcessorStep
+            pass
         finally:
             lerobot_imports._transformers_available = saved_flag
     finally:

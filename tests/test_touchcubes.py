@@ -1,7 +1,6 @@
 """Touch-cubes env: physics, labels, seeding, vec/single parity, rendering, expert, commands."""
 
 import argparse
-import itertools
 
 import numpy as np
 import pytest

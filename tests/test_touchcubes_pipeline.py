@@ -60,4 +60,5 @@ def test_pipeline_trains_steers_and_reports(trained, tmp_path):
     # resume: a second call finds every run done and rolls out nothing
     before = path.stat().st_mtime_ns
     tc.evaluate(models, runs, tmp_path, n_rollouts=6, num_envs=6, video_rollouts=0, progress=False)
+    assert path.stat().st_mtime_ns == before  # results.json untouched: nothing re-run
     assert json.loads(path.read_text())["runs"] == results

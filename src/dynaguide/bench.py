@@ -15,8 +15,6 @@ same run are comparable.
 
 from __future__ import annotations
 
-import argparse
-import json
 import statistics
 import time
 

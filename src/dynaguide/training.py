@@ -33,7 +33,10 @@ class TrainConfig:
     Args:
         steps: optimiser steps in total (a resumed run stops at the same total).
         batch_size: samples per step and process.
-        lr: peak learning rate of AdamW; cosine decay to 10 % after ``warmup_steps`` linear warm-up.
+        lr: peak learning rate of AdamW.
+        schedule: ``"cosine"`` — linear warm-up over ``warmup_steps``, then cosine decay to 10 % at
+            ``steps``; ``"constant"`` — ``lr`` throughout (an extended run then continues exactly as
+            one longer run would have).
         ema_decay: decay of the weight EMA used for the saved model (None: save raw weights).
         checkpoint_every: steps between resumable checkpoints (and artifact saves).
         seed: seeds the model init (done by the caller) and the batch sampling.
@@ -42,6 +45,7 @@ class TrainConfig:
     steps: int = 2000
     batch_size: int = 64
     lr: float = 3e-4
+    schedule: str = "cosine"
     weight_decay: float = 1e-4
     warmup_steps: int = 100
     grad_clip: float = 1.0
@@ -49,6 +53,12 @@ class TrainConfig:
     checkpoint_every: int = 500
     log_every: int = 50
     seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.schedule not in ("cosine", "constant"):
+            raise ValueError(f"schedule must be 'cosine' or 'constant', got {self.schedule!r}.")
+        if self.steps < 0 or self.batch_size < 1 or self.checkpoint_every < 1 or self.log_every < 1:
+            raise ValueError("steps must be >= 0 and batch_size, checkpoint_every, log_every >= 1.")
 
 
 def train(
@@ -90,6 +100,7 @@ def train(
         generator.set_state(state["generator"])
         step, history = state["step"], state["history"]
 
+    history["start_step"] = step
     model, optimizer = accelerator.prepare(model, optimizer)
     bar = tqdm(total=config.steps, initial=step, desc=desc, disable=not progress or not accelerator.is_main_process)
     start, running = time.time(), []
@@ -132,6 +143,8 @@ def train(
 
 
 def _lr_at(step: int, config: TrainConfig) -> float:
+    if config.schedule == "constant":
+        return config.lr
     if step < config.warmup_steps:
         return config.lr * (step + 1) / config.warmup_steps
     progress = (step - config.warmup_steps) / max(1, config.steps - config.warmup_steps)

@@ -12,14 +12,15 @@ Architecture (per stage, DCGAN/VQGAN-like, no attention)::
     decoder: conv3×3(latent->c_last) SiLU | [nearest ×2 -> conv3×3 -> GroupNorm -> SiLU] × log2(downsample)
              | conv3×3 -> 3, sigmoid
 
-Training (:func:`train_autoencoder`): loss = MSE(x̂, x) + latent_l2 · mean(z²), Adam, seeded,
-checkpointed (artifact + optimiser state) so a killed run resumes where it stopped.
+Training (:func:`train_autoencoder`): loss = MSE(x̂, x) + latent_l2 · mean(z²), Adam at a constant
+rate, on the project's one training loop (``dynaguide.training``): seeded, checkpointed, resumable.
 """
 
 from __future__ import annotations
 
-import io
 import logging
+import shutil
+import tempfile
 import math
 import os
 from dataclasses import dataclass, field
@@ -29,15 +30,15 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
-from tqdm.auto import tqdm
 
-from dynaguide.artifact import atomic_write_bytes, load_artifact, read_meta, save_artifact
+from dynaguide.artifact import load_artifact, read_meta, save_artifact
 from dynaguide.encoders.base import FrozenEncoder, artifact_kind
 from dynaguide.encoders.images import resize_images, to_model_images, to_uint8_images
+from dynaguide.training import STATE_FILE, TrainConfig, train
 
 logger = logging.getLogger(__name__)
 
-TRAINING_STATE = "training_state.pt"
+TRAINING_STATE = STATE_FILE  # written by the shared training loop
 
 
 @dataclass
@@ -204,34 +205,6 @@ def _prepare_images(images_uint8: np.ndarray, size: int, chunk: int = 512) -> to
     return torch.cat(out)
 
 
-def _save_checkpoint(
-    out_dir: Path,
-    model: ConvAutoencoder,
-    optimizer: torch.optim.Optimizer,
-    generator: torch.Generator,
-    step: int,
-    seed: int,
-    losses: list[float],
-    data_fingerprint: str | None,
-) -> None:
-    # 1. the artifact (the deliverable); save_artifact swaps the whole directory in atomically,
-    #    which removes the previous training state, so that is written right after.
-    extra = {"step": step, "seed": seed, "final_loss": losses[-1] if losses else None}
-    save_artifact(out_dir, artifact_kind("autoencoder"), model.config, model.state_dict(), data_fingerprint, extra)
-    # 2. everything needed to continue bit-for-bit: weights, Adam moments, batch-sampler RNG, history.
-    state = {
-        "step": step,
-        "seed": seed,
-        "model": model.state_dict(),
-        "optimizer": optimizer.state_dict(),
-        "generator": generator.get_state(),
-        "losses": torch.tensor(losses, dtype=torch.float64),
-    }
-    buf = io.BytesIO()
-    torch.save(state, buf)
-    atomic_write_bytes(out_dir / TRAINING_STATE, buf.getvalue())
-
-
 def train_autoencoder(
     images_uint8: np.ndarray,
     config: AutoencoderConfig,
@@ -274,67 +247,38 @@ def train_autoencoder(
         model.decoder[-1].bias.copy_(torch.logit(mean_rgb.clamp(0.02, 0.98)))  # sigmoid(bias) = mean
     # channels_last lets oneDNN pick its fast conv kernels on CPU (~2x per step here).
     model = model.to(memory_format=torch.channels_last)
-    optimizer = torch.optim.Adam(model.parameters(), lr=lr)
-    generator = torch.Generator().manual_seed(seed)
-    start_step, losses = 0, []
 
-    out_path = Path(out_dir) if out_dir is not None else None
-    if out_path is not None and resume:
-        state_file = out_path / TRAINING_STATE
-        if state_file.is_file():
-            state = torch.load(state_file, map_location=device, weights_only=True)
-            if AutoencoderConfig(**read_meta(out_path, artifact_kind("autoencoder"))["config"]) != config:
-                raise ValueError(
-                    f"Cannot resume in '{out_path}': it was trained with a different AutoencoderConfig. "
-                    "Use the same settings, another --out directory, or resume=False to start over."
-                )
-            model.load_state_dict(state["model"])
-            optimizer.load_state_dict(state["optimizer"])
-            for group in optimizer.param_groups:  # the lr passed now wins over the saved one
-                group["lr"] = lr
-            generator.set_state(state["generator"])
-            start_step, losses = int(state["step"]), state["losses"].tolist()
-            logger.info("resuming autoencoder training in %s from step %d", out_path, start_step)
-        elif (out_path / "config.json").is_file():
-            # Killed between the artifact swap and the state write: keep the weights, restart Adam.
-            encoder = AutoencoderEncoder.load(out_path)
-            if encoder.config != config:
-                raise ValueError(f"Cannot resume in '{out_path}': different AutoencoderConfig; use resume=False.")
-            model.load_state_dict(encoder.autoencoder.state_dict())
-            start_step = int(read_meta(out_path)["extra"].get("step", 0))
-            logger.warning(
-                "no %s in %s: resuming weights from step %d with a fresh optimiser", TRAINING_STATE, out_path, start_step
+    out_path = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="autoencoder-"))
+    if resume and (out_path / TRAINING_STATE).is_file():
+        if AutoencoderConfig(**read_meta(out_path, artifact_kind("autoencoder"))["config"]) != config:
+            raise ValueError(
+                f"Cannot resume in '{out_path}': it was trained with a different AutoencoderConfig. "
+                "Use the same settings, another --out directory, or resume=False to start over."
             )
 
-    model.train()
-    n = len(data)
-    bar = tqdm(
-        range(start_step, steps), initial=start_step, total=steps, disable=not progress, desc="train autoencoder"
-    )
-    for step in bar:
-        idx = torch.randint(0, n, (batch_size,), generator=generator)
-        x = to_model_images(data[idx]).to(device)  # (B, 3, S, S) in [0, 1]
-        x = x.contiguous(memory_format=torch.channels_last)
-        recon, latent = model(x)
-        loss = F.mse_loss(recon, x)  # reconstruction term
-        if latent_l2 > 0:
-            loss = loss + latent_l2 * latent.pow(2).mean()  # + latent_l2 * mean(z²)
-        if not torch.isfinite(loss):
-            raise FloatingPointError(f"autoencoder loss became {loss.item()} at step {step}; lower lr.")
-        optimizer.zero_grad(set_to_none=True)
-        loss.backward()
-        optimizer.step()
-        losses.append(loss.item())
-        done = step + 1
-        if step % 10 == 0:
-            bar.set_postfix(loss=f"{losses[-1]:.5f}")
-        if out_path is not None and (done % checkpoint_every == 0 or done == steps):
-            _save_checkpoint(out_path, model, optimizer, generator, done, seed, losses, data_fingerprint)
-    bar.close()
+    def sample(generator: torch.Generator) -> torch.Tensor:
+        idx = torch.randint(0, len(data), (batch_size,), generator=generator)
+        return to_model_images(data[idx]).contiguous(memory_format=torch.channels_last)  # (B, 3, S, S) in [0, 1]
 
-    final_step = max(start_step, steps)
+    def loss_fn(m: ConvAutoencoder, x: torch.Tensor) -> torch.Tensor:
+        recon, latent = m(x)
+        loss = F.mse_loss(recon, x)  # reconstruction term
+        return loss + latent_l2 * latent.pow(2).mean() if latent_l2 > 0 else loss  # + latent_l2 * mean(z²)
+
+    def save(m: ConvAutoencoder, info: dict) -> None:
+        extra = {"step": info["step"], "seed": seed, "final_loss": info["history"]["loss"][-1]}
+        save_artifact(out_path, artifact_kind("autoencoder"), m.config, m.state_dict(), data_fingerprint, extra)
+
+    # Adam at a constant rate (weight decay 0, no EMA, no clipping): a resumed or extended run is
+    # step-for-step the run it continues.
+    train_config = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, schedule="constant", weight_decay=0.0,
+                               warmup_steps=0, grad_clip=0.0, ema_decay=None, checkpoint_every=checkpoint_every,
+                               log_every=1, seed=seed)
+    history = train(model, loss_fn, sample, train_config, out_path, save, resume, progress, desc="train autoencoder")
+    if out_dir is None:
+        shutil.rmtree(out_path, ignore_errors=True)
     # Back to the default layout: a reloaded artifact then computes bit-identical tokens.
     model = model.to(memory_format=torch.contiguous_format).eval()
-    return AutoencoderTrainResult(
-        encoder=AutoencoderEncoder(model), start_step=start_step, step=final_step, losses=losses, path=out_path
-    )
+    return AutoencoderTrainResult(encoder=AutoencoderEncoder(model), start_step=history["start_step"],
+                                  step=max(history["start_step"], steps), losses=list(history["loss"]),
+                                  path=Path(out_dir) if out_dir is not None else None)

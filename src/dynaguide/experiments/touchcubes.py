@@ -17,9 +17,7 @@ Observation features: the policy sees the square layout relative to the agent (p
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path

@@ -130,7 +130,7 @@ class ScriptedExpert:
         ]
 
     def _lift_plan(self, env: PlayTableEnv, colour: str) -> list[Waypoint]:
-        rng, cfg = self.rng, self.config
+        rng = self.rng
         block = env.block_position(colour)
         grasp = block + np.array([rng.uniform(-0.003, 0.003), rng.uniform(-0.004, 0.004), -0.012 + rng.uniform(-0.003, 0.003)])
         hover = grasp + np.array([0, 0, rng.uniform(0.08, 0.12)])
