@@ -95,7 +95,10 @@ def import_lerobot_diffusion():
         except ImportError:
             pass
         try:
-            pass
+            from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
+            from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+            from lerobot.policies.diffusion.modeling_diffusion import DiffusionModel, DiffusionPolicy
+            from lerobot.processor.normalize_processor import UnnormalizerProcessorStep
         finally:
             lerobot_imports._transformers_available = saved_flag
     finally:
@@ -105,7 +108,10 @@ def import_lerobot_diffusion():
                     sys.modules.pop(name, None)
                 else:
                     sys.modules[name] = module
-    return types.SimpleNamespace(**locals())
+    return types.SimpleNamespace(  # explicit: a linter must not see these imports as unused
+        FeatureType=FeatureType, NormalizationMode=NormalizationMode, PolicyFeature=PolicyFeature,
+        DiffusionConfig=DiffusionConfig, DiffusionModel=DiffusionModel, DiffusionPolicy=DiffusionPolicy,
+        UnnormalizerProcessorStep=UnnormalizerProcessorStep)
 
 
 LR = import_lerobot_diffusion()

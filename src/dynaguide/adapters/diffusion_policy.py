@@ -25,14 +25,14 @@ import contextlib
 import dataclasses
 import weakref
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 import torch
 
 from ..guidance.guide import Guide
 from ..guidance.sampler import SamplerConfig, Trace, guided_sample
 from .errors import AlreadySteeredError, FlowMatchingPolicyError, NotADiffusionPolicyError
-from .patching import CheckedGuide, InstancePatches, check_prediction_type
+from .patching import CheckedGuide, InstancePatches, as_guide_factory, attached, check_prediction_type, recording_method
 
 GuideFactory = Callable[[Any], "Guide | None"]
 
@@ -82,23 +82,12 @@ def attach(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: Sam
     _check_policy(policy)
     if policy in _STEERED:
         raise AlreadySteeredError(f"this {type(policy).__name__} is already steered; detach(handle) first.")
-    if hasattr(guide_factory, "scale") and callable(guide_factory):
-        fixed_guide = guide_factory
-        guide_factory = lambda obs_dict: fixed_guide  # noqa: E731
+    guide_factory = as_guide_factory(guide_factory)
     if sampler_config is None:
         sampler_config = SamplerConfig(num_inference_steps=int(policy.num_inference_steps))
     handle = DiffusionPolicySteering(policy, guide_factory, sampler_config, record_trace)
     if hasattr(policy, "predict_action"):
-        original_predict = getattr(policy, "predict_action")
-
-        def predict_action(self, obs_dict, *args, **kwargs):
-            handle._obs_dict = obs_dict
-            try:
-                return original_predict(obs_dict, *args, **kwargs)
-            finally:
-                handle._obs_dict = None
-
-        handle._patches.bind(policy, "predict_action", predict_action)
+        handle._patches.bind(policy, "predict_action", recording_method(policy.predict_action, handle, "_obs_dict"))
     handle._patches.bind(policy, "conditional_sample", _make_guided_conditional_sample(handle))
     _STEERED[policy] = handle
     return handle
@@ -112,14 +101,10 @@ def detach(handle: DiffusionPolicySteering) -> None:
     handle._obs_dict = None
 
 
-@contextlib.contextmanager
 def steer(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: SamplerConfig | None = None,
-          *, record_trace: bool = False) -> Iterator[DiffusionPolicySteering]:
-    handle = attach(policy, guide_factory, sampler_config, record_trace=record_trace)
-    try:
-        yield handle
-    finally:
-        detach(handle)
+          *, record_trace: bool = False) -> contextlib.AbstractContextManager[DiffusionPolicySteering]:
+    """``with steer(policy, factory) as handle: ...`` — attach, and detach on exit (also on errors)."""
+    return attached(attach, detach, policy, guide_factory, sampler_config, record_trace=record_trace)
 
 
 def executed_window(policy: Any) -> slice:

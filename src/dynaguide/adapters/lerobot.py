@@ -29,7 +29,7 @@ from __future__ import annotations
 import contextlib
 import weakref
 from dataclasses import dataclass, field
-from typing import Any, Callable, Iterator, Mapping
+from typing import Any, Callable, Mapping
 
 import torch
 
@@ -41,7 +41,7 @@ from .errors import (
     FlowMatchingPolicyError,
     NotADiffusionPolicyError,
 )
-from .patching import CheckedGuide, InstancePatches, check_prediction_type
+from .patching import CheckedGuide, InstancePatches, as_guide_factory, attached, check_prediction_type, recording_method
 
 GuideFactory = Callable[[Any], "Guide | None"]  # raw observation batch (or None) -> guide for this chunk
 
@@ -126,11 +126,7 @@ def attach(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: Sam
         raise AlreadySteeredError(
             f"this {type(policy).__name__} is already steered; call detach(handle) before attaching again."
         )
-    if hasattr(guide_factory, "scale") and callable(guide_factory):
-        fixed_guide = guide_factory
-        guide_factory = lambda raw_batch: fixed_guide  # noqa: E731
-    elif not callable(guide_factory):
-        raise TypeError(f"guide_factory must be callable (raw_batch -> Guide | None); got {type(guide_factory).__name__}.")
+    guide_factory = as_guide_factory(guide_factory)
     if sampler_config is None:
         sampler_config = SamplerConfig(num_inference_steps=int(diffusion.num_inference_steps))
     handle = LeRobotSteering(policy, guide_factory, sampler_config, record_trace)
@@ -148,15 +144,10 @@ def detach(handle: LeRobotSteering) -> None:
     handle._observation = handle._entry_batch = handle._model_batch = None
 
 
-@contextlib.contextmanager
 def steer(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: SamplerConfig | None = None,
-          *, record_trace: bool = False) -> Iterator[LeRobotSteering]:
+          *, record_trace: bool = False) -> contextlib.AbstractContextManager[LeRobotSteering]:
     """``with steer(policy, factory) as handle: ...`` — attach, and detach on exit (also on errors)."""
-    handle = attach(policy, guide_factory, sampler_config, record_trace=record_trace)
-    try:
-        yield handle
-    finally:
-        detach(handle)
+    return attached(attach, detach, policy, guide_factory, sampler_config, record_trace=record_trace)
 
 
 def executed_window(policy: Any) -> slice:
@@ -292,16 +283,8 @@ def _bind_entry_points(handle: LeRobotSteering, policy: Any, diffusion: Any) -> 
         handle._patches.bind(policy, name, entry)
 
     if hasattr(diffusion, "generate_actions"):
-        original_generate = getattr(diffusion, "generate_actions")
-
-        def generate_actions(self, batch, *args, **kwargs):
-            handle._model_batch = batch
-            try:
-                return original_generate(batch, *args, **kwargs)
-            finally:
-                handle._model_batch = None
-
-        handle._patches.bind(diffusion, "generate_actions", generate_actions)
+        handle._patches.bind(diffusion, "generate_actions",
+                             recording_method(diffusion.generate_actions, handle, "_model_batch"))
 
 
 def _make_guided_conditional_sample(handle: LeRobotSteering, policy: Any) -> Callable[..., torch.Tensor]:

@@ -7,8 +7,9 @@ object is bit-for-bit what it was.
 
 from __future__ import annotations
 
+import contextlib
 import types
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 import torch
 
@@ -38,6 +39,39 @@ class InstancePatches:
                 obj.__dict__.pop(name, None)
             else:  # someone else had an instance attribute there before us: put theirs back
                 obj.__dict__[name] = previous
+
+
+def as_guide_factory(guide_factory: Any) -> Callable[[Any], Any]:
+    """Accept a factory ``(observation) -> Guide | None`` or one fixed Guide (anything with ``scale``)."""
+    if hasattr(guide_factory, "scale") and callable(guide_factory):
+        fixed_guide = guide_factory
+        return lambda observation: fixed_guide
+    if not callable(guide_factory):
+        raise TypeError(f"guide_factory must be callable (observation -> Guide | None); got {type(guide_factory).__name__}.")
+    return guide_factory
+
+
+def recording_method(original: Callable[..., Any], handle: Any, attribute: str) -> Callable[..., Any]:
+    """A replacement method that exposes its first argument as ``handle.<attribute>`` during the call."""
+
+    def method(self, first, *args, **kwargs):
+        setattr(handle, attribute, first)
+        try:
+            return original(first, *args, **kwargs)
+        finally:
+            setattr(handle, attribute, None)
+
+    return method
+
+
+@contextlib.contextmanager
+def attached(attach: Callable[..., Any], detach: Callable[[Any], None], *args: Any, **kwargs: Any) -> Iterator[Any]:
+    """``with``-form of an adapter's attach/detach pair: detaches on exit, errors included."""
+    handle = attach(*args, **kwargs)
+    try:
+        yield handle
+    finally:
+        detach(handle)
 
 
 def check_prediction_type(scheduler: Any, where: str) -> str:
