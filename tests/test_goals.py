@@ -84,3 +84,14 @@ def test_errors_name_the_problem():
         GoalSet(torch.zeros(2, 3), sigma=0.0)
     with pytest.raises(ValueError, match="weights"):
         GoalSet(torch.zeros(2, 3), positive_weights=torch.tensor([1.0, -1.0]))
+
+
+def test_per_sample_banks_score_each_sample_against_its_own_goals():
+    banks = torch.randn(3, 5, 4)  # 3 samples, 5 goals each
+    neg = torch.randn(3, 2, 4)
+    z = torch.randn(3, 4)
+    per = GoalSet(banks, neg, sigma=0.8, per_sample=True).score(z)
+    for b in range(3):
+        assert per[b].item() == pytest.approx(GoalSet(banks[b], neg[b], sigma=0.8).score(z[b : b + 1]).item(), rel=1e-5)
+    with pytest.raises(ValueError, match="cover 3 samples"):
+        GoalSet(banks, per_sample=True).score(torch.randn(2, 4))

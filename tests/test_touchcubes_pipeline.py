@@ -62,3 +62,21 @@ def test_pipeline_trains_steers_and_reports(trained, tmp_path):
     tc.evaluate(models, runs, tmp_path, n_rollouts=6, num_envs=6, video_rollouts=0, progress=False)
     assert path.stat().st_mtime_ns == before  # results.json untouched: nothing re-run
     assert json.loads(path.read_text())["runs"] == results
+
+
+def test_scene_goal_images_show_the_agent_at_the_target_square():
+    from dynaguide.envs.touchcubes import TouchCubesVecEnv
+
+    env = TouchCubesVecEnv(2)
+    env.reset([3, 4])
+    states = env.states
+    images = tc.scene_goal_images(states, "green")
+    assert images.shape == (2, 4, 64, 64, 3) and images.dtype == np.uint8
+    size = images.shape[2]
+    for b in range(2):
+        centre = states[b, 8:10]  # green is the third square
+        for side in range(4):
+            rows, cols = np.nonzero((images[b, side] < 30).all(-1))  # the black agent disc
+            agent = np.array([cols.mean(), -rows.mean()]) / (size - 1) * 2 + np.array([-1, 1])  # row 0 is y = +1
+            expected = centre + tc.SIDES[side] * 0.116  # half-size 0.08 + 0.9 · agent radius 0.04
+            assert np.linalg.norm(agent - expected) < 0.06

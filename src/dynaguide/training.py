@@ -86,8 +86,9 @@ def train(
     state_path = out_dir / STATE_FILE
     if resume and state_path.exists():
         state = torch.load(state_path, map_location="cpu", weights_only=False)
-        saved = dict(state["config"], steps=config.steps)
-        if saved != asdict(config):  # only the total may change: a finished run can be extended
+        # fields added since the state was written take their current values; only the total may change
+        saved = {**asdict(config), **state["config"], "steps": config.steps}
+        if saved != asdict(config):
             changed = sorted(k for k in saved if saved[k] != asdict(config)[k])
             raise ValueError(
                 f"{state_path} was written with a different training config ({changed} differ); pass a new "

@@ -57,7 +57,7 @@ class ToyConfig:
     policy: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=16000, batch_size=64, lr=1e-3, warmup_steps=200, checkpoint_every=500))
     classifier: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=6000, batch_size=256, lr=1e-3, ema_decay=None, checkpoint_every=2000))
     encoder_steps: int = 1500
-    dynamics: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=4000, batch_size=128, lr=1e-3, checkpoint_every=500))
+    dynamics: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=3000, batch_size=64, lr=1e-3, checkpoint_every=500))
     dynamics_d_model: int = 128
     goals_per_target: int = 20
 
@@ -212,7 +212,7 @@ def dynamics_data(cfg: ToyConfig, policy: DiffusionPolicy, encoder, name: str = 
 def dynamics_config(cfg: ToyConfig, encoder, architecture: str = "cached") -> DynamicsConfig:
     n, d = encoder.latent_shape
     return DynamicsConfig(architecture=architecture, num_tokens=n, token_dim=d, proprio_dim=2, action_dim=2,
-                          horizon=cfg.horizon, d_model=cfg.dynamics_d_model, num_heads=4, num_layers=3, num_decoder_layers=2)
+                          horizon=cfg.horizon, d_model=cfg.dynamics_d_model, num_heads=4, num_layers=2, num_decoder_layers=2)
 
 
 def train_toy_dynamics(cfg: ToyConfig, policy: DiffusionPolicy, encoder, progress: bool = True) -> LatentDynamicsModel:
@@ -251,10 +251,21 @@ def classifier_guide_factory(classifier: OutcomeClassifier, weights, scale: floa
     return factory
 
 
-def latent_guide_factory(model: EncodedDynamics, goals: GoalSet, scale: float) -> Callable:
+def latent_guide_factory(model: EncodedDynamics, goals: GoalSet | None, scale: float, seek=(), avoid=(),
+                         sigma: float = 1.0) -> Callable:
+    """Guides from a fixed goal set (held-out demo finals) or, with ``goals=None``, from per-scene goal
+    renders of the sought / avoided colours (see :func:`scene_goal_images`)."""
+
+    def scene_goals(state: np.ndarray) -> GoalSet:
+        embed = lambda colours: None if not colours else torch.cat(  # noqa: E731
+            [model.embed_goals(scene_goal_images(state, c).reshape(-1, *scene_goal_images(state[:1], c).shape[2:]))
+             .view(state.shape[0], len(SIDES), *model.encoder.latent_shape) for c in colours], dim=1)
+        return GoalSet(embed(seek), embed(avoid), sigma=sigma, per_sample=True)
+
     def factory(obs_history):
         ctx = model.encode_context(obs_history["image"][:, -1], obs_history["agent_pos"][:, -1])
-        return ObjectiveGuide(dynamics_objective(model, ctx, goals), scale)
+        chunk_goals = goals if goals is not None else scene_goals(obs_history["state"][:, -1])
+        return ObjectiveGuide(dynamics_objective(model, ctx, chunk_goals), scale)
 
     return factory
 
@@ -267,6 +278,28 @@ def class_weights(seek: tuple[str, ...] = (), avoid: tuple[str, ...] = ()) -> li
     for c in avoid:
         w[BEHAVIOURS.index(c)] -= 1.0 / len(avoid) if seek else 1.0
     return w
+
+
+SIDES = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float32)
+
+
+def scene_goal_images(states: np.ndarray, colour: str, config: TouchCubesConfig | None = None) -> np.ndarray:
+    """(B, 12) states -> (B, 4, H, W, 3): each scene with the agent touching ``colour``'s square from each side.
+
+    The CALVIN-like case of fixed objects: goal images that show the *current* layout (privileged
+    scene state), unlike held-out demo finals whose squares sit elsewhere.
+    """
+    from ..envs.touchcubes import render_states
+
+    config = config or TouchCubesConfig()
+    c = BEHAVIOURS.index(colour)
+    centres = states[:, 4 + 2 * c : 6 + 2 * c]  # (B, 2)
+    reach = config.square_half_size + 0.9 * config.agent_radius
+    goal = np.repeat(states[:, None], len(SIDES), axis=1).copy()  # (B, 4, 12)
+    goal[..., 0:2] = centres[:, None] + reach * SIDES[None]
+    goal[..., 2:4] = 0.0
+    images = render_states(goal.reshape(-1, states.shape[1]), config)
+    return images.reshape(states.shape[0], len(SIDES), *images.shape[1:])
 
 
 def latent_goal_set(latents: dict[str, torch.Tensor], seek=(), avoid=(), sigma: float = 1.0) -> GoalSet:
@@ -292,6 +325,7 @@ class ToyRun:
     repeats: int = 1
     mode: str = "renoise"
     sigma: float = 1.0
+    goals: str = "heldout"  # dynaguide only: "heldout" demo finals, or "scene" renders of the current layout
 
     @property
     def target(self) -> str:
@@ -357,8 +391,11 @@ def make_runner(models: ToyModels, run: ToyRun, seed: int = 0) -> PolicyRunner:
     if run.method == "classifier":
         factory = classifier_guide_factory(models.classifier, class_weights(run.seek, run.avoid), run.scale)
     elif run.method == "dynaguide":
-        goals = latent_goal_set(models.goals, run.seek, run.avoid, run.sigma)
-        factory = latent_guide_factory(EncodedDynamics(models.encoder, models.dynamics), goals, run.scale)
+        if run.goals not in ("heldout", "scene"):
+            raise ValueError(f"goals must be 'heldout' or 'scene', got {run.goals!r}.")
+        goals = latent_goal_set(models.goals, run.seek, run.avoid, run.sigma) if run.goals == "heldout" else None
+        factory = latent_guide_factory(EncodedDynamics(models.encoder, models.dynamics), goals, run.scale,
+                                       run.seek, run.avoid, run.sigma)
     elif run.method != "base":
         raise ValueError(f"unknown toy method {run.method!r}; use base, classifier or dynaguide.")
     sampler = SamplerConfig(models.policy.config.num_inference_steps, run.repeats, run.mode)
@@ -417,7 +454,10 @@ def cmd_train(args) -> int:
     torch.set_num_threads(args.threads) if args.threads else None
     cfg = _toy_config(args)
     collect(cfg)
-    policy = load_policy(cfg.path("policy") / "model") if _done(cfg, "policy") else train_toy_policy(cfg)
+    if "policy" in args.steps and not _done(cfg, "policy"):
+        policy = train_toy_policy(cfg)
+    else:
+        policy = load_policy(cfg.path("policy") / "model")
     if "classifier" in args.steps and not _done(cfg, "classifier"):
         train_classifier(cfg, policy)
     if "encoder" in args.steps and not (cfg.path("encoder") / "config.json").exists():

@@ -30,6 +30,8 @@ class GoalSet:
         distance: ``"euclidean"`` (paper default) or ``"squared"``.
         positive_weights / negative_weights: optional ``(P,)`` / ``(Q,)`` positive weights per
             condition; they enter as ``log w`` inside the log-sum-exp.
+        per_sample: the banks are ``(B, P, *latent_shape)``: sample b of a batch is scored against
+            its own conditions (e.g. batched rollouts in different scenes, each with its own goals).
     """
 
     positives: torch.Tensor | None = None
@@ -38,37 +40,41 @@ class GoalSet:
     distance: Distance = "euclidean"
     positive_weights: torch.Tensor | None = None
     negative_weights: torch.Tensor | None = None
+    per_sample: bool = False
 
     def __post_init__(self) -> None:
-        self.positives = _as_bank(self.positives, "positives")
-        self.negatives = _as_bank(self.negatives, "negatives")
+        self.positives = _as_bank(self.positives, "positives", self.per_sample)
+        self.negatives = _as_bank(self.negatives, "negatives", self.per_sample)
         if self.positives is None and self.negatives is None:
             raise ValueError(
                 "GoalSet needs at least one desired or undesired outcome: pass `positives` "
                 "(outcomes to seek) and/or `negatives` (outcomes to avoid); both were empty."
             )
+        skip = 2 if self.per_sample else 1
         if self.positives is not None and self.negatives is not None:
-            if self.positives.shape[1:] != self.negatives.shape[1:]:
+            if self.positives.shape[skip:] != self.negatives.shape[skip:]:
                 raise ValueError(
-                    f"positives have latent shape {tuple(self.positives.shape[1:])} but negatives "
-                    f"{tuple(self.negatives.shape[1:])}: embed both with the same encoder."
+                    f"positives have latent shape {tuple(self.positives.shape[skip:])} but negatives "
+                    f"{tuple(self.negatives.shape[skip:])}: embed both with the same encoder."
                 )
+            if self.per_sample and self.positives.shape[0] != self.negatives.shape[0]:
+                raise ValueError("per-sample positives and negatives must cover the same batch.")
         if not (self.sigma > 0 and torch.isfinite(torch.tensor(float(self.sigma)))):
             raise ValueError(f"sigma must be a positive finite temperature, got {self.sigma}.")
         if self.distance not in ("euclidean", "squared"):
             raise ValueError(f"distance must be 'euclidean' or 'squared', got {self.distance!r}.")
-        self.positive_weights = _as_weights(self.positive_weights, self.positives, "positive")
-        self.negative_weights = _as_weights(self.negative_weights, self.negatives, "negative")
+        self.positive_weights = _as_weights(self.positive_weights, self.positives, "positive", skip)
+        self.negative_weights = _as_weights(self.negative_weights, self.negatives, "negative", skip)
 
     @property
     def latent_shape(self) -> tuple[int, ...]:
         bank = self.positives if self.positives is not None else self.negatives
-        return tuple(bank.shape[1:])
+        return tuple(bank.shape[2 if self.per_sample else 1:])
 
     def to(self, device: torch.device | str) -> "GoalSet":
         move = lambda t: None if t is None else t.to(device)  # noqa: E731
         return GoalSet(move(self.positives), move(self.negatives), self.sigma, self.distance,
-                       move(self.positive_weights), move(self.negative_weights))
+                       move(self.positive_weights), move(self.negative_weights), self.per_sample)
 
     def score(self, predicted: torch.Tensor) -> torch.Tensor:
         """Eq. 2 for a batch of predicted latents ``(B, *latent_shape)`` -> ``(B,)``."""
@@ -79,6 +85,9 @@ class GoalSet:
                 "share one latent space."
             )
         z = predicted.flatten(1)  # (B, D)
+        bank = self.positives if self.positives is not None else self.negatives
+        if self.per_sample and bank.shape[0] != z.shape[0]:
+            raise ValueError(f"per-sample goal banks cover {bank.shape[0]} samples but {z.shape[0]} were predicted.")
         d = torch.zeros(z.shape[0], dtype=z.dtype, device=z.device)
         if self.positives is not None:
             d = d + self._soft_min_term(z, self.positives, self.positive_weights)
@@ -88,7 +97,11 @@ class GoalSet:
 
     def _soft_min_term(self, z: torch.Tensor, bank: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
         # log Σ_i w_i exp(−dist(z_i, ẑ)/σ) for every sample: (B, K) distances -> (B,)
-        dist = pairwise_distance(z, bank.flatten(1).to(z), self.distance)
+        if self.per_sample:  # bank (B, K, ...): each sample against its own conditions
+            sq = (z[:, None, :] - bank.flatten(2).to(z)).pow(2).sum(-1)  # (B, K)
+            dist = sq if self.distance == "squared" else torch.sqrt(sq.clamp_min(1e-12))
+        else:
+            dist = pairwise_distance(z, bank.flatten(1).to(z), self.distance)
         return torch.logsumexp(-dist / self.sigma + weights.to(z).log(), dim=1)
 
 
@@ -101,31 +114,31 @@ def pairwise_distance(z: torch.Tensor, bank: torch.Tensor, kind: Distance = "euc
     return torch.sqrt(sq.clamp_min(1e-12))
 
 
-def _as_bank(x: torch.Tensor | None, name: str) -> torch.Tensor | None:
+def _as_bank(x: torch.Tensor | None, name: str, per_sample: bool = False) -> torch.Tensor | None:
     if x is None:
         return None
     x = torch.as_tensor(x, dtype=torch.float32)
-    if x.ndim < 2:
-        raise ValueError(f"{name} must be a batch of latents (K, *latent_shape); got shape {tuple(x.shape)}.")
-    if x.shape[0] == 0:
+    lead = 2 if per_sample else 1
+    if x.ndim < lead + 1:
+        layout = "(B, K, *latent_shape)" if per_sample else "(K, *latent_shape)"
+        raise ValueError(f"{name} must be a batch of latents {layout}; got shape {tuple(x.shape)}.")
+    if x.shape[lead - 1] == 0:
         return None
     if not torch.isfinite(x).all():
-        bad = (~torch.isfinite(x.flatten(1))).any(1).nonzero().flatten().tolist()
+        bad = (~torch.isfinite(x.flatten(lead))).any(-1).nonzero().tolist()
         raise ValueError(f"{name} embeddings {bad} contain NaN or inf: re-embed those goal images.")
     return x
 
 
-def _as_weights(w: torch.Tensor | None, bank: torch.Tensor | None, name: str) -> torch.Tensor | None:
+def _as_weights(w: torch.Tensor | None, bank: torch.Tensor | None, name: str, skip: int = 1) -> torch.Tensor | None:
     if bank is None:
         if w is not None and len(w):
             raise ValueError(f"{name}_weights were given but there are no {name} conditions.")
         return None
+    k = bank.shape[skip - 1]  # conditions per sample
     if w is None:
-        return torch.ones(bank.shape[0])
+        return torch.ones(k)
     w = torch.as_tensor(w, dtype=torch.float32).flatten()
-    if w.shape[0] != bank.shape[0] or not (w > 0).all() or not torch.isfinite(w).all():
-        raise ValueError(
-            f"{name}_weights must be {bank.shape[0]} positive finite numbers (one per condition); "
-            f"got {w.tolist()}."
-        )
+    if w.shape[0] != k or not (w > 0).all() or not torch.isfinite(w).all():
+        raise ValueError(f"{name}_weights must be {k} positive finite numbers (one per condition); got {w.tolist()}.")
     return w
