@@ -80,3 +80,19 @@ def test_scene_goal_images_show_the_agent_at_the_target_square():
             agent = np.array([cols.mean(), -rows.mean()]) / (size - 1) * 2 + np.array([-1, 1])  # row 0 is y = +1
             expected = centre + tc.SIDES[side] * 0.116  # half-size 0.08 + 0.9 · agent radius 0.04
             assert np.linalg.norm(agent - expected) < 0.06
+
+
+def test_demo_runs_on_exported_models_and_says_what_is_missing(trained, tmp_path, capsys):
+    from dynaguide.cli import main
+
+    assets = tmp_path / "assets"
+    assert main(["touchcubes-export", "--root", trained.root, "--dest", str(assets), "--latent-scale", "1",
+                 "--sigma", "1", "--classifier-scale", "1"]) == 0
+    assert not list(assets.rglob("*.pt")) or [p.name for p in assets.rglob("*.pt")] == ["goals.pt"]  # no optimiser state
+    out = tmp_path / "demo"
+    assert main(["demo", "--models", str(assets), "--out", str(out), "--rollouts", "4", "--target", "red"]) == 0
+    rows = json.loads((out / "results.json").read_text())["runs"]
+    assert set(rows) == {"base", "dynaguide-scene-red", "classifier-red"}
+    assert "dynaguide-scene-red" in capsys.readouterr().out
+    with pytest.raises(SystemExit, match="touchcubes-train"):
+        main(["demo", "--models", str(tmp_path / "nothing"), "--out", str(out)])

@@ -41,7 +41,11 @@ def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoen
 
     torch.manual_seed(seed)
     policy = DiffusionPolicy(PolicyConfig(lowdim_keys=("agent_pos",), lowdim_dims=(2,))).eval()
-    encoder = build_encoder(encoder_name)
+    if encoder_name == "dino":  # ViT-S/14 shape (random weights; cost does not depend on them), 8×8 pooled grid
+        vit_s = dict(hidden_size=384, num_hidden_layers=12, num_attention_heads=6, intermediate_size=1536, patch_size=14)
+        encoder = build_encoder("dino", config=vit_s, pool=2)
+    else:
+        encoder = build_encoder(encoder_name)
     n, d = encoder.latent_shape
     c = policy.config
     results: dict = {"encoder": encoder_name, "latent_shape": [n, d], "threads": torch.get_num_threads(),

@@ -3,7 +3,9 @@
 Loads the artifacts under ``dynaguide/assets/touchcubes`` (produced by ``dynaguide touchcubes-train``
 and copied there by ``dynaguide touchcubes-export``), rolls out the base policy and the policy steered
 toward one colour — by DynaGuide with goal images and by the paper's toy classifier — on the same
-scenes, prints the table, and writes results.json, a bar plot and GIFs to ``--out``.
+scenes, prints the table, and writes results.json, a bar plot and GIFs to ``--out``. DynaGuide's goal
+images here are renders of the current layout with the agent at the target square (the squares move
+between resets, so demo finals from other scenes do not say which colour to reach; see the README).
 """
 
 from __future__ import annotations
@@ -23,8 +25,8 @@ def demo_runs(target: str, settings: dict):
 
     return [
         ToyRun("base", "base"),
-        ToyRun(f"dynaguide-{target}", "dynaguide", (target,), scale=settings["latent_scale"], repeats=4,
-               sigma=settings["sigma"]),
+        ToyRun(f"dynaguide-scene-{target}", "dynaguide", (target,), scale=settings["latent_scale"], repeats=4,
+               sigma=settings["sigma"], goals="scene"),
         ToyRun(f"classifier-{target}", "classifier", (target,), scale=settings["classifier_scale"], repeats=4),
     ]
 
@@ -81,7 +83,7 @@ def add_commands(subparsers) -> None:
     p = subparsers.add_parser("demo", help="run the touch-cubes toy end to end on the shipped models")
     p.add_argument("--out", default="out/demo")
     p.add_argument("--target", default="blue", help="colour to steer toward: blue, red, green or yellow")
-    p.add_argument("--rollouts", type=int, default=200, help="rollouts per method (same scenes for each)")
+    p.add_argument("--rollouts", type=int, default=100, help="rollouts per method (same scenes for each)")
     p.add_argument("--seed-base", type=int, default=500_000)
     p.add_argument("--models", default=str(ASSETS), help="directory of the toy artifacts")
     p.add_argument("--threads", type=int, default=0)

@@ -54,7 +54,7 @@ class ToyConfig:
     horizon: int = 16
     n_action_steps: int = 8
     down_dims: tuple[int, ...] = (32, 64, 128)
-    policy: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=16000, batch_size=64, lr=1e-3, warmup_steps=200, checkpoint_every=500))
+    policy: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=32000, batch_size=64, lr=1e-3, warmup_steps=200, checkpoint_every=500))
     classifier: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=6000, batch_size=256, lr=1e-3, ema_decay=None, checkpoint_every=2000))
     encoder_steps: int = 1500
     dynamics: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=3000, batch_size=64, lr=1e-3, checkpoint_every=500))
@@ -350,13 +350,15 @@ def default_runs(classifier_scale: float = 2.0, latent_scale: float = 2.0, sigma
         ToyRun("classifier-blue-repeat", "classifier", ("blue",), scale=classifier_scale, repeats=4, mode="repeat"),
         ToyRun("classifier-blue-m1", "classifier", ("blue",), scale=classifier_scale, repeats=1),
     ]
-    for c in BEHAVIOURS:
-        runs.append(ToyRun(f"dynaguide-{c}", "dynaguide", (c,), scale=latent_scale, repeats=4, sigma=sigma))
-    runs += [
-        ToyRun("dynaguide-blue-not-red", "dynaguide", ("blue",), ("red",), latent_scale, 4, sigma=sigma),
-        ToyRun("dynaguide-not-red", "dynaguide", (), ("red",), latent_scale, 4, sigma=sigma),
-        ToyRun("dynaguide-blue-repeat", "dynaguide", ("blue",), scale=latent_scale, repeats=4, mode="repeat", sigma=sigma),
-    ]
+    for goals, prefix in (("heldout", "dynaguide"), ("scene", "dynaguide-scene")):
+        for c in BEHAVIOURS:
+            runs.append(ToyRun(f"{prefix}-{c}", "dynaguide", (c,), scale=latent_scale, repeats=4, sigma=sigma, goals=goals))
+        runs += [
+            ToyRun(f"{prefix}-blue-not-red", "dynaguide", ("blue",), ("red",), latent_scale, 4, sigma=sigma, goals=goals),
+            ToyRun(f"{prefix}-not-red", "dynaguide", (), ("red",), latent_scale, 4, sigma=sigma, goals=goals),
+            ToyRun(f"{prefix}-blue-repeat", "dynaguide", ("blue",), scale=latent_scale, repeats=4, mode="repeat",
+                   sigma=sigma, goals=goals),
+        ]
     return runs
 
 
@@ -417,8 +419,11 @@ def _outcome_painter(models: ToyModels):
 
 def evaluate(models: ToyModels, runs: list[ToyRun], out_dir: str | Path, n_rollouts: int = 200, seed_base: int = 100_000,
              env_config: TouchCubesConfig | None = None, num_envs: int = 200, video_rollouts: int = 4,
-             command: str = "", progress: bool = True) -> Path:
-    """Roll out every run on the same scenes (seeds ``seed_base + i``); resumable per run."""
+             video_runs: set[str] | None = None, command: str = "", progress: bool = True) -> Path:
+    """Roll out every run on the same scenes (seeds ``seed_base + i``); resumable per run.
+
+    GIFs of the first ``video_rollouts`` rollouts are written for the runs in ``video_runs`` (all if None).
+    """
     from ..eval import ResultsFile, bar_plot, make_row, markdown_table, rollout, save_rollout_gif
 
     out_dir = Path(out_dir)
@@ -430,12 +435,13 @@ def evaluate(models: ToyModels, runs: list[ToyRun], out_dir: str | Path, n_rollo
             continue
         runner = make_runner(models, run)
         t0 = time.time()
-        res = rollout(env, runner, seeds, record_video=video_rollouts, progress=progress)
+        videos = video_rollouts if video_runs is None or run.name in video_runs else 0
+        res = rollout(env, runner, seeds, record_video=videos, progress=progress)
         row = make_row(run.method, run.target, [res.labels], BEHAVIOURS, target_labels=run.target_labels,
                        config=dataclasses.asdict(run), seeds=[seeds[0], seeds[-1]], command=command,
                        wall_s=time.time() - t0, **{"timings": res.timings()})
         results.put(run.name, row)
-        if video_rollouts:
+        if videos:
             save_rollout_gif(res, out_dir / "videos" / f"{run.name}.gif", target=run.target_labels[0] if run.target_labels else None)
     rows = {name: results.get(name) for name in [r.name for r in runs] if results.has(name)}
     bar_plot(rows, out_dir / "distribution.png", title="touch-cubes: first square touched")
@@ -484,7 +490,7 @@ def cmd_evaluate(args) -> int:
     if args.runs:
         runs = [r for r in runs if r.name in args.runs]
     path = evaluate(models, runs, args.out, args.rollouts, args.seed_base, num_envs=args.num_envs,
-                    command="dynaguide " + " ".join(args.argv))
+                    video_runs=set(args.video_runs), command="dynaguide " + " ".join(args.argv))
     print((Path(args.out) / "results.md").read_text())
     print(f"wrote {path}")
     return 0
@@ -508,5 +514,7 @@ def add_commands(subparsers) -> None:
     p.add_argument("--latent-scale", type=float, default=2.0)
     p.add_argument("--sigma", type=float, default=1.0)
     p.add_argument("--runs", nargs="*", help="only these run names")
+    p.add_argument("--video-runs", nargs="*", default=["base", "classifier-blue", "dynaguide-blue", "dynaguide-scene-blue"],
+                   help="runs that get a GIF of their first rollouts")
     p.add_argument("--threads", type=int, default=0)
     p.set_defaults(func=cmd_evaluate, argv=sys.argv[1:])
