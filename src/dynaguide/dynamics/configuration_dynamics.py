@@ -22,7 +22,8 @@ class DynamicsConfig:
             normalised action space.
         d_model / num_heads / num_layers: transformer width, heads and depth (paper: 384 / 8 / 6;
             that size is too slow to train on a laptop CPU, keep it for GPUs).
-        num_decoder_layers: ``"cached"`` only: decoder blocks run per guidance call.
+        num_decoder_layers / decoder_mlp_ratio: ``"cached"`` only: the blocks run per guidance call,
+            light by default (1 block, MLP 2× wide) since they run K·M times per chunk.
         residual: predict ẑ = z_t + Δ (most of the scene does not move in one behaviour).
         target: what the model predicts: ``"segment_end"`` (last frame of the behaviour segment,
             paper on CALVIN) or an int H (the frame H steps ahead, paper on the real robot).
@@ -37,7 +38,8 @@ class DynamicsConfig:
     d_model: int = 128
     num_heads: int = 4
     num_layers: int = 4
-    num_decoder_layers: int = 2
+    num_decoder_layers: int = 1
+    decoder_mlp_ratio: int = 2
     mlp_ratio: int = 4
     dropout: float = 0.0
     residual: bool = True

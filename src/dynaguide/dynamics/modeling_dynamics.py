@@ -105,8 +105,8 @@ class CrossBlock(nn.Module):
         super().__init__()
         self.norm_q, self.norm_kv, self.norm_mlp = nn.LayerNorm(c.d_model), nn.LayerNorm(c.d_model), nn.LayerNorm(c.d_model)
         self.attn = nn.MultiheadAttention(c.d_model, c.num_heads, dropout=c.dropout, batch_first=True)
-        self.mlp = nn.Sequential(nn.Linear(c.d_model, c.mlp_ratio * c.d_model), nn.GELU(),
-                                 nn.Linear(c.mlp_ratio * c.d_model, c.d_model))
+        width = c.decoder_mlp_ratio * c.d_model
+        self.mlp = nn.Sequential(nn.Linear(c.d_model, width), nn.GELU(), nn.Linear(width, c.d_model))
 
     def forward(self, q: torch.Tensor, kv: torch.Tensor) -> torch.Tensor:
         kv = self.norm_kv(kv)

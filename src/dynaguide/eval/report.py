@@ -138,10 +138,17 @@ def _tick(run: str, row: Mapping[str, Any]) -> str:
 def _label_colours(labels: Sequence[str]) -> dict[str, Any]:
     import matplotlib
 
+    from matplotlib.colors import is_color_like, to_rgba
+
     cmap = matplotlib.colormaps["tab10" if len(labels) <= 10 else "tab20"]
     colours = {}
     for i, label in enumerate(labels):
-        colours[label] = (0.6, 0.6, 0.6, 1.0) if label == NO_BEHAVIOUR else cmap(i % cmap.N)
+        if label == NO_BEHAVIOUR:
+            colours[label] = (0.6, 0.6, 0.6, 1.0)
+        elif is_color_like(label):  # a label that names a colour (touch-cubes squares) is drawn in it
+            colours[label] = to_rgba("gold" if label == "yellow" else label)
+        else:
+            colours[label] = cmap(i % cmap.N)
     return colours
 
 

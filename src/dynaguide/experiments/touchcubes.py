@@ -212,7 +212,8 @@ def dynamics_data(cfg: ToyConfig, policy: DiffusionPolicy, encoder, name: str = 
 def dynamics_config(cfg: ToyConfig, encoder, architecture: str = "cached") -> DynamicsConfig:
     n, d = encoder.latent_shape
     return DynamicsConfig(architecture=architecture, num_tokens=n, token_dim=d, proprio_dim=2, action_dim=2,
-                          horizon=cfg.horizon, d_model=cfg.dynamics_d_model, num_heads=4, num_layers=2, num_decoder_layers=2)
+                          horizon=cfg.horizon, d_model=cfg.dynamics_d_model, num_heads=4, num_layers=2, num_decoder_layers=2,
+                          decoder_mlp_ratio=4)
 
 
 def train_toy_dynamics(cfg: ToyConfig, policy: DiffusionPolicy, encoder, progress: bool = True) -> LatentDynamicsModel:
