@@ -134,3 +134,14 @@ def test_encoded_dynamics_saves_loads_and_checks_the_encoder(tmp_path):
     assert loaded.embed_goals(state).shape == (3, 1, 5)
     with pytest.raises(ValueError, match="trained with"):
         EncodedDynamics(IdentityEncoder(4), LatentDynamicsModel(cfg))
+
+
+def test_cross_attention_equals_torch_multihead_attention_with_the_same_weights():
+    from dynaguide.dynamics.modeling_dynamics import CrossAttention
+
+    torch.manual_seed(0)
+    ours = CrossAttention(16, 4).eval()
+    ref = torch.nn.MultiheadAttention(16, 4, batch_first=True).eval()
+    ref.load_state_dict(ours.state_dict())  # same parameter names and shapes
+    q, kv = torch.randn(3, 7, 16), torch.randn(3, 5, 16)
+    assert torch.allclose(ours(q, kv), ref(q, kv, kv, need_weights=False)[0], atol=1e-5)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import torch
 import torch.nn as nn
+import torch.nn.functional as F
 
 from .configuration_dynamics import DynamicsConfig
 
@@ -98,19 +99,46 @@ class LatentDynamicsModel(nn.Module):
         return self.predict(self.encode_context(tokens, proprio), actions)
 
 
+class CrossAttention(nn.Module):
+    """Multi-head attention of queries over keys/values, with ``nn.MultiheadAttention``'s parameter layout.
+
+    It runs K·M times per chunk at small sizes, where ``nn.MultiheadAttention``'s per-call checks cost
+    as much as the arithmetic; this is the same computation in four kernels.
+    """
+
+    def __init__(self, d_model: int, num_heads: int, dropout: float = 0.0) -> None:
+        super().__init__()
+        self.num_heads, self.dropout = num_heads, dropout
+        self.in_proj_weight = nn.Parameter(torch.empty(3 * d_model, d_model))
+        self.in_proj_bias = nn.Parameter(torch.zeros(3 * d_model))
+        self.out_proj = nn.Linear(d_model, d_model)
+        nn.init.xavier_uniform_(self.in_proj_weight)
+        nn.init.zeros_(self.out_proj.bias)
+
+    def forward(self, q: torch.Tensor, kv: torch.Tensor) -> torch.Tensor:
+        b, nq, d = q.shape
+        h = self.num_heads
+        w_q, w_kv = self.in_proj_weight.split([d, 2 * d])
+        b_q, b_kv = self.in_proj_bias.split([d, 2 * d])
+        q = F.linear(q, w_q, b_q).view(b, nq, h, d // h).transpose(1, 2)  # (B, h, Nq, d/h)
+        k, v = F.linear(kv, w_kv, b_kv).view(b, -1, 2, h, d // h).permute(2, 0, 3, 1, 4)  # (B, h, Nk, d/h) each
+        o = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
+        return self.out_proj(o.transpose(1, 2).reshape(b, nq, d))
+
+
 class CrossBlock(nn.Module):
     """Observation tokens attend to the action tokens, then an MLP (pre-norm residual block)."""
 
     def __init__(self, c: DynamicsConfig) -> None:
         super().__init__()
         self.norm_q, self.norm_kv, self.norm_mlp = nn.LayerNorm(c.d_model), nn.LayerNorm(c.d_model), nn.LayerNorm(c.d_model)
-        self.attn = nn.MultiheadAttention(c.d_model, c.num_heads, dropout=c.dropout, batch_first=True)
+        self.attn = CrossAttention(c.d_model, c.num_heads, c.dropout)
         width = c.decoder_mlp_ratio * c.d_model
         self.mlp = nn.Sequential(nn.Linear(c.d_model, width), nn.GELU(), nn.Linear(width, c.d_model))
 
     def forward(self, q: torch.Tensor, kv: torch.Tensor) -> torch.Tensor:
         kv = self.norm_kv(kv)
-        q = q + self.attn(self.norm_q(q), kv, kv, need_weights=False)[0]
+        q = q + self.attn(self.norm_q(q), kv)
         return q + self.mlp(self.norm_mlp(q))
 
 
