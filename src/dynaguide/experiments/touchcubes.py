@@ -144,7 +144,6 @@ def train_classifier(cfg: ToyConfig, policy: DiffusionPolicy, progress: bool = T
     from ..training import train
 
     w = windows(cfg)
-    cache = w.load()
     scheduler = policy.make_scheduler()
     labels = np.array([BEHAVIOURS.index(lab) for lab in w.labels])
     config = OutcomeClassifierConfig(feature_dim=12, action_dim=2, horizon=cfg.horizon, classes=BEHAVIOURS)
@@ -164,7 +163,6 @@ def train_classifier(cfg: ToyConfig, policy: DiffusionPolicy, progress: bool = T
 
     train(model, lambda m, b: m.loss(b), sample, cfg.classifier, cfg.path("classifier"), save, progress=progress,
           desc="classifier")
-    del cache
     return load_classifier(cfg.path("classifier") / "model")
 
 
@@ -451,15 +449,10 @@ def evaluate(models: ToyModels, runs: list[ToyRun], out_dir: str | Path, n_rollo
 
 
 # ---------------------------------------------------------------- commands
-def _toy_config(args) -> ToyConfig:
-    cfg = ToyConfig(root=args.root)
-    return cfg
-
-
 def cmd_train(args) -> int:
     """Run the whole toy training pipeline (each step skipped when its artifact exists; all resumable)."""
     torch.set_num_threads(args.threads) if args.threads else None
-    cfg = _toy_config(args)
+    cfg = ToyConfig(root=args.root)
     collect(cfg)
     if "policy" in args.steps and not _done(cfg, "policy"):
         policy = train_toy_policy(cfg)
