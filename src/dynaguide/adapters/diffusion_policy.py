@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import weakref
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -31,31 +30,19 @@ import torch
 
 from ..guidance.guide import Guide
 from ..guidance.sampler import SamplerConfig, Trace, guided_sample
-from .errors import AlreadySteeredError, FlowMatchingPolicyError, NotADiffusionPolicyError
-from .patching import CheckedGuide, InstancePatches, as_guide_factory, attached, check_prediction_type, recording_method
+from .errors import FlowMatchingPolicyError, NotADiffusionPolicyError
+from .patching import CheckedGuide, SteeringHandle, as_guide_factory, attached, check_prediction_type, recording_method
 
 GuideFactory = Callable[[Any], "Guide | None"]
 
-_STEERED: "weakref.WeakKeyDictionary[Any, DiffusionPolicySteering]" = weakref.WeakKeyDictionary()
 
 
 @dataclass(eq=False)
-class DiffusionPolicySteering:
-    """Handle returned by :func:`attach` (fields as in :class:`dynaguide.adapters.lerobot.LeRobotSteering`)."""
+class DiffusionPolicySteering(SteeringHandle):
+    """The handle :func:`attach` returns (fields: :class:`dynaguide.adapters.patching.SteeringHandle`)."""
 
-    policy: Any
-    guide_factory: GuideFactory
-    sampler_config: SamplerConfig
-    record_trace: bool = False
-    last_guide: Guide | None = None
-    last_trace: Trace | None = None
-    chunks_sampled: int = 0
-    _patches: InstancePatches = field(default_factory=InstancePatches, repr=False)
     _obs_dict: Any = field(default=None, repr=False)
 
-    @property
-    def attached(self) -> bool:
-        return _STEERED.get(self.policy) is self
 
 
 class ActionDimsGuide:
@@ -80,8 +67,7 @@ def attach(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: Sam
     """Steer ``policy`` until :func:`detach`. Same contract as :func:`dynaguide.adapters.lerobot.attach`;
     the factory receives the ``obs_dict`` of the ``predict_action`` call in progress (or None)."""
     _check_policy(policy)
-    if policy in _STEERED:
-        raise AlreadySteeredError(f"this {type(policy).__name__} is already steered; detach(handle) first.")
+    DiffusionPolicySteering.check_not_steered(policy)
     guide_factory = as_guide_factory(guide_factory)
     if sampler_config is None:
         sampler_config = SamplerConfig(num_inference_steps=int(policy.num_inference_steps))
@@ -89,15 +75,13 @@ def attach(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: Sam
     if hasattr(policy, "predict_action"):
         handle._patches.bind(policy, "predict_action", recording_method(policy.predict_action, handle, "_obs_dict"))
     handle._patches.bind(policy, "conditional_sample", _make_guided_conditional_sample(handle))
-    _STEERED[policy] = handle
+    handle.register()
     return handle
 
 
 def detach(handle: DiffusionPolicySteering) -> None:
     """Undo :func:`attach`; the policy is bit-for-bit what it was."""
-    handle._patches.restore()
-    if _STEERED.get(handle.policy) is handle:
-        del _STEERED[handle.policy]
+    handle.release()
     handle._obs_dict = None
 
 

@@ -27,7 +27,6 @@ un-normalisation); autograd then applies the chain rule through it. LeRobot's ``
 from __future__ import annotations
 
 import contextlib
-import weakref
 from dataclasses import dataclass, field
 from typing import Any, Callable, Mapping
 
@@ -37,11 +36,10 @@ from ..guidance.guide import Guide
 from ..guidance.sampler import SamplerConfig, Trace, guided_sample
 from .errors import (
     ActionShapeMismatchError,
-    AlreadySteeredError,
     FlowMatchingPolicyError,
     NotADiffusionPolicyError,
 )
-from .patching import CheckedGuide, InstancePatches, as_guide_factory, attached, check_prediction_type, recording_method
+from .patching import CheckedGuide, SteeringHandle, as_guide_factory, attached, check_prediction_type, recording_method
 
 GuideFactory = Callable[[Any], "Guide | None"]  # raw observation batch (or None) -> guide for this chunk
 
@@ -49,41 +47,17 @@ GuideFactory = Callable[[Any], "Guide | None"]  # raw observation batch (or None
 FLOW_MATCHING_POLICIES = ("pi0", "pi05", "pi0_fast", "smolvla", "groot", "xvla", "wall_x", "evo1")
 ENTRY_POINTS = ("select_action", "predict_action_chunk")
 
-_STEERED: "weakref.WeakKeyDictionary[Any, LeRobotSteering]" = weakref.WeakKeyDictionary()
-
 
 @dataclass(eq=False)
-class LeRobotSteering:
-    """The handle ``attach`` returns: what is steered, with what, and what the last chunk did.
+class LeRobotSteering(SteeringHandle):
+    """The handle :func:`attach` returns (fields: :class:`dynaguide.adapters.patching.SteeringHandle`)."""
 
-    Attributes:
-        policy: the steered ``DiffusionPolicy``.
-        guide_factory: called once per chunk with the raw observation batch; returns a Guide or None
-            (None samples that chunk unguided).
-        sampler_config: K levels, M repeats and the repeat mode used for every chunk.
-        record_trace: keep the per-step :class:`~dynaguide.guidance.Trace` of the last chunk.
-        last_guide: the guide the factory returned for the last chunk (None if unguided).
-        last_trace: that chunk's trace when ``record_trace``.
-        chunks_sampled: how many chunks went through the guided loop since ``attach``.
-    """
-
-    policy: Any
-    guide_factory: GuideFactory
-    sampler_config: SamplerConfig
-    record_trace: bool = False
-    last_guide: Guide | None = None
-    last_trace: Trace | None = None
-    chunks_sampled: int = 0
-    _patches: InstancePatches = field(default_factory=InstancePatches, repr=False)
     _observation: Any = field(default=None, repr=False)
     _observe_mode: bool = field(default=False, repr=False)
     _entry_batch: Any = field(default=None, repr=False)
     _entry_depth: int = field(default=0, repr=False)
     _model_batch: Any = field(default=None, repr=False)
 
-    @property
-    def attached(self) -> bool:
-        return _STEERED.get(self.policy) is self
 
     def observe(self, raw_batch: Mapping[str, Any]) -> None:
         """Give the raw (un-normalised) observation that the *next* chunk's guide factory receives.
@@ -122,25 +96,20 @@ def attach(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: Sam
         record_trace: keep the last chunk's per-step trace on the handle.
     """
     diffusion = _diffusion_model(policy)
-    if policy in _STEERED:
-        raise AlreadySteeredError(
-            f"this {type(policy).__name__} is already steered; call detach(handle) before attaching again."
-        )
+    LeRobotSteering.check_not_steered(policy)
     guide_factory = as_guide_factory(guide_factory)
     if sampler_config is None:
         sampler_config = SamplerConfig(num_inference_steps=int(diffusion.num_inference_steps))
     handle = LeRobotSteering(policy, guide_factory, sampler_config, record_trace)
     _bind_entry_points(handle, policy, diffusion)
     handle._patches.bind(diffusion, "conditional_sample", _make_guided_conditional_sample(handle, policy))
-    _STEERED[policy] = handle
+    handle.register()
     return handle
 
 
 def detach(handle: LeRobotSteering) -> None:
     """Undo :func:`attach`: the instance attributes it set are removed (or earlier ones put back)."""
-    handle._patches.restore()
-    if _STEERED.get(handle.policy) is handle:
-        del _STEERED[handle.policy]
+    handle.release()
     handle._observation = handle._entry_batch = handle._model_batch = None
 
 

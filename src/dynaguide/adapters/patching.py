@@ -9,13 +9,16 @@ from __future__ import annotations
 
 import contextlib
 import types
-from typing import Any, Callable, Iterator
+import weakref
+from dataclasses import dataclass, field
+from typing import Any, Callable, ClassVar, Iterator
 
 import torch
 
 from ..guidance.guide import Guide
+from ..guidance.sampler import SamplerConfig, Trace
 from ..guidance.parameterization import PREDICTION_TYPES
-from .errors import ActionShapeMismatchError, UnsupportedPredictionTypeError
+from .errors import ActionShapeMismatchError, AlreadySteeredError, UnsupportedPredictionTypeError
 
 _MISSING = object()
 
@@ -39,6 +42,58 @@ class InstancePatches:
                 obj.__dict__.pop(name, None)
             else:  # someone else had an instance attribute there before us: put theirs back
                 obj.__dict__[name] = previous
+
+
+@dataclass(eq=False)
+class SteeringHandle:
+    """What every adapter's ``attach`` returns: what is steered, with what, and what the last chunk did.
+
+    Attributes:
+        policy: the steered policy instance.
+        guide_factory: called once per chunk with the raw observation; returns a Guide or None
+            (None samples that chunk unguided).
+        sampler_config: K levels, M repeats and the repeat mode used for every chunk.
+        record_trace: keep the per-step :class:`~dynaguide.guidance.Trace` of the last chunk.
+        last_guide: the guide the factory returned for the last chunk (None if unguided).
+        last_trace: that chunk's trace when ``record_trace``.
+        chunks_sampled: how many chunks went through the guided loop since ``attach``.
+    """
+
+    # each adapter keeps its own registry of steered instances (weak: a dropped policy is forgotten)
+    registry: ClassVar["weakref.WeakKeyDictionary[Any, SteeringHandle]"]
+
+    policy: Any
+    guide_factory: Callable[[Any], Any]
+    sampler_config: SamplerConfig
+    record_trace: bool = False
+    last_guide: Guide | None = None
+    last_trace: Trace | None = None
+    chunks_sampled: int = 0
+    _patches: InstancePatches = field(default_factory=InstancePatches, repr=False)
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.registry = weakref.WeakKeyDictionary()
+
+    @property
+    def attached(self) -> bool:
+        return self.registry.get(self.policy) is self
+
+    @classmethod
+    def check_not_steered(cls, policy: Any) -> None:
+        if policy in cls.registry:
+            raise AlreadySteeredError(
+                f"this {type(policy).__name__} is already steered; call detach(handle) before attaching again."
+            )
+
+    def register(self) -> None:
+        self.registry[self.policy] = self
+
+    def release(self) -> None:
+        """Undo every patch and forget the policy: it is bit-for-bit what it was before ``attach``."""
+        self._patches.restore()
+        if self.registry.get(self.policy) is self:
+            del self.registry[self.policy]
 
 
 def as_guide_factory(guide_factory: Any) -> Callable[[Any], Any]:
