@@ -30,8 +30,8 @@ import torch
 
 from ..guidance.guide import Guide
 from ..guidance.sampler import SamplerConfig, Trace, guided_sample
-from .errors import FlowMatchingPolicyError, NotADiffusionPolicyError
-from .patching import CheckedGuide, SteeringHandle, as_guide_factory, attached, check_prediction_type, recording_method
+from .errors import NotADiffusionPolicyError
+from .patching import CheckedGuide, SteeringHandle, as_guide_factory, attached, check_diffusion_scheduler, recording_method
 
 GuideFactory = Callable[[Any], "Guide | None"]
 
@@ -119,13 +119,7 @@ def _check_policy(policy: Any) -> None:
             "conditional_sample(condition_data, condition_mask, ...), .model, .noise_scheduler, "
             ".num_inference_steps and .action_dim. For LeRobot policies use dynaguide.adapters.lerobot."
         )
-    scheduler = getattr(policy, "noise_scheduler", None)
-    if scheduler is None or not hasattr(scheduler, "alphas_cumprod"):
-        found = "no noise_scheduler" if scheduler is None else f"a {type(scheduler).__name__} without alphas_cumprod"
-        raise FlowMatchingPolicyError(
-            f"{type(policy).__name__} has {found}: guidance needs a diffusers DDPM/DDIM scheduler."
-        )
-    check_prediction_type(scheduler, f"{type(policy).__name__}'s {type(scheduler).__name__}")
+    check_diffusion_scheduler(getattr(policy, "noise_scheduler", None), type(policy).__name__)
 
 
 def _make_guided_conditional_sample(handle: DiffusionPolicySteering) -> Callable[..., torch.Tensor]:

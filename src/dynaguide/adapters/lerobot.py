@@ -39,7 +39,7 @@ from .errors import (
     FlowMatchingPolicyError,
     NotADiffusionPolicyError,
 )
-from .patching import CheckedGuide, SteeringHandle, as_guide_factory, attached, check_prediction_type, recording_method
+from .patching import CheckedGuide, SteeringHandle, as_guide_factory, attached, check_diffusion_scheduler, recording_method
 
 GuideFactory = Callable[[Any], "Guide | None"]  # raw observation batch (or None) -> guide for this chunk
 
@@ -212,14 +212,7 @@ def _diffusion_model(policy: Any) -> Any:
             f"{type(policy).__name__}.diffusion ({type(diffusion).__name__}) lacks {missing}: not a LeRobot "
             "DiffusionModel with a denoising loop."
         )
-    scheduler = getattr(diffusion, "noise_scheduler", None)
-    if scheduler is None or not hasattr(scheduler, "alphas_cumprod"):
-        found = "no noise_scheduler" if scheduler is None else f"a {type(scheduler).__name__} without alphas_cumprod"
-        raise FlowMatchingPolicyError(
-            f"{type(policy).__name__}.diffusion has {found}: that is a flow-matching (or other non-DDPM) "
-            "sampler; guidance needs a diffusers DDPMScheduler/DDIMScheduler."
-        )
-    check_prediction_type(scheduler, f"{type(policy).__name__}'s {type(scheduler).__name__}")
+    check_diffusion_scheduler(getattr(diffusion, "noise_scheduler", None), f"{type(policy).__name__}.diffusion")
     return diffusion
 
 

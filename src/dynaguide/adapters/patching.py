@@ -18,7 +18,7 @@ import torch
 from ..guidance.guide import Guide
 from ..guidance.sampler import SamplerConfig, Trace
 from ..guidance.parameterization import PREDICTION_TYPES
-from .errors import ActionShapeMismatchError, AlreadySteeredError, UnsupportedPredictionTypeError
+from .errors import ActionShapeMismatchError, AlreadySteeredError, FlowMatchingPolicyError, UnsupportedPredictionTypeError
 
 _MISSING = object()
 
@@ -127,6 +127,17 @@ def attached(attach: Callable[..., Any], detach: Callable[[Any], None], *args: A
         yield handle
     finally:
         detach(handle)
+
+
+def check_diffusion_scheduler(scheduler: Any, owner: str) -> str:
+    """The scheduler must be a diffusers DDPM/DDIM one whose output the sampler can convert; returns its prediction type."""
+    if scheduler is None or not hasattr(scheduler, "alphas_cumprod"):
+        found = "no noise_scheduler" if scheduler is None else f"a {type(scheduler).__name__} without alphas_cumprod"
+        raise FlowMatchingPolicyError(
+            f"{owner} has {found}: that is a flow-matching (or other non-DDPM) sampler; guidance needs a "
+            "diffusers DDPMScheduler/DDIMScheduler."
+        )
+    return check_prediction_type(scheduler, f"{owner}'s {type(scheduler).__name__}")
 
 
 def check_prediction_type(scheduler: Any, where: str) -> str:
