@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # modules that own commands, in the order `dynaguide --help` lists them
@@ -32,7 +33,14 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except (FileNotFoundError, FileExistsError, ValueError, KeyError, TypeError) as error:
+        # bad input (missing artifact, wrong shape, mismatched dataset): the message names the fix
+        if os.environ.get("DYNAGUIDE_TRACEBACK"):
+            raise
+        print(f"dynaguide {args.command}: error: {error}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
