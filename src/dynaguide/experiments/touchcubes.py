@@ -255,11 +255,19 @@ def latent_guide_factory(model: EncodedDynamics, goals: GoalSet | None, scale: f
     """Guides from a fixed goal set (held-out demo finals) or, with ``goals=None``, from per-scene goal
     renders of the sought / avoided colours (see :func:`scene_goal_images`)."""
 
+    def embed(state: np.ndarray, colours) -> torch.Tensor | None:
+        """(B, len(colours)·4, N, D): each scene's goal renders of ``colours``, embedded with φ."""
+        if not colours:
+            return None
+        banks = []
+        for c in colours:
+            images = scene_goal_images(state, c)  # (B, 4, H, W, 3)
+            latents = model.embed_goals(images.reshape(-1, *images.shape[2:]))  # (B·4, N, D)
+            banks.append(latents.view(state.shape[0], len(SIDES), *latents.shape[1:]))
+        return torch.cat(banks, dim=1)
+
     def scene_goals(state: np.ndarray) -> GoalSet:
-        embed = lambda colours: None if not colours else torch.cat(  # noqa: E731
-            [model.embed_goals(scene_goal_images(state, c).reshape(-1, *scene_goal_images(state[:1], c).shape[2:]))
-             .view(state.shape[0], len(SIDES), *model.encoder.latent_shape) for c in colours], dim=1)
-        return GoalSet(embed(seek), embed(avoid), sigma=sigma, per_sample=True)
+        return GoalSet(embed(state, seek), embed(state, avoid), sigma=sigma, per_sample=True)
 
     def factory(obs_history):
         ctx = model.encode_context(obs_history["image"][:, -1], obs_history["agent_pos"][:, -1])
