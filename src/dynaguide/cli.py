@@ -13,14 +13,26 @@ COMMAND_MODULES = (
     "dynaguide.experiments.touchcubes",
     "dynaguide.envs.touchcubes_commands",
     "dynaguide.envs.playtable.commands",
+    "dynaguide.experiments.playtable.commands",
     "dynaguide.encoders.commands",
     "dynaguide.eval",
     "dynaguide.bench",
 )
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, but a bad option ends in one line naming it (sub-parsers inherit the class)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
+# user errors: a missing or damaged file, a bad value, a mismatched dataset; their messages name the fix
+USER_ERRORS = (OSError, ValueError, KeyError, TypeError, FloatingPointError)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="dynaguide", description=__import__("dynaguide").__doc__)
+    parser = _Parser(prog="dynaguide", description=__import__("dynaguide").__doc__)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name in COMMAND_MODULES:
         importlib.import_module(name).add_commands(sub)
@@ -28,18 +40,22 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run a command; returns its exit status (2 for a user error, printed as one line on stderr)."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as stop:  # --help, or a bad option (already printed)
+        return stop.code if isinstance(stop.code, int) else 2
     if not getattr(args, "func", None):
         parser.print_help()
         return 0
     try:
         return int(args.func(args) or 0)
-    except (FileNotFoundError, FileExistsError, ValueError, KeyError, TypeError) as error:
-        # bad input (missing artifact, wrong shape, mismatched dataset): the message names the fix
+    except USER_ERRORS as error:
         if os.environ.get("DYNAGUIDE_TRACEBACK"):
             raise
-        print(f"dynaguide {args.command}: error: {error}", file=sys.stderr)
+        message = error.args[0] if isinstance(error, KeyError) and error.args else error
+        print(f"dynaguide {args.command}: error: {' '.join(str(message).split())}", file=sys.stderr)
         return 2
 
 

@@ -587,6 +587,21 @@ class WindowIndex:
         self._cache = cache
         return cache
 
+    def attach(self, key: str, per_frame: np.ndarray) -> None:
+        """Serve ``per_frame`` (one row per frame, in this index's flat frame order) as obs ``key``.
+
+        For values computed once from the stored frames, e.g. frozen-encoder features: batches then
+        carry ``obs/<key>`` histories exactly like a stored observation.
+        """
+        per_frame = np.asarray(per_frame)
+        if per_frame.shape[0] != len(self):
+            raise ValueError(f"attach({key!r}): expected one row per frame ({len(self)}), got {per_frame.shape[0]}.")
+        cache = self.load()
+        if key in cache:
+            raise ValueError(f"attach({key!r}): the windows already serve {key!r}; pick another key.")
+        cache[key] = per_frame
+        self.obs_keys = self.obs_keys + (key,)
+
     def get(self, indices: np.ndarray | Sequence[int]) -> dict[str, Any]:
         """Batch of windows; see the class docstring for each key's meaning and shape."""
         idx = np.asarray(indices)

@@ -44,3 +44,41 @@ def error_by_progress(model: LatentDynamicsModel, data: DynamicsData, bins: int 
         rows.append({"progress_from": lo, "progress_to": hi, "n": int(m.sum()),
                      "error": err[m].mean().item() if m.any() else float("nan")})
     return rows
+
+
+@torch.no_grad()
+def goal_retrieval(predicted: torch.Tensor, labels: list[str], goal_sets: dict[str, torch.Tensor], sigma: float,
+                   current: torch.Tensor | None = None) -> dict:
+    """Does each predicted outcome lie nearest (Eq. 2 soft-min) to its own behaviour's goal set?
+
+    Args:
+        predicted: ``(n, *latent)`` predicted outcome latents ẑ of held-out demos.
+        labels: the behaviour each demo really did (a key of ``goal_sets``).
+        goal_sets: behaviour -> ``(K, *latent)`` goal latents.
+        sigma: the soft-min temperature of Eq. 2.
+        current: ``(n, *latent)`` latents of the observations the predictions start from. With it the
+            score is the *gain* d_b(ẑ) − d_b(z_t): how much the chunk moves the outcome toward each set.
+            That is what guidance acts on (∇d), and it removes what the scene already shares with every
+            set (parts that were already in some other behaviour's goal state).
+
+    Returns ``{"behaviours", "confusion" (rows: true, columns: retrieved, counts), "accuracy" per true
+    behaviour, "mean_accuracy"}``.
+    """
+    from ..guidance.goals import GoalSet
+
+    names = list(goal_sets)
+    unknown = set(labels) - set(names)
+    if unknown:
+        raise ValueError(f"labels {sorted(unknown)} have no goal set; goal sets exist for {names}.")
+    if len(labels) != predicted.shape[0] or (current is not None and current.shape != predicted.shape):
+        raise ValueError("predicted, labels and current must describe the same demos (one row each).")
+    scores = torch.stack([GoalSet(goal_sets[b], sigma=sigma).score(predicted) for b in names], dim=1)  # (n, B)
+    if current is not None:
+        scores = scores - torch.stack([GoalSet(goal_sets[b], sigma=sigma).score(current) for b in names], dim=1)
+    retrieved = scores.argmax(dim=1).tolist()
+    confusion = [[0] * len(names) for _ in names]
+    for true, got in zip(labels, retrieved):
+        confusion[names.index(true)][got] += 1
+    accuracy = {b: (confusion[i][i] / max(sum(confusion[i]), 1)) for i, b in enumerate(names)}
+    return {"behaviours": names, "confusion": confusion, "accuracy": accuracy,
+            "mean_accuracy": sum(accuracy.values()) / len(accuracy)}

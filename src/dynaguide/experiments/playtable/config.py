@@ -1,0 +1,96 @@
+"""Sizes of the play-table pipeline: data, encoder, base policy, dynamics model and goal sets.
+
+One dataclass, saved as ``pipeline.json`` beside the artifacts it produced. The defaults are the
+committed models (each stage fits this 2-core CPU); ``tiny()`` is the same pipeline at test size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ...training import TrainConfig
+
+
+@dataclass
+class EncoderSettings:
+    """The frozen convolutional autoencoder φ (``dynaguide.encoders.autoencoder``) trained on play frames."""
+
+    downsample: int = 8  # 96 px -> a 12×12 latent grid: 144 tokens
+    latent_channels: int = 8  # token dimension
+    base_channels: int = 16
+    steps: int = 3000
+    batch_size: int = 32
+    lr: float = 2e-3
+
+
+@dataclass
+class PlayTablePipelineConfig:
+    """Everything ``dynaguide playtable-train`` builds, under ``root``.
+
+    The base policy never sees privileged state: it observes the static camera through the frozen
+    encoder (features computed once per frame and cached) plus the gripper's proprioception.
+    """
+
+    root: str = "runs/playtable"
+    train_episodes: int = 1100  # 100 per behaviour (balanced rounds)
+    heldout_episodes: int = 440  # 40 per behaviour: goal sets (20) and retrieval diagnostics (20), disjoint
+    seed: int = 0
+    image_size: int = 96
+    horizon: int = 16
+    n_obs_steps: int = 2
+    n_action_steps: int = 8
+    underrepresent: dict[str, float] = field(default_factory=dict)  # e.g. {"switch_on": 10} (Exp 5)
+    encoder: EncoderSettings = field(default_factory=EncoderSettings)
+    policy_down_dims: tuple[int, ...] = (64, 128, 256)
+    policy: TrainConfig = field(default_factory=lambda: TrainConfig(
+        steps=20000, batch_size=256, lr=1e-3, warmup_steps=500, checkpoint_every=1000, log_every=100))
+    dynamics_d_model: int = 128
+    dynamics_layers: int = 2
+    dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(
+        steps=6000, batch_size=64, lr=1e-3, warmup_steps=200, checkpoint_every=500, log_every=100))
+    goals_per_behaviour: int = 20
+    max_steps: int = 300  # evaluation horizon in env steps
+
+    @classmethod
+    def tiny(cls, root: str) -> "PlayTablePipelineConfig":
+        """The whole pipeline at test size (seconds): two rounds of demos, a few optimiser steps."""
+        small = lambda steps, bs: TrainConfig(steps=steps, batch_size=bs, lr=2e-3, warmup_steps=2,  # noqa: E731
+                                              checkpoint_every=steps, log_every=5)
+        return cls(root=root, train_episodes=22, heldout_episodes=22, image_size=64,
+                   encoder=EncoderSettings(steps=10, batch_size=8, base_channels=8),
+                   policy_down_dims=(16, 32), policy=small(12, 16), dynamics_d_model=32, dynamics_layers=1,
+                   dynamics=small(12, 16), goals_per_behaviour=1, max_steps=24)
+
+    def path(self, name: str) -> Path:
+        return Path(self.root) / name
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "PlayTablePipelineConfig":
+        d = dict(d)
+        d["encoder"] = EncoderSettings(**d.get("encoder", {}))
+        for key in ("policy", "dynamics"):
+            if key in d:
+                d[key] = TrainConfig(**d[key])
+        d["policy_down_dims"] = tuple(d.get("policy_down_dims", cls.policy_down_dims))
+        unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ValueError(f"pipeline.json has unknown fields {sorted(unknown)}: it was written by another version.")
+        return cls(**d)
+
+    def save(self) -> None:
+        from ...atomic import atomic_write_json
+
+        atomic_write_json(self.path("pipeline.json"), self.to_dict())
+
+    @classmethod
+    def load(cls, root: str | Path) -> "PlayTablePipelineConfig":
+        path = Path(root) / "pipeline.json"
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} not found: run `dynaguide playtable-train --root {root}` first.")
+        return cls.from_dict(json.loads(path.read_text()))

@@ -1,0 +1,83 @@
+"""Checks of the play-table dynamics model before it steers anything, per behaviour.
+
+- action sensitivity: prediction error with the demo's own chunk vs a chunk from another window;
+- error by progress: the error should fall as the behaviour unfolds;
+- goal retrieval: for held-out demos (disjoint from the goal sets), does the predicted outcome lie
+  nearest (Eq. 2 soft-min) to its own behaviour's goal set? Reported as an 11×11 confusion matrix,
+  both on the raw score d_b(ẑ) and on the gain d_b(ẑ) − d_b(z_t) that guidance follows.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from ...dynamics.diagnostics import action_sensitivity, error_by_progress, goal_retrieval
+from ...envs.playtable.config import BEHAVIOURS
+from .config import PlayTablePipelineConfig
+from .pipeline import PlayTableModels, dynamics_data, frame_tokens, split_heldout, windows
+
+
+@torch.no_grad()
+def dynamics_report(models: PlayTableModels, sigma: float, progress_points: tuple[float, ...] = (0.0, 0.5),
+                    progress: bool = False) -> dict:
+    cfg: PlayTablePipelineConfig = models.config
+    tokens = frame_tokens(cfg, models.encoder, "heldout.hdf5", progress)
+    data = dynamics_data(cfg, models.policy, tokens, "heldout.hdf5")
+    split = split_heldout(cfg)
+    w = windows(cfg, "heldout.hdf5")
+    last = w.starts + w.lengths - 1
+    goal_sets = {b: tokens[last[split[b]["goals"]]] for b in BEHAVIOURS}
+    diagnostic = {b: split[b]["diagnostic"] for b in BEHAVIOURS}
+
+    report: dict = {"sigma": sigma, "per_behaviour": {}, "retrieval": {}}
+    for b, eps in diagnostic.items():
+        sub = data.subset(torch.isin(data.episode, torch.as_tensor(eps)))
+        report["per_behaviour"][b] = {"episodes": len(eps), "action_sensitivity": action_sensitivity(models.dynamics, sub),
+                                      "error_by_progress": error_by_progress(models.dynamics, sub)}
+    for p in progress_points:
+        idx, labels = [], []
+        for b, eps in diagnostic.items():
+            for e in eps:
+                t = int(round(p * (w.lengths[e] - 1)))
+                idx.append(int(w.indices_of_episodes([e])[t]))
+                labels.append(b)
+        idx = torch.as_tensor(idx)
+        batch = data.batch(idx)
+        predicted = models.dynamics(batch["tokens"], batch["proprio"], batch["actions"])
+        key = f"progress_{p:.2f}"
+        report["retrieval"][key] = {
+            "score": goal_retrieval(predicted, labels, goal_sets, sigma),
+            "gain": goal_retrieval(predicted, labels, goal_sets, sigma, current=batch["tokens"]),
+            # the same retrieval with the true outcome frame: the ceiling set by the latent space itself
+            "true_outcome": goal_retrieval(batch["target"], labels, goal_sets, sigma),
+        }
+    return report
+
+
+def confusion_markdown(retrieval: dict) -> str:
+    names = retrieval["behaviours"]
+    short = [n.replace("button_", "btn_").replace("drawer_", "drw_").replace("switch_", "sw_") for n in names]
+    lines = ["| true \\ retrieved | " + " | ".join(short) + " | accuracy |",
+             "|---|" + "--:|" * (len(names) + 1)]
+    for i, n in enumerate(names):
+        row = retrieval["confusion"][i]
+        cells = [f"**{c}**" if j == i else str(c) for j, c in enumerate(row)]
+        lines.append(f"| {n} | " + " | ".join(cells) + f" | {retrieval['accuracy'][n]:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def report_markdown(report: dict) -> str:
+    out = [f"# Play-table dynamics diagnostics (σ = {report['sigma']})\n"]
+    out.append("| behaviour | demos | error (own chunk) | error (other chunk) | sensitivity ratio | error at start → end |")
+    out.append("|---|--:|--:|--:|--:|---|")
+    for b, r in report["per_behaviour"].items():
+        s = r["action_sensitivity"]
+        prog = " → ".join(f"{row['error']:.2f}" for row in r["error_by_progress"] if not np.isnan(row["error"]))
+        out.append(f"| {b} | {r['episodes']} | {s['real_error']:.2f} | {s['shuffled_error']:.2f} | {s['ratio']:.2f} | {prog} |")
+    for key, r in report["retrieval"].items():
+        for kind in ("gain", "score", "true_outcome"):
+            out.append(f"\n## Goal retrieval at {key.replace('_', ' ')}, {kind} "
+                       f"(mean accuracy {r[kind]['mean_accuracy']:.2f})\n")
+            out.append(confusion_markdown(r[kind]))
+    return "\n".join(out) + "\n"

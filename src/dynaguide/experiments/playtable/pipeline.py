@@ -1,0 +1,283 @@
+"""The play-table training pipeline: data -> frozen encoder -> cached features -> base policy -> dynamics.
+
+Every stage writes under ``PlayTablePipelineConfig.root`` and is skipped when its output is complete,
+so an interrupted ``dynaguide playtable-train`` resumes where it stopped::
+
+    train.hdf5 / heldout.hdf5     scripted play episodes (balanced behaviours, CALVIN-like resets)
+    encoder/                      convolutional autoencoder φ on the training frames (96 px -> 144×8)
+    features/<name>.safetensors   φ of every frame, computed once (the policy and dynamics train on it)
+    policy/                       reference diffusion policy on [φ(image) ⊕ agent_pos] -> action chunks
+    dynamics/                     latent dynamics model h(φ(o_t), agent_pos, a) -> φ(o_final)
+    goals.npz                     goal images per behaviour (held-out demo finals) + their episode ids
+
+Why cached features: end-to-end pixel training of the policy costs ~1.25 s per batch-64 step on this
+CPU (11-17 h per policy). A frozen encoder trained once on play frames turns every later step into a
+low-dimensional problem (minutes), and the same frozen latents are DynaGuide's guidance space.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from ...artifact import load_artifact
+from ...data.store import EpisodeReader, WindowIndex, dataset_fingerprint
+from ...dynamics.configuration_dynamics import DynamicsConfig
+from ...dynamics.encoded import load_dynamics_model
+from ...dynamics.modeling_dynamics import LatentDynamicsModel
+from ...dynamics.training import DynamicsData, train_dynamics
+from ...envs.playtable.config import BEHAVIOURS, PlayTableConfig
+from ...policy import DiffusionPolicy, PolicyConfig, load_policy, train_policy
+from .config import PlayTablePipelineConfig
+
+FEATURE_KEY = "image_features"  # the policy's view of the static camera: φ(image) flattened
+HELDOUT_SEED = 1  # collection seed of the held-out episodes (train uses cfg.seed; disjoint seeds)
+
+
+# ---------------------------------------------------------------- data
+def env_config(cfg: PlayTablePipelineConfig, **overrides: Any) -> PlayTableConfig:
+    return PlayTableConfig(image_size=cfg.image_size, **{"max_steps": cfg.max_steps, **overrides})
+
+
+def collect(cfg: PlayTablePipelineConfig, progress: bool = True) -> None:
+    """Scripted episodes for training (``cfg.seed``) and held out (goal sets, diagnostics)."""
+    from ...envs.playtable.collect import collect_episodes
+
+    for name, n, seed, under in (("train.hdf5", cfg.train_episodes, cfg.seed, cfg.underrepresent),
+                                 ("heldout.hdf5", cfg.heldout_episodes, cfg.seed + HELDOUT_SEED + 1000, {})):
+        path = cfg.path(name)
+        if path.exists() and len(EpisodeReader(path)) >= n:
+            continue
+        path.parent.mkdir(parents=True, exist_ok=True)
+        collect_episodes(path, n, seed=seed, config=env_config(cfg), underrepresent=under, resume=path.exists(),
+                         progress=progress)
+
+
+def windows(cfg: PlayTablePipelineConfig, name: str = "train.hdf5") -> WindowIndex:
+    return WindowIndex(EpisodeReader(cfg.path(name)), ["image", "agent_pos"], n_obs_steps=cfg.n_obs_steps,
+                       horizon=cfg.horizon, target="segment_end", target_key="image")
+
+
+# ---------------------------------------------------------------- encoder and feature cache
+def train_encoder(cfg: PlayTablePipelineConfig, progress: bool = True):
+    from ...encoders.autoencoder import AutoencoderConfig, train_autoencoder
+
+    e = cfg.encoder
+    config = AutoencoderConfig(image_size=cfg.image_size, downsample=e.downsample, base_channels=e.base_channels,
+                               latent_channels=e.latent_channels)
+    frames = windows(cfg).load()["image"]
+    train_autoencoder(frames, config, e.steps, batch_size=e.batch_size, out_dir=cfg.path("encoder"), seed=cfg.seed,
+                      lr=e.lr, checkpoint_every=max(1, min(500, e.steps)),
+                      data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress)
+    return load_encoder(cfg)
+
+
+def load_encoder(cfg: PlayTablePipelineConfig):
+    from ...encoders.base import load_encoder as load
+
+    return load(cfg.path("encoder"))
+
+
+def encoder_done(cfg: PlayTablePipelineConfig) -> bool:
+    path = cfg.path("encoder")
+    if not (path / "config.json").exists():
+        return False
+    from ...artifact import read_meta
+
+    return read_meta(path, "encoder/autoencoder").get("extra", {}).get("step", 0) >= cfg.encoder.steps
+
+
+def frame_tokens(cfg: PlayTablePipelineConfig, encoder, name: str = "train.hdf5", progress: bool = True) -> torch.Tensor:
+    """φ of every frame of ``name`` in WindowIndex order, (F, N, D); cached on disk per encoder + data."""
+    from safetensors.torch import load_file, save_file
+
+    from ...atomic import atomic_write_bytes
+
+    key = f"{dataset_fingerprint(cfg.path(name))}-{_encoder_fingerprint(cfg)}"
+    path = cfg.path("features") / f"{Path(name).stem}.safetensors"
+    if path.exists():
+        from safetensors import safe_open
+
+        with safe_open(str(path), "pt") as f:
+            if (f.metadata() or {}).get("key") == key:
+                return load_file(str(path))["tokens"]
+    frames = windows(cfg, name).load()["image"]
+    tokens = torch.from_numpy(encoder.encode_numpy(frames, batch_size=256, progress=progress, desc=f"features {name}"))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    from safetensors.torch import save as save_bytes
+
+    atomic_write_bytes(path, save_bytes({"tokens": tokens.contiguous()}, metadata={"key": key}))
+    del save_file
+    return tokens
+
+
+def _encoder_fingerprint(cfg: PlayTablePipelineConfig) -> str:
+    import hashlib
+
+    return hashlib.sha256((cfg.path("encoder") / "model.safetensors").read_bytes()).hexdigest()[:16]
+
+
+def image_features(tokens: torch.Tensor | np.ndarray) -> np.ndarray:
+    """(…, N, D) encoder tokens -> (…, N·D) float32: the policy's image feature vector."""
+    t = np.asarray(tokens, dtype=np.float32)
+    return t.reshape(*t.shape[:-2], -1)
+
+
+# ---------------------------------------------------------------- base policy
+def policy_config(cfg: PlayTablePipelineConfig, feature_dim: int) -> PolicyConfig:
+    return PolicyConfig(action_dim=4, horizon=cfg.horizon, n_obs_steps=cfg.n_obs_steps, n_action_steps=cfg.n_action_steps,
+                        image_keys=(), lowdim_keys=("agent_pos", FEATURE_KEY), lowdim_dims=(4, feature_dim),
+                        down_dims=cfg.policy_down_dims)
+
+
+def feature_windows(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, name: str = "train.hdf5") -> WindowIndex:
+    w = windows(cfg, name)
+    w.attach(FEATURE_KEY, image_features(tokens))
+    return w
+
+
+def train_base_policy(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, progress: bool = True) -> DiffusionPolicy:
+    w = feature_windows(cfg, tokens)
+    config = policy_config(cfg, tokens.shape[1] * tokens.shape[2])
+
+    def drop_pixels(batch):  # the policy trains on the cached features, never on the raw frames
+        return {k: v for k, v in batch.items() if k != "obs/image"}
+
+    return train_policy(config, w, cfg.policy, cfg.path("policy"), window_transform=drop_pixels,
+                        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress,
+                        extra={"encoder": _encoder_fingerprint(cfg)})
+
+
+def stage_done(cfg: PlayTablePipelineConfig, name: str) -> bool:
+    """A trained stage's artifact exists and reached its configured steps."""
+    path = cfg.path(name) / "model"
+    if not (path / "config.json").exists():
+        return False
+    from ...artifact import read_meta
+
+    return read_meta(path, None).get("extra", {}).get("step", 0) >= getattr(cfg, name).steps
+
+
+# ---------------------------------------------------------------- dynamics model
+def dynamics_config(cfg: PlayTablePipelineConfig, encoder, architecture: str = "cached") -> DynamicsConfig:
+    n, d = encoder.latent_shape
+    return DynamicsConfig(architecture=architecture, num_tokens=n, token_dim=d, proprio_dim=4, action_dim=4,
+                          horizon=cfg.horizon, d_model=cfg.dynamics_d_model, num_heads=4, num_layers=cfg.dynamics_layers,
+                          num_decoder_layers=2, decoder_mlp_ratio=4)
+
+
+def dynamics_data(cfg: PlayTablePipelineConfig, policy: DiffusionPolicy, tokens: torch.Tensor,
+                  name: str = "train.hdf5") -> DynamicsData:
+    """Every window of ``name``: (φ(o_t), agent_pos_t, normalised chunk) -> φ(final frame of its episode)."""
+    w = windows(cfg, name)
+    cache = w.load()
+    ep, t = w.window_episode, w.window_t
+    start, last = w.starts[ep], w.starts[ep] + w.lengths[ep] - 1
+    b = w.get(np.arange(len(w)))
+    return DynamicsData(
+        frame_tokens=tokens, obs_frame=torch.as_tensor(start + t), target_frame=torch.as_tensor(last),
+        actions=policy.normalize_actions(torch.as_tensor(b["actions"])),
+        proprio=torch.as_tensor(cache["agent_pos"][start + t]), progress=torch.as_tensor(b["progress"]),
+        episode=torch.as_tensor(ep))
+
+
+def train_dynamics_model(cfg: PlayTablePipelineConfig, policy: DiffusionPolicy, encoder, tokens: torch.Tensor,
+                         progress: bool = True) -> LatentDynamicsModel:
+    data = dynamics_data(cfg, policy, tokens)
+    return train_dynamics(dynamics_config(cfg, encoder), data, policy.make_scheduler(), cfg.dynamics, cfg.path("dynamics"),
+                          extra={"encoder": _encoder_fingerprint(cfg)},
+                          data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress)
+
+
+# ---------------------------------------------------------------- goal sets
+def split_heldout(cfg: PlayTablePipelineConfig) -> dict[str, dict[str, list[int]]]:
+    """Per behaviour: held-out episodes whose detected behaviour is the commanded one, split into the
+    goal set (first ``goals_per_behaviour``) and disjoint diagnostic demos (the rest)."""
+    reader = EpisodeReader(cfg.path("heldout.hdf5"))
+    out = {}
+    for b in BEHAVIOURS:
+        eps = [i for i in range(len(reader)) if reader.commanded[i] == b and reader.detected[i] == b]
+        if len(eps) < cfg.goals_per_behaviour + 1:
+            raise ValueError(f"only {len(eps)} successful held-out demos of {b!r}; need goals_per_behaviour + 1 = "
+                             f"{cfg.goals_per_behaviour + 1}: raise heldout_episodes.")
+        out[b] = {"goals": eps[: cfg.goals_per_behaviour], "diagnostic": eps[cfg.goals_per_behaviour:]}
+    return out
+
+
+def build_goal_images(cfg: PlayTablePipelineConfig) -> None:
+    """``goals.npz``: ``demo_final/<behaviour>`` (K, H, W, 3) uint8 — the outcome frames (episode finals)
+    of held-out demos; loaded with ``allow_pickle=False``."""
+    from ...atomic import atomic_write_bytes
+    import io
+
+    reader = EpisodeReader(cfg.path("heldout.hdf5"))
+    arrays = {}
+    for b, split in split_heldout(cfg).items():
+        arrays[f"demo_final/{b}"] = np.stack([reader.episode(i, ["image"]).obs["image"][-1] for i in split["goals"]])
+        arrays[f"episodes/{b}"] = np.asarray(split["goals"], np.int64)
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write_bytes(cfg.path("goals.npz"), buf.getvalue())
+
+
+def load_goal_images(path: str | Path) -> dict[str, np.ndarray]:
+    """``demo_final/<behaviour>`` -> (K, H, W, 3) uint8 from a goals.npz (never unpickles)."""
+    with np.load(path, allow_pickle=False) as z:
+        return {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith("demo_final/")}
+
+
+# ---------------------------------------------------------------- loading
+@dataclasses.dataclass
+class PlayTableModels:
+    config: PlayTablePipelineConfig
+    encoder: Any
+    policy: DiffusionPolicy
+    dynamics: LatentDynamicsModel | None
+    goal_images: dict[str, np.ndarray]
+
+    @classmethod
+    def load(cls, root: str | Path) -> "PlayTableModels":
+        cfg = PlayTablePipelineConfig.load(root)
+        cfg.root = str(root)
+        dyn = cfg.path("dynamics") / "model"
+        return cls(cfg, load_encoder(cfg), load_policy(cfg.path("policy") / "model"),
+                   load_dynamics_model(dyn) if (dyn / "config.json").exists() else None,
+                   load_goal_images(cfg.path("goals.npz")) if cfg.path("goals.npz").exists() else {})
+
+
+def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tuple[str, ...] | None = None) -> dict:
+    """Run every stage (skipping finished ones); returns seconds per stage run now."""
+    import time
+
+    stages = stages or ("collect", "encoder", "features", "policy", "dynamics", "goals")
+    cfg.path("").mkdir(parents=True, exist_ok=True)
+    cfg.save()
+    seconds = {}
+    t0 = time.time()
+    if "collect" in stages:
+        collect(cfg, progress)
+        seconds["collect"] = time.time() - t0
+    t0 = time.time()
+    if not encoder_done(cfg):
+        train_encoder(cfg, progress)
+        seconds["encoder"] = time.time() - t0
+    encoder = load_encoder(cfg)
+    t0 = time.time()
+    tokens = frame_tokens(cfg, encoder, "train.hdf5", progress)
+    seconds["features"] = time.time() - t0
+    t0 = time.time()
+    if "policy" in stages and not stage_done(cfg, "policy"):
+        train_base_policy(cfg, tokens, progress)
+        seconds["policy"] = time.time() - t0
+    policy = load_policy(cfg.path("policy") / "model")
+    t0 = time.time()
+    if "dynamics" in stages and not stage_done(cfg, "dynamics"):
+        train_dynamics_model(cfg, policy, encoder, tokens, progress)
+        seconds["dynamics"] = time.time() - t0
+    if "goals" in stages and not cfg.path("goals.npz").exists():
+        build_goal_images(cfg)
+    return seconds
