@@ -17,6 +17,11 @@ class PolicyConfig:
         image_keys: observation keys holding RGB images (uint8 HWC at the env boundary).
         image_size: side of the (square) images the encoder sees.
         lowdim_keys / lowdim_dims: observation keys holding vectors, and their sizes.
+        feature_keys / feature_dims: observation keys holding precomputed frozen-encoder features of an
+            image (e.g. cached autoencoder latents, flattened), and their sizes. Each is standardised
+            with training statistics and projected per frame to ``image_feature_dim`` by a learned
+            linear layer + LayerNorm (the same output head as the CNN image encoder), so a policy on
+            cached features trains at low-dimensional cost.
         image_channels: widths of the small GroupNorm CNN, one per stride-2 stage.
         image_feature_dim: image embedding size per frame.
         down_dims: UNet widths per resolution level (Chi et al. use 256/512/1024; 64/128/256 ≈ 5 M params).
@@ -34,6 +39,8 @@ class PolicyConfig:
     image_size: int = 64
     lowdim_keys: tuple[str, ...] = ()
     lowdim_dims: tuple[int, ...] = ()
+    feature_keys: tuple[str, ...] = ()
+    feature_dims: tuple[int, ...] = ()
     image_channels: tuple[int, ...] = (32, 64, 128, 256)
     image_feature_dim: int = 128
     down_dims: tuple[int, ...] = (64, 128, 256)
@@ -50,8 +57,10 @@ class PolicyConfig:
     def __post_init__(self) -> None:
         if len(self.lowdim_keys) != len(self.lowdim_dims):
             raise ValueError("lowdim_keys and lowdim_dims must have the same length (one size per key).")
-        if not self.image_keys and not self.lowdim_keys:
-            raise ValueError("the policy needs at least one observation key (image_keys or lowdim_keys).")
+        if len(self.feature_keys) != len(self.feature_dims):
+            raise ValueError("feature_keys and feature_dims must have the same length (one size per key).")
+        if not self.image_keys and not self.lowdim_keys and not self.feature_keys:
+            raise ValueError("the policy needs at least one observation key (image_keys, lowdim_keys or feature_keys).")
         if self.horizon % (2 ** (len(self.down_dims) - 1)):
             raise ValueError(f"horizon={self.horizon} must be a multiple of {2 ** (len(self.down_dims) - 1)} "
                              f"for a UNet with {len(self.down_dims)} levels.")
@@ -62,5 +71,5 @@ class PolicyConfig:
 
     @property
     def cond_dim(self) -> int:
-        per_frame = len(self.image_keys) * self.image_feature_dim + sum(self.lowdim_dims)
+        per_frame = (len(self.image_keys) + len(self.feature_keys)) * self.image_feature_dim + sum(self.lowdim_dims)
         return per_frame * self.n_obs_steps

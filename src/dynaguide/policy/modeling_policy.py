@@ -54,6 +54,10 @@ class DiffusionPolicy(nn.Module):
         self.config = c = config
         self.image_encoders = nn.ModuleDict(
             {k.replace(".", "_"): ImageEncoder(c.image_channels, c.image_feature_dim, c.n_groups) for k in c.image_keys})
+        # cached frozen-encoder features: standardise, then a learned per-frame projection
+        self.feature_projections = nn.ModuleDict(
+            {k.replace(".", "_"): nn.Sequential(nn.Linear(d, c.image_feature_dim), nn.LayerNorm(c.image_feature_dim))
+             for k, d in zip(c.feature_keys, c.feature_dims)})
         self.unet = ConditionalUnet1D(c.action_dim, c.cond_dim, c.down_dims, c.kernel_size, c.n_groups,
                                       c.diffusion_step_embed_dim)
         # min-max statistics; set from the training data by `set_normalization`
@@ -62,14 +66,22 @@ class DiffusionPolicy(nn.Module):
         lowdim = sum(c.lowdim_dims)
         self.register_buffer("lowdim_min", -torch.ones(lowdim))
         self.register_buffer("lowdim_max", torch.ones(lowdim))
+        features = sum(c.feature_dims)
+        self.register_buffer("feature_mean", torch.zeros(features))
+        self.register_buffer("feature_std", torch.ones(features))
 
     # ---- normalisation: [min, max] <-> [−1, 1] (differentiable, so guides can map through it)
-    def set_normalization(self, actions: torch.Tensor, lowdim: torch.Tensor | None = None) -> None:
+    def set_normalization(self, actions: torch.Tensor, lowdim: torch.Tensor | None = None,
+                          features: torch.Tensor | None = None) -> None:
         self.action_min.copy_(actions.reshape(-1, self.config.action_dim).amin(0))
         self.action_max.copy_(actions.reshape(-1, self.config.action_dim).amax(0))
         if lowdim is not None and lowdim.numel():
             self.lowdim_min.copy_(lowdim.reshape(-1, lowdim.shape[-1]).amin(0))
             self.lowdim_max.copy_(lowdim.reshape(-1, lowdim.shape[-1]).amax(0))
+        if features is not None and features.numel():
+            flat = features.reshape(-1, features.shape[-1]).float()
+            self.feature_mean.copy_(flat.mean(0))
+            self.feature_std.copy_(flat.std(0).clamp_min(1e-3))  # constant features stay finite
 
     def normalize_actions(self, a: torch.Tensor) -> torch.Tensor:
         return 2 * (a - self.action_min) / (self.action_max - self.action_min).clamp_min(1e-6) - 1
@@ -106,6 +118,14 @@ class DiffusionPolicy(nn.Module):
             v = torch.cat(parts, dim=-1)  # (B, n_obs, D)
             v = 2 * (v - self.lowdim_min) / (self.lowdim_max - self.lowdim_min).clamp_min(1e-6) - 1
             feats.append(v.flatten(1))
+        offset = 0
+        for key, dim in zip(c.feature_keys, c.feature_dims):
+            v = torch.as_tensor(_require(obs, key, c.n_obs_steps), dtype=torch.float32, device=device)
+            if v.shape[-1] != dim:
+                raise ValueError(f"feature {key!r} has {v.shape[-1]} values per step; the policy was built for {dim}.")
+            v = (v - self.feature_mean[offset:offset + dim]) / self.feature_std[offset:offset + dim]
+            feats.append(self.feature_projections[key.replace(".", "_")](v).flatten(1))  # (B, n_obs · image_feature_dim)
+            offset += dim
         return torch.cat(feats, dim=-1)
 
     def denoiser(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:

@@ -8,7 +8,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from ..artifact import load_artifact, save_artifact
+from ..artifact import load_artifact, load_weights, save_artifact
 from ..training import TrainConfig, train
 from .configuration_policy import PolicyConfig
 from .modeling_policy import DiffusionPolicy
@@ -31,7 +31,7 @@ def train_policy(config: PolicyConfig, windows, train_config: TrainConfig, out_d
     pool = np.arange(len(windows)) if episodes is None else windows.indices_of_episodes(episodes)
     transform = window_transform or (lambda b: b)
     probe = transform(windows.get(pool[np.linspace(0, len(pool) - 1, min(len(pool), 20000)).astype(int)]))
-    missing = {f"obs/{k}" for k in config.image_keys + config.lowdim_keys} - set(probe)
+    missing = {f"obs/{k}" for k in config.image_keys + config.lowdim_keys + config.feature_keys} - set(probe)
     if missing:
         raise ValueError(f"the policy needs observation keys {sorted(missing)} the windows do not provide.")
     if probe["actions"].shape[-1] != config.action_dim:
@@ -39,7 +39,9 @@ def train_policy(config: PolicyConfig, windows, train_config: TrainConfig, out_d
     torch.manual_seed(train_config.seed)
     policy = DiffusionPolicy(config)
     lowdim = [torch.as_tensor(probe[f"obs/{k}"]) for k in config.lowdim_keys]
-    policy.set_normalization(torch.as_tensor(probe["actions"]), torch.cat(lowdim, -1) if lowdim else None)
+    features = [torch.as_tensor(probe[f"obs/{k}"]) for k in config.feature_keys]
+    policy.set_normalization(torch.as_tensor(probe["actions"]), torch.cat(lowdim, -1) if lowdim else None,
+                             torch.cat(features, -1) if features else None)
     scheduler = policy.make_scheduler()
 
     def sample(generator: torch.Generator):
@@ -66,5 +68,5 @@ def train_policy(config: PolicyConfig, windows, train_config: TrainConfig, out_d
 def load_policy(directory) -> DiffusionPolicy:
     config, state, _ = load_artifact(directory, KIND, PolicyConfig)
     policy = DiffusionPolicy(config)
-    policy.load_state_dict(state)
+    load_weights(policy, state, directory)
     return policy.eval()

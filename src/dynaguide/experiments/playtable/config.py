@@ -45,6 +45,7 @@ class PlayTablePipelineConfig:
     underrepresent: dict[str, float] = field(default_factory=dict)  # e.g. {"switch_on": 10} (Exp 5)
     encoder: EncoderSettings = field(default_factory=EncoderSettings)
     policy_down_dims: tuple[int, ...] = (64, 128, 256)
+    policy_feature_dim: int = 128  # the learned per-frame projection of the cached image features
     policy: TrainConfig = field(default_factory=lambda: TrainConfig(
         steps=20000, batch_size=256, lr=1e-3, warmup_steps=500, checkpoint_every=1000, log_every=100))
     dynamics_d_model: int = 128

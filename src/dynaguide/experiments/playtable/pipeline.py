@@ -130,8 +130,8 @@ def image_features(tokens: torch.Tensor | np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------- base policy
 def policy_config(cfg: PlayTablePipelineConfig, feature_dim: int) -> PolicyConfig:
     return PolicyConfig(action_dim=4, horizon=cfg.horizon, n_obs_steps=cfg.n_obs_steps, n_action_steps=cfg.n_action_steps,
-                        image_keys=(), lowdim_keys=("agent_pos", FEATURE_KEY), lowdim_dims=(4, feature_dim),
-                        down_dims=cfg.policy_down_dims)
+                        image_keys=(), lowdim_keys=("agent_pos",), lowdim_dims=(4,), feature_keys=(FEATURE_KEY,),
+                        feature_dims=(feature_dim,), image_feature_dim=cfg.policy_feature_dim, down_dims=cfg.policy_down_dims)
 
 
 def feature_windows(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, name: str = "train.hdf5") -> WindowIndex:

@@ -1,0 +1,152 @@
+"""The play-table pipeline at test size: data -> encoder -> cached features -> policy -> dynamics -> eval."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from dynaguide.cli import main
+from dynaguide.dynamics.diagnostics import goal_retrieval
+from dynaguide.experiments.playtable import pipeline as P
+from dynaguide.experiments.playtable.config import PlayTablePipelineConfig
+from dynaguide.policy import DiffusionPolicy, PolicyConfig
+from dynaguide.training import TrainConfig
+
+
+@pytest.fixture(scope="module")
+def tiny_root(tmp_path_factory):
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("playtable") / "run"
+    assert main(["playtable-train", "--root", str(root), "--tiny", "--quiet"]) == 0
+    return root
+
+
+def test_train_writes_every_stage_and_a_rerun_is_a_no_op(tiny_root):
+    for name in ("train.hdf5", "heldout.hdf5", "encoder/model.safetensors", "features/train.safetensors",
+                 "policy/model/model.safetensors", "dynamics/model/model.safetensors", "goals.npz", "pipeline.json"):
+        assert (tiny_root / name).exists(), name
+    before = (tiny_root / "policy/model/model.safetensors").read_bytes()
+    assert main(["playtable-train", "--root", str(tiny_root), "--tiny", "--quiet"]) == 0
+    assert (tiny_root / "policy/model/model.safetensors").read_bytes() == before
+    times = json.loads((tiny_root / "train_times.json").read_text())
+    assert "policy" in times[0] and "policy" not in times[1]  # the second run trained nothing
+
+
+def test_train_refuses_a_root_with_other_settings_or_foreign_files(tiny_root, tmp_path):
+    with pytest.raises(ValueError, match="other pipeline settings"):
+        main_raising(["playtable-train", "--root", str(tiny_root)])
+    (tmp_path / "mine.txt").write_text("keep me")
+    with pytest.raises(FileExistsError, match="not written by playtable-train"):
+        main_raising(["playtable-train", "--root", str(tmp_path), "--tiny"])
+    assert (tmp_path / "mine.txt").read_text() == "keep me"
+
+
+def main_raising(argv):
+    import os
+
+    os.environ["DYNAGUIDE_TRACEBACK"] = "1"
+    try:
+        return main(argv)
+    finally:
+        del os.environ["DYNAGUIDE_TRACEBACK"]
+
+
+def test_feature_cache_equals_encoding_on_the_fly(tiny_root):
+    cfg = PlayTablePipelineConfig.load(tiny_root)
+    cfg.root = str(tiny_root)
+    encoder = P.load_encoder(cfg)
+    cached = P.frame_tokens(cfg, encoder, "train.hdf5", progress=False)
+    frames = P.windows(cfg).load()["image"]
+    picks = np.array([0, 7, len(frames) // 2, len(frames) - 1])
+    with torch.no_grad():
+        fresh = encoder(frames[picks])
+    # equal up to float rounding (oneDNN picks batch-size dependent kernels)
+    assert torch.allclose(cached[picks], fresh, atol=1e-5, rtol=0)
+    # the policy sees the same features from raw observations as it was trained on
+    from dynaguide.experiments.playtable.runs import obs_transform
+
+    models = P.PlayTableModels.load(tiny_root)
+    feats = obs_transform(models)({"image": frames[picks][:, None], "agent_pos": np.zeros((4, 1, 4), np.float32)})
+    assert np.allclose(feats[P.FEATURE_KEY][:, 0], P.image_features(cached[picks]), atol=1e-5, rtol=0)
+
+
+def test_policy_and_dynamics_training_resume_bit_identically(tiny_root, tmp_path):
+    cfg = PlayTablePipelineConfig.load(tiny_root)
+    cfg.root = str(tiny_root)
+    encoder = P.load_encoder(cfg)
+    tokens = P.frame_tokens(cfg, encoder, "train.hdf5", progress=False)
+
+    def run(dirname, steps_then):
+        out = []
+        for steps in steps_then:
+            c = PlayTablePipelineConfig(**{**cfg.__dict__})
+            c.root = str(tiny_root)
+            c.policy = TrainConfig(steps=steps, batch_size=8, lr=1e-3, warmup_steps=2, checkpoint_every=3, log_every=1)
+            c.dynamics = TrainConfig(steps=steps, batch_size=8, lr=1e-3, warmup_steps=2, checkpoint_every=3, log_every=1)
+            policy = P.train_policy(P.policy_config(c, tokens.shape[1] * tokens.shape[2]), P.feature_windows(c, tokens),
+                                    c.policy, tmp_path / dirname / "policy", progress=False,
+                                    window_transform=lambda b: {k: v for k, v in b.items() if k != "obs/image"})
+            from dynaguide.dynamics.training import train_dynamics
+
+            dyn = train_dynamics(P.dynamics_config(c, encoder), P.dynamics_data(c, policy, tokens), policy.make_scheduler(),
+                                 c.dynamics, tmp_path / dirname / "dynamics", progress=False)
+            out = [policy.state_dict(), dyn.state_dict()]
+        return out
+
+    straight = run("straight", [6])
+    resumed = run("resumed", [3, 6])
+    for a, b in zip(straight, resumed):
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_goal_retrieval_on_a_constructed_case():
+    # three behaviours whose goal sets sit around orthogonal points; predictions near their own set
+    def point(i):
+        z = torch.zeros(4, 2)
+        z.view(-1)[i] = 5.0
+        return z
+
+    centres = {"a": point(0), "b": point(1), "c": point(2)}
+    goals = {k: v[None] + 0.1 * torch.randn(6, 4, 2, generator=torch.Generator().manual_seed(i))
+             for i, (k, v) in enumerate(centres.items())}
+    predicted = torch.stack([centres["a"], centres["b"], centres["c"], centres["b"]]) + 0.05
+    labels = ["a", "b", "c", "c"]  # the last prediction is wrong on purpose: c's demo predicted near b
+    r = goal_retrieval(predicted, labels, goals, sigma=1.0)
+    assert r["confusion"] == [[1, 0, 0], [0, 1, 0], [0, 1, 1]]
+    assert r["accuracy"] == {"a": 1.0, "b": 1.0, "c": 0.5}
+    # gain: from a scene at b's goal state, predicting a gains toward a and nothing toward c
+    current = torch.stack([centres["b"]] * 4)
+    gain = goal_retrieval(predicted[[0, 2]], ["a", "c"], goals, sigma=1.0, current=current[[0, 2]])
+    assert gain["confusion"] == [[1, 0, 0], [0, 0, 0], [0, 0, 1]]
+    with pytest.raises(ValueError, match="no goal set"):
+        goal_retrieval(predicted, ["a", "b", "c", "zzz"], goals, sigma=1.0)
+
+
+def test_policy_on_cached_features_standardises_and_projects():
+    config = PolicyConfig(action_dim=4, horizon=8, n_obs_steps=2, image_keys=(), lowdim_keys=("agent_pos",),
+                          lowdim_dims=(4,), feature_keys=("f",), feature_dims=(10,), image_feature_dim=6,
+                          down_dims=(8, 16), n_action_steps=4)
+    assert config.cond_dim == 2 * (6 + 4)
+    policy = DiffusionPolicy(config)
+    feats = torch.randn(50, 2, 10) * 7 + 3
+    policy.set_normalization(torch.randn(50, 8, 4), torch.randn(50, 2, 4), feats)
+    assert torch.allclose(policy.feature_mean, feats.reshape(-1, 10).mean(0))
+    cond = policy.global_cond({"agent_pos": torch.zeros(3, 2, 4), "f": feats[:3]})
+    assert cond.shape == (3, config.cond_dim)
+    with pytest.raises(ValueError, match="built for 10"):
+        policy.global_cond({"agent_pos": torch.zeros(3, 2, 4), "f": torch.zeros(3, 2, 9)})
+
+
+def test_eval_and_diagnose_commands_end_to_end(tiny_root, tmp_path):
+    out = tmp_path / "eval"
+    argv = ["playtable-eval", "--root", str(tiny_root), "--out", str(out), "--seek", "drawer_open",
+            "--rollouts", "2", "--num-envs", "2", "--repeats", "1", "--scale", "1"]
+    assert main(argv) == 0
+    rows = json.loads((out / "results.json").read_text())
+    assert {"base", "dynaguide-drawer_open"} <= set(rows["runs"] if "runs" in rows else rows)
+    assert (out / "distribution.png").exists() and (out / "videos" / "base.gif").exists()
+    assert main(["playtable-diagnose", "--root", str(tiny_root), "--out", str(tmp_path / "diag")]) == 0
+    report = json.loads((tmp_path / "diag" / "diagnostics.json").read_text())
+    confusion = report["retrieval"]["progress_0.00"]["gain"]["confusion"]
+    assert len(confusion) == 11 and all(len(row) == 11 for row in confusion)
