@@ -139,6 +139,37 @@ def test_first_behaviour_labels_and_steps():
     assert result.fractions()["none"] == pytest.approx(1 / 3)
 
 
+class BreakingCorridorEnv(CorridorEnv):
+    """CorridorEnv whose state breaks (reported as "invalid", env done) past x = -8, after a
+    rollout walking left has already reported "near_left" at x = -2."""
+
+    behaviours = ("left", "right", "near_right", "near_left")
+    reports_invalid = True
+
+    def step(self, actions):
+        active = ~self.done
+        obs, done, found = super().step(actions)
+        for i in np.flatnonzero(active):
+            if self.x[i] == -2 and found[i] is None:
+                found[i] = "near_left"
+            if self.x[i] <= -8:
+                found[i], self.done[i] = "invalid", True
+        return obs, self.done.copy(), found
+
+
+def test_invalid_state_is_its_own_label_and_overrides_an_earlier_behaviour():
+    env = BreakingCorridorEnv(num_envs=3, max_steps=40)
+    result = rollout(env, HintPolicy(directions=[1.0, -1.0, 0.0]), seeds=[0, 1, 2], progress=False)
+    assert result.labels == ["near_right", "invalid", "none"]
+    assert result.counts() == {"left": 0, "right": 0, "near_right": 1, "near_left": 0, "invalid": 1, "none": 1}
+    distribution, _ = summarize([result.labels], env.behaviours)
+    assert list(distribution)[-2:] == ["invalid", "none"] and distribution["invalid"] == pytest.approx(1 / 3)
+    # An env that never reports it (the touch-cubes toy, CorridorEnv) keeps its old label set.
+    plain = rollout(CorridorEnv(num_envs=3), HintPolicy(directions=[1.0, -1.0, 0.0]), seeds=[0, 1, 2], progress=False)
+    assert "invalid" not in plain.counts()
+    assert "invalid" not in summarize([plain.labels], CorridorEnv.behaviours)[0]
+
+
 def test_history_padding_repeats_first_frame():
     env = CorridorEnv(num_envs=2, max_steps=12)
     policy = HintPolicy(n_obs_steps=3, n_action_steps=4, horizon=6, directions=[0.0, 0.0])

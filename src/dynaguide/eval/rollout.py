@@ -4,7 +4,9 @@ The harness talks to environments and policies only through the ``VecEnv`` and `
 protocols of ``docs/interfaces.md``. One rollout follows the CALVIN protocol of the paper
 (method.md, section 5): it runs until the environment reports ``done`` (the first behaviour, in the
 environments we ship) or until ``env.max_steps``; its label is the first behaviour the detector
-reported, or ``"none"``.
+reported, or ``"none"``. An environment may also report ``"invalid"`` (its state broke; the play
+table does): that rollout is labelled ``"invalid"`` whatever it did before, and an environment
+that can do so says ``reports_invalid = True`` so that its counts always show the label.
 
 Receding-horizon control, with the notation of Diffusion Policy (``To|n_obs_steps``,
 ``Ta|n_action_steps``, ``T|horizon``)::
@@ -29,7 +31,7 @@ from typing import Any, Protocol, Sequence, runtime_checkable
 import numpy as np
 from tqdm.auto import tqdm
 
-from .stats import NO_BEHAVIOUR, label_order
+from .stats import INVALID, NO_BEHAVIOUR, label_order
 
 
 @runtime_checkable
@@ -88,6 +90,7 @@ class RolloutResult:
         labels: the first behaviour of each rollout, ``"none"`` if none happened by the end.
         steps: ``(N,)`` int, env steps taken by each rollout (the step that ended it included).
         behaviours: the environment's behaviour labels (without ``"none"``).
+        reports_invalid: the environment can report ``"invalid"`` (counts then always show it).
         videos: the recorded rollouts (the first ``record_video`` seeds).
         n_chunks: number of ``predict_chunk`` calls (each one is a batch of ``num_envs`` chunks).
         policy_s / env_s / wall_s: seconds spent in the policy, in the environment, and in total.
@@ -98,6 +101,7 @@ class RolloutResult:
     steps: np.ndarray
     behaviours: tuple[str, ...]
     videos: list[RolloutVideo] = field(default_factory=list)
+    reports_invalid: bool = False
     n_chunks: int = 0
     policy_s: float = 0.0
     env_s: float = 0.0
@@ -107,8 +111,9 @@ class RolloutResult:
         return len(self.labels)
 
     def counts(self) -> dict[str, int]:
-        """Number of rollouts per label, every behaviour and ``"none"`` included (zeros too)."""
-        keys = label_order(self.behaviours)
+        """Number of rollouts per label, every behaviour and ``"none"`` included (zeros too), and
+        ``"invalid"`` when the environment can report it or some rollout has it."""
+        keys = label_order(self.behaviours, invalid=self.reports_invalid or INVALID in self.labels)
         return {k: sum(label == k for label in self.labels) for k in keys}
 
     def fractions(self) -> dict[str, float]:
@@ -187,6 +192,7 @@ def rollout(
         steps=steps,
         behaviours=behaviours,
         videos=videos,
+        reports_invalid=bool(getattr(env, "reports_invalid", False)),
         n_chunks=timing["chunks"],
         policy_s=timing["policy"],
         env_s=timing["env"],
@@ -271,8 +277,8 @@ def _run_batch(
 
         for i in np.flatnonzero(was_active[:n_real]):
             steps[i] += 1
-            if labels[i] is None and found[i] is not None:
-                labels[i] = found[i]  # the first behaviour wins; later ones are ignored
+            if labels[i] is None and found[i] is not None or found[i] == INVALID:
+                labels[i] = found[i]  # the first behaviour wins; a broken state overrides it
         active &= ~done
         just_done = was_active & ~active
         record_frames(just_done)  # the final frame of rollouts that ended at this step
@@ -390,8 +396,10 @@ def _check_found(found: Any, num_envs: int, behaviours: tuple[str, ...]) -> list
     if len(found) != num_envs:
         raise ValueError(f"env.step(...)[2] must hold one behaviour (or None) per env: {num_envs}, got {len(found)}.")
     for label in found:
-        if label is not None and label not in behaviours:
-            raise ValueError(f"env.step reported behaviour {label!r}, which is not in env.behaviours={behaviours}.")
+        if label is not None and label != INVALID and label not in behaviours:
+            raise ValueError(
+                f"env.step reported behaviour {label!r}, which is not in env.behaviours={behaviours} (nor {INVALID!r})."
+            )
     return found
 
 

@@ -16,11 +16,17 @@ from typing import Sequence
 import numpy as np
 
 NO_BEHAVIOUR = "none"
+# Label of a rollout whose environment entered a broken state (the play table reports it; the
+# touch-cubes toy never does). It is shown as its own label and is never a target success.
+INVALID = "invalid"
 
 
-def label_order(behaviours: Sequence[str]) -> list[str]:
-    """The behaviours in the given order, then ``"none"`` (once, last)."""
-    return [b for b in behaviours if b != NO_BEHAVIOUR] + [NO_BEHAVIOUR]
+def label_order(behaviours: Sequence[str], invalid: bool = False) -> list[str]:
+    """The behaviours in the given order, then ``"invalid"`` (when ``invalid``, or when it is among
+    ``behaviours``), then ``"none"`` (once, last)."""
+    invalid = invalid or INVALID in behaviours
+    order = [b for b in behaviours if b not in (NO_BEHAVIOUR, INVALID)]
+    return order + ([INVALID] if invalid else []) + [NO_BEHAVIOUR]
 
 
 def summarize(
@@ -31,7 +37,8 @@ def summarize(
     Args:
         labels_per_seed: one list of rollout labels per seed group, e.g. ``[result.labels for result
             in results]``. Groups may differ in size; each must be non-empty.
-        behaviours: every label the environment can emit; ``"none"`` is added.
+        behaviours: every label the environment can emit; ``"none"`` is added, and ``"invalid"``
+            when some rollout has that label.
 
     Returns:
         ``(distribution, stderr)``: dicts ``label -> float`` over ``behaviours + ["none"]``, in that
@@ -41,7 +48,8 @@ def summarize(
         raise ValueError("summarize() needs at least one seed group: pass a list of label lists, e.g. [result.labels].")
     if isinstance(behaviours, str):
         raise TypeError(f"behaviours must be a sequence of labels, not the string {behaviours!r}: wrap it in a list.")
-    keys = label_order(behaviours)
+    has_invalid = any(not isinstance(labels, str) and INVALID in labels for labels in labels_per_seed)
+    keys = label_order(behaviours, invalid=has_invalid)
     per_seed = np.zeros((len(labels_per_seed), len(keys)))  # (S, L) fractions p_s(l)
     for s, labels in enumerate(labels_per_seed):
         if isinstance(labels, str):

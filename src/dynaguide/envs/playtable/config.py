@@ -21,6 +21,7 @@ BEHAVIOURS: tuple[str, ...] = (
 ARTICULATED_BEHAVIOURS: tuple[str, ...] = BEHAVIOURS[:8]
 BLOCK_COLOURS: tuple[str, ...] = ("red", "blue", "pink")
 NONE = "none"
+INVALID = "invalid"  # label of a rollout that entered a broken state (env.valid False); never a success
 
 
 @dataclasses.dataclass

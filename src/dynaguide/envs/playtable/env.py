@@ -1,10 +1,15 @@
 """One play-table environment: MuJoCo physics, CALVIN-style resets, behaviour detection, rendering.
 
-Action = (dx, dy, dz, gripper) in [-1, 1]^4. The xyz part moves the gripper's mocap target by
-``action_scale`` metres per unit per step; gripper -1 is open and +1 closed (finger targets in
-between are linear). Observations: ``image`` (static camera, uint8), optional ``wrist_image``,
+Action = (dx, dy, dz, gripper) in [-1, 1]^4. The xyz part moves the target of the gripper's
+position actuators by ``action_scale`` metres per unit per step; gripper -1 is open and +1 closed
+(finger targets in between are linear). Observations: ``image`` (static camera, uint8), optional ``wrist_image``,
 ``agent_pos`` = (tcp x, y, z, finger opening) float32 and the privileged ``state`` (see
 ``behaviours.STATE_FIELDS``).
+
+Validity: after every step the env checks that nothing is broken (``valid``): the finger gap, the
+hand's tilt, every articulated part within its range, and every block on the table. The scene is
+built so that no action can break it; a state that fails the check is a bug in the scene, and an
+evaluation labels such a rollout "invalid" rather than trusting its behaviour.
 """
 
 from __future__ import annotations
@@ -19,10 +24,16 @@ import numpy as np  # noqa: E402
 
 from . import scene  # noqa: E402
 from .behaviours import STATE_DIM, STATE_SLICES, detect_behaviour  # noqa: E402
-from .config import BEHAVIOURS, BLOCK_COLOURS, PlayTableConfig  # noqa: E402
+from .config import BEHAVIOURS, BLOCK_COLOURS, INVALID, PlayTableConfig  # noqa: E402
 
 ACTION_DIM = 4
-MAX_TARGET_LEAD = 0.03  # the mocap target never runs further than this ahead of the gripper (no wind-up)
+MAX_TARGET_LEAD = 0.03  # the hand's target never runs further than this ahead of the TCP (no wind-up)
+
+# Validity tolerances: the stiff joint limits hold parts within ~0.1 mm; anything beyond these
+# margins means the scene was broken (a part forced past its stop, a finger pulled out).
+LIMIT_TOLERANCE = 0.003  # metres beyond any joint range (parts, fingers, hand axes)
+MAX_TILT_DEG = 5.0  # hand tilt from vertical (0 by construction: the hand has no rotational joint)
+BLOCK_SINK_TOLERANCE = 0.005  # a block centre may sit this far below BLOCK_HALF (contact softness)
 
 
 def build_model(config: PlayTableConfig) -> mujoco.MjModel:
@@ -93,11 +104,18 @@ class PlayTableEnv:
         m = self.model
         self._qadr = {
             name: int(m.joint(name).qposadr[0])
-            for name in ("door", "drawer", "button", "switch", "finger_left", "finger_right", "gripper")
+            for name in ("door", "drawer", "button", "switch", "finger_left", "finger_right", "gripper_x")
         }
         self._qadr.update({f"block_{c}": int(m.joint(f"block_{c}").qposadr[0]) for c in BLOCK_COLOURS})
-        self._dofadr_gripper = int(m.joint("gripper").dofadr[0])
         self._gripper_body = m.body("gripper").id
+        self._hand_actuators = [m.actuator(f"gripper_{a}").id for a in "xyz"]
+        self._finger_actuators = [m.actuator(f"finger_{s}").id for s in ("left", "right")]
+        # Every limited joint, for the validity check: (qpos address, low, high).
+        self._limited_joints = [
+            (int(m.jnt_qposadr[j]), float(m.jnt_range[j, 0]), float(m.jnt_range[j, 1]))
+            for j in range(m.njnt)
+            if m.jnt_limited[j]
+        ]
         self._block_bodies = [m.body(f"block_{c}").id for c in BLOCK_COLOURS]
         self._block_geoms = [m.geom(f"block_{c}").id for c in BLOCK_COLOURS]
         self._finger_geoms = {m.geom("finger_left").id, m.geom("finger_right").id}
@@ -113,6 +131,7 @@ class PlayTableEnv:
         self.done = False
         self.first_behaviour: str | None = None
         self._scene_state = np.zeros(STATE_DIM, np.float32)
+        self.valid = True
 
     # ------------------------------------------------------------------ state access
     @property
@@ -168,6 +187,28 @@ class PlayTableEnv:
         q = self.data.qpos
         return float(2 * (0.001 + 0.5 * (q[self._qadr["finger_left"]] + q[self._qadr["finger_right"]])))
 
+    def tilt_degrees(self) -> float:
+        """Angle between the hand's vertical axis and the world's (0 unless the scene is broken)."""
+        cos_tilt = float(np.clip(self.data.xmat[self._gripper_body][8], -1.0, 1.0))
+        return float(np.degrees(np.arccos(cos_tilt)))
+
+    def check_valid(self) -> bool:
+        """True when nothing is broken: every joint (parts, fingers, hand) within its range plus
+        ``LIMIT_TOLERANCE``, the hand upright (tilt <= ``MAX_TILT_DEG``), every block on the table
+        (centre above ``BLOCK_HALF - BLOCK_SINK_TOLERANCE``, inside the table top's x/y bounds)."""
+        q = self.data.qpos
+        for adr, low, high in self._limited_joints:
+            if not low - LIMIT_TOLERANCE <= q[adr] <= high + LIMIT_TOLERANCE:
+                return False
+        if self.tilt_degrees() > MAX_TILT_DEG:
+            return False
+        half_x, half_y = scene.TABLE_HALF
+        for body in self._block_bodies:
+            x, y, z = self.data.xpos[body]
+            if z < scene.BLOCK_HALF - BLOCK_SINK_TOLERANCE or abs(x) > half_x or abs(y) > half_y:
+                return False
+        return True
+
     def scene_state(self) -> np.ndarray:
         """The privileged scene-state vector of the current state (``obs["state"]``)."""
         return self._scene_state.copy()
@@ -189,6 +230,7 @@ class PlayTableEnv:
         self._button_latched = bool(sim_state[-1] > 0.5)
         mujoco.mj_forward(self.model, self.data)
         self._scene_state = self._compute_scene_state()
+        self.valid = self.check_valid()
 
     # ------------------------------------------------------------------ reset
     def reset(self, seed: int, target: str | None = None) -> dict[str, np.ndarray]:
@@ -221,7 +263,7 @@ class PlayTableEnv:
         Args:
             parts: light (0/1), switch, drawer, door values; missing parts keep their current value.
             blocks: colour -> (x, y, z, yaw) of block centres; missing blocks keep their pose.
-            tcp: gripper tool-centre point xyz.
+            tcp: gripper tool-centre point xyz (clipped to the workspace).
         """
         m, d = self.model, self.data
         if not parts.keys() <= {"light", "switch", "drawer", "door"}:
@@ -243,18 +285,20 @@ class PlayTableEnv:
                 d.qpos[adr : adr + 7] = [x, y, z, np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
             else:
                 d.qpos[adr : adr + 7] = keep_blocks[c]
-        adr = self._qadr["gripper"]
-        d.qpos[adr : adr + 7] = [*tcp, 1, 0, 0, 0]
-        d.mocap_pos[0] = tcp
+        tcp = np.clip(np.asarray(tcp, np.float64), scene.WORKSPACE_LOW, scene.WORKSPACE_HIGH)
+        adr = self._qadr["gripper_x"]
+        d.qpos[adr : adr + 3] = tcp
+        d.ctrl[self._hand_actuators] = tcp
         finger = scene.FINGER_OPEN if gripper_open else 0.0
         d.qpos[self._qadr["finger_left"]] = finger
         d.qpos[self._qadr["finger_right"]] = finger
-        d.ctrl[:] = finger
+        d.ctrl[self._finger_actuators] = finger
         mujoco.mj_forward(m, d)
         self.steps = 0
         self.done = False
         self.first_behaviour = None
         self._scene_state = self._compute_scene_state()
+        self.valid = self.check_valid()
 
     # ------------------------------------------------------------------ step
     def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], bool, str | None]:
@@ -271,11 +315,11 @@ class PlayTableEnv:
         """Physics only (no observation): move the target, set the fingers, run the substeps."""
         d = self.data
         tcp = d.xpos[self._gripper_body]
-        target = d.mocap_pos[0] + np.clip(action[:3], -1.0, 1.0) * self.config.action_scale
+        target = d.ctrl[self._hand_actuators] + np.clip(action[:3], -1.0, 1.0) * self.config.action_scale
         target = np.clip(target, tcp - MAX_TARGET_LEAD, tcp + MAX_TARGET_LEAD)
-        d.mocap_pos[0] = np.clip(target, scene.WORKSPACE_LOW, scene.WORKSPACE_HIGH)
+        d.ctrl[self._hand_actuators] = np.clip(target, scene.WORKSPACE_LOW, scene.WORKSPACE_HIGH)
         closed = 0.5 * (np.clip(action[3], -1.0, 1.0) + 1.0)  # -1 open .. +1 closed
-        d.ctrl[:] = scene.FINGER_OPEN * (1.0 - closed)
+        d.ctrl[self._finger_actuators] = scene.FINGER_OPEN * (1.0 - closed)
         mujoco.mj_step(self.model, d, nstep=self.config.substeps)
         # mj_step leaves positions/contacts of the last substep's start; recompute them so the scene
         # state is a pure function of the simulator state (get_sim_state / set_sim_state agree).
@@ -294,13 +338,21 @@ class PlayTableEnv:
         self.apply_action(check_action(action))
         prev = self._scene_state
         self._scene_state = self._compute_scene_state()
+        self.valid = self.check_valid()
         return detect_behaviour(prev, self._scene_state, self.config.lift_height)
 
     def _advance(self) -> str | None:
         prev = self._scene_state
         self._scene_state = self._compute_scene_state()
+        self.valid = self.check_valid()
         behaviour = detect_behaviour(prev, self._scene_state, self.config.lift_height)
         self.steps += 1
+        if not self.valid:
+            # A broken scene ends the rollout with the label "invalid", whatever happened before:
+            # a behaviour seen in (or on the way to) a broken state is not evidence of anything.
+            self.first_behaviour = INVALID
+            self.done = True
+            return INVALID
         if behaviour is not None and self.first_behaviour is None:
             self.first_behaviour = behaviour
         if self.steps >= self.config.max_steps or (self.config.stop_at_first_behaviour and behaviour is not None):

@@ -23,6 +23,12 @@ from .config import BEHAVIOURS, BLOCK_COLOURS
 from .env import PlayTableEnv
 
 OPEN, CLOSED = -1.0, 1.0
+# Fingers for descending onto a block: gap 8.3 cm (> the 6.6 cm x-extent of a block at 25 deg yaw)
+# with the outer faces 5.4 cm from the TCP, so the fingers clear the neighbouring blocks.
+PREGRASP = -0.8
+# Detour via-points stay in this box (see ``_plan``).
+VIA_LOW = (-0.25, -0.25, 0.14)
+VIA_HIGH = (0.25, 0.10, 0.28)
 
 
 @dataclasses.dataclass
@@ -83,7 +89,9 @@ class ScriptedExpert:
         legs: list[Waypoint] = []
         if rng.random() < cfg.via_point_probability:
             via = tcp + np.array([rng.uniform(-0.06, 0.06), rng.uniform(-0.05, 0.05), rng.uniform(-0.02, 0.04)])
-            via[2] = np.clip(via[2], 0.14, 0.28)
+            # Keep detours in the free space over the front of the table: above every front fixture
+            # and the open drawer, and clear of the cabinet door and the drawer housing (y < 0.1).
+            via = np.clip(via, VIA_LOW, VIA_HIGH)
             legs.append(Waypoint(via, OPEN, tolerance=0.03))
         b = self.behaviour
         if b.startswith("lift_"):
@@ -92,7 +100,6 @@ class ScriptedExpert:
             return legs + self._button_plan(env)
         part = b.split("_")[0]
         handle = env.handle_position(part)
-        overshoot = rng.uniform(0.01, 0.02)
         # (direction of motion, value of the part's other extreme) per behaviour
         direction, end_value = {
             "switch_on": (np.array([1.0, 0, 0]), scene.SWITCH_RANGE),
@@ -102,18 +109,18 @@ class ScriptedExpert:
             "door_right": (np.array([1.0, 0, 0]), scene.DOOR_RANGE),
             "door_left": (np.array([-1.0, 0, 0]), 0.0),
         }[b]
-        # Move the handle to the other extreme plus a little overshoot so the part surely passes
-        # its midpoint (the joint limit stops it; the fingers slip a bit).
+        # Move the handle exactly to the other extreme: the hand is force-limited, so a target past
+        # the stop would only make it push against the stop until the leg times out.
         remaining = abs(end_value - env.part_value(part))
         grasp = handle + np.array([rng.uniform(-0.002, 0.002), rng.uniform(-0.003, 0.003), rng.uniform(-0.008, 0.004)])
         hover = grasp + np.array([0, 0, rng.uniform(*cfg.hover_range)])
-        goal = grasp + direction * (remaining + overshoot)
+        goal = grasp + direction * remaining
         release_up = goal + np.array([0, 0, rng.uniform(*cfg.hover_range)])
         return legs + [
             Waypoint(hover, OPEN, tolerance=0.012),
             Waypoint(grasp, OPEN, tolerance=0.006, noise=0.2),
             Waypoint(grasp, CLOSED, tolerance=0.01, hold=4, noise=0.0),
-            Waypoint(goal, CLOSED, tolerance=0.012, max_steps=30, noise=0.2),
+            Waypoint(goal, CLOSED, tolerance=0.008, max_steps=30, noise=0.2),
             Waypoint(goal, OPEN, tolerance=0.05, hold=2, noise=0.0),
             Waypoint(release_up, OPEN, tolerance=0.02),
         ]
@@ -136,8 +143,8 @@ class ScriptedExpert:
         hover = grasp + np.array([0, 0, rng.uniform(0.08, 0.12)])
         lifted = grasp + np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(0.08, 0.12)])
         legs = [
-            Waypoint(hover, OPEN, tolerance=0.012),
-            Waypoint(grasp, OPEN, tolerance=0.006, noise=0.2),
+            Waypoint(hover, PREGRASP, tolerance=0.012),
+            Waypoint(grasp, PREGRASP, tolerance=0.006, noise=0.2),
             Waypoint(grasp, CLOSED, tolerance=0.01, hold=4, noise=0.0),
             Waypoint(lifted, CLOSED, tolerance=0.015, hold=1, noise=0.3),
         ]

@@ -28,6 +28,7 @@ class PlayTableVecEnv:
 
     behaviours: tuple[str, ...] = BEHAVIOURS
     action_dim: int = ACTION_DIM
+    reports_invalid: bool = True  # step may report "invalid" (see PlayTableEnv.valid); the harness counts it
 
     def __init__(
         self,
@@ -84,8 +85,15 @@ class PlayTableVecEnv:
         return np.stack([env.render() for env in self.envs])
 
     @property
+    def valid(self) -> np.ndarray:
+        """(num_envs,) bool: whether each env's current state is intact (``PlayTableEnv.valid``).
+        An env whose state became invalid is done and reported the behaviour "invalid"."""
+        return np.array([env.valid for env in self.envs], dtype=bool)
+
+    @property
     def first_behaviours(self) -> list[str]:
-        """Label of each env's rollout so far: its first behaviour, or "none"."""
+        """Label of each env's rollout so far: its first behaviour, "invalid" if its state became
+        invalid (whatever it did before), or "none"."""
         return [env.first_behaviour or "none" for env in self.envs]
 
     def close(self) -> None:
