@@ -85,9 +85,11 @@ def test_resume_continues_to_the_same_total(tmp_path):
     # an interrupted run: train 10 steps, then a new call resumes to 20 with identical result
     import dataclasses
     train_dynamics(cfg, data, scheduler(), dataclasses.replace(tc, steps=10), tmp_path / "b", progress=False)
-    state = torch.load(tmp_path / "b" / "train_state.pt", weights_only=False)
-    state["config"]["steps"] = 20
-    torch.save(state, tmp_path / "b" / "train_state.pt")
+    from dynaguide.train_state import STATE_FILE, load_train_state, save_train_state
+
+    state = load_train_state(tmp_path / "b" / STATE_FILE)
+    state.config["steps"] = 20  # as if a 20-step run had been killed after its step-10 checkpoint
+    save_train_state(tmp_path / "b" / STATE_FILE, state)
     train_dynamics(cfg, data, scheduler(), tc, tmp_path / "b", progress=False)
     resumed = load_artifact(tmp_path / "b" / "model", "dynamics", DynamicsConfig)[1]
     for k in full:

@@ -21,7 +21,7 @@ from dynaguide.encoders import (
     to_uint8_images,
     train_autoencoder,
 )
-from dynaguide.encoders.autoencoder import TRAINING_STATE
+from dynaguide.encoders.autoencoder import TRAINING_STATE, training_dir
 
 transformers = pytest.importorskip("transformers")
 from transformers import Dinov2Config, Dinov2WithRegistersConfig  # noqa: E402
@@ -278,7 +278,8 @@ def test_autoencoder_resume_continues_from_the_saved_step(tmp_path):
     straight = train_autoencoder(images, TINY_AE, steps=30, out_dir=tmp_path / "straight", **kw)
 
     first = train_autoencoder(images, TINY_AE, steps=20, out_dir=tmp_path / "run", **kw)
-    assert first.step == 20 and (tmp_path / "run" / TRAINING_STATE).is_file()
+    assert first.step == 20 and (training_dir(tmp_path / "run") / TRAINING_STATE).is_file()
+    assert not (tmp_path / "run" / TRAINING_STATE).exists()  # the state is kept out of the artifact
     resumed = train_autoencoder(images, TINY_AE, steps=30, out_dir=tmp_path / "run", resume=True, **kw)
     assert resumed.start_step == 20 and resumed.step == 30 and len(resumed.losses) == 30
     # weights, optimiser moments and batch order are restored: identical to the uninterrupted run

@@ -7,6 +7,7 @@ import pytest
 import torch
 
 from dynaguide.experiments import touchcubes as tc
+from dynaguide.guidance.goal_bank import FILE as GOALS_FILE, save_goal_bank
 
 
 @pytest.fixture(scope="module")
@@ -19,7 +20,7 @@ def trained(tmp_path_factory):
     tc.train_classifier(cfg, policy, progress=False)
     encoder = tc.train_encoder(cfg, progress=False)
     tc.train_toy_dynamics(cfg, policy, encoder, progress=False)
-    torch.save(tc.goal_latents(cfg, encoder), cfg.path("goals.pt"))
+    save_goal_bank(cfg.path(GOALS_FILE), tc.goal_latents(cfg, encoder))
     return cfg
 
 
@@ -88,11 +89,12 @@ def test_demo_runs_on_exported_models_and_says_what_is_missing(trained, tmp_path
     assets = tmp_path / "assets"
     assert main(["touchcubes-export", "--root", trained.root, "--dest", str(assets), "--latent-scale", "1",
                  "--sigma", "1", "--classifier-scale", "1"]) == 0
-    assert not list(assets.rglob("*.pt")) or [p.name for p in assets.rglob("*.pt")] == ["goals.pt"]  # no optimiser state
+    assert not list(assets.rglob("*.pt")) and not list(assets.rglob("train_state*"))  # no optimiser state, no pickle
+    assert (assets / GOALS_FILE).is_file()
     out = tmp_path / "demo"
     assert main(["demo", "--models", str(assets), "--out", str(out), "--rollouts", "4", "--target", "red"]) == 0
     rows = json.loads((out / "results.json").read_text())["runs"]
     assert set(rows) == {"base", "dynaguide-scene-red", "classifier-red"}
     assert "dynaguide-scene-red" in capsys.readouterr().out
-    with pytest.raises(SystemExit, match="touchcubes-train"):
-        main(["demo", "--models", str(tmp_path / "nothing"), "--out", str(out)])
+    assert main(["demo", "--models", str(tmp_path / "nothing"), "--out", str(tmp_path / "demo2")]) == 2
+    assert "touchcubes-train" in capsys.readouterr().err

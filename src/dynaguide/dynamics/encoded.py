@@ -16,7 +16,7 @@ from typing import Any
 import torch
 import torch.nn as nn
 
-from ..artifact import load_artifact, save_artifact
+from ..artifact import load_artifact, load_weights, save_artifact
 from .configuration_dynamics import DynamicsConfig
 from .modeling_dynamics import DynamicsContext, LatentDynamicsModel
 
@@ -53,7 +53,7 @@ class EncodedDynamics(nn.Module):
 def load_dynamics_model(directory: str | os.PathLike) -> LatentDynamicsModel:
     config, state, _ = load_artifact(directory, "dynamics", DynamicsConfig)
     model = LatentDynamicsModel(config)
-    model.load_state_dict(state)
+    load_weights(model, state, directory)
     return model.eval()
 
 

@@ -31,14 +31,25 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dynaguide.artifact import load_artifact, read_meta, save_artifact
+from dynaguide.artifact import config_from_dict, load_artifact, load_weights, read_meta, save_artifact
 from dynaguide.encoders.base import FrozenEncoder, artifact_kind
 from dynaguide.encoders.images import resize_images, to_model_images, to_uint8_images
-from dynaguide.training import STATE_FILE, TrainConfig, train
+from dynaguide.train_state import LEGACY_STATE_FILE, STATE_FILE
+from dynaguide.training import TrainConfig, train
 
 logger = logging.getLogger(__name__)
 
-TRAINING_STATE = STATE_FILE  # written by the shared training loop
+TRAINING_STATE = STATE_FILE  # written by the shared training loop, in :func:`training_dir`, not in the artifact
+
+
+def training_dir(out_dir: str | os.PathLike) -> Path:
+    """Where the resumable training state of the encoder artifact ``out_dir`` lives: ``<out_dir>.train/``.
+
+    Outside the artifact, so that copying or exporting the artifact never carries optimiser state,
+    and so that rewriting the artifact can never touch the state a resume needs.
+    """
+    out_dir = Path(out_dir)
+    return out_dir.with_name(out_dir.name + ".train")
 
 
 @dataclass
@@ -172,8 +183,29 @@ class AutoencoderEncoder(FrozenEncoder):
     def load(cls, directory: str | os.PathLike) -> "AutoencoderEncoder":
         config, state, _ = load_artifact(directory, artifact_kind(cls.name), AutoencoderConfig)
         model = ConvAutoencoder(config)
-        model.load_state_dict(state)
+        load_weights(model, state, directory)
         return cls(model)
+
+
+def check_resumable(out_dir: str | os.PathLike) -> bool:
+    """Whether the encoder at ``out_dir`` has a training state to resume; raises if that state is unusable.
+
+    Cheap (headers only), so commands call it before loading any data.
+    """
+    from dynaguide.train_state import read_train_info
+
+    out_dir = Path(out_dir)
+    if (out_dir / LEGACY_STATE_FILE).exists():
+        raise ValueError(
+            f"'{out_dir / LEGACY_STATE_FILE}' is a training state in the old pickle format, which dynaguide no longer "
+            "loads (unpickling can run code); move it away to start over, or pass another --out."
+        )
+    state = training_dir(out_dir) / TRAINING_STATE
+    if not state.is_file():
+        return False
+    read_train_info(state)  # a damaged or foreign file fails here, naming itself
+    read_meta(out_dir, artifact_kind("autoencoder"))  # the artifact the state belongs to
+    return True
 
 
 @dataclass
@@ -225,17 +257,22 @@ def train_autoencoder(
 
     Loss per batch: ``MSE(decode(encode(x)), x) + latent_l2 * mean(z²)``; the optional latent L2 keeps
     the latent scale bounded (distances in Eq. 2 are measured in it). Batches are drawn uniformly with
-    a generator seeded by ``seed``. With ``out_dir``, an artifact (loadable by ``load_encoder``) and
-    ``training_state.pt`` are written every ``checkpoint_every`` steps and at the end; with ``resume``
+    a generator seeded by ``seed``. With ``out_dir``, an artifact (loadable by ``load_encoder``) and,
+    in :func:`training_dir`, a resumable state are written every ``checkpoint_every`` steps and at the end; with ``resume``
     a run continues from the saved step (``steps`` is the total, so re-running a finished command is
     a no-op). ``resume=False`` starts over and overwrites.
     """
-    if not isinstance(steps, int) or steps < 0:
+    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
         raise ValueError(f"steps must be a non-negative int, got {steps!r}.")
-    if not isinstance(batch_size, int) or batch_size <= 0:
+    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size <= 0:
         raise ValueError(f"batch_size must be a positive int, got {batch_size!r}.")
-    if checkpoint_every <= 0:
-        raise ValueError(f"checkpoint_every must be positive, got {checkpoint_every}.")
+    if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or checkpoint_every <= 0:
+        raise ValueError(f"checkpoint_every must be a positive int, got {checkpoint_every!r}.")
+    for name, value in (("lr", lr), ("latent_l2", latent_l2)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            raise ValueError(f"{name} must be a finite number >= 0, got {value!r}.")
+    if not isinstance(config, AutoencoderConfig):
+        raise TypeError(f"config must be an AutoencoderConfig, got {type(config).__name__}.")
     data = _prepare_images(images_uint8, config.image_size)  # uint8 (N, S, S, 3)
 
     with torch.random.fork_rng(devices=[]), torch.no_grad():  # seeded init, caller's RNG untouched
@@ -249,8 +286,9 @@ def train_autoencoder(
     model = model.to(memory_format=torch.channels_last)
 
     out_path = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="autoencoder-"))
-    if resume and (out_path / TRAINING_STATE).is_file():
-        if AutoencoderConfig(**read_meta(out_path, artifact_kind("autoencoder"))["config"]) != config:
+    state_dir = training_dir(out_path)
+    if resume and check_resumable(out_path):
+        if config_from_dict(AutoencoderConfig, read_meta(out_path, artifact_kind("autoencoder"))["config"]) != config:
             raise ValueError(
                 f"Cannot resume in '{out_path}': it was trained with a different AutoencoderConfig. "
                 "Use the same settings, another --out directory, or resume=False to start over."
@@ -274,9 +312,12 @@ def train_autoencoder(
     train_config = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, schedule="constant", weight_decay=0.0,
                                warmup_steps=0, grad_clip=0.0, ema_decay=None, checkpoint_every=checkpoint_every,
                                log_every=1, seed=seed)
-    history = train(model, loss_fn, sample, train_config, out_path, save, resume, progress, desc="train autoencoder")
-    if out_dir is None:
-        shutil.rmtree(out_path, ignore_errors=True)
+    try:
+        history = train(model, loss_fn, sample, train_config, state_dir, save, resume, progress, desc="train autoencoder")
+    finally:
+        if out_dir is None:  # our own temporary directory: nothing of the caller's is in it
+            shutil.rmtree(out_path, ignore_errors=True)
+            shutil.rmtree(state_dir, ignore_errors=True)
     # Back to the default layout: a reloaded artifact then computes bit-identical tokens.
     model = model.to(memory_format=torch.contiguous_format).eval()
     return AutoencoderTrainResult(encoder=AutoencoderEncoder(model), start_step=history["start_step"],

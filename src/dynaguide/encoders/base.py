@@ -167,19 +167,31 @@ def build_encoder(name: str, **kwargs: Any) -> FrozenEncoder:
 
 def load_encoder(path: str | os.PathLike) -> FrozenEncoder:
     """Load an encoder saved with ``encoder.save(path)`` (any kind), or a HuggingFace DINOv2 directory."""
+    from dynaguide.artifact import WEIGHTS, read_meta
+
     path = Path(path)
     cfg_path = path / "config.json"
-    if not cfg_path.is_file():
+    has_weights = (path / WEIGHTS).is_file()
+    if not cfg_path.is_file() and not has_weights:
         raise FileNotFoundError(
             f"No encoder at '{path}': expected a 'config.json' there. Pass a directory written by "
             "`dynaguide train-encoder`, `encoder.save(dir)`, or a local DINOv2 checkpoint directory."
         )
-    meta = json.loads(cfg_path.read_text())
-    kind = meta.get("kind")
-    if kind is None and str(meta.get("model_type", "")).startswith("dinov2"):
+    hf = None
+    if cfg_path.is_file():
+        try:
+            hf = json.loads(cfg_path.read_bytes())
+        except (json.JSONDecodeError, UnicodeDecodeError) as error:
+            if not has_weights:
+                raise ValueError(f"'{cfg_path}' is not valid JSON ({error}); pass an encoder directory.") from error
+    if isinstance(hf, dict) and hf.get("kind") is None and str(hf.get("model_type", "")).startswith("dinov2"):
         from dynaguide.encoders.dino import DinoEncoder
 
         return DinoEncoder.from_pretrained(path)
+    encoder_kinds = [artifact_kind(n) for n in ENCODER_NAMES]
+    kind = hf.get("kind") if isinstance(hf, dict) else None
+    if kind is None or kind in encoder_kinds:  # otherwise say "not an encoder" even if the weights are missing
+        kind = read_meta(path).get("kind")  # a dynaguide artifact (the weights' header is authoritative)
     if kind == artifact_kind("dino"):
         from dynaguide.encoders.dino import DinoEncoder
 
@@ -193,6 +205,6 @@ def load_encoder(path: str | os.PathLike) -> FrozenEncoder:
 
         return IdentityEncoder.load(path)
     raise ValueError(
-        f"'{path}' holds a '{kind}' artifact, not an encoder (expected one of "
-        f"{[artifact_kind(n) for n in ENCODER_NAMES]}): pass an encoder directory."
+        f"'{path}' holds a '{kind}' artifact, not an encoder (expected one of {encoder_kinds}): "
+        "pass an encoder directory."
     )

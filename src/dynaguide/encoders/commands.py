@@ -12,35 +12,38 @@ logger = logging.getLogger(__name__)
 
 
 def add_commands(subparsers: argparse._SubParsersAction) -> None:
+    from dynaguide.argtypes import nonneg_float, nonneg_int, positive_float, positive_int, threads
+
     p = subparsers.add_parser(
         "train-encoder",
         help="train the small convolutional autoencoder (a frozen encoder with a decoder) on episode frames",
         description=(
             "Train the convolutional autoencoder on the frames of one image observation key of an "
             "episode file. The output directory is an encoder artifact (load with "
-            "dynaguide.encoders.load_encoder); it is checkpointed during training and --resume "
-            "continues a killed run from its last checkpoint."
+            "dynaguide.encoders.load_encoder); its resumable training state is kept beside it in "
+            "<out>.train/, and --resume continues a killed run from its last checkpoint."
         ),
     )
     p.add_argument("--data", required=True, help="episode file (.hdf5, robomimic layout)")
     p.add_argument("--obs-key", default="image", help="image observation key, uint8 (T, H, W, 3) (default: image)")
-    p.add_argument("--out", required=True, help="output artifact directory")
-    p.add_argument("--steps", type=int, default=800, help="total optimiser steps (default: 800, ~2-3 min on 2 cores)")
-    p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out if there is one")
-    p.add_argument("--overwrite", action="store_true", help="start over even if --out already holds an encoder")
-    p.add_argument("--batch-size", type=int, default=16)
-    p.add_argument("--lr", type=float, default=2e-3)
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--image-size", type=int, default=None, help="training side in px (default: the frames' height)")
-    p.add_argument("--downsample", type=int, default=8, help="latent grid = image size / downsample (default: 8)")
-    p.add_argument("--base-channels", type=int, default=16)
-    p.add_argument("--latent-channels", type=int, default=8, help="token dimension (default: 8)")
-    p.add_argument("--latent-l2", type=float, default=0.0, help="weight of the mean(z^2) penalty (default: 0)")
-    p.add_argument("--every", type=int, default=1, help="use every k-th frame of each episode (default: 1)")
-    p.add_argument("--max-images", type=int, default=None, help="cap on the number of training frames")
-    p.add_argument("--checkpoint-every", type=int, default=100)
+    p.add_argument("--out", required=True, help="output artifact directory (refused if it holds files, unless --resume/--overwrite)")
+    p.add_argument("--steps", type=nonneg_int, default=800, help="total optimiser steps (default: 800, ~2-3 min on 2 cores)")
+    p.add_argument("--resume", action="store_true", help="continue from the checkpoint of --out if there is one")
+    p.add_argument("--overwrite", action="store_true",
+                   help="start over, replacing the encoder files in --out (other files there are kept)")
+    p.add_argument("--batch-size", type=positive_int, default=16)
+    p.add_argument("--lr", type=positive_float, default=2e-3)
+    p.add_argument("--seed", type=nonneg_int, default=0)
+    p.add_argument("--image-size", type=positive_int, default=None, help="training side in px (default: the frames' height)")
+    p.add_argument("--downsample", type=positive_int, default=8, help="latent grid = image size / downsample (default: 8)")
+    p.add_argument("--base-channels", type=positive_int, default=16)
+    p.add_argument("--latent-channels", type=positive_int, default=8, help="token dimension (default: 8)")
+    p.add_argument("--latent-l2", type=nonneg_float, default=0.0, help="weight of the mean(z^2) penalty (default: 0)")
+    p.add_argument("--every", type=positive_int, default=1, help="use every k-th frame of each episode (default: 1)")
+    p.add_argument("--max-images", type=positive_int, default=None, help="cap on the number of training frames")
+    p.add_argument("--checkpoint-every", type=positive_int, default=100)
     p.add_argument(
-        "--threads", type=int, default=None,
+        "--threads", type=threads, default=None,
         help="torch CPU threads (default: torch's choice; 1 is often faster on a busy shared machine)",
     )
     p.set_defaults(func=cmd_train_encoder)
@@ -50,9 +53,18 @@ def load_frames(path: str, obs_key: str, every: int = 1, max_images: int | None 
     """All frames of ``obs_key`` (every ``every``-th, at most ``max_images``) as uint8 (N, H, W, 3)."""
     from dynaguide.data.store import EpisodeReader  # lazy: the data layer is only needed here
 
-    if every <= 0:
-        raise ValueError(f"--every must be positive, got {every}.")
-    with EpisodeReader(path) as reader:
+    if isinstance(every, bool) or not isinstance(every, int) or every <= 0:
+        raise ValueError(f"--every must be a positive integer, got {every!r}.")
+    if max_images is not None and (isinstance(max_images, bool) or not isinstance(max_images, int) or max_images <= 0):
+        raise ValueError(f"--max-images must be a positive integer, got {max_images!r}.")
+    try:
+        reader = EpisodeReader(path)
+    except OSError as error:
+        if isinstance(error, FileNotFoundError):
+            raise
+        # h5py's message for a truncated or damaged file is an OSError with its C-library text
+        raise ValueError(f"--data {path} cannot be read as an HDF5 episode file ({error}); it is truncated or damaged.") from error
+    with reader:
         if len(reader) == 0:
             raise ValueError(f"{path} holds no episodes.")
         shape = reader.obs_shape(obs_key)
@@ -77,12 +89,14 @@ def cmd_train_encoder(args: argparse.Namespace) -> int:
     from dynaguide.data.store import dataset_fingerprint
     from dynaguide.encoders.autoencoder import AutoencoderConfig, train_autoencoder
 
-    out = Path(args.out)
-    if (out / "config.json").exists() and not (args.resume or args.overwrite):
-        raise FileExistsError(
-            f"{out} already holds an encoder; pass --resume to continue its training or --overwrite to start over."
-        )
-    if args.threads is not None:
+    from dynaguide.outdir import check_out_dir
+
+    check_out_dir(args.out, args.resume, args.overwrite)
+    if args.resume:
+        from dynaguide.encoders.autoencoder import check_resumable
+
+        check_resumable(args.out)  # before reading any data
+    if args.threads:
         import torch
 
         torch.set_num_threads(args.threads)
@@ -105,7 +119,7 @@ def cmd_train_encoder(args: argparse.Namespace) -> int:
         batch_size=args.batch_size,
         out_dir=args.out,
         seed=args.seed,
-        resume=args.resume,
+        resume=not args.overwrite,
         lr=args.lr,
         latent_l2=args.latent_l2,
         checkpoint_every=args.checkpoint_every,

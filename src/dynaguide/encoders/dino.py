@@ -26,7 +26,7 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 
-from dynaguide.artifact import atomic_write_json, load_artifact, save_artifact
+from dynaguide.artifact import atomic_write_json, load_artifact, load_weights, save_artifact
 from dynaguide.encoders.base import FrozenEncoder, artifact_kind
 from dynaguide.encoders.images import resize_images
 
@@ -179,7 +179,7 @@ class DinoEncoder(FrozenEncoder):
         encoder = cls.from_config(
             config.backbone, image_size=config.image_size, pool=config.pool, seed=None, mean=config.mean, std=config.std
         )
-        encoder.backbone.load_state_dict(state)
+        load_weights(encoder.backbone, state, directory)
         return encoder
 
     # ------------------------------------------------------------------------------------ forward

@@ -5,16 +5,24 @@ File layout::
 
     {"format": "dynaguide-results/1",
      "runs": {"<run name>": {"method": ..., "target": ..., "n_rollouts": ..., "distribution": {...},
-                             "stderr": {...}, ...free-form fields (config, command, timings)...}}}
+                             "stderr": {...}, "provenance": {...},
+                             ...free-form fields (config, command, timings)...}}}
+
+``provenance`` is what the row was computed from: the run's settings, the scenes, and fingerprints
+of the models and data it used. A resumed evaluation reuses a row only when the provenance it
+would record now is equal (``results.has(run, provenance)``); any other row is recomputed, so a
+stale row from a run with other settings or other models is never reported as this one.
 
 Typical loop::
 
     results = ResultsFile(out_dir / "results.json")
     for run, (method, target) in runs.items():
-        if results.has(run):
-            continue                      # done before the interruption
+        provenance = {"settings": ..., "seeds": ..., "models": {"policy": fingerprint_state(policy.state_dict())}}
+        if results.has(run, provenance):
+            continue                      # done before the interruption, from the same settings and models
         per_seed = [rollout(env, policy_for(method, target, s), seeds).labels for s in policy_seeds]
-        results.put(run, make_row(method, target, per_seed, env.behaviours, command=" ".join(sys.argv)))
+        results.put(run, make_row(method, target, per_seed, env.behaviours, provenance=provenance,
+                                  command=" ".join(sys.argv)))
 """
 
 from __future__ import annotations
@@ -41,6 +49,7 @@ def make_row(
     labels_per_seed: Sequence[Sequence[str]],
     behaviours: Sequence[str],
     target_labels: Sequence[str] | None = None,
+    provenance: Mapping[str, Any] | None = None,
     **fields: Any,
 ) -> dict[str, Any]:
     """A results row from the labels of one run (see :func:`dynaguide.eval.stats.summarize`).
@@ -52,6 +61,8 @@ def make_row(
         behaviours: every behaviour label of the environment.
         target_labels: the labels that count as success (drawn highlighted in tables and plots);
             defaults to ``[target]`` when ``target`` is a label, else none.
+        provenance: JSON-ready description of what produced the row (settings, scenes, model and
+            data fingerprints); :meth:`ResultsFile.has` compares it on resume.
         **fields: free-form JSON-ready fields stored with the row (config, command, timings, ...).
     """
     distribution, stderr = summarize(labels_per_seed, behaviours)
@@ -70,6 +81,7 @@ def make_row(
         "stderr": stderr,
         "success": sum(distribution[t] for t in target_labels) if target_labels else None,
         "labels_per_seed": [list(labels) for labels in labels_per_seed],
+        "provenance": _jsonable(dict(provenance)) if provenance is not None else None,
     }
     for key in fields:
         if key in row:
@@ -93,21 +105,35 @@ class ResultsFile:
         if not self.path.exists():
             return {}
         try:
-            data = json.loads(self.path.read_text())
-        except json.JSONDecodeError as e:
+            data = json.loads(self.path.read_bytes())
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
             raise ValueError(f"'{self.path}' is not valid JSON ({e}); move it away to start a fresh results file.") from e
         if not isinstance(data, dict) or data.get("format") != FORMAT or not isinstance(data.get("runs"), dict):
             raise ValueError(
                 f"'{self.path}' is not a dynaguide results file (expected {{'format': '{FORMAT}', 'runs': {{...}}}}); "
                 "pass another path or move the file away."
             )
+        for name, row in data["runs"].items():
+            if not isinstance(row, dict):
+                raise ValueError(f"'{self.path}': run {name!r} is not an object; move the file away or fix the row.")
+            try:
+                validate_row(row, name)
+            except (ValueError, TypeError) as e:
+                raise ValueError(f"'{self.path}': {e} Move the file away or fix the row.") from e
         return data["runs"]
 
-    def has(self, run: str) -> bool:
-        """Whether ``run`` is already in the file (skip it when resuming)."""
-        return run in self._runs
+    def has(self, run: str, provenance: Mapping[str, Any] | None = None) -> bool:
+        """Whether ``run`` is in the file; with ``provenance``, only if its row was computed from exactly that.
 
-    __contains__ = has
+        Resume with ``has(run, provenance)``: a row from other settings or other models (or an old
+        row without provenance) then counts as missing and is recomputed.
+        """
+        if run not in self._runs:
+            return False
+        return provenance is None or self._runs[run].get("provenance") == _jsonable(dict(provenance))
+
+    def __contains__(self, run: str) -> bool:
+        return self.has(run)
 
     def get(self, run: str) -> dict[str, Any]:
         if run not in self._runs:
@@ -147,9 +173,12 @@ def validate_row(row: Mapping[str, Any], run: str = "?") -> None:
     if not isinstance(dist, Mapping) or not isinstance(se, Mapping) or set(dist) != set(se):
         raise ValueError(f"results row {run!r}: distribution and stderr must be dicts over the same labels.")
     for label, p in dist.items():
-        if not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0 or not math.isfinite(se[label]):
+        s = se[label]
+        if not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0 or not isinstance(s, (int, float)) or not math.isfinite(s):
             raise ValueError(f"results row {run!r}: fraction of {label!r} must be in [0, 1] with a finite stderr, got {p}.")
-    if not isinstance(row["n_rollouts"], int) or row["n_rollouts"] < 1:
+    if row.get("provenance") is not None and not isinstance(row["provenance"], Mapping):
+        raise ValueError(f"results row {run!r}: provenance must be an object (or null), got {row['provenance']!r:.60}.")
+    if isinstance(row["n_rollouts"], bool) or not isinstance(row["n_rollouts"], int) or row["n_rollouts"] < 1:
         raise ValueError(f"results row {run!r}: n_rollouts must be an int >= 1, got {row['n_rollouts']!r}.")
 
 

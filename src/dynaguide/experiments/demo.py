@@ -10,7 +10,6 @@ between resets, so demo finals from other scenes do not say which colour to reac
 
 from __future__ import annotations
 
-import shutil
 import sys
 import time
 from importlib import resources
@@ -32,67 +31,111 @@ def demo_runs(target: str, settings: dict):
 
 
 def cmd_demo(args) -> int:
-    import json
-
     import torch
 
     from ..envs.touchcubes import BEHAVIOURS
+    from ..guidance.goal_bank import FILE as GOALS
+    from ..outdir import check_out_dir
     from .touchcubes import ToyModels, evaluate
 
     if args.target not in BEHAVIOURS:
-        raise SystemExit(f"--target must be one of {BEHAVIOURS}, got {args.target!r}")
+        raise ValueError(f"--target must be one of {list(BEHAVIOURS)}, got {args.target!r}.")
+    out = check_out_dir(args.out, args.resume, args.overwrite)
     root = Path(args.models)
     missing = [a for a in ARTIFACTS if not (root / a / "config.json").exists()] + \
-        [f for f in ("goals.pt", "settings.json") if not (root / f).exists()]
+        [f for f in (GOALS, "settings.json") if not (root / f).exists()]
     if missing:
-        raise SystemExit(f"demo models missing under {root}: {missing}. Regenerate them with "
-                         "`dynaguide touchcubes-train` then `dynaguide touchcubes-export`.")
+        raise FileNotFoundError(f"demo models missing under {root}: {missing}. Regenerate them with "
+                                "`dynaguide touchcubes-train` then `dynaguide touchcubes-export --dest DIR`.")
+    settings = read_settings(root / "settings.json")
     if args.threads:
         torch.set_num_threads(args.threads)
-    settings = json.loads((root / "settings.json").read_text())
-    out = Path(args.out)
-    if out.exists() and not args.resume:
-        shutil.rmtree(out)
     t0 = time.time()
     models = ToyModels.load(root)
     evaluate(models, demo_runs(args.target, settings), out, n_rollouts=args.rollouts, seed_base=args.seed_base,
-             num_envs=args.rollouts, command="dynaguide " + " ".join(sys.argv[1:]))
+             num_envs=args.rollouts, command="dynaguide " + " ".join(sys.argv[1:]), recompute=args.overwrite)
     print((out / "results.md").read_text())
     print(f"demo finished in {time.time() - t0:.0f} s: {out}/results.json, {out}/distribution.png, {out}/videos/*.gif")
     return 0
 
 
-def cmd_export(args) -> int:
-    """Copy the trained toy artifacts (weights + configs, no optimiser state) into the package assets."""
+SETTINGS = ("latent_scale", "sigma", "classifier_scale")
+
+
+def read_settings(path: Path) -> dict:
+    """The guidance settings shipped with the models, checked (finite numbers; sigma > 0)."""
     import json
+    import math
+
+    try:
+        settings = json.loads(path.read_bytes())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise ValueError(f"'{path}' is not valid JSON ({error}); re-export the models.") from error
+    if not isinstance(settings, dict):
+        raise ValueError(f"'{path}' must be a JSON object with {list(SETTINGS)}; re-export the models.")
+    for key in SETTINGS:
+        value = settings.get(key)
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or \
+                (key == "sigma" and value <= 0):
+            raise ValueError(f"'{path}': {key!r} must be a finite number{' > 0' if key == 'sigma' else ''}, "
+                             f"got {value!r}; re-export the models.")
+    return settings
+
+
+def cmd_export(args) -> int:
+    """Copy the trained toy artifacts (weights + configs, no optimiser state) to ``--dest``.
+
+    Everything is loaded and checked first; only then is anything written, and then only the
+    artifact files, the goal bank and settings.json (other files in ``--dest`` are kept).
+    """
+    from ..artifact import read_artifact, save_artifact
+    from ..atomic import atomic_write_json
+    from ..guidance.goal_bank import FILE as GOALS, load_goal_bank, save_goal_bank
+    from ..outdir import check_out_dir
+    from .touchcubes import ToyModels
 
     src, dst = Path(args.root), Path(args.dest)
+    if src.resolve() == dst.resolve():
+        raise ValueError(f"--root and --dest are the same directory ({src}); pass another --dest.")
+    check_out_dir(dst, overwrite=args.overwrite, option="--dest")
+    ToyModels.load(src)  # every model loads and fits its config (raises naming what is wrong)
+    if not (src / GOALS).is_file():
+        raise FileNotFoundError(f"no goal bank at '{src / GOALS}'; run `dynaguide touchcubes-train --root {src}` first.")
+    goals = load_goal_bank(src / GOALS)
+    copies = []
     for a in ARTIFACTS:
-        if dst.joinpath(a).exists():
-            shutil.rmtree(dst / a)
-        shutil.copytree(src / a, dst / a, ignore=shutil.ignore_patterns("*.pt"))
-    shutil.copy(src / "goals.pt", dst / "goals.pt")
-    settings = {"latent_scale": args.latent_scale, "sigma": args.sigma, "classifier_scale": args.classifier_scale,
-                "source": str(src)}
-    (dst / "settings.json").write_text(json.dumps(settings, indent=2) + "\n")
+        if not (src / a / "config.json").is_file():
+            raise FileNotFoundError(f"no trained model at '{src / a}'; run `dynaguide touchcubes-train --root {src}` first.")
+        copies.append((a, *read_artifact(src / a)))
+    for a, meta, state in copies:  # all checked: now write
+        save_artifact(dst / a, meta["kind"], meta["config"], state, meta.get("data_fingerprint"), meta.get("extra"))
+    save_goal_bank(dst / GOALS, goals)
+    atomic_write_json(dst / "settings.json", {"latent_scale": args.latent_scale, "sigma": args.sigma,
+                                              "classifier_scale": args.classifier_scale, "source": str(src)})
     print(f"exported {src} -> {dst}")
     return 0
 
 
 def add_commands(subparsers) -> None:
+    from ..argtypes import finite_float, nonneg_int, positive_float, positive_int, threads
+
     p = subparsers.add_parser("demo", help="run the touch-cubes toy end to end on the shipped models")
-    p.add_argument("--out", default="out/demo")
+    p.add_argument("--out", default="out/demo", help="output directory (refused if it holds files, unless --resume/--overwrite)")
     p.add_argument("--target", default="blue", help="colour to steer toward: blue, red, green or yellow")
-    p.add_argument("--rollouts", type=int, default=100, help="rollouts per method (same scenes for each)")
-    p.add_argument("--seed-base", type=int, default=500_000)
+    p.add_argument("--rollouts", type=positive_int, default=100, help="rollouts per method (same scenes for each)")
+    p.add_argument("--seed-base", type=nonneg_int, default=500_000)
     p.add_argument("--models", default=str(ASSETS), help="directory of the toy artifacts")
-    p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--threads", type=threads, default=0)
     p.add_argument("--resume", action="store_true", help="keep finished runs already in --out")
+    p.add_argument("--overwrite", action="store_true",
+                   help="recompute every run and replace the demo's own files in --out (other files are kept)")
     p.set_defaults(func=cmd_demo)
-    p = subparsers.add_parser("touchcubes-export", help="copy trained toy models into the package assets (for the demo)")
-    p.add_argument("--root", default="runs/touchcubes")
-    p.add_argument("--dest", default=str(ASSETS))
-    p.add_argument("--latent-scale", type=float, required=True)
-    p.add_argument("--sigma", type=float, required=True)
-    p.add_argument("--classifier-scale", type=float, required=True)
+    p = subparsers.add_parser("touchcubes-export", help="copy trained toy models to a directory (e.g. the package assets)")
+    p.add_argument("--root", default="runs/touchcubes", help="the toy's training directory")
+    p.add_argument("--dest", required=True,
+                   help=f"destination directory (the demo's shipped models are {ASSETS})")
+    p.add_argument("--overwrite", action="store_true", help="replace the exported files in a non-empty --dest")
+    p.add_argument("--latent-scale", type=finite_float, required=True)
+    p.add_argument("--sigma", type=positive_float, required=True)
+    p.add_argument("--classifier-scale", type=finite_float, required=True)
     p.set_defaults(func=cmd_export)

@@ -26,7 +26,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from ..artifact import load_artifact, save_artifact
+from ..artifact import load_artifact, load_weights, save_artifact
 from ..data.store import EpisodeReader, EpisodeWriter, WindowIndex, dataset_fingerprint
 from ..dynamics.configuration_dynamics import DynamicsConfig
 from ..dynamics.diagnostics import action_sensitivity, error_by_progress
@@ -36,7 +36,9 @@ from ..dynamics.outcome_classifier import OutcomeClassifier, OutcomeClassifierCo
 from ..dynamics.training import DynamicsData, noise_augment, train_dynamics
 from ..envs.touchcubes import BEHAVIOURS, TouchCubesConfig, TouchCubesVecEnv, absolute_to_relative, collect_demos, relative_to_absolute
 from ..guidance import GoalSet, ObjectiveGuide, SamplerConfig, classifier_objective, dynamics_objective
+from ..guidance.goal_bank import FILE as GOALS_FILE, LEGACY_FILE as LEGACY_GOALS_FILE, load_goal_bank, save_goal_bank
 from ..policy import DiffusionPolicy, PolicyConfig, PolicyRunner, load_policy, train_policy
+from ..train_state import STATE_FILE, check_no_legacy, read_train_info
 from ..training import TrainConfig
 
 RELATIVE_SCALE = 0.85  # agent-relative action range: targets up to 0.85 units from the agent
@@ -169,7 +171,7 @@ def train_classifier(cfg: ToyConfig, policy: DiffusionPolicy, progress: bool = T
 def load_classifier(path) -> OutcomeClassifier:
     config, state, _ = load_artifact(path, "outcome_classifier", OutcomeClassifierConfig)
     model = OutcomeClassifier(config)
-    model.load_state_dict(state)
+    load_weights(model, state, path)
     return model.eval()
 
 
@@ -334,6 +336,30 @@ class ToyRun:
     sigma: float = 1.0
     goals: str = "heldout"  # dynaguide only: "heldout" demo finals, or "scene" renders of the current layout
 
+    def __post_init__(self) -> None:
+        import math
+
+        self.seek, self.avoid = tuple(self.seek), tuple(self.avoid)
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"ToyRun.name must be a non-empty string, got {self.name!r}.")
+        if self.method not in ("base", "classifier", "dynaguide"):
+            raise ValueError(f"ToyRun {self.name!r}: unknown method {self.method!r}; use base, classifier or dynaguide.")
+        unknown = [c for c in self.seek + self.avoid if c not in BEHAVIOURS]
+        if unknown:
+            raise ValueError(f"ToyRun {self.name!r}: unknown colours {unknown}; choose from {list(BEHAVIOURS)}.")
+        if self.method != "base" and not (self.seek or self.avoid):
+            raise ValueError(f"ToyRun {self.name!r}: a guided run needs a colour to seek or avoid.")
+        for name in ("scale", "sigma"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"ToyRun {self.name!r}: {name} must be a finite number, got {value!r}.")
+        if self.sigma <= 0:
+            raise ValueError(f"ToyRun {self.name!r}: sigma must be > 0, got {self.sigma!r}.")
+        if isinstance(self.repeats, bool) or not isinstance(self.repeats, int) or self.repeats < 1:
+            raise ValueError(f"ToyRun {self.name!r}: repeats must be an integer >= 1, got {self.repeats!r}.")
+        if self.goals not in ("heldout", "scene"):
+            raise ValueError(f"ToyRun {self.name!r}: goals must be 'heldout' or 'scene', got {self.goals!r}.")
+
     @property
     def target(self) -> str:
         parts = [f"seek {'+'.join(self.seek)}"] if self.seek else []
@@ -377,6 +403,29 @@ class ToyModels:
     dynamics: LatentDynamicsModel | None = None
     goals: dict[str, torch.Tensor] | None = None
 
+    def fingerprints(self, run: "ToyRun") -> dict[str, str]:
+        """Hashes of the weights (and goals) ``run`` uses: a results row is tied to exactly these models."""
+        from ..artifact import fingerprint_arrays, fingerprint_state
+
+        parts: dict[str, Any] = {"policy": self.policy}
+        if run.method == "classifier":
+            parts["classifier"] = self.classifier
+        elif run.method == "dynaguide":
+            parts.update(encoder=self.encoder, dynamics=self.dynamics)
+        cache = self.__dict__.setdefault("_fingerprints", {})
+        out = {}
+        for name, module in parts.items():
+            if module is None:
+                raise ValueError(f"run {run.name!r} needs the toy's {name}, which was not loaded; train it first.")
+            if name not in cache:
+                cache[name] = fingerprint_state(module.state_dict())
+            out[name] = cache[name]
+        if run.method == "dynaguide" and run.goals == "heldout":
+            if self.goals is None:
+                raise ValueError(f"run {run.name!r} needs the held-out goal bank ({GOALS_FILE}); train the toy first.")
+            out["goals"] = fingerprint_arrays(*[x for k, v in self.goals.items() for x in (k, v)])
+        return out
+
     @classmethod
     def load(cls, root: str | Path) -> "ToyModels":
         root = Path(root)
@@ -385,7 +434,8 @@ class ToyModels:
             from ..encoders.base import load_encoder
 
             encoder = load_encoder(root / "encoder")
-        goals = torch.load(root / "goals.pt") if (root / "goals.pt").exists() else None
+        has_goals = (root / GOALS_FILE).exists() or (root / LEGACY_GOALS_FILE).exists()
+        goals = load_goal_bank(root / GOALS_FILE) if has_goals else None  # refuses a legacy pickle
         return cls(
             policy=load_policy(root / "policy" / "model"),
             classifier=load_classifier(root / "classifier" / "model") if (root / "classifier" / "model").exists() else None,
@@ -426,31 +476,45 @@ def _outcome_painter(models: ToyModels):
 
 def evaluate(models: ToyModels, runs: list[ToyRun], out_dir: str | Path, n_rollouts: int = 200, seed_base: int = 100_000,
              env_config: TouchCubesConfig | None = None, num_envs: int = 200, video_rollouts: int = 4,
-             video_runs: set[str] | None = None, command: str = "", progress: bool = True) -> Path:
+             video_runs: set[str] | None = None, command: str = "", progress: bool = True,
+             recompute: bool = False) -> Path:
     """Roll out every run on the same scenes (seeds ``seed_base + i``); resumable per run.
 
+    A row already in ``results.json`` is reused only if its provenance (the run's settings, the
+    scenes, the env config and the fingerprints of the models and goals it used) equals this
+    request's; otherwise, or with ``recompute``, the run is rolled out again and its row replaced.
     GIFs of the first ``video_rollouts`` rollouts are written for the runs in ``video_runs`` (all if None).
     """
     from ..eval import ResultsFile, bar_plot, make_row, markdown_table, rollout, save_rollout_gif
 
+    for name, value, low in (("n_rollouts", n_rollouts, 1), ("num_envs", num_envs, 1), ("video_rollouts", video_rollouts, 0),
+                             ("seed_base", seed_base, 0)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}.")
+    names = [r.name for r in runs]
+    if len(set(names)) != len(names):
+        raise ValueError(f"run names must be unique, got {names}.")
     out_dir = Path(out_dir)
     results = ResultsFile(out_dir / "results.json")
     seeds = [seed_base + i for i in range(n_rollouts)]
-    env = TouchCubesVecEnv(min(num_envs, n_rollouts), env_config or TouchCubesConfig())
+    env_config = env_config or TouchCubesConfig()
+    env = TouchCubesVecEnv(min(num_envs, n_rollouts), env_config)
     for run in runs:
-        if results.has(run.name):
+        provenance = {"settings": dataclasses.asdict(run), "seeds": [seeds[0], seeds[-1]], "n_rollouts": n_rollouts,
+                      "env": env_config.to_dict(), "models": models.fingerprints(run)}
+        if not recompute and results.has(run.name, provenance):
             continue
         runner = make_runner(models, run)
         t0 = time.time()
         videos = video_rollouts if video_runs is None or run.name in video_runs else 0
         res = rollout(env, runner, seeds, record_video=videos, progress=progress)
         row = make_row(run.method, run.target, [res.labels], BEHAVIOURS, target_labels=run.target_labels,
-                       config=dataclasses.asdict(run), seeds=[seeds[0], seeds[-1]], command=command,
-                       wall_s=time.time() - t0, **{"timings": res.timings()})
+                       provenance=provenance, config=dataclasses.asdict(run), seeds=[seeds[0], seeds[-1]],
+                       command=command, wall_s=time.time() - t0, **{"timings": res.timings()})
         results.put(run.name, row)
         if videos:
             save_rollout_gif(res, out_dir / "videos" / f"{run.name}.gif", target=run.target_labels[0] if run.target_labels else None)
-    rows = {name: results.get(name) for name in [r.name for r in runs] if results.has(name)}
+    rows = {name: results.get(name) for name in names}  # every one is fresh now
     bar_plot(rows, out_dir / "distribution.png", title="touch-cubes: first square touched")
     (out_dir / "results.md").write_text(markdown_table(rows) + "\n")
     return out_dir / "results.json"
@@ -459,8 +523,22 @@ def evaluate(models: ToyModels, runs: list[ToyRun], out_dir: str | Path, n_rollo
 # ---------------------------------------------------------------- commands
 def cmd_train(args) -> int:
     """Run the whole toy training pipeline (each step skipped when its artifact exists; all resumable)."""
+    unknown = [s for s in args.steps if s not in TRAIN_STEPS]
+    if unknown:
+        raise ValueError(f"--steps: unknown steps {unknown}; choose from {list(TRAIN_STEPS)}.")
     torch.set_num_threads(args.threads) if args.threads else None
     cfg = ToyConfig(root=args.root)
+    if Path(args.root).exists() and not Path(args.root).is_dir():
+        raise FileExistsError(f"--root '{args.root}' is a file; pass a directory.")
+    # every saved state is checked before any work, so a bad or legacy file fails in a second, not after collecting
+    for name in ("policy", "classifier", "dynamics"):
+        _done(cfg, name)
+    from ..encoders.autoencoder import LEGACY_STATE_FILE as OLD, training_dir
+
+    if (cfg.path("encoder") / OLD).exists():
+        check_no_legacy(cfg.path("encoder"))
+    if (training_dir(cfg.path("encoder")) / STATE_FILE).exists():
+        read_train_info(training_dir(cfg.path("encoder")) / STATE_FILE)
     collect(cfg)
     if "policy" in args.steps and not _done(cfg, "policy"):
         policy = train_toy_policy(cfg)
@@ -468,21 +546,35 @@ def cmd_train(args) -> int:
         policy = load_policy(cfg.path("policy") / "model")
     if "classifier" in args.steps and not _done(cfg, "classifier"):
         train_classifier(cfg, policy)
-    if "encoder" in args.steps and not (cfg.path("encoder") / "config.json").exists():
+    if "encoder" in args.steps and not _encoder_done(cfg):
         train_encoder(cfg)
     if "dynamics" in args.steps:
         encoder = load_toy_encoder(cfg)
         if not _done(cfg, "dynamics"):
             train_toy_dynamics(cfg, policy, encoder)
-        torch.save(goal_latents(cfg, encoder), cfg.path("goals.pt"))
+        save_goal_bank(cfg.path(GOALS_FILE), goal_latents(cfg, encoder))
     return 0
 
 
 def _done(cfg: ToyConfig, name: str) -> bool:
-    state = cfg.path(name) / "train_state.pt"
+    """Whether step ``name`` finished: read from its training state's JSON header (nothing is unpickled)."""
+    check_no_legacy(cfg.path(name))
+    state = cfg.path(name) / STATE_FILE
     if not state.exists():
         return False
-    return torch.load(state, weights_only=False)["step"] >= getattr(cfg, name).steps
+    return read_train_info(state)["step"] >= getattr(cfg, name).steps
+
+
+TRAIN_STEPS = ("policy", "classifier", "encoder", "dynamics")
+
+
+def _encoder_done(cfg: ToyConfig) -> bool:
+    from ..encoders.autoencoder import training_dir
+
+    state = training_dir(cfg.path("encoder")) / STATE_FILE
+    if state.exists():
+        return read_train_info(state)["step"] >= cfg.encoder_steps
+    return (cfg.path("encoder") / "config.json").exists()  # trained before the state moved out of the artifact
 
 
 def cmd_evaluate(args) -> int:
@@ -490,6 +582,9 @@ def cmd_evaluate(args) -> int:
     models = ToyModels.load(args.root)
     runs = default_runs(args.classifier_scale, args.latent_scale, args.sigma)
     if args.runs:
+        unknown = [name for name in args.runs if name not in {r.name for r in runs}]
+        if unknown:
+            raise ValueError(f"--runs: unknown run names {unknown}; known: {[r.name for r in runs]}.")
         runs = [r for r in runs if r.name in args.runs]
     path = evaluate(models, runs, args.out, args.rollouts, args.seed_base, num_envs=args.num_envs,
                     video_runs=set(args.video_runs), command="dynaguide " + " ".join(args.argv))
@@ -501,22 +596,26 @@ def cmd_evaluate(args) -> int:
 def add_commands(subparsers) -> None:
     import sys
 
+    from ..argtypes import finite_float, nonneg_int, positive_float, positive_int, threads
+
     p = subparsers.add_parser("touchcubes-train", help="train the toy's policy, classifier, encoder and dynamics model")
-    p.add_argument("--root", default="runs/touchcubes", help="directory for data and artifacts")
-    p.add_argument("--steps", nargs="+", default=["policy", "classifier", "encoder", "dynamics"])
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--root", default="runs/touchcubes", help="directory for data and artifacts (resumed if it has them)")
+    p.add_argument("--steps", nargs="+", default=list(TRAIN_STEPS), help=f"which of {list(TRAIN_STEPS)} to train")
+    p.add_argument("--threads", type=threads, default=0, help="torch threads (0: torch's default)")
     p.set_defaults(func=cmd_train)
     p = subparsers.add_parser("touchcubes-eval", help="evaluate base / classifier / DynaGuide steering on the toy")
     p.add_argument("--root", default="runs/touchcubes")
-    p.add_argument("--out", default="results/touchcubes")
-    p.add_argument("--rollouts", type=int, default=200)
-    p.add_argument("--num-envs", type=int, default=200)
-    p.add_argument("--seed-base", type=int, default=100_000, help="scene seeds are seed_base + i (validation: use another base)")
-    p.add_argument("--classifier-scale", type=float, default=2.0)
-    p.add_argument("--latent-scale", type=float, default=2.0)
-    p.add_argument("--sigma", type=float, default=1.0)
+    p.add_argument("--out", default="results/touchcubes",
+                   help="results directory; rows whose settings or models differ from this request are recomputed")
+    p.add_argument("--rollouts", type=positive_int, default=200)
+    p.add_argument("--num-envs", type=positive_int, default=200)
+    p.add_argument("--seed-base", type=nonneg_int, default=100_000,
+                   help="scene seeds are seed_base + i (validation: use another base)")
+    p.add_argument("--classifier-scale", type=finite_float, default=2.0)
+    p.add_argument("--latent-scale", type=finite_float, default=2.0)
+    p.add_argument("--sigma", type=positive_float, default=1.0)
     p.add_argument("--runs", nargs="*", help="only these run names")
     p.add_argument("--video-runs", nargs="*", default=["base", "classifier-blue", "dynaguide-blue", "dynaguide-scene-blue"],
                    help="runs that get a GIF of their first rollouts")
-    p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--threads", type=threads, default=0)
     p.set_defaults(func=cmd_evaluate, argv=sys.argv[1:])
