@@ -97,7 +97,7 @@ def test_reset_makes_target_feasible_and_places_blocks_apart(env, target):
     from dynaguide.envs.playtable.streams import feasible_behaviours
 
     for seed in range(4):
-        env.reset(seed, target=target)
+        env.reset(seed=seed, options={"target": target})
         assert target in feasible_behaviours(env)
         for part, extremes in (("switch", (0, scene.SWITCH_RANGE)), ("drawer", (0, scene.DRAWER_RANGE)), ("door", (0, scene.DOOR_RANGE))):
             assert min(abs(env.part_value(part) - e) for e in extremes) < 1e-6
@@ -108,17 +108,17 @@ def test_reset_makes_target_feasible_and_places_blocks_apart(env, target):
 
 
 def test_reset_is_deterministic_under_a_seed(env):
-    a = env.reset(7)["state"]
+    a = env.reset(seed=7)[0]["state"]
     trajectory_a = [env.step(np.array([0.3, -0.2, -0.5, 1.0]))[0]["state"] for _ in range(5)]
-    b = env.reset(7)["state"]
+    b = env.reset(seed=7)[0]["state"]
     trajectory_b = [env.step(np.array([0.3, -0.2, -0.5, 1.0]))[0]["state"] for _ in range(5)]
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(np.stack(trajectory_a), np.stack(trajectory_b))
-    assert not np.array_equal(env.reset(8)["state"], a)
+    assert not np.array_equal(env.reset(seed=8)[0]["state"], a)
 
 
 def test_bad_actions_raise_clear_errors(env):
-    env.reset(0)
+    env.reset(seed=0)
     with pytest.raises(ValueError, match="shape"):
         env.step(np.zeros(3))
     with pytest.raises(ValueError, match="NaN"):
@@ -126,15 +126,15 @@ def test_bad_actions_raise_clear_errors(env):
     with pytest.raises(TypeError):
         env.step("left")
     with pytest.raises(ValueError, match="unknown target"):
-        env.reset(0, target="open_fridge")
+        env.reset(seed=0, options={"target": "open_fridge"})
 
 
 def test_sim_state_round_trip(env):
-    env.reset(3)
+    env.reset(seed=3)
     for _ in range(3):
         env.step(np.array([0.5, 0.5, -0.5, 0.0]))
     saved, scene_state = env.get_sim_state(), env.scene_state()
-    env.reset(4)
+    env.reset(seed=4)
     env.set_sim_state(saved)
     np.testing.assert_allclose(env.scene_state(), scene_state, atol=1e-6)
 
@@ -143,7 +143,7 @@ def test_sim_state_round_trip(env):
 def _expert_successes(env, behaviour, seeds):
     ok = 0
     for seed in seeds:
-        env.reset(10_000 + seed, target=behaviour)
+        env.reset(seed=10_000 + seed, options={"target": behaviour})
         ok += run_expert(env, behaviour, np.random.default_rng(seed))["detected"] == behaviour
     return ok
 
@@ -176,7 +176,7 @@ def test_segmenter_on_a_recorded_stream_matches_the_scripts():
     from dynaguide.envs.playtable.streams import run_stream
 
     env = PlayTableEnv(PlayTableConfig(render=False))
-    env.reset(5)
+    env.reset(seed=5)
     stream = run_stream(env, np.random.default_rng(5), num_behaviours=3)
     labels = [s.label for s in segment_stream(stream["obs"]["state"]) if s.label != "none"]
     assert labels == [b for _, b in stream["commanded"]]

@@ -134,8 +134,9 @@ def test_validity_flag_catches_a_broken_state(env):
     # A rollout that becomes invalid is done and labelled "invalid" (never a success).
     env.reset(seed=3)
     env.set_layout({}, {"red": (0.0, 0.4, scene.BLOCK_HALF, 0.0)}, env.tcp)
-    _, done, behaviour = env.step(np.zeros(4))
-    assert done and behaviour == "invalid" and env.first_behaviour == "invalid"
+    _, reward, terminated, truncated, info = env.step(np.zeros(4))
+    assert terminated and not truncated and reward == 0.0
+    assert info["behaviour"] == info["first_behaviour"] == env.first_behaviour == "invalid" and not info["valid"]
 
 
 def test_vec_env_reports_invalid_and_stops_that_env():

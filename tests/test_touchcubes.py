@@ -177,6 +177,13 @@ def test_gym_env_terminated_vs_truncated_and_spaces():
     assert term and not trunc and info["behaviour"] is None and info["label"] == "none"
 
 
+def test_gym_env_passes_check_env():
+    from gymnasium.utils.env_checker import check_env
+
+    env = TouchCubesEnv(TouchCubesConfig(image_size=32, max_steps=20), render_mode="rgb_array")
+    check_env(env, skip_render_check=False)
+
+
 # -- bad actions ----------------------------------------------------------------------------------
 
 

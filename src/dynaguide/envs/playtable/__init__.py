@@ -1,12 +1,9 @@
 """Play table: a CALVIN-like MuJoCo desk (button + light, switch + bulb, drawer, sliding door,
 red/blue/pink blocks) with eleven detected behaviours, scripted experts and play data.
 
-Importing this package never imports torch. Rendering is headless (``MUJOCO_GL=egl`` by default).
+Importing this package never imports torch. Rendering is headless: ``dynaguide/__init__.py`` sets
+``MUJOCO_GL=egl`` (unless already set) before anything imports mujoco.
 """
-
-import os
-
-os.environ.setdefault("MUJOCO_GL", "egl")  # must precede the first `import mujoco` in the process
 
 from .behaviours import STATE_DIM, STATE_FIELDS, behaviour_events, detect_behaviour, detect_behaviours
 from .collect import behaviour_schedule, collect_episodes, collect_streams, parse_underrepresent

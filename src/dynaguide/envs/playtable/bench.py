@@ -17,13 +17,13 @@ from .vec_env import PlayTableVecEnv
 
 def _steps_per_second(env: PlayTableEnv, steps: int, seed: int = 0) -> float:
     rng = np.random.default_rng(seed)
-    env.reset(seed)
+    env.reset(seed=seed)
     actions = rng.uniform(-1, 1, (steps, 4))
     t0 = time.perf_counter()
     for a in actions:
-        _, done, _ = env.step(a)
-        if done:
-            env.reset(int(rng.integers(1 << 30)))
+        _, _, terminated, truncated, _ = env.step(a)
+        if terminated or truncated:
+            env.reset(seed=int(rng.integers(1 << 30)))
     return steps / (time.perf_counter() - t0)
 
 

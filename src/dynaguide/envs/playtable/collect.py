@@ -85,7 +85,7 @@ def behaviour_schedule(num_episodes: int, seed: int, underrepresent: dict[str, f
 
 def record_demo(env: PlayTableEnv, behaviour: str, seed: int) -> dict:
     """Reset for ``behaviour`` with ``seed`` and record one scripted demonstration."""
-    env.reset(seed, target=behaviour)
+    env.reset(seed=seed, options={"target": behaviour})
     return run_expert(env, behaviour, np.random.default_rng([seed, 1]), record=True)
 
 
@@ -156,7 +156,7 @@ def collect_streams(
             iterator = tqdm(iterator, total=num_streams, initial=start, desc="playtable streams")
         for i in iterator:
             s = episode_seed(seed, i) + (1 << 30)  # disjoint from episode seeds of the same collection
-            env.reset(s)
+            env.reset(seed=s)
             stream = run_stream(env, np.random.default_rng([s, 2]), behaviours_per_stream)
             commanded = [b for _, b in stream["commanded"]]
             cuts = segment_stream(stream["obs"]["state"], segmenter)

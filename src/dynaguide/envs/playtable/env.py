@@ -1,4 +1,14 @@
-"""One play-table environment: MuJoCo physics, CALVIN-style resets, behaviour detection, rendering.
+"""One play-table environment (a ``gymnasium.Env``): MuJoCo physics, CALVIN-style resets, behaviour
+detection, rendering.
+
+Gymnasium API: ``reset(seed=..., options={"target": behaviour})`` -> ``(obs, info)``;
+``step(action)`` -> ``(obs, reward, terminated, truncated, info)``. ``terminated`` is the end of a
+rollout under the evaluation protocol (its first behaviour when ``stop_at_first_behaviour``, or an
+invalid state); ``truncated`` is the horizon ``max_steps``. ``reward`` is 1.0 at the step of the
+rollout's first behaviour when that is the reset's target (or any behaviour when there is no
+target), else 0: the env is a behaviour generator, the reward is only a convenience.
+``info`` = ``behaviour`` (detected at this step, or None; "invalid" when the state broke),
+``first_behaviour`` (the rollout's label so far: a behaviour, "invalid" or "none"), ``valid``.
 
 Action = (dx, dy, dz, gripper) in [-1, 1]^4. The xyz part moves the target of the gripper's
 position actuators by ``action_scale`` metres per unit per step; gripper -1 is open and +1 closed
@@ -16,17 +26,18 @@ from __future__ import annotations
 
 import os
 import weakref
+from typing import Any
 
-os.environ.setdefault("MUJOCO_GL", "egl")
+import gymnasium as gym
+import mujoco
+import numpy as np
 
-import mujoco  # noqa: E402
-import numpy as np  # noqa: E402
-
-from . import scene  # noqa: E402
-from .behaviours import STATE_DIM, STATE_SLICES, detect_behaviour  # noqa: E402
-from .config import BEHAVIOURS, BLOCK_COLOURS, INVALID, PlayTableConfig  # noqa: E402
+from . import scene
+from .behaviours import STATE_DIM, STATE_SLICES, detect_behaviour
+from .config import BEHAVIOURS, BLOCK_COLOURS, INVALID, NONE, PlayTableConfig
 
 ACTION_DIM = 4
+OBS_BOUND = 2.0  # bound of agent_pos / state in the observation space (metres)
 MAX_TARGET_LEAD = 0.03  # the hand's target never runs further than this ahead of the TCP (no wind-up)
 
 # Validity tolerances: the stiff joint limits hold parts within ~0.1 mm; anything beyond these
@@ -46,7 +57,7 @@ class SceneRenderer:
     def __init__(self, model: mujoco.MjModel, size: int):
         self.model = model
         self.size = int(size)
-        self._renderer = mujoco.Renderer(model, height=self.size, width=self.size)
+        self._renderer = _make_renderer(model, self.size)
         # Close the GL context before interpreter teardown (otherwise EGL prints noisy errors).
         self._finalizer = weakref.finalize(self, self._renderer.close)
         self._light = model.geom("green_light").id
@@ -64,6 +75,31 @@ class SceneRenderer:
         self._finalizer()
 
 
+def _make_renderer(model: mujoco.MjModel, size: int) -> mujoco.Renderer:
+    """A ``mujoco.Renderer``, or a clear error when mujoco chose a GL backend that cannot work here.
+
+    ``dynaguide/__init__.py`` sets ``MUJOCO_GL=egl`` (headless) before anything imports mujoco, but
+    mujoco reads the variable once, when it is first imported: a script that imports mujoco before
+    dynaguide gets GLFW, which needs a display."""
+    try:
+        return mujoco.Renderer(model, height=size, width=size)
+    except Exception as exc:
+        from mujoco import gl_context
+
+        backend = gl_context.GLContext.__module__.rsplit(".", 1)[-1]
+        wanted = os.environ.get("MUJOCO_GL", "")
+        hint = (
+            f"mujoco was imported before MUJOCO_GL={wanted} was set, so it chose {backend}. "
+            if wanted and wanted != backend
+            else f"mujoco's GL backend is {backend}. "
+        )
+        raise RuntimeError(
+            f"could not create a MuJoCo renderer ({exc}). {hint}For headless rendering set MUJOCO_GL=egl "
+            "in the environment before Python starts (e.g. `MUJOCO_GL=egl python ...`), or import "
+            "dynaguide before mujoco."
+        ) from exc
+
+
 def _required_part_value(target: str | None) -> dict[str, float]:
     """Reset value of the part a target behaviour needs (CALVIN: the targeted part starts where its
     behaviour is possible)."""
@@ -79,15 +115,17 @@ def _required_part_value(target: str | None) -> dict[str, float]:
     }.get(target or "", {})
 
 
-class PlayTableEnv:
-    """A single play-table environment.
+class PlayTableEnv(gym.Env):
+    """A single play-table environment (gymnasium API; see the module docstring).
 
     Args:
-        config: the environment configuration.
+        config: the environment configuration (``config.render`` puts ``image`` in observations).
         model: share an already built ``MjModel`` (the vectorised env builds one for all envs).
         renderer: share a ``SceneRenderer`` built for ``model``; by default one is made lazily.
+        render_mode: None or "rgb_array" (``render()`` returns the static camera picture either way).
     """
 
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
     behaviours: tuple[str, ...] = BEHAVIOURS
 
     def __init__(
@@ -95,8 +133,17 @@ class PlayTableEnv:
         config: PlayTableConfig | None = None,
         model: mujoco.MjModel | None = None,
         renderer: SceneRenderer | None = None,
+        render_mode: str | None = None,
     ):
+        if config is not None and not isinstance(config, PlayTableConfig):
+            raise TypeError(f"config must be a PlayTableConfig (or None for the defaults), got {type(config).__name__}")
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
         self.config = config or PlayTableConfig()
+        self.render_mode = render_mode
+        self.action_space = gym.spaces.Box(-1.0, 1.0, shape=(ACTION_DIM,), dtype=np.float32)
+        self.observation_space = observation_space(self.config)
+        self.target: str | None = None
         self.model = model if model is not None else build_model(self.config)
         self.data = mujoco.MjData(self.model)
         self._renderer = renderer
@@ -129,6 +176,7 @@ class PlayTableEnv:
         self._button_latched = False
         self.steps = 0
         self.done = False
+        self._terminated = False
         self.first_behaviour: str | None = None
         self._scene_state = np.zeros(STATE_DIM, np.float32)
         self.valid = True
@@ -233,11 +281,27 @@ class PlayTableEnv:
         self.valid = self.check_valid()
 
     # ------------------------------------------------------------------ reset
-    def reset(self, seed: int, target: str | None = None) -> dict[str, np.ndarray]:
-        """CALVIN-style reset: parts at random extremes (the ``target`` behaviour's part where that
-        behaviour is possible), blocks at random non-overlapping spots, gripper from the start range."""
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        """CALVIN-style reset: parts at random extremes (the target behaviour's part where that
+        behaviour is possible), blocks at random non-overlapping spots, gripper from the start range.
+
+        Args:
+            seed: the scene is a function of the seed (None: drawn from the env's generator).
+            options: ``{"target": behaviour}`` for the CALVIN protocol target (or None).
+
+        Returns:
+            ``(obs, info)`` with info = ``behaviour`` None, ``first_behaviour`` "none", ``valid``.
+        """
+        super().reset(seed=seed)
+        options = dict(options or {})
+        unknown = set(options) - {"target"}
+        if unknown:
+            raise ValueError(f"reset options may only hold 'target' (a behaviour or None), got {sorted(unknown)}")
+        target = options.get("target")
         if target is not None and target not in BEHAVIOURS:
             raise ValueError(f"unknown target behaviour {target!r}; expected one of {BEHAVIOURS} or None")
+        if seed is None:
+            seed = int(self.np_random.integers(2**63 - 1))
         rng = np.random.default_rng(seed)
         parts = {
             "light": float(rng.integers(2)),
@@ -249,7 +313,11 @@ class PlayTableEnv:
         blocks = sample_block_layout(rng)
         tcp = np.array([rng.uniform(*self.config.start_x), rng.uniform(*self.config.start_y), rng.uniform(*self.config.start_z)])
         self.set_layout(parts, blocks, tcp, gripper_open=True)
-        return self._observation()
+        self.target = target
+        return self._observation(), self._info(None)
+
+    def _info(self, behaviour: str | None) -> dict[str, Any]:
+        return {"behaviour": behaviour, "first_behaviour": self.first_behaviour or NONE, "valid": self.valid}
 
     def set_layout(
         self,
@@ -296,20 +364,29 @@ class PlayTableEnv:
         mujoco.mj_forward(m, d)
         self.steps = 0
         self.done = False
+        self._terminated = False
         self.first_behaviour = None
         self._scene_state = self._compute_scene_state()
         self.valid = self.check_valid()
 
     # ------------------------------------------------------------------ step
-    def step(self, action: np.ndarray) -> tuple[dict[str, np.ndarray], bool, str | None]:
-        """Apply one action; returns (obs, done, first behaviour detected at this step or None)."""
+    def step(self, action: np.ndarray):
+        """Apply one action; returns ``(obs, reward, terminated, truncated, info)``.
+
+        A finished rollout (terminated or truncated) ignores further actions until ``reset``."""
         action = check_action(action)
         if self.done:
-            return self._observation(), True, None
+            return self._observation(), 0.0, self._terminated, not self._terminated, self._info(None)
         self.apply_action(action)
+        had_label = self.first_behaviour is not None
         behaviour = self._advance()
-        obs = self._observation()
-        return obs, self.done, behaviour
+        first_now = not had_label and behaviour is not None and behaviour != INVALID
+        reward = float(first_now and self.target in (None, behaviour))
+        if self.done:
+            self._terminated = self.first_behaviour == INVALID or (
+                self.config.stop_at_first_behaviour and self.first_behaviour is not None
+            )
+        return self._observation(), reward, self.done and self._terminated, self.done and not self._terminated, self._info(behaviour)
 
     def apply_action(self, action: np.ndarray) -> None:
         """Physics only (no observation): move the target, set the fingers, run the substeps."""
@@ -366,7 +443,8 @@ class PlayTableEnv:
         return self._renderer
 
     def render(self, camera: str = "static") -> np.ndarray:
-        """(H, W, 3) uint8 picture of the current state from ``camera`` ("static" or "wrist")."""
+        """(H, W, 3) uint8 picture of the current state from ``camera`` ("static" or "wrist"),
+        whatever ``render_mode`` (gymnasium's ``render()`` is the static camera)."""
         if camera not in ("static", "wrist"):
             raise ValueError(f"camera must be 'static' or 'wrist', got {camera!r}")
         return self._ensure_renderer().render(self, camera)
@@ -390,6 +468,21 @@ class PlayTableEnv:
         if self._owns_renderer and self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def observation_space(config: PlayTableConfig) -> gym.spaces.Dict:
+    """The observation space of an env with ``config`` (image / wrist_image only when rendered)."""
+    size = int(config.image_size)
+    spaces: dict[str, gym.spaces.Space] = {}
+    if config.render:
+        spaces["image"] = gym.spaces.Box(0, 255, shape=(size, size, 3), dtype=np.uint8)
+        if config.wrist_camera:
+            spaces["wrist_image"] = gym.spaces.Box(0, 255, shape=(size, size, 3), dtype=np.uint8)
+    # Every entry is a position in metres, a part value or a 0/1 flag; +-2 m holds the whole room
+    # (the floor is at z = -0.6) without tying the bounds to scene.py's layout.
+    spaces["agent_pos"] = gym.spaces.Box(-OBS_BOUND, OBS_BOUND, shape=(4,), dtype=np.float32)
+    spaces["state"] = gym.spaces.Box(-OBS_BOUND, OBS_BOUND, shape=(STATE_DIM,), dtype=np.float32)
+    return gym.spaces.Dict(spaces)
 
 
 def check_action(action: np.ndarray, batch: int | None = None) -> np.ndarray:

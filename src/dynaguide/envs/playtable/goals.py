@@ -49,7 +49,7 @@ def demo_final_frames(env: PlayTableEnv, behaviour: str, count: int, seed: int =
 
 def underspecified_frame(env: PlayTableEnv, behaviour: str, rng: np.random.Generator) -> np.ndarray:
     """One picture with ``behaviour``'s outcome and everything else random."""
-    env.reset(int(rng.integers(2**62)))
+    env.reset(seed=int(rng.integers(2**62)))
     low, high = np.array(scene.WORKSPACE_LOW), np.array(scene.WORKSPACE_HIGH)
     tcp = rng.uniform(low + [0.05, 0.05, 0.2], high - [0.05, 0.05, 0.0])  # high enough to touch nothing
     if behaviour in GOAL_VALUE:

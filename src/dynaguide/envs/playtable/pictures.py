@@ -23,7 +23,7 @@ def write_pictures(out_dir: str | Path, image_size: int = 128, seed: int = 0) ->
     out_dir.mkdir(parents=True, exist_ok=True)
     env = PlayTableEnv(PlayTableConfig(image_size=image_size, render=False))
     written = []
-    env.reset(seed)
+    env.reset(seed=seed)
     for name, image in (("scene", env.render()), ("wrist", env.render("wrist"))):
         _save_png(out_dir / f"{name}.png", image)
         written.append(out_dir / f"{name}.png")
@@ -33,7 +33,7 @@ def write_pictures(out_dir: str | Path, image_size: int = 128, seed: int = 0) ->
             if demo["detected"] == behaviour:
                 break
         final = env.render()
-        env.reset(HELD_OUT_SEED_OFFSET + 777 * (seed + 1) + 100 * i + attempt, target=behaviour)
+        env.reset(seed=HELD_OUT_SEED_OFFSET + 777 * (seed + 1) + 100 * i + attempt, options={"target": behaviour})
         start = env.render()
         for tag, image in (("start", start), ("final", final)):
             path = out_dir / f"{behaviour}_{tag}.png"

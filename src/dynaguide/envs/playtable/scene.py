@@ -61,7 +61,7 @@ FINGER_FORCE = 20.0
 LIMIT_SOLREF = "0.004 1"  # the stiffest time constant MuJoCo allows at a 2 ms timestep (2 dt)
 LIMIT_SOLIMP = "0.99 0.999 0.001"
 TABLE_HALF = (0.45, 0.35)  # table top half sizes in x and y (the validity check keeps blocks on it)
-RIM_HALF_THICKNESS, RIM_HALF_HEIGHT = 0.005, 0.025  # the rim is 1 cm wide and 5 cm high
+RIM_HALF_THICKNESS, RIM_HALF_HEIGHT = 0.005, 0.025  # the (invisible) rim is 1 cm wide and 5 cm high
 # Round things that the hand can touch (button cap, wrist) collide as boxes: MuJoCo's general convex
 # collider misjudges a flat finger face resting on a cylinder's flat face (a sudden 3 cm
 # "penetration" that threw the fingers through each other), while box-box contacts are analytic.
@@ -91,7 +91,7 @@ def _rim() -> str:
         ("rim_right", (hx - t, 0, h), (t, hy, h)),
     )
     return "\n    ".join(
-        f'<geom name="{name}" type="box" size="{sx} {sy} {sz}" pos="{px} {py} {pz}" rgba="0.62 0.56 0.46 1"/>'
+        f'<geom name="{name}" type="box" size="{sx} {sy} {sz}" pos="{px} {py} {pz}" rgba="0.62 0.56 0.46 1" group="{HIDDEN_GROUP}"/>'
         for name, (px, py, pz), (sx, sy, sz) in sides
     )
 
@@ -139,8 +139,9 @@ def build_scene_xml(config: PlayTableConfig) -> str:
     <camera name="static" pos="0 -0.56 0.6" xyaxes="1 0 0 0 0.669 0.743" fovy="54"/>
     <geom name="floor" type="plane" size="2 2 0.1" pos="0 0 -0.6" rgba="0.35 0.38 0.42 1"/>
     <geom name="table" type="box" size="0.45 0.35 0.02" pos="0 0 -0.02" rgba="0.78 0.72 0.6 1"/>
-    <!-- a low rim round the table top: a block shoved by another block (the hand's reach alone
-         keeps it on the table) stops at the edge instead of falling to the floor -->
+    <!-- an invisible low rim round the table top: a block shoved by another block (the hand's reach
+         alone keeps it on the table) stops at the edge instead of falling to the floor. Hidden
+         (geom group 3) because drawing four more boxes cost 8-10 % of the render time. -->
     {_rim()}
 
     <!-- cabinet with a sliding door on its front face; lights on top -->

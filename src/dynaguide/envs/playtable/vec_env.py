@@ -65,7 +65,7 @@ class PlayTableVecEnv:
             raise ValueError(f"reset needs one seed per env ({self.num_envs}), got {len(seeds)}")
         if targets is not None:
             self.targets = self._check_targets(targets)
-        self._last_obs = [env.reset(int(s), target=t) for env, s, t in zip(self.envs, seeds, self.targets)]
+        self._last_obs = [env.reset(seed=int(s), options={"target": t})[0] for env, s, t in zip(self.envs, seeds, self.targets)]
         return _stack(self._last_obs)
 
     def step(self, actions: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, list[str | None]]:
@@ -78,7 +78,9 @@ class PlayTableVecEnv:
             if env.done:  # finished envs ignore their actions
                 done[i] = True
                 continue
-            self._last_obs[i], done[i], behaviours[i] = env.step(actions[i])
+            self._last_obs[i], _, terminated, truncated, info = env.step(actions[i])
+            done[i] = terminated or truncated
+            behaviours[i] = info["behaviour"]
         return _stack(self._last_obs), done, behaviours
 
     def render(self) -> np.ndarray:
