@@ -121,10 +121,12 @@ def cmd_bench(args) -> int:
 
 
 def add_commands(subparsers) -> None:
+    from .argtypes import positive_int, threads
+
     p = subparsers.add_parser("bench", help="time DynaGuide chunks vs the base policy (ratios, one run)")
-    p.add_argument("--batch-sizes", type=int, nargs="+", default=[1, 32])
-    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--batch-sizes", type=positive_int, nargs="+", default=[1, 32])
+    p.add_argument("--repeats", type=positive_int, default=5)
     p.add_argument("--encoder", default="autoencoder", choices=["autoencoder", "dino"])
-    p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--threads", type=threads, default=0)
     p.add_argument("--json", help="also write the figures to this JSON file")
     p.set_defaults(func=cmd_bench)

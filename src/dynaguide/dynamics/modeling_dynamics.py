@@ -63,11 +63,18 @@ class LatentDynamicsModel(nn.Module):
                 f"observation tokens must be (B, {c.num_tokens}, {c.token_dim}) from the encoder the model "
                 f"was trained with; got {tuple(tokens.shape)}."
             )
+        if not bool(torch.isfinite(tokens).all()):
+            raise ValueError("observation tokens contain NaN or inf: check the images and the encoder.")
         h = self.token_in(tokens)  # (B, N, d)
         if self.proprio_in is not None:
             if proprio is None or proprio.shape[-1] != c.proprio_dim:
                 raise ValueError(f"this dynamics model needs a proprio vector of size {c.proprio_dim}; got "
                                  f"{None if proprio is None else tuple(proprio.shape)}.")
+            if proprio.ndim != 2 or proprio.shape[0] != tokens.shape[0]:
+                raise ValueError(f"proprio must be (B, {c.proprio_dim}) for {tokens.shape[0]} observations; "
+                                 f"got {tuple(proprio.shape)}.")
+            if not bool(torch.isfinite(proprio).all()):
+                raise ValueError("proprio contains NaN or inf; the context would be NaN: fix the state producer.")
             h = torch.cat([h, self.proprio_in(proprio)[:, None]], dim=1)  # (B, N+1, d)
         h = h + self.obs_pos
         if c.architecture == "cached":

@@ -30,7 +30,7 @@ from typing import Any, Callable, Literal
 
 import torch
 
-from .guide import Guide
+from .guide import Guide, check_scale
 from .parameterization import check_prediction_type, from_epsilon, to_epsilon
 
 Denoiser = Callable[[torch.Tensor, torch.Tensor, Any], torch.Tensor]  # (x_t, t (B,), cond) -> output
@@ -68,8 +68,19 @@ class SamplerConfig:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"unknown stochastic-sampling mode {self.mode!r}; choose one of {MODES}.")
+        for name in ("num_inference_steps", "repeats"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise TypeError(f"SamplerConfig.{name} must be an integer, got {value!r}.")
         if self.repeats < 1 or self.num_inference_steps < 1:
-            raise ValueError("num_inference_steps and repeats must be at least 1.")
+            raise ValueError(f"num_inference_steps ({self.num_inference_steps}) and repeats ({self.repeats}) "
+                             "must be at least 1.")
+        for name in ("langevin_snr", "eta"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+                raise ValueError(f"SamplerConfig.{name} must be a finite number >= 0, got {value!r}.")
+        if self.clipped_model_output not in ("auto", True, False):
+            raise ValueError(f"clipped_model_output must be 'auto', True or False, got {self.clipped_model_output!r}.")
         if self.on_nonfinite not in ("zero", "raise"):
             raise ValueError("on_nonfinite must be 'zero' or 'raise'.")
 
@@ -108,6 +119,14 @@ def guided_sample(
     exactly the plain diffusers sampling loop.
     """
     config = config or SamplerConfig()
+    if not isinstance(config, SamplerConfig):
+        raise TypeError(f"config must be a SamplerConfig, got {type(config).__name__}.")
+    if guide is not None:
+        check_scale(getattr(guide, "scale", None))  # a NaN scale would drop the guidance at every step
+    if not isinstance(noise, torch.Tensor) or noise.ndim != 3:
+        raise ValueError(f"noise must be a tensor (B, horizon, action_dim), got {getattr(noise, 'shape', type(noise).__name__)}.")
+    if not bool(torch.isfinite(noise).all()):
+        raise ValueError("noise contains NaN or inf; draw it with torch.randn.")
     prediction_type = scheduler.config.prediction_type
     check_prediction_type(prediction_type)
     scheduler.set_timesteps(config.num_inference_steps, device=noise.device)
