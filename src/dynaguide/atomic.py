@@ -16,6 +16,22 @@ def _temp_prefix(name: str) -> str:
     return f".{name}."
 
 
+def _writer_pid(tmp: Path, name: str) -> int | None:
+    """The pid in a temporary's name (``.<name>.<pid>.<random>.tmp``), or None for another naming."""
+    middle = tmp.name[len(_temp_prefix(name)):].split(".", 1)[0]
+    return int(middle) if middle.isdigit() else None
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # someone else's live process
+    return True
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """Write ``data`` to ``path`` so that readers see either the old file or the new one.
 
@@ -24,7 +40,8 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=_temp_prefix(path.name), suffix=TEMP_SUFFIX)
+    # the pid in the name lets a later writer tell a dead writer's leftover from a file still being written
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f"{_temp_prefix(path.name)}{os.getpid()}.", suffix=TEMP_SUFFIX)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
@@ -42,11 +59,12 @@ def atomic_write_json(path: str | os.PathLike, obj: Any) -> None:
     atomic_write_bytes(path, (json.dumps(obj, indent=2, sort_keys=False) + "\n").encode())
 
 
-def remove_stale_temps(directory: str | os.PathLike, names: Iterable[str], older_than_s: float = 60.0) -> list[Path]:
+def remove_stale_temps(directory: str | os.PathLike, names: Iterable[str], older_than_s: float = 3600.0) -> list[Path]:
     """Delete temporaries of :func:`atomic_write_bytes` for ``names`` in ``directory`` that a killed writer left.
 
-    Only files matching this module's own naming (``.<name>.<random>.tmp``) and untouched for
-    ``older_than_s`` seconds are removed, so a writer that is still running keeps its file.
+    Only files of this module's own naming (``.<name>.<pid>.<random>.tmp``) are considered: those
+    whose writer process no longer exists on this machine, and any untouched for ``older_than_s``
+    seconds (a writer on another machine sharing the directory), so a running writer keeps its file.
     """
     directory = Path(directory)
     removed = []
@@ -55,8 +73,10 @@ def remove_stale_temps(directory: str | os.PathLike, names: Iterable[str], older
     now = time.time()
     for name in names:
         for tmp in directory.glob(f"{_temp_prefix(name)}*{TEMP_SUFFIX}"):
+            pid = _writer_pid(tmp, name)
             try:
-                if now - tmp.stat().st_mtime >= older_than_s:
+                dead = pid is not None and pid != os.getpid() and not _alive(pid)
+                if dead or now - tmp.stat().st_mtime >= older_than_s:
                     tmp.unlink()
                     removed.append(tmp)
             except FileNotFoundError:

@@ -35,7 +35,7 @@ from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
-from dynaguide.atomic import atomic_write_json
+from dynaguide.atomic import atomic_write_json, remove_stale_temps
 
 from .stats import summarize
 
@@ -148,6 +148,7 @@ class ResultsFile:
         validate_row(row, run)
         # Re-read first so rows that another process added meanwhile are kept.
         runs = self._read()
+        remove_stale_temps(self.path.parent, [self.path.name])  # a killed writer's half-written copy
         runs[run] = row
         atomic_write_json(self.path, {"format": FORMAT, "runs": runs})
         self._runs = runs
