@@ -18,7 +18,8 @@ from ...training import TrainConfig
 class EncoderSettings:
     """The frozen convolutional autoencoder φ (``dynaguide.encoders.autoencoder``) trained on play frames."""
 
-    downsample: int = 8  # 96 px -> a 12×12 latent grid: 144 tokens
+    image_size: int = 64  # the encoder resizes the 96 px camera to this (4-5× cheaper to train than 96 px here)
+    downsample: int = 8  # 64 px -> an 8×8 latent grid: 64 tokens
     latent_channels: int = 8  # token dimension
     base_channels: int = 16
     steps: int = 3000
@@ -61,7 +62,7 @@ class PlayTablePipelineConfig:
         small = lambda steps, bs: TrainConfig(steps=steps, batch_size=bs, lr=2e-3, warmup_steps=2,  # noqa: E731
                                               checkpoint_every=steps, log_every=5)
         return cls(root=root, train_episodes=22, heldout_episodes=22, image_size=64,
-                   encoder=EncoderSettings(steps=10, batch_size=8, base_channels=8),
+                   encoder=EncoderSettings(steps=10, batch_size=8, base_channels=8, image_size=64),
                    policy_down_dims=(16, 32), policy=small(12, 16), dynamics_d_model=32, dynamics_layers=1,
                    dynamics=small(12, 16), goals_per_behaviour=1, max_steps=24)
 

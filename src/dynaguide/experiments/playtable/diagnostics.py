@@ -51,6 +51,7 @@ def dynamics_report(models: PlayTableModels, sigma: float, progress_points: tupl
             "gain": goal_retrieval(predicted, labels, goal_sets, sigma, current=batch["tokens"]),
             # the same retrieval with the true outcome frame: the ceiling set by the latent space itself
             "true_outcome": goal_retrieval(batch["target"], labels, goal_sets, sigma),
+            "true_outcome_gain": goal_retrieval(batch["target"], labels, goal_sets, sigma, current=batch["tokens"]),
         }
     return report
 
@@ -76,7 +77,7 @@ def report_markdown(report: dict) -> str:
         prog = " → ".join(f"{row['error']:.2f}" for row in r["error_by_progress"] if not np.isnan(row["error"]))
         out.append(f"| {b} | {r['episodes']} | {s['real_error']:.2f} | {s['shuffled_error']:.2f} | {s['ratio']:.2f} | {prog} |")
     for key, r in report["retrieval"].items():
-        for kind in ("gain", "score", "true_outcome"):
+        for kind in ("gain", "score", "true_outcome_gain", "true_outcome"):
             out.append(f"\n## Goal retrieval at {key.replace('_', ' ')}, {kind} "
                        f"(mean accuracy {r[kind]['mean_accuracy']:.2f})\n")
             out.append(confusion_markdown(r[kind]))

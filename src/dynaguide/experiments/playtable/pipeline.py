@@ -67,7 +67,7 @@ def train_encoder(cfg: PlayTablePipelineConfig, progress: bool = True):
     from ...encoders.autoencoder import AutoencoderConfig, train_autoencoder
 
     e = cfg.encoder
-    config = AutoencoderConfig(image_size=cfg.image_size, downsample=e.downsample, base_channels=e.base_channels,
+    config = AutoencoderConfig(image_size=e.image_size, downsample=e.downsample, base_channels=e.base_channels,
                                latent_channels=e.latent_channels)
     frames = windows(cfg).load()["image"]
     train_autoencoder(frames, config, e.steps, batch_size=e.batch_size, out_dir=cfg.path("encoder"), seed=cfg.seed,
