@@ -156,20 +156,57 @@ def test_expert_success_rate_at_least_95_percent(env, behaviour):
 
 # ---------------------------------------------------------------- segmenter
 def test_segmenter_cuts_a_constructed_stream():
-    frames = [make_state()] * 5
-    for v in np.linspace(0, 0.15, 10):  # drawer opens, then rests
-        frames.append(make_state(drawer=v))
-    frames += [make_state(drawer=0.15)] * 6
-    lifted = make_state(drawer=0.15, touch=(0, 1, 0))
+    away = dict(tcp=(0.0, -0.1, 0.2), opening=0.09)  # hand far from every handle, fingers open
+    on_handle = dict(tcp=(scene.DRAWER_HANDLE_X, scene.DRAWER_HANDLE_Y0 - 0.15, scene.DRAWER_HANDLE_Z), opening=0.02)
+    frames = [make_state(**away)] * 5
+    for v in np.linspace(0, 0.15, 10):  # the hand pulls the drawer open (steps 5-14) ...
+        frames.append(make_state(drawer=v, tcp=(scene.DRAWER_HANDLE_X, scene.DRAWER_HANDLE_Y0 - v, 0.06), opening=0.02))
+    frames += [make_state(drawer=0.15, **on_handle)] * 4  # ... the drawer has settled, hand still on it
+    frames += [make_state(drawer=0.15, **away)] * 2  # released and retreated: outcome frame at step 19
+    lifted = make_state(drawer=0.15, touch=(0, 1, 0), **away)
     lifted[STATE_SLICES["block_blue"].start + 2] = 0.1
-    frames += [make_state(drawer=0.15)] * 4 + [lifted] * 6
-    frames += [make_state(drawer=0.15)] * 10  # block put back, nothing happens
+    frames += [make_state(drawer=0.15, **away)] * 4 + [lifted] * 6  # lift event at step 25
+    frames += [make_state(drawer=0.15, **away)] * 10  # block put back, nothing happens
     segments = segment_stream(np.stack(frames))
     assert [s.label for s in segments] == ["drawer_open", "lift_blue", "none"]
     drawer, lift, none = segments
-    assert drawer.start == 0 and 9 < drawer.end < 21  # ends once the drawer has settled
-    assert lift.start == drawer.end + 1 and lift.end == 25 + 3  # lift event at step 25, tail of 3
+    assert drawer.start == 0 and drawer.end == 19  # not at 15-16, where the hand still holds the handle
+    assert lift.start == drawer.end + 1 and lift.end == 25 + 2  # held still in the air for 2 steps
     assert none.start == lift.end + 1 and none.end == len(frames) - 1
+
+
+def test_one_outcome_frame_for_episodes_segments_and_goals():
+    """Episodes end at the outcome frame, stream segments end at the outcome frame, and the
+    demo-final goal image is the episode's last frame."""
+    from dynaguide.envs.playtable.collect import record_demo
+    from dynaguide.envs.playtable.goals import demo_final_frames
+    from dynaguide.envs.playtable.outcome import is_clear, outcome_step
+    from dynaguide.envs.playtable.streams import run_stream
+
+    env = PlayTableEnv(PlayTableConfig(image_size=64))
+    for behaviour in ("drawer_close", "switch_on", "lift_pink", "button_off"):
+        demo = record_demo(env, behaviour, 321)
+        states = demo["obs"]["state"]
+        assert demo["detected"] == behaviour and demo["outcome"] == len(states) - 1
+        assert is_clear(states[-1], behaviour)
+        if not behaviour.startswith("lift_"):
+            assert np.linalg.norm(states[-1][STATE_SLICES["tcp"]] - env.handle_position(behaviour.split("_")[0])) >= 0.04
+        goal = demo_final_frames(env, behaviour, 1, max_tries=1)  # held-out seeds; same convention
+        assert goal.shape == (1, 64, 64, 3)
+        env.set_sim_state(demo["final_state"])
+        np.testing.assert_array_equal(env.render(), demo["obs"]["image"][-1])
+    env.reset(seed=11)
+    stream = run_stream(env, np.random.default_rng(11), num_behaviours=4)
+    states = stream["obs"]["state"]
+    from dynaguide.envs.playtable.behaviours import behaviour_events
+
+    events = behaviour_events(states)
+    for seg in segment_stream(states):
+        if seg.label == "none":
+            continue
+        t_event = next(t for t, b in events if b == seg.label and seg.start <= t <= seg.end)
+        assert outcome_step(states, t_event, seg.label) == seg.end and is_clear(states[seg.end], seg.label)
+    env.close()
 
 
 def test_segmenter_on_a_recorded_stream_matches_the_scripts():
@@ -257,4 +294,29 @@ def test_goal_sets_show_the_target_outcome():
     env = PlayTableEnv(PlayTableConfig(image_size=64))
     underspecified_frame(env, "door_right", np.random.default_rng(0))
     assert env.part_value("door") == pytest.approx(scene.DOOR_RANGE)
+    env.close()
+
+
+def test_underspecified_goals_always_show_the_gripper():
+    """The gripper projects inside the picture (and a segmentation render confirms it is drawn
+    there, clear of the border) in every underspecified goal image."""
+    import mujoco
+
+    from dynaguide.envs.playtable.goals import gripper_in_view, underspecified_frame
+
+    env = PlayTableEnv(PlayTableConfig(image_size=64))
+    seg = mujoco.Renderer(env.model, 64, 64)
+    seg.enable_segmentation_rendering()
+    hand = [env.model.geom(n).id for n in ("palm", "wrist_shell", "finger_left", "finger_right")]
+    rng = np.random.default_rng(5)
+    for behaviour in BEHAVIOURS:
+        for _ in range(3):
+            underspecified_frame(env, behaviour, rng)
+            assert gripper_in_view(env)
+            seg.update_scene(env.data, camera="static")
+            ids = seg.render()[..., 0]
+            mask = np.isin(ids, hand)
+            assert mask.sum() >= 10, behaviour
+            assert not (mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any()), behaviour
+    seg.close()
     env.close()

@@ -21,7 +21,7 @@ RANGES = {
     "door": (0.0, scene.DOOR_RANGE),
     "button": (-scene.BUTTON_TRAVEL, 0.0),
 }
-STIFF = 0.001  # metres: how far past its stop a part (or one finger) may go under the hardest push
+STIFF = 0.002  # metres past its stop a part (or one finger) may go: hit at full speed, a stop gives ~1.5 mm
 MAX_GAP = 2 * (0.001 + scene.FINGER_OPEN)  # finger gap when fully open; each finger may overshoot by STIFF
 MIN_GAP = 0.002  # fingers fully closed
 FINGER_SLACK = 0.0015  # per finger, squeezed shut against something under the full hand force

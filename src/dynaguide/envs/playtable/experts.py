@@ -21,6 +21,7 @@ import numpy as np
 from . import scene
 from .config import BEHAVIOURS, BLOCK_COLOURS
 from .env import PlayTableEnv
+from .outcome import outcome_step
 
 OPEN, CLOSED = -1.0, 1.0
 # Fingers for descending onto a block: gap 8.3 cm (> the 6.6 cm x-extent of a block at 25 deg yaw)
@@ -147,6 +148,9 @@ class ScriptedExpert:
             Waypoint(grasp, PREGRASP, tolerance=0.006, noise=0.2),
             Waypoint(grasp, CLOSED, tolerance=0.01, hold=4, noise=0.0),
             Waypoint(lifted, CLOSED, tolerance=0.015, hold=1, noise=0.3),
+            # Hold the block still in the air: its outcome frame (outcome.py) needs it settled,
+            # also in a play stream, where the block is put down again right after.
+            Waypoint(lifted, CLOSED, tolerance=0.003, hold=2, max_steps=8, noise=0.0),
         ]
         if self.place_after_lift:
             spot = free_block_spot(env, colour, rng)
@@ -205,38 +209,58 @@ def run_expert(
     record: bool = False,
     config: ExpertConfig | None = None,
     place_after_lift: bool = False,
+    stop_at_outcome: bool = True,
 ) -> dict:
     """Run one scripted demonstration from the env's current state (the env is not reset here).
 
-    Detection does not end the script (the demo continues to its settled outcome) even when the
-    env is configured to stop at the first behaviour, because episodes are recorded to their end.
+    Detection does not end the script (the demo continues to its outcome) even when the env is
+    configured to stop at the first behaviour. With ``stop_at_outcome`` (episodes) the demo ends at
+    the outcome frame of its behaviour (``outcome.outcome_step``: settled, hand released and clear),
+    which is then its last recorded observation; a demo whose first behaviour is not the commanded
+    one runs to the end of its script. Play streams pass False and keep the whole script.
 
-    Returns a dict with ``detected`` (first behaviour or "none"), ``steps`` and, with ``record``,
-    ``actions`` (T, 4), ``obs`` (dict of (T, ...) arrays: the observation *before* each action) and
-    ``states`` (T, S) simulator states.
+    Returns a dict with ``detected`` (first behaviour or "none"), ``steps`` and ``outcome`` (index
+    of the outcome frame, or None) and, with ``record``, ``actions`` (T, 4), ``obs`` (dict of
+    (T, ...) arrays: the observation *before* each action), ``states`` (T, S) simulator states
+    (float32), ``final_obs`` / ``final_state`` (the last frame: the outcome frame when there is
+    one, else the state after the last action; ``final_state`` is the exact float64 sim state).
     """
     expert = ScriptedExpert(behaviour, rng, config, place_after_lift=place_after_lift)
     first: str | None = None
+    t_first = 0
+    scene_states = [env.scene_state()]  # scene_states[k]: before action k (k = steps: now)
     actions, obs_list, states = [], [], []
     obs = env.observation() if record else None
     steps = 0
-    while not expert.finished and steps < max_steps:
+    end: int | None = None
+    while steps < max_steps:
+        if stop_at_outcome and first == behaviour and steps > t_first:
+            # Only frames with a recorded action can end the demo (obs[k] is before action k).
+            end = outcome_step(np.stack(scene_states), t_first, behaviour, last=steps - 1)
+            if end is not None:
+                break
+        if expert.finished and not (stop_at_outcome and first == behaviour):
+            break
         action = expert.act(env)
         if record:
             actions.append(action)
             obs_list.append(obs)
             states.append(env.get_sim_state())
         found = env.step_free(action)
+        scene_states.append(env.scene_state())
         if found is not None and first is None:
-            first = found
+            first, t_first = found, steps + 1
         if record:
             obs = env.observation()
         steps += 1
-    result = {"detected": first or "none", "steps": steps}
+    result = {"detected": first or "none", "steps": steps if end is None else end + 1, "outcome": end}
     if record:
-        result["actions"] = np.stack(actions).astype(np.float32)
-        result["obs"] = {k: np.stack([o[k] for o in obs_list]) for k in obs_list[0]}
-        result["states"] = np.stack(states).astype(np.float32)
-        result["final_obs"] = obs
+        n = result["steps"]
+        result["actions"] = np.stack(actions[:n]).astype(np.float32)
+        result["obs"] = {k: np.stack([o[k] for o in obs_list[:n]]) for k in obs_list[0]}
+        result["states"] = np.stack(states[:n]).astype(np.float32)
+        if end is None:
+            result["final_obs"], result["final_state"] = obs, env.get_sim_state()
+        else:
+            result["final_obs"], result["final_state"] = obs_list[end], states[end]
     return result
-

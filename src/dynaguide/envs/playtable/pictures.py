@@ -32,6 +32,7 @@ def write_pictures(out_dir: str | Path, image_size: int = 128, seed: int = 0) ->
             demo = record_demo(env, behaviour, HELD_OUT_SEED_OFFSET + 777 * (seed + 1) + 100 * i + attempt)
             if demo["detected"] == behaviour:
                 break
+        env.set_sim_state(demo["final_state"])  # the outcome frame (outcome.py)
         final = env.render()
         env.reset(seed=HELD_OUT_SEED_OFFSET + 777 * (seed + 1) + 100 * i + attempt, options={"target": behaviour})
         start = env.render()

@@ -8,10 +8,10 @@ with privileged ``scene_obs``:
 
 - every detected behaviour event at step t_k (a part crossing its midpoint, a block becoming
   lifted) is one segment;
-- the segment ends when its object has settled: for a part, the first step after t_k at which the
-  part's value changed by less than ``settle_eps`` for ``settle_steps`` consecutive steps; for a
-  lift, ``lift_tail`` steps after t_k (the outcome "block in the air" is then visible). Ends are
-  capped at ``max_tail`` steps after t_k and before the next event;
+- the segment ends at the behaviour's outcome frame (``outcome.outcome_step``, the same convention
+  as an episode's last frame and the demo-final goal images: the outcome has settled and, for a
+  part, the hand has released it and retreated). Ends are capped at ``max_tail`` steps after t_k
+  and before the next event; a segment that reaches the cap ends there;
 - the segment starts right after the previous one ends (the approach belongs to the behaviour);
 - what remains after the last segment is a "none" segment when it is at least ``min_none_length``
   steps long, and is dropped otherwise.
@@ -23,10 +23,11 @@ import dataclasses
 
 import numpy as np
 
-from .behaviours import PART_OF_BEHAVIOUR, STATE_DIM, behaviour_events, field
+from .behaviours import PART_OF_BEHAVIOUR, STATE_DIM, behaviour_events
 from .config import BEHAVIOURS, NONE
 from .env import PlayTableEnv
 from .experts import run_expert
+from .outcome import OutcomeConfig, outcome_step
 
 
 @dataclasses.dataclass(frozen=True)
@@ -41,14 +42,11 @@ class Segment:
 
 @dataclasses.dataclass
 class SegmenterConfig:
-    settle_eps: float = 1e-3
-    """A part has settled when its value moves less than this per step (metres, or light 0/1)."""
-    settle_steps: int = 2
-    """... for this many consecutive steps."""
-    lift_tail: int = 3
-    """Steps kept after a lift event."""
-    max_tail: int = 25
-    """A segment never ends later than this many steps after its event."""
+    outcome: OutcomeConfig = dataclasses.field(default_factory=OutcomeConfig)
+    """When a behaviour's outcome frame is reached (settled, hand clear): see ``outcome.py``."""
+    max_tail: int = 40
+    """A segment never ends later than this many steps after its event (the release and retreat of
+    a part take 10-25 steps)."""
     min_none_length: int = 8
     """A trailing stretch without a behaviour becomes a "none" segment only if at least this long."""
     lift_height: float = 0.04
@@ -69,17 +67,8 @@ def segment_stream(states: np.ndarray, config: SegmenterConfig | None = None) ->
             continue
         next_event = events[k + 1][0] if k + 1 < len(events) else T
         cap = min(t_event + cfg.max_tail, max(next_event - 1, t_event), T - 1)
-        if behaviour.startswith("lift_"):
-            end = min(t_event + cfg.lift_tail, cap)
-        else:
-            part = PART_OF_BEHAVIOUR[behaviour][0]
-            values = field(states, part)[:, 0]
-            end, quiet = cap, 0
-            for t in range(t_event + 1, cap + 1):
-                quiet = quiet + 1 if abs(values[t] - values[t - 1]) < cfg.settle_eps else 0
-                if quiet >= cfg.settle_steps:
-                    end = t
-                    break
+        end = outcome_step(states, t_event, behaviour, last=cap, config=cfg.outcome)
+        end = cap if end is None else end
         segments.append(Segment(start, end, behaviour))
         start = end + 1
     if T - start >= cfg.min_none_length:
@@ -115,7 +104,9 @@ def run_stream(env: PlayTableEnv, rng: np.random.Generator, num_behaviours: int,
     for _ in range(num_behaviours):
         choices = [b for b in feasible_behaviours(env) if b != previous]
         behaviour = str(rng.choice(choices))
-        result = run_expert(env, behaviour, rng, max_steps=max_steps_per_behaviour, record=True, place_after_lift=True)
+        result = run_expert(
+            env, behaviour, rng, max_steps=max_steps_per_behaviour, record=True, place_after_lift=True, stop_at_outcome=False
+        )
         commanded.append((t, behaviour))
         t += result["steps"]
         parts.append(result)
