@@ -12,7 +12,9 @@ main process; a new call with the same ``out_dir`` continues from it. A call wit
 
 Under ``accelerate launch`` the loss is computed inside the wrapped (DDP) module's forward, so
 ``loss_fn(model, batch)`` gets the plain model (``model.loss`` works) and gradients are still
-all-reduced; each process restores its own generator on resume.
+all-reduced; each process restores its own generator on resume (a state is refused by a run
+with another number of processes). On a CPU-only machine ``accelerate launch --multi_gpu
+--num_processes 2 script.py`` starts two gloo processes (tests/test_multiprocess.py).
 """
 
 from __future__ import annotations

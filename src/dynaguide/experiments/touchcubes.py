@@ -222,9 +222,12 @@ def train_toy_dynamics(cfg: ToyConfig, policy: DiffusionPolicy, encoder, progres
                            data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress)
     held = dynamics_data(cfg, policy, encoder, "heldout.hdf5")
     report = {"action_sensitivity": action_sensitivity(model, held), "error_by_progress": error_by_progress(model, held)}
+    from accelerate import PartialState
+
     from ..atomic import atomic_write_json
 
-    atomic_write_json(cfg.path("dynamics") / "diagnostics.json", report)
+    if PartialState().is_main_process:  # one writer under `accelerate launch`
+        atomic_write_json(cfg.path("dynamics") / "diagnostics.json", report)
     return model
 
 
@@ -539,7 +542,11 @@ def cmd_train(args) -> int:
         check_no_legacy(cfg.path("encoder"))
     if (training_dir(cfg.path("encoder")) / STATE_FILE).exists():
         read_train_info(training_dir(cfg.path("encoder")) / STATE_FILE)
-    collect(cfg)
+    from accelerate import PartialState
+
+    process = PartialState()  # under `accelerate launch`: one writer for the data, the others wait for it
+    with process.main_process_first():
+        collect(cfg)
     if "policy" in args.steps and not _done(cfg, "policy"):
         policy = train_toy_policy(cfg)
     else:
@@ -552,7 +559,8 @@ def cmd_train(args) -> int:
         encoder = load_toy_encoder(cfg)
         if not _done(cfg, "dynamics"):
             train_toy_dynamics(cfg, policy, encoder)
-        save_goal_bank(cfg.path(GOALS_FILE), goal_latents(cfg, encoder))
+        if process.is_main_process:
+            save_goal_bank(cfg.path(GOALS_FILE), goal_latents(cfg, encoder))
     return 0
 
 
