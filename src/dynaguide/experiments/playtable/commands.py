@@ -13,8 +13,6 @@ SHIPPED = Path(__file__).resolve().parents[2] / "assets" / "playtable"
 
 
 def _threads(n: int) -> None:
-    if n < 0:
-        raise ValueError(f"--threads must be >= 0 (0: torch's default), got {n}.")
     if n:
         import torch
 
@@ -63,9 +61,10 @@ def cmd_eval(args) -> int:
     from .pipeline import PlayTableModels
     from .runs import evaluate
 
+    from ...outdir import check_out_dir
+
     _threads(args.threads)
-    if args.rollouts < 1 or args.num_envs < 1:
-        raise ValueError("--rollouts and --num-envs must be >= 1.")
+    check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)
     models = PlayTableModels.load(args.root)
     path = evaluate(models, _runs(args), args.out, args.rollouts, args.seed_base, args.num_envs,
                     video_runs=set(args.video_runs), command="dynaguide " + " ".join(sys.argv[1:]))
@@ -95,12 +94,13 @@ def cmd_demo(args) -> int:
     from .pipeline import PlayTableModels
     from .runs import PlayTableRun, evaluate
 
+    from ...outdir import check_out_dir
+
     _threads(args.threads)
-    out = Path(args.out)
-    if out.exists() and any(out.iterdir()) and not (out / "results.json").exists():
-        raise FileExistsError(f"--out {out} is a non-empty directory this demo did not write; pass a new one.")
-    settings = json.loads((SHIPPED / "settings.json").read_text())
-    models = PlayTableModels.load(args.root or SHIPPED)
+    out = check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)
+    models_dir = Path(args.models)
+    settings = read_settings(models_dir)
+    models = PlayTableModels.load(models_dir)
     runs = [PlayTableRun("base")] + [
         PlayTableRun(f"dynaguide-{b}", "dynaguide", (b,), scale=settings["scale"], sigma=settings["sigma"],
                      repeats=settings["repeats"]) for b in settings["demo_targets"]]
@@ -111,11 +111,89 @@ def cmd_demo(args) -> int:
     return 0
 
 
+SETTINGS = ("scale", "sigma", "repeats", "demo_targets")
+
+
+def cmd_validate(args) -> int:
+    """Grid over the guidance scale on validation resets (disjoint from evaluation); writes the choice."""
+    from ...atomic import atomic_write_json
+    from ...outdir import check_out_dir
+    from .pipeline import PlayTableModels
+    from .runs import VALIDATION_SEEDS, PlayTableRun, evaluate
+
+    _threads(args.threads)
+    out = check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)
+    models = PlayTableModels.load(args.root)
+    runs = [PlayTableRun(f"dynaguide-{b}-s{s:g}", "dynaguide", (b,), scale=s, sigma=args.sigma, repeats=args.repeats)
+            for b in args.targets for s in args.scales]
+    evaluate(models, runs, out, args.rollouts, VALIDATION_SEEDS, args.num_envs, video_runs=set(),
+             command="dynaguide " + " ".join(sys.argv[1:]))
+    from ...eval import ResultsFile
+
+    rows = ResultsFile(out / "results.json").rows
+    mean = {s: sum(rows[f"dynaguide-{b}-s{s:g}"]["success"] for b in args.targets) / len(args.targets) for s in args.scales}
+    best = max(args.scales, key=lambda s: (mean[s], -s))  # ties: the gentler scale
+    settings = {"scale": best, "sigma": args.sigma, "repeats": args.repeats, "demo_targets": list(args.targets),
+                "mean_success_by_scale": {f"{s:g}": m for s, m in mean.items()}, "validation_seeds": VALIDATION_SEEDS,
+                "rollouts": args.rollouts, "source": "dynaguide " + " ".join(sys.argv[1:])}
+    atomic_write_json(out / "settings.json", settings)
+    print((out / "results.md").read_text())
+    print(json.dumps(settings, indent=1))
+    return 0
+
+
+def read_settings(models_dir: Path) -> dict:
+    """The guidance settings shipped beside the models (chosen on validation resets by playtable-validate)."""
+    path = models_dir / "settings.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"no settings.json in '{models_dir}': export the models with `dynaguide playtable-export`.")
+    try:
+        settings = json.loads(path.read_text())
+    except json.JSONDecodeError as error:
+        raise ValueError(f"'{path}' is not valid JSON ({error}); re-export the models.") from error
+    missing = [k for k in SETTINGS if k not in settings] if isinstance(settings, dict) else list(SETTINGS)
+    if missing:
+        raise ValueError(f"'{path}' lacks {missing}; re-export the models with `dynaguide playtable-export`.")
+    return settings
+
+
+def cmd_export(args) -> int:
+    """Copy the trained play-table artifacts (weights + configs, no optimiser state) and settings to ``--dest``."""
+    from ...artifact import read_artifact, save_artifact
+    from ...atomic import atomic_write_bytes, atomic_write_json
+    from ...outdir import check_out_dir
+    from .pipeline import PlayTableModels
+
+    src, dst = Path(args.root), Path(args.dest)
+    if src.resolve() == dst.resolve():
+        raise ValueError(f"--root and --dest are the same directory ({src}); pass another --dest.")
+    check_out_dir(dst, overwrite=args.overwrite, option="--dest")
+    models = PlayTableModels.load(src)  # every model loads and fits its config
+    if models.dynamics is None or not models.goal_images:
+        raise FileNotFoundError(f"'{src}' has no dynamics model or goals.npz yet; finish `dynaguide playtable-train` first.")
+    settings = json.loads(Path(args.settings).read_text())
+    for b in settings.get("demo_targets", []):
+        if b not in BEHAVIOURS:
+            raise ValueError(f"--settings: unknown demo target {b!r}; expected behaviours from {BEHAVIOURS}.")
+    copies = [(a, *read_artifact(src / a)) for a in ("encoder", "policy/model", "dynamics/model")]
+    for a, meta, state in copies:  # all checked: now write
+        save_artifact(dst / a, meta["kind"], meta["config"], state, meta.get("data_fingerprint"), meta.get("extra"))
+    atomic_write_bytes(dst / "goals.npz", (src / "goals.npz").read_bytes())
+    config = models.config.to_dict()
+    config["root"] = "."
+    atomic_write_json(dst / "pipeline.json", config)
+    atomic_write_json(dst / "settings.json", {k: settings[k] for k in SETTINGS} | {"source": settings.get("source", "")})
+    print(f"exported {src} -> {dst}")
+    return 0
+
+
 def add_commands(subparsers) -> None:
+    from ...argtypes import finite_float, nonneg_int, positive_float, positive_int, threads
+
     p = subparsers.add_parser("playtable-train", help="collect play data; train the encoder, base policy and dynamics model")
     p.add_argument("--root", default="runs/playtable", help="directory for data and artifacts (resumed if it exists)")
     p.add_argument("--tiny", action="store_true", help="test-size pipeline (seconds)")
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--threads", type=threads, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_train)
 
@@ -123,27 +201,52 @@ def add_commands(subparsers) -> None:
     p.add_argument("--root", default="runs/playtable")
     p.add_argument("--out", required=True, help="results directory (resumed per run)")
     p.add_argument("--seek", nargs="*", default=[], choices=BEHAVIOURS, help="one DynaGuide run per behaviour")
-    p.add_argument("--scale", type=float, default=1.0)
-    p.add_argument("--sigma", type=float, default=1.0)
-    p.add_argument("--repeats", type=int, default=4)
+    p.add_argument("--scale", type=finite_float, default=1.0, help="guidance scale s (Eq. 3)")
+    p.add_argument("--sigma", type=positive_float, default=1.0, help="soft-min temperature σ (Eq. 2)")
+    p.add_argument("--repeats", type=positive_int, default=4, help="M of Algorithm 1")
     p.add_argument("--mode", default="renoise", choices=["renoise", "repeat", "langevin"])
-    p.add_argument("--rollouts", type=int, default=200)
-    p.add_argument("--num-envs", type=int, default=50)
-    p.add_argument("--seed-base", type=int, default=9_000_000, help="reset seeds (validation: 7000000)")
+    p.add_argument("--rollouts", type=positive_int, default=200)
+    p.add_argument("--num-envs", type=positive_int, default=50)
+    p.add_argument("--seed-base", type=nonneg_int, default=9_000_000, help="reset seeds (validation: 7000000)")
     p.add_argument("--video-runs", nargs="*", default=["base"])
-    p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--threads", type=threads, default=0)
+    p.add_argument("--resume", action="store_true", help="keep finished runs already in --out")
+    p.add_argument("--overwrite", action="store_true", help="replace the files this command writes in --out")
     p.set_defaults(func=cmd_eval)
+
+    p = subparsers.add_parser("playtable-validate", help="choose the guidance scale on validation resets")
+    p.add_argument("--root", default="runs/playtable")
+    p.add_argument("--out", required=True, help="e.g. results/playtable/validation")
+    p.add_argument("--targets", nargs="+", choices=BEHAVIOURS, required=True)
+    p.add_argument("--scales", nargs="+", type=finite_float, required=True)
+    p.add_argument("--sigma", type=positive_float, default=1.0)
+    p.add_argument("--repeats", type=positive_int, default=4)
+    p.add_argument("--rollouts", type=positive_int, default=40)
+    p.add_argument("--num-envs", type=positive_int, default=40)
+    p.add_argument("--threads", type=threads, default=0)
+    p.add_argument("--resume", action="store_true")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_validate)
 
     p = subparsers.add_parser("playtable-diagnose", help="dynamics diagnostics per behaviour and goal retrieval")
     p.add_argument("--root", default="runs/playtable")
-    p.add_argument("--sigma", type=float, default=1.0)
+    p.add_argument("--sigma", type=positive_float, default=1.0)
     p.add_argument("--out", default=None, help="default: <root>/dynamics")
-    p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--threads", type=threads, default=0)
     p.set_defaults(func=cmd_diagnose)
 
     p = subparsers.add_parser("playtable-demo", help="steer the shipped play-table policy toward two behaviours (minutes)")
     p.add_argument("--out", default="out/playtable-demo")
-    p.add_argument("--root", default=None, help="models to use (default: the shipped ones)")
-    p.add_argument("--rollouts", type=int, default=50)
-    p.add_argument("--threads", type=int, default=0)
+    p.add_argument("--models", default=str(SHIPPED), help="directory of the play-table models (default: the shipped ones)")
+    p.add_argument("--rollouts", type=positive_int, default=50)
+    p.add_argument("--threads", type=threads, default=0)
+    p.add_argument("--resume", action="store_true", help="keep finished runs already in --out")
+    p.add_argument("--overwrite", action="store_true", help="replace the files this command writes in --out")
     p.set_defaults(func=cmd_demo)
+
+    p = subparsers.add_parser("playtable-export", help="copy trained play-table models and settings to a directory")
+    p.add_argument("--root", default="runs/playtable")
+    p.add_argument("--dest", required=True, help="e.g. src/dynaguide/assets/playtable (refused if non-empty, unless --overwrite)")
+    p.add_argument("--settings", required=True, help="JSON with scale, sigma, repeats, demo_targets (the validation output)")
+    p.add_argument("--overwrite", action="store_true")
+    p.set_defaults(func=cmd_export)

@@ -22,7 +22,7 @@ class EncoderSettings:
     downsample: int = 8  # 64 px -> an 8×8 latent grid: 64 tokens
     latent_channels: int = 8  # token dimension
     base_channels: int = 16
-    steps: int = 3000
+    steps: int = 2000
     batch_size: int = 32
     lr: float = 2e-3
 
@@ -48,11 +48,11 @@ class PlayTablePipelineConfig:
     policy_down_dims: tuple[int, ...] = (64, 128, 256)
     policy_feature_dim: int = 128  # the learned per-frame projection of the cached image features
     policy: TrainConfig = field(default_factory=lambda: TrainConfig(
-        steps=20000, batch_size=256, lr=1e-3, warmup_steps=500, checkpoint_every=1000, log_every=100))
+        steps=8000, batch_size=128, lr=1e-3, warmup_steps=300, checkpoint_every=500, log_every=100))
     dynamics_d_model: int = 128
     dynamics_layers: int = 2
     dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(
-        steps=6000, batch_size=64, lr=1e-3, warmup_steps=200, checkpoint_every=500, log_every=100))
+        steps=4000, batch_size=64, lr=1e-3, warmup_steps=200, checkpoint_every=500, log_every=100))
     goals_per_behaviour: int = 20
     max_steps: int = 300  # evaluation horizon in env steps
 

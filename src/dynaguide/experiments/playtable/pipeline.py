@@ -239,6 +239,16 @@ class PlayTableModels:
     dynamics: LatentDynamicsModel | None
     goal_images: dict[str, np.ndarray]
 
+    def fingerprints(self, guided: bool) -> dict[str, str]:
+        """Hashes of the weights (and goal images) a run uses, recorded as the results row's provenance."""
+        from ...artifact import fingerprint_arrays, fingerprint_state
+
+        out = {"policy": fingerprint_state(self.policy.state_dict()), "encoder": fingerprint_state(self.encoder.state_dict())}
+        if guided:
+            out["dynamics"] = fingerprint_state(self.dynamics.state_dict())
+            out["goals"] = fingerprint_arrays(*[x for k, v in sorted(self.goal_images.items()) for x in (k, v)])
+        return out
+
     @classmethod
     def load(cls, root: str | Path) -> "PlayTableModels":
         cfg = PlayTablePipelineConfig.load(root)

@@ -120,14 +120,16 @@ def evaluate(models: PlayTableModels, runs: list[PlayTableRun], out_dir: str | P
     env = PlayTableVecEnv(min(num_envs, n_rollouts), env_config(models.config))
     try:
         for run in runs:
-            if results.has(run.name):
+            provenance = {"settings": dataclasses.asdict(run), "seeds": [seeds[0], seeds[-1], len(seeds)],
+                          "max_steps": models.config.max_steps, "models": models.fingerprints(run.method == "dynaguide")}
+            if results.has(run.name, provenance):
                 continue
             videos = video_rollouts if video_runs is None or run.name in video_runs else 0
             runner = make_runner(models, run, paint_outcome=videos > 0)
             t0 = time.time()
             res = rollout(env, runner, seeds, record_video=videos, progress=progress)
             row = make_row(run.method, run.target, [res.labels], BEHAVIOURS, target_labels=list(run.seek),
-                           config=dataclasses.asdict(run),
+                           config=dataclasses.asdict(run), provenance=provenance,
                            seeds=[seeds[0], seeds[-1]], command=command, wall_s=time.time() - t0,
                            timings=res.timings())
             results.put(run.name, row)
