@@ -4,7 +4,8 @@
 
 Trained with cross-entropy on the behaviour each demonstration ended in, with the same noise
 augmentation as the latent dynamics model (half of each batch noised at k ~ Geometric(0.05));
-without it, the classifier steers against its target (see shared/docs/toy-feasibility.md).
+without it, the classifier steers against its target (measured on the toy: its gradient at the noisy
+chunks guidance queries points away from the sought colour).
 """
 
 from __future__ import annotations
