@@ -9,7 +9,7 @@ from pathlib import Path
 
 
 def _add_env_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--image-size", type=int, default=96, help="static camera size in px (64-128)")
+    p.add_argument("--image-size", type=positive_int, default=96, help="static camera size in px (64-128)")
     p.add_argument("--wrist", action="store_true", help="also record the wrist camera (obs['wrist_image'])")
 
 
@@ -88,37 +88,39 @@ def cmd_goals(args: argparse.Namespace) -> int:
 
 
 def add_commands(subparsers) -> None:
+    from ...argtypes import nonneg_int, positive_int
+
     p = subparsers.add_parser("playtable-collect", help="scripted play data (episodes and/or streams) into an episode store")
     p.add_argument("--out", required=True, help="episode store path (.hdf5); streams go to <stem>_streams.hdf5")
-    p.add_argument("--episodes", type=int, default=1000, help="single-behaviour episodes (balanced)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--episodes", type=nonneg_int, default=1000, help="single-behaviour episodes (balanced)")
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--underrepresent", default=None, help="BEHAVIOUR=PCT[,...]: keep only PCT%% of that behaviour's share")
-    p.add_argument("--streams", type=int, default=0, help="continuous multi-behaviour streams (segmented automatically)")
-    p.add_argument("--stream-behaviours", type=int, default=6, help="behaviours per stream")
+    p.add_argument("--streams", type=nonneg_int, default=0, help="continuous multi-behaviour streams (segmented automatically)")
+    p.add_argument("--stream-behaviours", type=positive_int, default=6, help="behaviours per stream")
     p.add_argument("--resume", action="store_true", help="continue an interrupted or shorter collection")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
     _add_env_args(p)
     p.set_defaults(func=cmd_collect)
 
     p = subparsers.add_parser("playtable-bench", help="measure env steps/s and demo generation speed")
-    p.add_argument("--image-size", type=int, default=96)
-    p.add_argument("--steps", type=int, default=500)
-    p.add_argument("--demos", type=int, default=40)
-    p.add_argument("--num-envs", type=int, default=8)
+    p.add_argument("--image-size", type=positive_int, default=96)
+    p.add_argument("--steps", type=positive_int, default=500)
+    p.add_argument("--demos", type=positive_int, default=40)
+    p.add_argument("--num-envs", type=positive_int, default=8)
     p.add_argument("--all-cores", action="store_true", help="do not pin the process to one core")
     p.add_argument("--json", default=None, help="also write the figures to this JSON file")
     p.set_defaults(func=cmd_bench)
 
     p = subparsers.add_parser("playtable-pictures", help="write the scene and per-behaviour start/final PNGs")
     p.add_argument("--out-dir", default="docs/images/playtable")
-    p.add_argument("--image-size", type=int, default=128)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--image-size", type=positive_int, default=128)
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.set_defaults(func=cmd_pictures)
 
     p = subparsers.add_parser("playtable-goals", help="guidance-condition image sets (demo finals, underspecified) to .npz")
     p.add_argument("--out", required=True, help=".npz with keys <kind>/<behaviour> -> (K, H, W, 3) uint8")
-    p.add_argument("--per-behaviour", type=int, default=20)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--per-behaviour", type=positive_int, default=20)
+    p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--kinds", default="demo_final,underspecified")
     p.add_argument("--behaviours", default=None, help="comma-separated subset (default: all eleven)")
     _add_env_args(p)
