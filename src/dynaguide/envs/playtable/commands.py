@@ -7,6 +7,8 @@ import argparse
 import json
 from pathlib import Path
 
+from ...argtypes import nonneg_int, positive_int
+
 
 def _add_env_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--image-size", type=positive_int, default=96, help="static camera size in px (64-128)")
@@ -88,8 +90,6 @@ def cmd_goals(args: argparse.Namespace) -> int:
 
 
 def add_commands(subparsers) -> None:
-    from ...argtypes import nonneg_int, positive_int
-
     p = subparsers.add_parser("playtable-collect", help="scripted play data (episodes and/or streams) into an episode store")
     p.add_argument("--out", required=True, help="episode store path (.hdf5); streams go to <stem>_streams.hdf5")
     p.add_argument("--episodes", type=nonneg_int, default=1000, help="single-behaviour episodes (balanced)")
