@@ -150,3 +150,22 @@ def test_eval_and_diagnose_commands_end_to_end(tiny_root, tmp_path):
     report = json.loads((tmp_path / "diag" / "diagnostics.json").read_text())
     confusion = report["retrieval"]["progress_0.00"]["gain"]["confusion"]
     assert len(confusion) == 11 and all(len(row) == 11 for row in confusion)
+
+
+def test_validate_export_and_demo_on_exported_models(tiny_root, tmp_path):
+    val = tmp_path / "validation"
+    assert main(["playtable-validate", "--root", str(tiny_root), "--out", str(val), "--targets", "drawer_open",
+                 "--scales", "0", "1", "--rollouts", "2", "--num-envs", "2", "--repeats", "1"]) == 0
+    settings = json.loads((val / "settings.json").read_text())
+    assert settings["scale"] in (0.0, 1.0) and settings["demo_targets"] == ["drawer_open"]
+    dest = tmp_path / "shipped"
+    assert main(["playtable-export", "--root", str(tiny_root), "--dest", str(dest), "--settings", str(val / "settings.json")]) == 0
+    assert not list(dest.rglob("train_state*"))  # weights and configs only, no optimiser state
+    out = tmp_path / "demo"
+    assert main(["playtable-demo", "--models", str(dest), "--out", str(out), "--rollouts", "2"]) == 0
+    assert (out / "results.md").exists() and (out / "videos" / "dynaguide-drawer_open.gif").exists()
+    # a second demo into the same --out is refused unless resumed; resuming recomputes nothing
+    assert main(["playtable-demo", "--models", str(dest), "--out", str(out), "--rollouts", "2"]) == 2
+    before = (out / "results.json").read_bytes()
+    assert main(["playtable-demo", "--models", str(dest), "--out", str(out), "--rollouts", "2", "--resume"]) == 0
+    assert (out / "results.json").read_bytes() == before

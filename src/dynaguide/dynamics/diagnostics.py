@@ -48,7 +48,7 @@ def error_by_progress(model: LatentDynamicsModel, data: DynamicsData, bins: int 
 
 @torch.no_grad()
 def goal_retrieval(predicted: torch.Tensor, labels: list[str], goal_sets: dict[str, torch.Tensor], sigma: float,
-                   current: torch.Tensor | None = None) -> dict:
+                   current: torch.Tensor | None = None, distance: str = "euclidean") -> dict:
     """Does each predicted outcome lie nearest (Eq. 2 soft-min) to its own behaviour's goal set?
 
     Args:
@@ -56,6 +56,7 @@ def goal_retrieval(predicted: torch.Tensor, labels: list[str], goal_sets: dict[s
         labels: the behaviour each demo really did (a key of ``goal_sets``).
         goal_sets: behaviour -> ``(K, *latent)`` goal latents.
         sigma: the soft-min temperature of Eq. 2.
+        distance: Eq. 2's distance, ``"euclidean"`` or ``"squared"``.
         current: ``(n, *latent)`` latents of the observations the predictions start from. With it the
             score is the *gain* d_b(ẑ) − d_b(z_t): how much the chunk moves the outcome toward each set.
             That is what guidance acts on (∇d), and it removes what the scene already shares with every
@@ -72,9 +73,10 @@ def goal_retrieval(predicted: torch.Tensor, labels: list[str], goal_sets: dict[s
         raise ValueError(f"labels {sorted(unknown)} have no goal set; goal sets exist for {names}.")
     if len(labels) != predicted.shape[0] or (current is not None and current.shape != predicted.shape):
         raise ValueError("predicted, labels and current must describe the same demos (one row each).")
-    scores = torch.stack([GoalSet(goal_sets[b], sigma=sigma).score(predicted) for b in names], dim=1)  # (n, B)
+    sets = [GoalSet(goal_sets[b], sigma=sigma, distance=distance) for b in names]
+    scores = torch.stack([g.score(predicted) for g in sets], dim=1)  # (n, B)
     if current is not None:
-        scores = scores - torch.stack([GoalSet(goal_sets[b], sigma=sigma).score(current) for b in names], dim=1)
+        scores = scores - torch.stack([g.score(current) for g in sets], dim=1)
     retrieved = scores.argmax(dim=1).tolist()
     confusion = [[0] * len(names) for _ in names]
     for true, got in zip(labels, retrieved):

@@ -20,7 +20,10 @@ from .pipeline import PlayTableModels, dynamics_data, frame_tokens, split_heldou
 
 @torch.no_grad()
 def dynamics_report(models: PlayTableModels, sigma: float, progress_points: tuple[float, ...] = (0.0, 0.5),
-                    progress: bool = False) -> dict:
+                    progress: bool = False, distance: str = "euclidean",
+                    grid: tuple[tuple[str, float, int], ...] = ()) -> dict:
+    """Per-behaviour checks and retrieval at ``sigma``; ``grid`` adds the mean gain-retrieval accuracy at
+    progress 0 for each (distance, σ, goals per behaviour) — the measurement behind the metric's settings."""
     cfg: PlayTablePipelineConfig = models.config
     tokens = frame_tokens(cfg, models.encoder, "heldout.hdf5", progress)
     data = dynamics_data(cfg, models.policy, tokens, "heldout.hdf5")
@@ -30,7 +33,7 @@ def dynamics_report(models: PlayTableModels, sigma: float, progress_points: tupl
     goal_sets = {b: tokens[last[split[b]["goals"]]] for b in BEHAVIOURS}
     diagnostic = {b: split[b]["diagnostic"] for b in BEHAVIOURS}
 
-    report: dict = {"sigma": sigma, "per_behaviour": {}, "retrieval": {}}
+    report: dict = {"sigma": sigma, "distance": distance, "per_behaviour": {}, "retrieval": {}, "grid": []}
     for b, eps in diagnostic.items():
         sub = data.subset(torch.isin(data.episode, torch.as_tensor(eps)))
         report["per_behaviour"][b] = {"episodes": len(eps), "action_sensitivity": action_sensitivity(models.dynamics, sub),
@@ -46,13 +49,21 @@ def dynamics_report(models: PlayTableModels, sigma: float, progress_points: tupl
         batch = data.batch(idx)
         predicted = models.dynamics(batch["tokens"], batch["proprio"], batch["actions"])
         key = f"progress_{p:.2f}"
+        kw = {"sigma": sigma, "distance": distance}
         report["retrieval"][key] = {
-            "score": goal_retrieval(predicted, labels, goal_sets, sigma),
-            "gain": goal_retrieval(predicted, labels, goal_sets, sigma, current=batch["tokens"]),
+            "score": goal_retrieval(predicted, labels, goal_sets, **kw),
+            "gain": goal_retrieval(predicted, labels, goal_sets, current=batch["tokens"], **kw),
             # the same retrieval with the true outcome frame: the ceiling set by the latent space itself
-            "true_outcome": goal_retrieval(batch["target"], labels, goal_sets, sigma),
-            "true_outcome_gain": goal_retrieval(batch["target"], labels, goal_sets, sigma, current=batch["tokens"]),
+            "true_outcome": goal_retrieval(batch["target"], labels, goal_sets, **kw),
+            "true_outcome_gain": goal_retrieval(batch["target"], labels, goal_sets, current=batch["tokens"], **kw),
         }
+        if p == progress_points[0]:
+            for dist, s, k in grid:
+                small = {b: g[:k] for b, g in goal_sets.items()}
+                r = goal_retrieval(predicted, labels, small, s, current=batch["tokens"], distance=dist)
+                report["grid"].append({"distance": dist, "sigma": s, "goals": k, "mean_accuracy": r["mean_accuracy"],
+                                       "min_articulated": min(r["accuracy"][b] for b in BEHAVIOURS[:8]),
+                                       "accuracy": r["accuracy"]})
     return report
 
 
@@ -69,13 +80,19 @@ def confusion_markdown(retrieval: dict) -> str:
 
 
 def report_markdown(report: dict) -> str:
-    out = [f"# Play-table dynamics diagnostics (σ = {report['sigma']})\n"]
+    out = [f"# Play-table dynamics diagnostics ({report['distance']} distance, σ = {report['sigma']})\n"]
     out.append("| behaviour | demos | error (own chunk) | error (other chunk) | sensitivity ratio | error at start → end |")
     out.append("|---|--:|--:|--:|--:|---|")
     for b, r in report["per_behaviour"].items():
         s = r["action_sensitivity"]
         prog = " → ".join(f"{row['error']:.2f}" for row in r["error_by_progress"] if not np.isnan(row["error"]))
         out.append(f"| {b} | {r['episodes']} | {s['real_error']:.2f} | {s['shuffled_error']:.2f} | {s['ratio']:.2f} | {prog} |")
+    if report["grid"]:
+        out.append("\n## Gain retrieval at progress 0 by metric setting\n")
+        out.append("| distance | σ | goals per behaviour | mean accuracy | worst articulated |")
+        out.append("|---|--:|--:|--:|--:|")
+        for g in report["grid"]:
+            out.append(f"| {g['distance']} | {g['sigma']:g} | {g['goals']} | {g['mean_accuracy']:.2f} | {g['min_articulated']:.2f} |")
     for key, r in report["retrieval"].items():
         for kind in ("gain", "score", "true_outcome_gain", "true_outcome"):
             out.append(f"\n## Goal retrieval at {key.replace('_', ' ')}, {kind} "
