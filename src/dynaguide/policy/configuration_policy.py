@@ -29,6 +29,14 @@ class PolicyConfig:
         diffusion_step_embed_dim: sinusoidal timestep embedding size.
         num_train_timesteps / num_inference_steps / beta_schedule / clip_sample / prediction_type:
             the diffusers DDIM scheduler (paper: 100 / 10 / squaredcos_cap_v2 / True / epsilon).
+        goal_key / goal_dim / goal_embed_dim / goal_dropout: opt-in goal conditioning (the GC and CFG
+            baselines, ``dynaguide.baselines``). ``goal_key`` names a batch entry holding one goal
+            feature vector ``(B, goal_dim)`` per sample (no history axis), e.g. the encoded final frame
+            of the segment. It is standardised, projected to ``goal_embed_dim`` (Linear + LayerNorm)
+            and appended to the conditioning; a learned null embedding replaces it when the goal is
+            ``None`` and, during training, for a random fraction ``goal_dropout`` of the batch (so one
+            network is both the conditional and the unconditional model of classifier-free guidance).
+            With ``goal_key=None`` (default) the policy builds exactly the modules it always did.
     """
 
     action_dim: int = 2
@@ -53,6 +61,10 @@ class PolicyConfig:
     clip_sample: bool = True
     prediction_type: str = "epsilon"
     scheduler: str = "ddim"
+    goal_key: str | None = None
+    goal_dim: int = 0
+    goal_embed_dim: int = 64
+    goal_dropout: float = 0.1
 
     def __post_init__(self) -> None:
         if len(self.lowdim_keys) != len(self.lowdim_dims):
@@ -68,8 +80,28 @@ class PolicyConfig:
             raise ValueError(f"n_action_steps must be in [1, horizon={self.horizon}], got {self.n_action_steps}.")
         if self.scheduler not in ("ddim", "ddpm"):
             raise ValueError(f"scheduler must be 'ddim' or 'ddpm', got {self.scheduler!r}.")
+        self._check_goal()
+
+    def _check_goal(self) -> None:
+        if self.goal_key is None:
+            if self.goal_dim:
+                raise ValueError(f"goal_dim={self.goal_dim} was given without goal_key: set goal_key (the batch entry "
+                                 "holding the goal feature) to condition on goals, or leave goal_dim at 0.")
+            return
+        if not isinstance(self.goal_key, str) or not self.goal_key:
+            raise ValueError(f"goal_key must be a non-empty string or None, got {self.goal_key!r}.")
+        if self.goal_key in self.image_keys + self.lowdim_keys + self.feature_keys:
+            raise ValueError(f"goal_key {self.goal_key!r} is also an observation key; give the goal its own key "
+                             "(e.g. 'goal').")
+        for name in ("goal_dim", "goal_embed_dim"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"with goal_key set, {name} must be an integer >= 1, got {value!r}.")
+        p = self.goal_dropout
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0 <= p < 1:
+            raise ValueError(f"goal_dropout must be a probability in [0, 1) (CFG: 0.1-0.2), got {p!r}.")
 
     @property
     def cond_dim(self) -> int:
         per_frame = (len(self.image_keys) + len(self.feature_keys)) * self.image_feature_dim + sum(self.lowdim_dims)
-        return per_frame * self.n_obs_steps
+        return per_frame * self.n_obs_steps + (self.goal_embed_dim if self.goal_key is not None else 0)

@@ -2,6 +2,7 @@
 normalisation stored inside the artifact. Sampling is the guided sampler with no guide.
 
     cond  = [CNN(image_k) for frames, keys] ⊕ [normalised low-dim obs]     (B, cond_dim)
+            ⊕ [goal embedding, or the learned null embedding]             (only with config.goal_key)
     chunk = guided_sample(unet(·, t, cond), DDIM, noise, guide)            (B, H, A) in [−1, 1]
 """
 
@@ -69,10 +70,17 @@ class DiffusionPolicy(nn.Module):
         features = sum(c.feature_dims)
         self.register_buffer("feature_mean", torch.zeros(features))
         self.register_buffer("feature_std", torch.ones(features))
+        if c.goal_key is not None:
+            # opt-in (GC / CFG baselines): created only here, so a goal-free config keeps its exact state-dict keys
+            self.goal_projection = nn.Sequential(nn.Linear(c.goal_dim, c.goal_embed_dim), nn.LayerNorm(c.goal_embed_dim))
+            # the "no goal" token of classifier-free guidance; learned from the dropped-goal samples
+            self.goal_null = nn.Parameter(torch.zeros(c.goal_embed_dim))
+            self.register_buffer("goal_mean", torch.zeros(c.goal_dim))
+            self.register_buffer("goal_std", torch.ones(c.goal_dim))
 
     # ---- normalisation: [min, max] <-> [−1, 1] (differentiable, so guides can map through it)
     def set_normalization(self, actions: torch.Tensor, lowdim: torch.Tensor | None = None,
-                          features: torch.Tensor | None = None) -> None:
+                          features: torch.Tensor | None = None, goals: torch.Tensor | None = None) -> None:
         self.action_min.copy_(actions.reshape(-1, self.config.action_dim).amin(0))
         self.action_max.copy_(actions.reshape(-1, self.config.action_dim).amax(0))
         if lowdim is not None and lowdim.numel():
@@ -82,6 +90,12 @@ class DiffusionPolicy(nn.Module):
             flat = features.reshape(-1, features.shape[-1]).float()
             self.feature_mean.copy_(flat.mean(0))
             self.feature_std.copy_(flat.std(0).clamp_min(1e-3))  # constant features stay finite
+        if goals is not None and goals.numel():
+            if self.config.goal_key is None:
+                raise ValueError("goal statistics were given to a policy without goal conditioning; set PolicyConfig.goal_key.")
+            flat = goals.reshape(-1, goals.shape[-1]).float()
+            self.goal_mean.copy_(flat.mean(0))
+            self.goal_std.copy_(flat.std(0).clamp_min(1e-3))
 
     def normalize_actions(self, a: torch.Tensor) -> torch.Tensor:
         return 2 * (a - self.action_min) / (self.action_max - self.action_min).clamp_min(1e-6) - 1
@@ -96,8 +110,42 @@ class DiffusionPolicy(nn.Module):
                    clip_sample=c.clip_sample, prediction_type=c.prediction_type)
 
     # ---- conditioning
-    def global_cond(self, obs: dict[str, Any]) -> torch.Tensor:
-        """obs[key]: (B, n_obs, H, W, 3) uint8 images or (B, n_obs, D) vectors -> (B, cond_dim)."""
+    def global_cond(self, obs: dict[str, Any], drop_goal: torch.Tensor | None = None) -> torch.Tensor:
+        """obs[key]: (B, n_obs, H, W, 3) uint8 images or (B, n_obs, D) vectors -> (B, cond_dim).
+
+        With goal conditioning, ``obs[config.goal_key]`` is the goal feature (B, goal_dim), or ``None``
+        for the unconditional model (the null embedding); ``drop_goal`` (B,) bool drops it per sample.
+        """
+        cond = self.observation_cond(obs)
+        key = self.config.goal_key
+        if key is None:
+            return cond
+        if key not in obs:
+            raise KeyError(f"this policy is goal-conditioned: the observation needs {key!r} (goal features "
+                           f"(B, {self.config.goal_dim})), or {key!r}: None for the unconditional policy; got {sorted(obs)}.")
+        return torch.cat([cond, self.encode_goal(obs[key], cond.shape[0], drop_goal)], dim=-1)
+
+    def encode_goal(self, goal: Any, batch: int, drop: torch.Tensor | None = None) -> torch.Tensor:
+        """Goal features (B, goal_dim) -> embeddings (B, goal_embed_dim); ``None`` or dropped rows get the null embedding."""
+        c = self.config
+        if c.goal_key is None:
+            raise ValueError("this policy has no goal conditioning (PolicyConfig.goal_key is None); train one with goal_key set.")
+        null = self.goal_null.expand(batch, -1)
+        if goal is None:
+            return null
+        g = torch.as_tensor(goal, dtype=torch.float32, device=self.action_min.device)
+        if g.shape != (batch, c.goal_dim):
+            raise ValueError(f"goal features must be (B={batch}, goal_dim={c.goal_dim}) (one vector per sample, no "
+                             f"history axis); got {tuple(g.shape)}.")
+        if not bool(torch.isfinite(g).all()):
+            raise ValueError("goal features contain NaN or inf: re-encode the goal frames.")
+        embedded = self.goal_projection((g - self.goal_mean) / self.goal_std)
+        if drop is None:
+            return embedded
+        return torch.where(drop.to(embedded.device)[:, None], null, embedded)
+
+    def observation_cond(self, obs: dict[str, Any]) -> torch.Tensor:
+        """The observation part of the conditioning (everything but the goal), (B, cond_dim − goal_embed_dim)."""
         c = self.config
         device = self.action_min.device
         feats = []
@@ -148,10 +196,19 @@ class DiffusionPolicy(nn.Module):
     def loss(self, batch: dict[str, Any], scheduler, generator: torch.Generator | None = None) -> torch.Tensor:
         """ε-prediction (or x₀ / v) MSE on normalised action chunks."""
         a0 = self.normalize_actions(batch["actions"])
-        cond = self.global_cond({k[4:]: v for k, v in batch.items() if k.startswith("obs/")})
+        obs = {k[4:]: v for k, v in batch.items() if k.startswith("obs/")}
+        cond = self.observation_cond(obs)
         b = a0.shape[0]
         noise = torch.randn(a0.shape, generator=generator).to(a0)
         t = torch.randint(0, self.config.num_train_timesteps, (b,), generator=generator).to(a0.device)
+        if self.config.goal_key is not None:
+            # goal dropout: the same network learns p(a | o) on the dropped rows, which CFG needs
+            key = self.config.goal_key
+            if obs.get(key) is None:
+                raise KeyError(f"goal-conditioned training needs batch['obs/{key}'] (B, {self.config.goal_dim}); "
+                               "attach goals with dynaguide.baselines.gc.GoalWindows.")
+            drop = torch.rand(b, generator=generator).to(a0.device) < self.config.goal_dropout
+            cond = torch.cat([cond, self.encode_goal(obs[key], b, drop)], dim=-1)
         x_t = scheduler.add_noise(a0, noise, t)
         pred = self.unet(x_t, t, cond)
         if self.config.prediction_type == "epsilon":

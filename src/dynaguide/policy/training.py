@@ -23,7 +23,9 @@ def train_policy(config: PolicyConfig, windows, train_config: TrainConfig, out_d
     """Train on a ``dynaguide.data.WindowIndex`` (optionally only the windows of ``episodes``).
 
     ``window_transform`` maps a numpy window batch to the policy's observation features and action
-    space (e.g. agent-relative targets); the runner must apply the same map at inference.
+    space (e.g. agent-relative targets); the runner must apply the same map at inference. A
+    goal-conditioned config (``goal_key``) needs ``obs/<goal_key>`` (B, goal_dim) in the transformed
+    batch, e.g. from ``dynaguide.baselines.gc.GoalWindows``.
     """
     if windows.horizon != config.horizon or windows.n_obs_steps != config.n_obs_steps:
         raise ValueError(f"windows have horizon {windows.horizon} and history {windows.n_obs_steps} but the policy "
@@ -31,7 +33,8 @@ def train_policy(config: PolicyConfig, windows, train_config: TrainConfig, out_d
     pool = np.arange(len(windows)) if episodes is None else windows.indices_of_episodes(episodes)
     transform = window_transform or (lambda b: b)
     probe = transform(windows.get(pool[np.linspace(0, len(pool) - 1, min(len(pool), 20000)).astype(int)]))
-    missing = {f"obs/{k}" for k in config.image_keys + config.lowdim_keys + config.feature_keys} - set(probe)
+    goal_keys = (config.goal_key,) if config.goal_key is not None else ()
+    missing = {f"obs/{k}" for k in config.image_keys + config.lowdim_keys + config.feature_keys + goal_keys} - set(probe)
     if missing:
         raise ValueError(f"the policy needs observation keys {sorted(missing)} the windows do not provide.")
     if probe["actions"].shape[-1] != config.action_dim:
@@ -40,8 +43,9 @@ def train_policy(config: PolicyConfig, windows, train_config: TrainConfig, out_d
     policy = DiffusionPolicy(config)
     lowdim = [torch.as_tensor(probe[f"obs/{k}"]) for k in config.lowdim_keys]
     features = [torch.as_tensor(probe[f"obs/{k}"]) for k in config.feature_keys]
+    goals = torch.as_tensor(probe[f"obs/{config.goal_key}"]) if goal_keys else None
     policy.set_normalization(torch.as_tensor(probe["actions"]), torch.cat(lowdim, -1) if lowdim else None,
-                             torch.cat(features, -1) if features else None)
+                             torch.cat(features, -1) if features else None, goals)
     scheduler = policy.make_scheduler()
 
     def sample(generator: torch.Generator):
