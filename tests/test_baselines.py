@@ -365,3 +365,46 @@ def test_every_method_builds_a_chunk_policy():
         build_method("base", policy=policy, num_samples=3)
     with pytest.raises(ValueError, match="goal-conditioned policy"):
         build_method("cfg", policy=policy, goals=goals)
+
+
+def test_train_policy_on_goal_windows(tmp_path):
+    """The training entry point takes a goal-conditioned config: goal statistics set, artifact round-trips."""
+    from dynaguide.policy import train_policy
+    from dynaguide.training import TrainConfig
+
+    windows = _store(tmp_path)
+    frame_goals = np.arange(len(windows), dtype=np.float32)[:, None]
+    transform = GoalWindows(windows, frame_goals, GoalWindowsConfig(mode="hindsight"))
+    config = goal_conditioned_config(PolicyConfig(**TINY), goal_dim=transform.goal_dim, goal_embed_dim=8)
+    policy = train_policy(config, windows, TrainConfig(steps=2, batch_size=4, warmup_steps=1, checkpoint_every=2),
+                          tmp_path / "gc", window_transform=transform, progress=False)
+    assert policy.config.goal_key == "goal" and policy.goal_mean.item() > 0
+    with pytest.raises(ValueError, match=r"needs observation keys \['obs/goal'\]"):
+        train_policy(config, windows, TrainConfig(steps=1, batch_size=4), tmp_path / "gc2", progress=False)
+
+
+def test_cfg_per_scene_goals_match_shared_goals():
+    policy, o = gc_policy(), obs_history(2)
+    shared = torch.randn(2, 3, generator=torch.Generator().manual_seed(0))
+    a, ca = stack_branches(policy, o, GoalSet(shared), CFGConfig(2.0))
+    b, cb = stack_branches(policy, o, GoalSet(shared[None].expand(2, 2, 3), per_sample=True), CFGConfig(2.0))
+    assert ca == cb and torch.equal(a, b)
+
+
+def test_registry_dynaguide_is_the_toy_pipelines_runner():
+    """build_method('dynaguide') on the shipped toy models gives the toy pipeline's chunks bit for bit."""
+    from dynaguide.dynamics.encoded import EncodedDynamics
+    from dynaguide.envs.touchcubes import TouchCubesVecEnv
+    from dynaguide.experiments import touchcubes as tc
+
+    models = tc.ToyModels.load("src/dynaguide/assets/touchcubes")
+    run = tc.ToyRun("dynaguide-blue", "dynaguide", ("blue",), scale=2.0, repeats=2)
+    ours = build_method("dynaguide", policy=models.policy, dynamics=EncodedDynamics(models.encoder, models.dynamics),
+                        goals=tc.latent_goal_set(models.goals, ("blue",)), scale=2.0, sampler_config=SamplerConfig(10, 2),
+                        obs_transform=tc.obs_features, to_env_actions=tc.to_env_actions)
+    theirs = tc.make_runner(models, run)
+    obs = TouchCubesVecEnv(3).reset([100_000, 100_001, 100_002])
+    history = {k: np.repeat(v[:, None], 2, axis=1) for k, v in obs.items()}
+    for runner in (ours, theirs):
+        runner.reset(3)
+    assert np.array_equal(ours.predict_chunk(history), theirs.predict_chunk(history))
