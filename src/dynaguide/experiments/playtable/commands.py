@@ -51,9 +51,10 @@ def _runs(args):
     from .runs import PlayTableRun
 
     runs = [PlayTableRun("base")]
-    for b in args.seek:
+    for b in args.seek:  # each target on resets where it is possible, with and without guidance
+        runs.append(PlayTableRun(f"base-{b}", reset_target=b))
         runs.append(PlayTableRun(f"dynaguide-{b}", "dynaguide", (b,), scale=args.scale, sigma=args.sigma,
-                                 repeats=args.repeats, mode=args.mode))
+                                 repeats=args.repeats, mode=args.mode, reset_target=b))
     return runs
 
 
@@ -102,9 +103,11 @@ def cmd_demo(args) -> int:
     models_dir = Path(args.models)
     settings = read_settings(models_dir)
     models = PlayTableModels.load(models_dir)
-    runs = [PlayTableRun("base")] + [
-        PlayTableRun(f"dynaguide-{b}", "dynaguide", (b,), scale=settings["scale"], sigma=settings["sigma"],
-                     repeats=settings["repeats"]) for b in settings["demo_targets"]]
+    runs = []
+    for b in settings["demo_targets"]:  # the same resets (the target's part where it is possible) with and without
+        runs.append(PlayTableRun(f"base-{b}", reset_target=b))
+        runs.append(PlayTableRun(f"dynaguide-{b}", "dynaguide", (b,), scale=settings["scale"], sigma=settings["sigma"],
+                                 repeats=settings["repeats"], reset_target=b))
     evaluate(models, runs, out, args.rollouts, num_envs=args.rollouts, video_runs={r.name for r in runs},
              command="dynaguide " + " ".join(sys.argv[1:]))
     print((out / "results.md").read_text())
@@ -125,8 +128,8 @@ def cmd_validate(args) -> int:
     _threads(args.threads)
     out = check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)
     models = PlayTableModels.load(args.root)
-    runs = [PlayTableRun(f"dynaguide-{b}-s{s:g}", "dynaguide", (b,), scale=s, sigma=args.sigma, repeats=args.repeats)
-            for b in args.targets for s in args.scales]
+    runs = [PlayTableRun(f"dynaguide-{b}-s{s:g}", "dynaguide", (b,), scale=s, sigma=args.sigma, repeats=args.repeats,
+                         reset_target=b) for b in args.targets for s in args.scales]
     evaluate(models, runs, out, args.rollouts, VALIDATION_SEEDS, args.num_envs, video_runs=set(),
              command="dynaguide " + " ".join(sys.argv[1:]))
     from ...eval import ResultsFile

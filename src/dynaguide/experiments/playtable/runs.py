@@ -39,6 +39,7 @@ class PlayTableRun:
     sigma: float = 1.0
     repeats: int = 1
     mode: str = "renoise"
+    reset_target: str | None = None  # CALVIN protocol: this behaviour's part starts where it is possible
 
     def __post_init__(self) -> None:
         if self.method not in ("base", "dynaguide"):
@@ -48,6 +49,8 @@ class PlayTableRun:
                 raise ValueError(f"unknown behaviour {b!r} in run {self.name!r}; expected one of {BEHAVIOURS}.")
         if self.method == "dynaguide" and not (self.seek or self.avoid):
             raise ValueError(f"run {self.name!r}: DynaGuide needs behaviours to seek and/or avoid.")
+        if self.reset_target is not None and self.reset_target not in BEHAVIOURS:
+            raise ValueError(f"run {self.name!r}: unknown reset_target {self.reset_target!r}; expected one of {BEHAVIOURS}.")
 
     @property
     def target(self) -> str:
@@ -126,6 +129,7 @@ def evaluate(models: PlayTableModels, runs: list[PlayTableRun], out_dir: str | P
                 continue
             videos = video_rollouts if video_runs is None or run.name in video_runs else 0
             runner = make_runner(models, run, paint_outcome=videos > 0)
+            env.reset(seeds[: env.num_envs], targets=[run.reset_target] * env.num_envs)  # kept for the harness's resets
             t0 = time.time()
             res = rollout(env, runner, seeds, record_video=videos, progress=progress)
             row = make_row(run.method, run.target, [res.labels], BEHAVIOURS, target_labels=list(run.seek),
