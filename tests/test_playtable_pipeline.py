@@ -169,3 +169,13 @@ def test_validate_export_and_demo_on_exported_models(tiny_root, tmp_path):
     before = (out / "results.json").read_bytes()
     assert main(["playtable-demo", "--models", str(dest), "--out", str(out), "--rollouts", "2", "--resume"]) == 0
     assert (out / "results.json").read_bytes() == before
+
+
+def test_dynamics_stage_alone_needs_the_policy_checkpoint(tmp_path):
+    cfg = PlayTablePipelineConfig.tiny(str(tmp_path / "run"))
+    P.run_pipeline(cfg, progress=False, stages=("collect", "goals", "encoder", "features"))
+    assert (tmp_path / "run" / "goals.npz").exists() and not (tmp_path / "run" / "policy").exists()
+    with pytest.raises(FileNotFoundError, match="run the policy stage first"):
+        P.run_pipeline(cfg, progress=False, stages=("dynamics",))
+    with pytest.raises(ValueError, match="unknown stages"):
+        P.run_pipeline(cfg, progress=False, stages=("train",))

@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 from ...envs.playtable.config import BEHAVIOURS
+from .config import STAGES
 
 SHIPPED = Path(__file__).resolve().parents[2] / "assets" / "playtable"
 
@@ -35,7 +36,7 @@ def cmd_train(args) -> int:
     elif root.exists() and any(root.iterdir()):
         raise FileExistsError(f"--root {root} exists and was not written by playtable-train; pass an empty or new directory.")
     t0 = time.time()
-    seconds = run_pipeline(cfg, progress=not args.quiet)
+    seconds = run_pipeline(cfg, progress=not args.quiet, stages=tuple(args.stages))
     seconds["total"] = time.time() - t0
     log = root / "train_times.json"
     history = json.loads(log.read_text()) if log.exists() else []
@@ -197,6 +198,10 @@ def add_commands(subparsers) -> None:
     p = subparsers.add_parser("playtable-train", help="collect play data; train the encoder, base policy and dynamics model")
     p.add_argument("--root", default="runs/playtable", help="directory for data and artifacts (resumed if it exists)")
     p.add_argument("--tiny", action="store_true", help="test-size pipeline (seconds)")
+    p.add_argument("--stages", nargs="+", choices=STAGES, default=list(STAGES),
+                   help="stages to run (finished ones are skipped). The dynamics stage needs only the policy's "
+                        "first checkpoint (its action normalisation), so it can run beside the policy in a second "
+                        "process: `--stages dynamics` once policy/model exists")
     p.add_argument("--threads", type=threads, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_train)

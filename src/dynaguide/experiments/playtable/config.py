@@ -13,6 +13,8 @@ from pathlib import Path
 
 from ...training import TrainConfig
 
+STAGES = ("collect", "goals", "encoder", "features", "policy", "dynamics")  # the order playtable-train runs them
+
 
 @dataclass
 class EncoderSettings:

@@ -32,7 +32,7 @@ from ...dynamics.modeling_dynamics import LatentDynamicsModel
 from ...dynamics.training import DynamicsData, train_dynamics
 from ...envs.playtable.config import BEHAVIOURS, PlayTableConfig
 from ...policy import DiffusionPolicy, PolicyConfig, load_policy, train_policy
-from .config import PlayTablePipelineConfig
+from .config import STAGES, PlayTablePipelineConfig
 
 FEATURE_KEY = "image_features"  # the policy's view of the static camera: φ(image) flattened
 HELDOUT_SEED = 1  # collection seed of the held-out episodes (train uses cfg.seed; disjoint seeds)
@@ -259,35 +259,45 @@ class PlayTableModels:
                    load_goal_images(cfg.path("goals.npz")) if cfg.path("goals.npz").exists() else {})
 
 
-def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tuple[str, ...] | None = None) -> dict:
-    """Run every stage (skipping finished ones); returns seconds per stage run now."""
+def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tuple[str, ...] = STAGES) -> dict:
+    """Run ``stages`` in order, skipping finished ones; returns the seconds of each stage run now.
+
+    The encoder and features are built whenever a later stage needs them. The dynamics stage needs
+    only the policy's action normalisation (fixed from the data before its first step), so it can run
+    in a second process beside the policy stage once the policy's first checkpoint exists.
+    """
     import time
 
-    stages = stages or ("collect", "encoder", "features", "policy", "dynamics", "goals")
+    unknown = set(stages) - set(STAGES)
+    if unknown:
+        raise ValueError(f"unknown stages {sorted(unknown)}; expected some of {STAGES}.")
     cfg.path("").mkdir(parents=True, exist_ok=True)
     cfg.save()
-    seconds = {}
-    t0 = time.time()
+    seconds: dict[str, float] = {}
+
+    def timed(name, fn, *args):
+        t0 = time.time()
+        out = fn(*args)
+        seconds[name] = time.time() - t0
+        return out
+
     if "collect" in stages:
-        collect(cfg, progress)
-        seconds["collect"] = time.time() - t0
-    t0 = time.time()
-    if not encoder_done(cfg):
-        train_encoder(cfg, progress)
-        seconds["encoder"] = time.time() - t0
-    encoder = load_encoder(cfg)
-    t0 = time.time()
-    tokens = frame_tokens(cfg, encoder, "train.hdf5", progress)
-    seconds["features"] = time.time() - t0
-    t0 = time.time()
-    if "policy" in stages and not stage_done(cfg, "policy"):
-        train_base_policy(cfg, tokens, progress)
-        seconds["policy"] = time.time() - t0
-    policy = load_policy(cfg.path("policy") / "model")
-    t0 = time.time()
-    if "dynamics" in stages and not stage_done(cfg, "dynamics"):
-        train_dynamics_model(cfg, policy, encoder, tokens, progress)
-        seconds["dynamics"] = time.time() - t0
+        timed("collect", collect, cfg, progress)
     if "goals" in stages and not cfg.path("goals.npz").exists():
-        build_goal_images(cfg)
+        timed("goals", build_goal_images, cfg)
+    if not ({"encoder", "features", "policy", "dynamics"} & set(stages)):
+        return seconds
+    if not encoder_done(cfg):
+        timed("encoder", train_encoder, cfg, progress)
+    encoder = load_encoder(cfg)
+    tokens = timed("features", frame_tokens, cfg, encoder, "train.hdf5", progress)
+    if "policy" in stages and not stage_done(cfg, "policy"):
+        timed("policy", train_base_policy, cfg, tokens, progress)
+    if "dynamics" in stages and not stage_done(cfg, "dynamics"):
+        if not (cfg.path("policy") / "model" / "config.json").exists():
+            raise FileNotFoundError(f"no policy checkpoint under {cfg.path('policy')}: the dynamics model is trained "
+                                    "on chunks normalised with the policy's statistics; run the policy stage first "
+                                    "(its first checkpoint suffices).")
+        policy = load_policy(cfg.path("policy") / "model")
+        timed("dynamics", train_dynamics_model, cfg, policy, encoder, tokens, progress)
     return seconds

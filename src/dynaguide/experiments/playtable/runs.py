@@ -78,6 +78,10 @@ def goal_set(models: PlayTableModels, seek=(), avoid=(), sigma: float = 1.0) -> 
     def bank(names):
         if not names:
             return None
+        missing = [b for b in names if b not in models.goal_images]
+        if missing:
+            raise FileNotFoundError(f"no goal images for {missing} under {models.config.root} (goals.npz): finish "
+                                    "`dynaguide playtable-train` first.")
         return torch.cat([models.encoder(models.goal_images[b]) for b in names])
 
     with torch.no_grad():
