@@ -141,11 +141,17 @@ def test_policy_on_cached_features_standardises_and_projects():
 def test_eval_and_diagnose_commands_end_to_end(tiny_root, tmp_path):
     out = tmp_path / "eval"
     argv = ["playtable-eval", "--root", str(tiny_root), "--out", str(out), "--seek", "drawer_open",
-            "--rollouts", "2", "--num-envs", "2", "--repeats", "1", "--scale", "1"]
+            "--rollouts", "2", "--num-envs", "2", "--repeats", "1", "--scale", "1", "--video-runs", "base-drawer_open"]
     assert main(argv) == 0
-    rows = json.loads((out / "results.json").read_text())
-    assert {"base", "dynaguide-drawer_open"} <= set(rows["runs"] if "runs" in rows else rows)
-    assert (out / "distribution.png").exists() and (out / "videos" / "base.gif").exists()
+    rows = json.loads((out / "results.json").read_text())["runs"]
+    assert set(rows) == {"base-drawer_open", "dynaguide-drawer_open"}
+    assert rows["base-drawer_open"]["config"]["reset_target"] == "drawer_open"
+    assert (out / "distribution.png").exists() and (out / "videos" / "base-drawer_open.gif").exists()
+    # DynaGuide without a scale is refused (no silent default), and the base alone runs without one
+    assert main(["playtable-eval", "--root", str(tiny_root), "--out", str(tmp_path / "e2"), "--seek", "door_left",
+                 "--rollouts", "1", "--num-envs", "1"]) == 2
+    assert main(["playtable-eval", "--root", str(tiny_root), "--out", str(tmp_path / "e3"), "--rollouts", "1",
+                 "--num-envs", "1", "--video-runs"]) == 0
     assert main(["playtable-diagnose", "--root", str(tiny_root), "--out", str(tmp_path / "diag")]) == 0
     report = json.loads((tmp_path / "diag" / "diagnostics.json").read_text())
     confusion = report["retrieval"]["progress_0.00"]["gain"]["confusion"]
@@ -179,3 +185,20 @@ def test_dynamics_stage_alone_needs_the_policy_checkpoint(tmp_path):
         P.run_pipeline(cfg, progress=False, stages=("dynamics",))
     with pytest.raises(ValueError, match="unknown stages"):
         P.run_pipeline(cfg, progress=False, stages=("train",))
+
+
+def test_shipped_models_load_and_steer_one_chunk():
+    from dynaguide.experiments.playtable.commands import SHIPPED, read_settings
+    from dynaguide.experiments.playtable.runs import PlayTableRun, make_runner
+
+    models = P.PlayTableModels.load(SHIPPED)
+    settings = read_settings(SHIPPED)
+    assert set(settings["demo_targets"]) <= set(models.goal_images)
+    run = PlayTableRun("t", "dynaguide", (settings["demo_targets"][0],), scale=settings["scale"], sigma=settings["sigma"],
+                       repeats=1)
+    runner = make_runner(models, run, paint_outcome=True)
+    runner.reset(1)
+    frame = models.goal_images[run.seek[0]][:1]
+    chunk = runner.predict_chunk({"image": np.repeat(frame[:, None], 2, 1), "agent_pos": np.zeros((1, 2, 4), np.float32)})
+    assert chunk.shape == (1, models.config.horizon, 4) and np.isfinite(chunk).all()
+    assert runner.last_outcome_image.shape[0] == 1

@@ -51,11 +51,15 @@ def cmd_train(args) -> int:
 def _runs(args):
     from .runs import PlayTableRun
 
-    runs = [PlayTableRun("base")]
+    if not args.seek:
+        return [PlayTableRun("base")]  # the base policy's own distribution on unconstrained resets
+    runs = []
     for b in args.seek:  # each target on resets where it is possible, with and without guidance
-        runs.append(PlayTableRun(f"base-{b}", reset_target=b))
-        runs.append(PlayTableRun(f"dynaguide-{b}", "dynaguide", (b,), scale=args.scale, sigma=args.sigma,
-                                 repeats=args.repeats, mode=args.mode, reset_target=b))
+        if "base" in args.methods:
+            runs.append(PlayTableRun(f"base-{b}", reset_target=b))
+        if "dynaguide" in args.methods:
+            runs.append(PlayTableRun(f"dynaguide-{b}", "dynaguide", (b,), scale=args.scale, sigma=args.sigma,
+                                     repeats=args.repeats, mode=args.mode, reset_target=b))
     return runs
 
 
@@ -67,6 +71,12 @@ def cmd_eval(args) -> int:
 
     _threads(args.threads)
     check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)
+    if args.settings:  # the validated choice, read rather than retyped
+        chosen = json.loads(Path(args.settings).read_text())
+        args.scale = chosen["scale"] if args.scale is None else args.scale
+        args.sigma, args.repeats = chosen["sigma"], chosen["repeats"]
+    if args.scale is None and "dynaguide" in args.methods and args.seek:
+        raise ValueError("DynaGuide runs need a scale: pass --settings <validation settings.json> or --scale.")
     models = PlayTableModels.load(args.root)
     path = evaluate(models, _runs(args), args.out, args.rollouts, args.seed_base, args.num_envs,
                     video_runs=set(args.video_runs), command="dynaguide " + " ".join(sys.argv[1:]))
@@ -192,6 +202,13 @@ def cmd_export(args) -> int:
     return 0
 
 
+def _output_options(p, threads) -> None:
+    """--threads and the --out rule's --resume / --overwrite, shared by every command that writes results."""
+    p.add_argument("--threads", type=threads, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--resume", action="store_true", help="keep finished runs already in --out")
+    p.add_argument("--overwrite", action="store_true", help="replace the files this command writes in --out")
+
+
 def add_commands(subparsers) -> None:
     from ...argtypes import finite_float, nonneg_int, positive_float, positive_int, threads
 
@@ -209,18 +226,19 @@ def add_commands(subparsers) -> None:
     p = subparsers.add_parser("playtable-eval", help="base policy and DynaGuide on seeded play-table resets")
     p.add_argument("--root", default="runs/playtable")
     p.add_argument("--out", required=True, help="results directory (resumed per run)")
-    p.add_argument("--seek", nargs="*", default=[], choices=BEHAVIOURS, help="one DynaGuide run per behaviour")
-    p.add_argument("--scale", type=finite_float, default=1.0, help="guidance scale s (Eq. 3)")
+    p.add_argument("--seek", nargs="*", default=[], choices=BEHAVIOURS,
+                   help="targets: per target, base and DynaGuide on resets where it is possible (none: the base policy alone)")
+    p.add_argument("--methods", nargs="+", default=["base", "dynaguide"], choices=["base", "dynaguide"])
+    p.add_argument("--scale", type=finite_float, default=None, help="guidance scale s (Eq. 3); default: --settings")
+    p.add_argument("--settings", default=None, help="a playtable-validate settings.json (scale, sigma, repeats)")
     p.add_argument("--sigma", type=positive_float, default=1.0, help="soft-min temperature σ (Eq. 2)")
     p.add_argument("--repeats", type=positive_int, default=4, help="M of Algorithm 1")
     p.add_argument("--mode", default="renoise", choices=["renoise", "repeat", "langevin"])
     p.add_argument("--rollouts", type=positive_int, default=200)
     p.add_argument("--num-envs", type=positive_int, default=50)
     p.add_argument("--seed-base", type=nonneg_int, default=9_000_000, help="reset seeds (validation: 7000000)")
-    p.add_argument("--video-runs", nargs="*", default=["base"])
-    p.add_argument("--threads", type=threads, default=0)
-    p.add_argument("--resume", action="store_true", help="keep finished runs already in --out")
-    p.add_argument("--overwrite", action="store_true", help="replace the files this command writes in --out")
+    p.add_argument("--video-runs", nargs="*", default=[], help="runs that get a GIF of their first 4 rollouts")
+    _output_options(p, threads)
     p.set_defaults(func=cmd_eval)
 
     p = subparsers.add_parser("playtable-validate", help="choose the guidance scale on validation resets")
@@ -232,9 +250,7 @@ def add_commands(subparsers) -> None:
     p.add_argument("--repeats", type=positive_int, default=4)
     p.add_argument("--rollouts", type=positive_int, default=40)
     p.add_argument("--num-envs", type=positive_int, default=40)
-    p.add_argument("--threads", type=threads, default=0)
-    p.add_argument("--resume", action="store_true")
-    p.add_argument("--overwrite", action="store_true")
+    _output_options(p, threads)
     p.set_defaults(func=cmd_validate)
 
     p = subparsers.add_parser("playtable-diagnose", help="dynamics diagnostics per behaviour and goal retrieval")
@@ -251,9 +267,7 @@ def add_commands(subparsers) -> None:
     p.add_argument("--out", default="out/playtable-demo")
     p.add_argument("--models", default=str(SHIPPED), help="directory of the play-table models (default: the shipped ones)")
     p.add_argument("--rollouts", type=positive_int, default=50)
-    p.add_argument("--threads", type=threads, default=0)
-    p.add_argument("--resume", action="store_true", help="keep finished runs already in --out")
-    p.add_argument("--overwrite", action="store_true", help="replace the files this command writes in --out")
+    _output_options(p, threads)
     p.set_defaults(func=cmd_demo)
 
     p = subparsers.add_parser("playtable-export", help="copy trained play-table models and settings to a directory")

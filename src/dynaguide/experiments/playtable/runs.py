@@ -53,9 +53,16 @@ class PlayTableRun:
             raise ValueError(f"run {self.name!r}: unknown reset_target {self.reset_target!r}; expected one of {BEHAVIOURS}.")
 
     @property
+    def target_labels(self) -> list[str]:
+        """The labels that count as success: what is sought, or for a base run the behaviour its resets make possible."""
+        return list(self.seek) or ([self.reset_target] if self.reset_target else [])
+
+    @property
     def target(self) -> str:
         if len(self.seek) == 1 and not self.avoid:
             return self.seek[0]
+        if not self.seek and not self.avoid and self.reset_target:
+            return self.reset_target
         parts = ([f"seek {'+'.join(self.seek)}"] if self.seek else []) + ([f"avoid {'+'.join(self.avoid)}"] if self.avoid else [])
         return ", ".join(parts) or "none"
 
@@ -136,7 +143,7 @@ def evaluate(models: PlayTableModels, runs: list[PlayTableRun], out_dir: str | P
             env.reset(seeds[: env.num_envs], targets=[run.reset_target] * env.num_envs)  # kept for the harness's resets
             t0 = time.time()
             res = rollout(env, runner, seeds, record_video=videos, progress=progress)
-            row = make_row(run.method, run.target, [res.labels], BEHAVIOURS, target_labels=list(run.seek),
+            row = make_row(run.method, run.target, [res.labels], BEHAVIOURS, target_labels=run.target_labels,
                            config=dataclasses.asdict(run), provenance=provenance,
                            seeds=[seeds[0], seeds[-1]], command=command, wall_s=time.time() - t0,
                            timings=res.timings())
