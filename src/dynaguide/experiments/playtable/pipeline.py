@@ -24,7 +24,6 @@ from typing import Any
 import numpy as np
 import torch
 
-from ...artifact import load_artifact
 from ...data.store import EpisodeReader, WindowIndex, dataset_fingerprint
 from ...dynamics.configuration_dynamics import DynamicsConfig
 from ...dynamics.encoded import load_dynamics_model
@@ -93,25 +92,21 @@ def encoder_done(cfg: PlayTablePipelineConfig) -> bool:
 
 def frame_tokens(cfg: PlayTablePipelineConfig, encoder, name: str = "train.hdf5", progress: bool = True) -> torch.Tensor:
     """φ of every frame of ``name`` in WindowIndex order, (F, N, D); cached on disk per encoder + data."""
-    from safetensors.torch import load_file, save_file
+    from safetensors import safe_open
+    from safetensors.torch import load_file, save
 
     from ...atomic import atomic_write_bytes
 
     key = f"{dataset_fingerprint(cfg.path(name))}-{_encoder_fingerprint(cfg)}"
     path = cfg.path("features") / f"{Path(name).stem}.safetensors"
     if path.exists():
-        from safetensors import safe_open
-
         with safe_open(str(path), "pt") as f:
-            if (f.metadata() or {}).get("key") == key:
-                return load_file(str(path))["tokens"]
+            fresh = (f.metadata() or {}).get("key") == key
+        if fresh:
+            return load_file(str(path))["tokens"]
     frames = windows(cfg, name).load()["image"]
     tokens = torch.from_numpy(encoder.encode_numpy(frames, batch_size=256, progress=progress, desc=f"features {name}"))
-    path.parent.mkdir(parents=True, exist_ok=True)
-    from safetensors.torch import save as save_bytes
-
-    atomic_write_bytes(path, save_bytes({"tokens": tokens.contiguous()}, metadata={"key": key}))
-    del save_file
+    atomic_write_bytes(path, save({"tokens": tokens.contiguous()}, metadata={"key": key}))
     return tokens
 
 
@@ -211,8 +206,9 @@ def split_heldout(cfg: PlayTablePipelineConfig) -> dict[str, dict[str, list[int]
 def build_goal_images(cfg: PlayTablePipelineConfig) -> None:
     """``goals.npz``: ``demo_final/<behaviour>`` (K, H, W, 3) uint8 — the outcome frames (episode finals)
     of held-out demos; loaded with ``allow_pickle=False``."""
-    from ...atomic import atomic_write_bytes
     import io
+
+    from ...atomic import atomic_write_bytes
 
     reader = EpisodeReader(cfg.path("heldout.hdf5"))
     arrays = {}
