@@ -320,3 +320,18 @@ def test_underspecified_goals_always_show_the_gripper():
             assert not (mask[0].any() or mask[-1].any() or mask[:, 0].any() or mask[:, -1].any()), behaviour
     seg.close()
     env.close()
+
+
+def test_vec_env_set_targets_applies_to_later_plain_resets():
+    from dynaguide.envs.playtable.config import PlayTableConfig
+    from dynaguide.envs.playtable.vec_env import PlayTableVecEnv
+
+    env = PlayTableVecEnv(2, PlayTableConfig(render=False))
+    env.set_targets("drawer_close")  # the drawer must start open, whatever the seed
+    env.reset([3, 4])
+    assert all(e.part_value("drawer") > 0.1 for e in env.envs)
+    env.set_targets(None)
+    assert env.targets == [None, None]
+    with pytest.raises(ValueError, match="unknown target behaviour"):
+        env.set_targets("fly")
+    env.close()

@@ -192,7 +192,7 @@ def test_shipped_models_load_and_steer_one_chunk():
     from dynaguide.experiments.playtable.runs import PlayTableRun, make_runner
 
     models = P.PlayTableModels.load(SHIPPED)
-    settings = read_settings(SHIPPED)
+    settings = read_settings(SHIPPED / "settings.json")
     assert set(settings["demo_targets"]) <= set(models.goal_images)
     run = PlayTableRun("t", "dynaguide", (settings["demo_targets"][0],), scale=settings["scale"], sigma=settings["sigma"],
                        repeats=1)

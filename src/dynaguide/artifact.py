@@ -191,13 +191,7 @@ def read_artifact(directory: str | os.PathLike, kind: str | None = None) -> tupl
 
 
 def load_weights(model: torch.nn.Module, state: dict[str, torch.Tensor], directory: str | os.PathLike) -> None:
-    """``model.load_state_dict(state)`` with an error that names the artifact instead of torch's traceback.
-
-    Empty tensors the model has but the artifact lacks are taken from the model: an artifact saved
-    before such a (zero-size, information-free) buffer was added still loads.
-    """
-    own = model.state_dict()
-    state = {**{k: v for k, v in own.items() if k not in state and v.numel() == 0}, **state}
+    """``model.load_state_dict(state)`` with an error that names the artifact instead of torch's traceback."""
     try:
         model.load_state_dict(state)
     except RuntimeError as error:

@@ -67,9 +67,10 @@ class DiffusionPolicy(nn.Module):
         lowdim = sum(c.lowdim_dims)
         self.register_buffer("lowdim_min", -torch.ones(lowdim))
         self.register_buffer("lowdim_max", torch.ones(lowdim))
-        features = sum(c.feature_dims)
-        self.register_buffer("feature_mean", torch.zeros(features))
-        self.register_buffer("feature_std", torch.ones(features))
+        if c.feature_keys:
+            # created only here (like the goal statistics), so a feature-free config keeps its exact state-dict keys
+            self.register_buffer("feature_mean", torch.zeros(sum(c.feature_dims)))
+            self.register_buffer("feature_std", torch.ones(sum(c.feature_dims)))
         if c.goal_key is not None:
             # opt-in (GC / CFG baselines): created only here, so a goal-free config keeps its exact state-dict keys
             self.goal_projection = nn.Sequential(nn.Linear(c.goal_dim, c.goal_embed_dim), nn.LayerNorm(c.goal_embed_dim))
@@ -87,15 +88,13 @@ class DiffusionPolicy(nn.Module):
             self.lowdim_min.copy_(lowdim.reshape(-1, lowdim.shape[-1]).amin(0))
             self.lowdim_max.copy_(lowdim.reshape(-1, lowdim.shape[-1]).amax(0))
         if features is not None and features.numel():
-            flat = features.reshape(-1, features.shape[-1]).float()
-            self.feature_mean.copy_(flat.mean(0))
-            self.feature_std.copy_(flat.std(0).clamp_min(1e-3))  # constant features stay finite
+            if not self.config.feature_keys:
+                raise ValueError("feature statistics were given to a policy without feature_keys; set PolicyConfig.feature_keys.")
+            _set_standardization(self.feature_mean, self.feature_std, features)
         if goals is not None and goals.numel():
             if self.config.goal_key is None:
                 raise ValueError("goal statistics were given to a policy without goal conditioning; set PolicyConfig.goal_key.")
-            flat = goals.reshape(-1, goals.shape[-1]).float()
-            self.goal_mean.copy_(flat.mean(0))
-            self.goal_std.copy_(flat.std(0).clamp_min(1e-3))
+            _set_standardization(self.goal_mean, self.goal_std, goals)
 
     def normalize_actions(self, a: torch.Tensor) -> torch.Tensor:
         return 2 * (a - self.action_min) / (self.action_max - self.action_min).clamp_min(1e-6) - 1
@@ -218,6 +217,13 @@ class DiffusionPolicy(nn.Module):
         else:
             target = scheduler.get_velocity(a0, noise, t)
         return F.mse_loss(pred, target)
+
+
+def _set_standardization(mean: torch.Tensor, std: torch.Tensor, x: torch.Tensor) -> None:
+    """Per-dimension mean and std of ``x`` (…, D) into the buffers; constant dimensions keep a finite std."""
+    flat = x.reshape(-1, x.shape[-1]).float()
+    mean.copy_(flat.mean(0))
+    std.copy_(flat.std(0).clamp_min(1e-3))
 
 
 def _require(obs: dict[str, Any], key: str, n_obs: int):

@@ -58,13 +58,20 @@ class PlayTableVecEnv:
                 raise ValueError(f"unknown target behaviour {t!r}; expected one of {BEHAVIOURS} or None")
         return targets
 
+    def set_targets(self, targets: str | Sequence[str | None] | None) -> None:
+        """The target behaviour per env (or one for all; None: unconstrained) used by every later ``reset``.
+
+        For harnesses that reset through the plain ``reset(seeds)`` of the VecEnv protocol.
+        """
+        self.targets = self._check_targets(targets)
+
     def reset(self, seeds: Sequence[int], targets: str | Sequence[str | None] | None = None) -> dict[str, np.ndarray]:
         """Reset every env with its own seed; returns the stacked observation batch."""
         seeds = list(seeds)
         if len(seeds) != self.num_envs:
             raise ValueError(f"reset needs one seed per env ({self.num_envs}), got {len(seeds)}")
         if targets is not None:
-            self.targets = self._check_targets(targets)
+            self.set_targets(targets)
         self._last_obs = [env.reset(seed=int(s), options={"target": t})[0] for env, s, t in zip(self.envs, seeds, self.targets)]
         return _stack(self._last_obs)
 

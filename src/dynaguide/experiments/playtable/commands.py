@@ -1,4 +1,4 @@
-"""`dynaguide playtable-train | playtable-eval | playtable-diagnose | playtable-demo`."""
+"""`dynaguide playtable-train | -diagnose | -eval | -validate | -export | -demo`: the play-table commands."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from ...envs.playtable.config import BEHAVIOURS
 from .config import STAGES
 
 SHIPPED = Path(__file__).resolve().parents[2] / "assets" / "playtable"
+SETTINGS = ("scale", "sigma", "repeats", "demo_targets")  # what playtable-validate chooses and the rest read
 
 
 def _threads(n: int) -> None:
@@ -64,15 +65,14 @@ def _runs(args):
 
 
 def cmd_eval(args) -> int:
+    from ...outdir import check_out_dir
     from .pipeline import PlayTableModels
     from .runs import evaluate
-
-    from ...outdir import check_out_dir
 
     _threads(args.threads)
     check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)
     if args.settings:  # the validated choice, read rather than retyped
-        chosen = json.loads(Path(args.settings).read_text())
+        chosen = read_settings(Path(args.settings))
         args.scale = chosen["scale"] if args.scale is None else args.scale
         args.sigma, args.repeats = chosen["sigma"], chosen["repeats"]
     if args.scale is None and "dynaguide" in args.methods and args.seek:
@@ -104,15 +104,14 @@ def cmd_diagnose(args) -> int:
 
 
 def cmd_demo(args) -> int:
+    from ...outdir import check_out_dir
     from .pipeline import PlayTableModels
     from .runs import PlayTableRun, evaluate
-
-    from ...outdir import check_out_dir
 
     _threads(args.threads)
     out = check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)
     models_dir = Path(args.models)
-    settings = read_settings(models_dir)
+    settings = read_settings(models_dir / "settings.json")
     models = PlayTableModels.load(models_dir)
     runs = []
     for b in settings["demo_targets"]:  # the same resets (the target's part where it is possible) with and without
@@ -124,9 +123,6 @@ def cmd_demo(args) -> int:
     print((out / "results.md").read_text())
     print(f"wrote {out}/results.json, distribution.png and videos/")
     return 0
-
-
-SETTINGS = ("scale", "sigma", "repeats", "demo_targets")
 
 
 def cmd_validate(args) -> int:
@@ -157,18 +153,21 @@ def cmd_validate(args) -> int:
     return 0
 
 
-def read_settings(models_dir: Path) -> dict:
-    """The guidance settings shipped beside the models (chosen on validation resets by playtable-validate)."""
-    path = models_dir / "settings.json"
+def read_settings(path: Path) -> dict:
+    """Guidance settings written by playtable-validate (or shipped beside the models by playtable-export)."""
+    fix = "pass the settings.json `dynaguide playtable-validate` wrote, or re-export the models"
     if not path.is_file():
-        raise FileNotFoundError(f"no settings.json in '{models_dir}': export the models with `dynaguide playtable-export`.")
+        raise FileNotFoundError(f"no settings file at '{path}': {fix}.")
     try:
         settings = json.loads(path.read_text())
     except json.JSONDecodeError as error:
-        raise ValueError(f"'{path}' is not valid JSON ({error}); re-export the models.") from error
+        raise ValueError(f"'{path}' is not valid JSON ({error}); {fix}.") from error
     missing = [k for k in SETTINGS if k not in settings] if isinstance(settings, dict) else list(SETTINGS)
     if missing:
-        raise ValueError(f"'{path}' lacks {missing}; re-export the models with `dynaguide playtable-export`.")
+        raise ValueError(f"'{path}' lacks {missing}; {fix}.")
+    unknown = [b for b in settings["demo_targets"] if b not in BEHAVIOURS]
+    if unknown:
+        raise ValueError(f"'{path}': unknown demo targets {unknown}; expected behaviours from {BEHAVIOURS}.")
     return settings
 
 
@@ -186,10 +185,7 @@ def cmd_export(args) -> int:
     models = PlayTableModels.load(src)  # every model loads and fits its config
     if models.dynamics is None or not models.goal_images:
         raise FileNotFoundError(f"'{src}' has no dynamics model or goals.npz yet; finish `dynaguide playtable-train` first.")
-    settings = json.loads(Path(args.settings).read_text())
-    for b in settings.get("demo_targets", []):
-        if b not in BEHAVIOURS:
-            raise ValueError(f"--settings: unknown demo target {b!r}; expected behaviours from {BEHAVIOURS}.")
+    settings = read_settings(Path(args.settings))
     copies = [(a, *read_artifact(src / a)) for a in ("encoder", "policy/model", "dynamics/model")]
     for a, meta, state in copies:  # all checked: now write
         save_artifact(dst / a, meta["kind"], meta["config"], state, meta.get("data_fingerprint"), meta.get("extra"))

@@ -76,16 +76,10 @@ class PlayTablePipelineConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "PlayTablePipelineConfig":
-        d = dict(d)
-        d["encoder"] = EncoderSettings(**d.get("encoder", {}))
-        for key in ("policy", "dynamics"):
-            if key in d:
-                d[key] = TrainConfig(**d[key])
-        d["policy_down_dims"] = tuple(d.get("policy_down_dims", cls.policy_down_dims))
-        unknown = set(d) - {f.name for f in dataclasses.fields(cls)}
-        if unknown:
-            raise ValueError(f"pipeline.json has unknown fields {sorted(unknown)}: it was written by another version.")
-        return cls(**d)
+        """From ``to_dict`` output (pipeline.json): nested configs rebuilt, field names and types checked."""
+        from ...artifact import config_from_dict
+
+        return config_from_dict(cls, d)
 
     def save(self) -> None:
         from ...atomic import atomic_write_json

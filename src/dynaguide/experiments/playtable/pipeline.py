@@ -4,7 +4,7 @@ Every stage writes under ``PlayTablePipelineConfig.root`` and is skipped when it
 so an interrupted ``dynaguide playtable-train`` resumes where it stopped::
 
     train.hdf5 / heldout.hdf5     scripted play episodes (balanced behaviours, CALVIN-like resets)
-    encoder/                      convolutional autoencoder φ on the training frames (96 px -> 144×8)
+    encoder/                      convolutional autoencoder φ on the training frames (96 px camera -> 64 px -> 64×8)
     features/<name>.safetensors   φ of every frame, computed once (the policy and dynamics train on it)
     policy/                       reference diffusion policy on [φ(image) ⊕ agent_pos] -> action chunks
     dynamics/                     latent dynamics model h(φ(o_t), agent_pos, a) -> φ(o_final)
@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from ...artifact import fingerprint_file, read_meta
 from ...data.store import EpisodeReader, WindowIndex, dataset_fingerprint
 from ...dynamics.configuration_dynamics import DynamicsConfig
 from ...dynamics.encoded import load_dynamics_model
@@ -34,7 +35,7 @@ from ...policy import DiffusionPolicy, PolicyConfig, load_policy, train_policy
 from .config import STAGES, PlayTablePipelineConfig
 
 FEATURE_KEY = "image_features"  # the policy's view of the static camera: φ(image) flattened
-HELDOUT_SEED = 1  # collection seed of the held-out episodes (train uses cfg.seed; disjoint seeds)
+HELDOUT_SEED_OFFSET = 1001  # held-out episodes are collected with cfg.seed + this (disjoint from training seeds)
 
 
 # ---------------------------------------------------------------- data
@@ -47,7 +48,7 @@ def collect(cfg: PlayTablePipelineConfig, progress: bool = True) -> None:
     from ...envs.playtable.collect import collect_episodes
 
     for name, n, seed, under in (("train.hdf5", cfg.train_episodes, cfg.seed, cfg.underrepresent),
-                                 ("heldout.hdf5", cfg.heldout_episodes, cfg.seed + HELDOUT_SEED + 1000, {})):
+                                 ("heldout.hdf5", cfg.heldout_episodes, cfg.seed + HELDOUT_SEED_OFFSET, {})):
         path = cfg.path(name)
         if path.exists() and len(EpisodeReader(path)) >= n:
             continue
@@ -56,9 +57,11 @@ def collect(cfg: PlayTablePipelineConfig, progress: bool = True) -> None:
                          progress=progress)
 
 
-def windows(cfg: PlayTablePipelineConfig, name: str = "train.hdf5") -> WindowIndex:
-    return WindowIndex(EpisodeReader(cfg.path(name)), ["image", "agent_pos"], n_obs_steps=cfg.n_obs_steps,
-                       horizon=cfg.horizon, target="segment_end", target_key="image")
+def windows(cfg: PlayTablePipelineConfig, name: str = "train.hdf5", keys: tuple[str, ...] = ("image", "agent_pos")
+            ) -> WindowIndex:
+    """Training windows of ``name``; pass ``keys=("agent_pos",)`` where no frame is needed (nothing else is loaded)."""
+    return WindowIndex(EpisodeReader(cfg.path(name)), list(keys), n_obs_steps=cfg.n_obs_steps,
+                       horizon=cfg.horizon, target="segment_end", target_key=keys[0])
 
 
 # ---------------------------------------------------------------- encoder and feature cache
@@ -81,13 +84,6 @@ def load_encoder(cfg: PlayTablePipelineConfig):
     return load(cfg.path("encoder"))
 
 
-def encoder_done(cfg: PlayTablePipelineConfig) -> bool:
-    path = cfg.path("encoder")
-    if not (path / "config.json").exists():
-        return False
-    from ...artifact import read_meta
-
-    return read_meta(path, "encoder/autoencoder").get("extra", {}).get("step", 0) >= cfg.encoder.steps
 
 
 def frame_tokens(cfg: PlayTablePipelineConfig, encoder, name: str = "train.hdf5", progress: bool = True) -> torch.Tensor:
@@ -97,7 +93,7 @@ def frame_tokens(cfg: PlayTablePipelineConfig, encoder, name: str = "train.hdf5"
 
     from ...atomic import atomic_write_bytes
 
-    key = f"{dataset_fingerprint(cfg.path(name))}-{_encoder_fingerprint(cfg)}"
+    key = f"{dataset_fingerprint(cfg.path(name))}-{encoder_fingerprint(cfg)}"
     path = cfg.path("features") / f"{Path(name).stem}.safetensors"
     if path.exists():
         with safe_open(str(path), "pt") as f:
@@ -110,10 +106,9 @@ def frame_tokens(cfg: PlayTablePipelineConfig, encoder, name: str = "train.hdf5"
     return tokens
 
 
-def _encoder_fingerprint(cfg: PlayTablePipelineConfig) -> str:
-    import hashlib
-
-    return hashlib.sha256((cfg.path("encoder") / "model.safetensors").read_bytes()).hexdigest()[:16]
+def encoder_fingerprint(cfg: PlayTablePipelineConfig) -> str:
+    """Hash of the encoder's weights: keys the feature cache and is recorded with the models trained on it."""
+    return fingerprint_file(cfg.path("encoder") / "model.safetensors")
 
 
 def image_features(tokens: torch.Tensor | np.ndarray) -> np.ndarray:
@@ -144,17 +139,15 @@ def train_base_policy(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, progre
 
     return train_policy(config, w, cfg.policy, cfg.path("policy"), window_transform=drop_pixels,
                         data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress,
-                        extra={"encoder": _encoder_fingerprint(cfg)})
+                        extra={"encoder": encoder_fingerprint(cfg)})
 
 
 def stage_done(cfg: PlayTablePipelineConfig, name: str) -> bool:
-    """A trained stage's artifact exists and reached its configured steps."""
-    path = cfg.path(name) / "model"
+    """The artifact of a trained stage ("encoder", "policy", "dynamics") exists and reached its configured steps."""
+    path = cfg.path("encoder") if name == "encoder" else cfg.path(name) / "model"
     if not (path / "config.json").exists():
         return False
-    from ...artifact import read_meta
-
-    return read_meta(path, None).get("extra", {}).get("step", 0) >= getattr(cfg, name).steps
+    return read_meta(path).get("extra", {}).get("step", 0) >= getattr(cfg, name).steps
 
 
 # ---------------------------------------------------------------- dynamics model
@@ -168,7 +161,7 @@ def dynamics_config(cfg: PlayTablePipelineConfig, encoder, architecture: str = "
 def dynamics_data(cfg: PlayTablePipelineConfig, policy: DiffusionPolicy, tokens: torch.Tensor,
                   name: str = "train.hdf5") -> DynamicsData:
     """Every window of ``name``: (φ(o_t), agent_pos_t, normalised chunk) -> φ(final frame of its episode)."""
-    w = windows(cfg, name)
+    w = windows(cfg, name, keys=("agent_pos",))  # the frames are already ``tokens``: load no image
     cache = w.load()
     ep, t = w.window_episode, w.window_t
     start, last = w.starts[ep], w.starts[ep] + w.lengths[ep] - 1
@@ -184,7 +177,7 @@ def train_dynamics_model(cfg: PlayTablePipelineConfig, policy: DiffusionPolicy, 
                          progress: bool = True) -> LatentDynamicsModel:
     data = dynamics_data(cfg, policy, tokens)
     return train_dynamics(dynamics_config(cfg, encoder), data, policy.make_scheduler(), cfg.dynamics, cfg.path("dynamics"),
-                          extra={"encoder": _encoder_fingerprint(cfg)},
+                          extra={"encoder": encoder_fingerprint(cfg)},
                           data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress)
 
 
@@ -283,7 +276,7 @@ def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tu
         timed("goals", build_goal_images, cfg)
     if not ({"encoder", "features", "policy", "dynamics"} & set(stages)):
         return seconds
-    if not encoder_done(cfg):
+    if not stage_done(cfg, "encoder"):
         timed("encoder", train_encoder, cfg, progress)
     encoder = load_encoder(cfg)
     tokens = timed("features", frame_tokens, cfg, encoder, "train.hdf5", progress)

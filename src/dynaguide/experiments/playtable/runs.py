@@ -140,7 +140,7 @@ def evaluate(models: PlayTableModels, runs: list[PlayTableRun], out_dir: str | P
                 continue
             videos = video_rollouts if video_runs is None or run.name in video_runs else 0
             runner = make_runner(models, run, paint_outcome=videos > 0)
-            env.reset(seeds[: env.num_envs], targets=[run.reset_target] * env.num_envs)  # kept for the harness's resets
+            env.set_targets(run.reset_target)  # the harness's resets then make this run's target possible
             t0 = time.time()
             res = rollout(env, runner, seeds, record_video=videos, progress=progress)
             row = make_row(run.method, run.target, [res.labels], BEHAVIOURS, target_labels=run.target_labels,
