@@ -39,7 +39,7 @@ from dynaguide.guidance import GoalSet, ObjectiveGuide, SamplerConfig, guided_sa
 from dynaguide.guidance.goal_bank import load_goal_bank, save_goal_bank
 from dynaguide.outdir import check_out_dir
 from dynaguide.policy import DiffusionPolicy, PolicyConfig, load_policy
-from dynaguide.train_state import STATE_FILE, TrainState, load_train_state, read_train_info, save_train_state
+from dynaguide.train_state import STATE_FILE, load_train_state, read_train_info, save_train_state
 from dynaguide.training import TrainConfig, train
 
 ASSETS = pathlib.Path(__file__).resolve().parents[1] / "src" / "dynaguide" / "assets" / "touchcubes"

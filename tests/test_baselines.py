@@ -253,6 +253,33 @@ def test_cfg_endpoints_are_the_unconditional_and_conditional_policy_bit_for_bit(
     assert not np.array_equal(mid.predict_chunk(o), ref.predict_chunk(o))
 
 
+def test_gc_draws_one_goal_per_rollout_and_keeps_it():
+    """Each env gets one of the P goals at reset; its chunks are the conditional policy's on that goal."""
+    policy, o = gc_policy(), obs_history(4)
+    bank = torch.tensor([[0.5, -1.0, 2.0], [-2.0, 1.0, 0.0], [1.0, 1.0, 1.0]])
+    runner = build_method("gc", policy=policy, goals=GoalSet(bank), seed=5)
+    runner.reset(4)
+    first = runner.predict_chunk(o)
+    choice = runner.choice.clone()
+    runner.predict_chunk(o)
+    assert torch.equal(runner.choice, choice)  # the same goal for the whole rollout
+    reference = CFGRunner(policy, GoalSet(bank[choice][:, None], per_sample=True), CFGConfig(1.0), seed=5)
+    reference.reset(4)
+    assert np.array_equal(first, reference.predict_chunk(o))
+    draws = set()
+    for _ in range(10):  # a new rollout draws anew (from its own generator: the same draws for the same seed)
+        runner.reset(4)
+        runner.predict_chunk(o)
+        draws.add(tuple(runner.choice.tolist()))
+    assert len(draws) == 1
+    other = build_method("gc", policy=policy, goals=GoalSet(bank), seed=6)
+    other.reset(64)
+    other.predict_chunk(obs_history(64))
+    assert set(other.choice.tolist()) == {0, 1, 2}
+    with pytest.raises(ValueError, match="can only seek"):
+        build_method("gc", policy=policy, goals=GoalSet(bank, bank))
+
+
 def test_cfg_combines_branches_in_one_batched_call():
     policy, o = gc_policy(), obs_history(2)
     pos = torch.randn(2, 3, generator=torch.Generator().manual_seed(0))

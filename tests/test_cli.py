@@ -1,6 +1,5 @@
 """The `dynaguide` command: every sub-command is registered, and bad input ends in a message, not a traceback."""
 
-import pytest
 
 from dynaguide.cli import build_parser, main
 

@@ -5,7 +5,6 @@ written (raw, and inside a ``torch.save`` zip) to every path the project loads, 
 name; every loader must refuse it with a clear error and the marker must never appear.
 """
 
-import json
 import pathlib
 import pickle
 import re

@@ -158,6 +158,46 @@ def test_eval_and_diagnose_commands_end_to_end(tiny_root, tmp_path):
     assert len(confusion) == 11 and all(len(row) == 11 for row in confusion)
 
 
+def test_goal_conditioned_stages_and_every_baseline_through_the_harness(tiny_root, tmp_path):
+    """`--stages gc gc_her` trains the GC policies; every method then runs by name on the same resets."""
+    assert main(["playtable-train", "--root", str(tiny_root), "--tiny", "--quiet", "--stages", "gc", "gc_her"]) == 0
+    models = P.PlayTableModels.load(tiny_root)
+    assert models.gc.config.goal_key == P.GOAL_KEY and models.gc.config.goal_dropout == models.config.gc_goal_dropout
+    assert models.gc_her.config.goal_dim == models.gc.config.goal_dim
+    out = tmp_path / "baselines"
+    argv = ["playtable-eval", "--root", str(tiny_root), "--out", str(out), "--seek", "drawer_open", "--rollouts", "2",
+            "--num-envs", "2", "--methods", "rank", "itps", "gc", "gc-her", "cfg", "--num-samples", "2",
+            "--itps-scale", "10", "--cfg-scale", "2"]
+    assert main(argv) == 0
+    rows = json.loads((out / "results.json").read_text())["runs"]
+    assert set(rows) == {"rank2-drawer_open", "itps-drawer_open", "gc-drawer_open", "gc-her-drawer_open", "cfg-drawer_open"}
+    assert rows["cfg-drawer_open"]["config"]["scale"] == 2.0 and rows["rank2-drawer_open"]["config"]["num_samples"] == 2
+    assert "dynamics" in rows["rank2-drawer_open"]["provenance"]["models"]
+    assert "dynamics" not in rows["gc-drawer_open"]["provenance"]["models"]
+    assert "num_samples" not in rows["gc-drawer_open"]["provenance"]["settings"]  # knobs a method ignores stay out
+    assert (rows["gc-drawer_open"]["provenance"]["models"]["policy"]
+            != rows["gc-her-drawer_open"]["provenance"]["models"]["policy"])
+
+
+def test_interaction_points_are_the_envs_handles_and_blocks():
+    from dynaguide.envs.playtable.config import BEHAVIOURS, PlayTableConfig
+    from dynaguide.envs.playtable.env import PlayTableEnv
+    from dynaguide.envs.playtable.targets import InteractionPoints
+
+    env, points = PlayTableEnv(PlayTableConfig(render=False, stop_at_first_behaviour=False)), InteractionPoints()
+    rng = np.random.default_rng(0)
+    for seed in range(3):
+        obs, _ = env.reset(seed=seed)
+        for _ in range(40):  # move parts around so the handles are not at their reset positions
+            obs, *_ = env.step(rng.uniform(-1, 1, 4).astype(np.float32))
+        for b in BEHAVIOURS:
+            part = b.split("_")[0]
+            expected = env.block_position(b.split("_")[1]) if part == "lift" else env.handle_position(part)
+            assert np.allclose(points(obs["state"][None], b)[0], expected, atol=1e-5), b
+    with pytest.raises(ValueError, match="scene states"):
+        points(np.zeros((1, 3)), "drawer_open")
+
+
 def test_validate_export_and_demo_on_exported_models(tiny_root, tmp_path):
     val = tmp_path / "validation"
     assert main(["playtable-validate", "--root", str(tiny_root), "--out", str(val), "--targets", "drawer_open",

@@ -21,6 +21,8 @@ def trained(tmp_path_factory):
     encoder = tc.train_encoder(cfg, progress=False)
     tc.train_toy_dynamics(cfg, policy, encoder, progress=False)
     save_goal_bank(cfg.path(GOALS_FILE), tc.goal_latents(cfg, encoder))
+    for step in tc.GOAL_MODES:
+        tc.train_goal_policy(cfg, encoder, step, progress=False)
     return cfg
 
 
@@ -63,6 +65,26 @@ def test_pipeline_trains_steers_and_reports(trained, tmp_path):
     tc.evaluate(models, runs, tmp_path, n_rollouts=6, num_envs=6, video_rollouts=0, progress=False)
     assert path.stat().st_mtime_ns == before  # results.json untouched: nothing re-run
     assert json.loads(path.read_text())["runs"] == results
+
+
+def test_every_baseline_runs_in_the_toy_harness_beside_dynaguide(trained, tmp_path):
+    """Each baseline by name, on the same scenes, resumable, with a comparison table per target and method."""
+    models = tc.ToyModels.load(trained.root)
+    assert models.gc.config.goal_key == tc.GOAL_KEY and models.gc_her.config.goal_dim == models.gc.config.goal_dim
+    runs = [tc.ToyRun("base", "base"), tc.ToyRun("dynaguide-scene-blue", "dynaguide", ("blue",), scale=1.0, goals="scene")]
+    runs += [r for r in tc.baseline_runs(rank_samples=(2,)) if r.seek == ("blue",)]
+    assert {r.method for r in runs} == {"base", "dynaguide", "rank", "itps", "gc", "gc-her", "cfg"}
+    path = tc.evaluate(models, runs, tmp_path, n_rollouts=4, num_envs=4, video_rollouts=0, progress=False)
+    rows = json.loads(path.read_text())["runs"]
+    assert set(rows) == {r.name for r in runs}
+    table = (tmp_path / "comparison.md").read_text()
+    assert "rank N=2" in table and "gc-her" in table and "| blue |" in table
+    assert rows["gc-blue"]["provenance"]["models"]["gc"] != rows["gc-her-blue"]["provenance"]["models"]["gc_her"]
+    # the comparison file and results.md keep every row of the file, also after a partial request
+    tc.evaluate(models, runs[:1], tmp_path, n_rollouts=4, num_envs=4, video_rollouts=0, progress=False)
+    assert "itps-blue" in (tmp_path / "results.md").read_text()
+    with pytest.raises(ValueError, match="seeks exactly one colour"):
+        tc.ToyRun("gc-x", "gc", ("blue",), ("red",))
 
 
 def test_scene_goal_images_show_the_agent_at_the_target_square():

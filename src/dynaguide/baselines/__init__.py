@@ -4,7 +4,7 @@
     rank       sample N, keep argmax Eq. 2 (GPC-style, "DynaGuide-Sampling")  needs: policy, dynamics, goals
     itps       guidance by −‖p(a) − p*‖ on the end-effector end point         needs: policy, start_fn, target_fn, position
     cfg        ε_∅ + w (ε_g − ε_∅) on a goal-conditioned policy               needs: policy (goal-conditioned, goal dropout), goals
-    gc         the goal-conditioned policy at w = 1 (final-frame goals)       needs: policy (goal-conditioned), goals (positives)
+    gc         the goal-conditioned policy, one goal per rollout (final frames) needs: policy (goal-conditioned), goals (positives)
     gc-her     the same, the policy trained on hindsight goals                needs: policy (trained with mode="hindsight"), goals
     dynaguide  the method: Eq. 3 guidance by ∇ Eq. 2 through the dynamics     needs: policy, dynamics, goals, scale
 
@@ -27,7 +27,7 @@ import numpy as np
 from ..guidance import GoalSet, ObjectiveGuide, SamplerConfig, dynamics_objective
 from ..policy import PolicyRunner
 from .cfg import CFGConfig, CFGDenoiser, CFGRunner, branch_weights, stack_branches
-from .gc import GoalWindows, GoalWindowsConfig, encode_frame_goals, goal_conditioned_config
+from .gc import GCRunner, GoalWindows, GoalWindowsConfig, encode_frame_goals, goal_conditioned_config
 from .position import PositionConfig, end_position, position_guide_factory, position_objective
 from .ranking import (ComputeCost, RankingConfig, RankingRunner, compute_cost, dynamics_score_factory,
                       matched_num_samples, observation_context)
@@ -76,11 +76,9 @@ def build_cfg(policy, goals, scale: float = 1.0, negative_scale: float | None = 
 
 
 def build_gc(policy, goals, sampler_config: SamplerConfig | None = None, obs_transform=None, to_env_actions=None,
-             n_action_steps: int | None = None, seed: int = 0) -> CFGRunner:
-    """w = 1 on the positive goals: ε_∅ drops out (its coefficient is 0), one goal = the conditional policy."""
-    if isinstance(goals, GoalSet) and goals.negatives is not None:
-        raise ValueError("the GC baseline can only seek goals; to avoid outcomes use method 'cfg' with negatives.")
-    return CFGRunner(policy, goals, CFGConfig(1.0), sampler_config, obs_transform, to_env_actions, n_action_steps, seed)
+             n_action_steps: int | None = None, seed: int = 0) -> GCRunner:
+    """The conditional policy (w = 1, no ε_∅ branch) on one goal per rollout, drawn at its start."""
+    return GCRunner(policy, goals, sampler_config, obs_transform, to_env_actions, n_action_steps, seed)
 
 
 def build_dynaguide(policy, dynamics, goals, scale: float, image_key: str = "image",
@@ -141,5 +139,5 @@ __all__ = [
     "RankingConfig", "RankingRunner", "dynamics_score_factory", "matched_num_samples", "compute_cost", "ComputeCost",
     "PositionConfig", "end_position", "position_objective", "position_guide_factory",
     "CFGConfig", "CFGDenoiser", "CFGRunner", "branch_weights", "stack_branches",
-    "GoalWindows", "GoalWindowsConfig", "encode_frame_goals", "goal_conditioned_config",
+    "GCRunner", "GoalWindows", "GoalWindowsConfig", "encode_frame_goals", "goal_conditioned_config",
 ]

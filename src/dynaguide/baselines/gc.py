@@ -124,3 +124,58 @@ def goal_conditioned_config(base: PolicyConfig, goal_dim: int, goal_key: str = "
     """``base`` with goal conditioning on (everything else unchanged). ``goal_dropout`` 0.1–0.2 for CFG, 0 for GC only."""
     return dataclasses.replace(base, goal_key=goal_key, goal_dim=int(goal_dim), goal_dropout=goal_dropout,
                                goal_embed_dim=goal_embed_dim or base.goal_embed_dim)
+
+
+class GCRunner:
+    """The GC baseline at test time: one goal per rollout, drawn when the rollout starts (the paper's protocol).
+
+        k_b ~ U{0, …, P − 1} per env b at ``reset``;   a ~ π(· | o_t, g⁺_{k_b})  (w = 1: no ε_∅ branch)
+
+    ``goals`` is a GoalSet of positive goal features (shared ``(P, …)`` or per-sample ``(B, P, …)``)
+    or a callable ``goals(obs_history) -> GoalSet`` (e.g. per-scene renders, re-evaluated per chunk:
+    the drawn index k_b stays fixed for the whole rollout). The draws come from their own generator
+    seeded with ``seed``, so the sampling noise is exactly the conditional policy's.
+    """
+
+    def __init__(self, policy, goals, sampler_config=None, obs_transform=None, to_env_actions=None,
+                 n_action_steps: int | None = None, seed: int = 0) -> None:
+        from ..guidance import GoalSet
+        from .cfg import CFGConfig, CFGRunner
+
+        if isinstance(goals, GoalSet) and goals.negatives is not None:
+            raise ValueError("the GC baseline can only seek goals; to avoid outcomes use method 'cfg' with negatives.")
+        self.source = goals
+        self.runner = CFGRunner(policy, self._chosen, CFGConfig(1.0), sampler_config, obs_transform, to_env_actions,
+                                n_action_steps, seed)
+        self.seed, self.choice = seed, None
+        self.draws = torch.Generator().manual_seed(seed + 1)
+        self.n_obs_steps, self.n_action_steps = self.runner.n_obs_steps, self.runner.n_action_steps
+
+    def reset(self, num_envs: int) -> None:
+        self.runner.reset(num_envs)
+        self.draws = torch.Generator().manual_seed(self.seed + 1)
+        self.choice = None  # drawn at the first chunk, once the number of goals is known
+
+    def _chosen(self, obs_history: dict[str, np.ndarray]):
+        from ..guidance import GoalSet
+
+        goals = self.source(obs_history) if callable(self.source) else self.source
+        if not isinstance(goals, GoalSet) or goals.positives is None:
+            raise ValueError("the GC baseline needs positive goals (a GoalSet with positives).")
+        if goals.negatives is not None:
+            raise ValueError("the GC baseline can only seek goals; to avoid outcomes use method 'cfg' with negatives.")
+        bank = goals.positives
+        batch = next(iter(obs_history.values())).shape[0]
+        bank = bank if goals.per_sample else bank.unsqueeze(0).expand(batch, *bank.shape)
+        if self.choice is None or len(self.choice) != batch:
+            self.choice = torch.randint(bank.shape[1], (batch,), generator=self.draws)
+        picked = bank[torch.arange(batch), self.choice].unsqueeze(1)  # (B, 1, …)
+        return GoalSet(picked, None, sigma=goals.sigma, per_sample=True)
+
+    def predict_chunk(self, obs_history: dict[str, np.ndarray]) -> np.ndarray:
+        return self.runner.predict_chunk(obs_history)
+
+    def __getattr__(self, name: str):  # the rest of the ChunkPolicy surface (policy, generator, …) is the runner's
+        if name == "runner":
+            raise AttributeError(name)
+        return getattr(self.runner, name)

@@ -5,7 +5,7 @@ Talks to environments and policies only through the ``VecEnv`` / ``ChunkPolicy``
 ``docs/interfaces.md``; imports no model code.
 """
 
-from .report import add_commands, bar_plot, markdown_table
+from .report import add_commands, bar_plot, markdown_table, pivot_plot, pivot_table, success_stderr
 from .results import ResultsFile, make_row
 from .rollout import ChunkPolicy, RolloutResult, RolloutVideo, VecEnv, rollout
 from .stats import NO_BEHAVIOUR, summarize
@@ -22,6 +22,9 @@ __all__ = [
     "bar_plot",
     "make_row",
     "markdown_table",
+    "pivot_plot",
+    "pivot_table",
+    "success_stderr",
     "rollout",
     "save_rollout_gif",
     "summarize",

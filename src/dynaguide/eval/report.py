@@ -131,6 +131,89 @@ def bar_plot(
     return path
 
 
+def success_stderr(row: Mapping[str, Any]) -> float:
+    """Standard error of a row's success rate (binomial over its rollouts)."""
+    p, n = float(row["success"]), int(row["n_rollouts"])
+    return (p * (1 - p) / max(n, 1)) ** 0.5
+
+
+def pivot(rows: Rows, column_of) -> tuple[list[str], list[str], dict[tuple[str, str], Mapping[str, Any]]]:
+    """(targets, columns, {(target, column): row}): one cell per target and method column, in first-seen order.
+
+    ``column_of(row) -> str`` names a row's column (e.g. its method); two rows in one cell is an error.
+    """
+    rows = _as_rows(rows)
+    targets: list[str] = []
+    columns: list[str] = []
+    cells: dict[tuple[str, str], Mapping[str, Any]] = {}
+    for run, row in rows.items():
+        t, c = str(row["target"]), column_of(row)
+        if (t, c) in cells:
+            raise ValueError(f"runs {cells[(t, c)].get('_run')!r} and {run!r} both fall in cell ({t!r}, {c!r}); "
+                             "give column_of a way to tell them apart.")
+        cells[(t, c)] = {**row, "_run": run}
+        targets += [t] if t not in targets else []
+        columns += [c] if c not in columns else []
+    return targets, columns, cells
+
+
+def pivot_table(rows: Rows, column_of, digits: int = 2) -> str:
+    """Markdown: one line per target, one column per method, cells ``success ± s.e.``, the best in bold."""
+    targets, columns, cells = pivot(rows, column_of)
+    lines = ["| target | " + " | ".join(columns) + " |", "|---|" + "|".join(["--:"] * len(columns)) + "|"]
+    for t in targets:
+        here = {c: cells[(t, c)] for c in columns if (t, c) in cells and target_labels(cells[(t, c)])}
+        best = max((float(r["success"]) for r in here.values()), default=None)
+        out = []
+        for c in columns:
+            if c not in here:
+                out.append("–")
+                continue
+            r = here[c]
+            cell = f"{float(r['success']):.{digits}f} ± {success_stderr(r):.{digits}f}"
+            out.append(f"**{cell}**" if float(r["success"]) == best else cell)
+        lines.append(f"| {t} | " + " | ".join(out) + " |")
+    n = sorted({int(r["n_rollouts"]) for r in cells.values()})
+    return "\n".join(lines) + f"\n\nn = {', '.join(map(str, n))} rollouts per cell; success = the first behaviour is a " \
+        "target (rows without a target label show –). Bold: the best in the row.\n"
+
+
+def pivot_plot(rows: Rows, column_of, path: str | os.PathLike, title: str | None = None) -> Path:
+    """Grouped bars: one group per target, one bar per method column (success ± s.e.)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    targets, columns, cells = pivot(rows, column_of)
+    cmap = matplotlib.colormaps["tab10" if len(columns) <= 10 else "tab20"]
+    width = 0.8 / len(columns)
+    fig, ax = plt.subplots(figsize=(min(max(5.0, 1.2 + len(targets) * (0.22 * len(columns) + 0.5)), 40.0), 4.2), dpi=110)
+    for j, c in enumerate(columns):
+        xs, ys, es = [], [], []
+        for i, t in enumerate(targets):
+            r = cells.get((t, c))
+            if r is None or not target_labels(r):
+                continue
+            xs.append(i - 0.4 + (j + 0.5) * width)
+            ys.append(float(r["success"]))
+            es.append(success_stderr(r))
+        ax.bar(xs, ys, width=width * 0.92, color=cmap(j % cmap.N), label=c, yerr=es, capsize=2,
+               error_kw={"elinewidth": 0.9, "ecolor": "0.2"})
+    ax.set_xticks(range(len(targets)), targets, fontsize=8)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success")
+    ax.legend(fontsize=7, ncol=min(len(columns), 5), loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
+    if title:
+        ax.set_title(title, fontsize=10)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 def _tick(run: str, row: Mapping[str, Any]) -> str:
     return f"{run}\ntarget: {row['target']}\nn={row['n_rollouts']}"
 

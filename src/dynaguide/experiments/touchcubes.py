@@ -42,6 +42,9 @@ from ..train_state import STATE_FILE, check_no_legacy, read_train_info
 from ..training import TrainConfig
 
 RELATIVE_SCALE = 0.85  # agent-relative action range: targets up to 0.85 units from the agent
+# the baselines' knobs, chosen on validation scenes (seeds 200000+; results/touchcubes_validation/baselines)
+ITPS_SCALE = 1.0
+CFG_SCALE = 1.0
 
 
 @dataclass
@@ -136,6 +139,25 @@ def train_toy_policy(cfg: ToyConfig, progress: bool = True) -> DiffusionPolicy:
     return train_policy(policy_config(cfg), windows(cfg), cfg.policy, cfg.path("policy"),
                         window_transform=window_features, data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
                         progress=progress)
+
+
+GOAL_KEY = "goal"  # the goal-conditioned baselines' goal: φ(goal frame) flattened, the same φ as the goal banks
+GOAL_MODES = {"gc": "segment_end", "gc_her": "hindsight"}  # training step -> GoalWindowsConfig.mode
+GOAL_DROPOUT = 0.1  # both train with goal dropout, so "gc" is also the CFG baseline's network
+
+
+def train_goal_policy(cfg: ToyConfig, encoder, step: str = "gc", progress: bool = True) -> DiffusionPolicy:
+    """The base policy's network and budget (``cfg.policy``) conditioned on a goal frame (GC / GC + HER / CFG)."""
+    from ..baselines.gc import GoalWindows, GoalWindowsConfig, encode_frame_goals, goal_conditioned_config
+
+    w = windows(cfg)
+    frame_goals = encode_frame_goals(w, lambda frames: encoder(frames))
+    goals = GoalWindows(w, frame_goals, GoalWindowsConfig(GOAL_KEY, GOAL_MODES[step], seed=cfg.seed),
+                        base_transform=window_features)
+    config = goal_conditioned_config(policy_config(cfg), goals.goal_dim, GOAL_KEY, goal_dropout=GOAL_DROPOUT)
+    return train_policy(config, w, cfg.policy, cfg.path(step), window_transform=goals,
+                        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress,
+                        extra={"goal_mode": GOAL_MODES[step]})
 
 
 def _normalised_chunks(policy: DiffusionPolicy, batch: dict[str, Any]) -> torch.Tensor:
@@ -255,31 +277,46 @@ def classifier_guide_factory(classifier: OutcomeClassifier, weights, scale: floa
     return factory
 
 
-def latent_guide_factory(model: EncodedDynamics, goals: GoalSet | None, scale: float, seek=(), avoid=(),
-                         sigma: float = 1.0) -> Callable:
-    """Guides from a fixed goal set (held-out demo finals) or, with ``goals=None``, from per-scene goal
-    renders of the sought / avoided colours (see :func:`scene_goal_images`)."""
+def scene_goal_source(embed_goals: Callable, seek=(), avoid=(), sigma: float = 1.0) -> Callable:
+    """``obs_history -> GoalSet``: per-scene goal renders of the sought / avoided colours (see
+    :func:`scene_goal_images`), embedded with ``embed_goals`` (frames -> latents), ``(B, 4·colours, …)`` per sample."""
 
     def embed(state: np.ndarray, colours) -> torch.Tensor | None:
-        """(B, len(colours)·4, N, D): each scene's goal renders of ``colours``, embedded with φ."""
         if not colours:
             return None
         banks = []
         for c in colours:
             images = scene_goal_images(state, c)  # (B, 4, H, W, 3)
-            latents = model.embed_goals(images.reshape(-1, *images.shape[2:]))  # (B·4, N, D)
+            with torch.no_grad():
+                latents = embed_goals(images.reshape(-1, *images.shape[2:]))  # (B·4, N, D)
             banks.append(latents.view(state.shape[0], len(SIDES), *latents.shape[1:]))
         return torch.cat(banks, dim=1)
 
-    def scene_goals(state: np.ndarray) -> GoalSet:
+    def goals(obs_history: dict[str, np.ndarray]) -> GoalSet:
+        state = obs_history["state"][:, -1]
         return GoalSet(embed(state, seek), embed(state, avoid), sigma=sigma, per_sample=True)
+
+    return goals
+
+
+def latent_guide_factory(model: EncodedDynamics, goals: GoalSet | None, scale: float, seek=(), avoid=(),
+                         sigma: float = 1.0) -> Callable:
+    """Guides from a fixed goal set (held-out demo finals) or, with ``goals=None``, from per-scene goal
+    renders of the sought / avoided colours (:func:`scene_goal_source`)."""
+    scene_goals = scene_goal_source(model.embed_goals, seek, avoid, sigma)
 
     def factory(obs_history):
         ctx = model.encode_context(obs_history["image"][:, -1], obs_history["agent_pos"][:, -1])
-        chunk_goals = goals if goals is not None else scene_goals(obs_history["state"][:, -1])
+        chunk_goals = goals if goals is not None else scene_goals(obs_history)
         return ObjectiveGuide(dynamics_objective(model, ctx, chunk_goals), scale)
 
     return factory
+
+
+def square_centre(colour: str) -> Callable:
+    """``obs_history -> (B, 2)``: the centre of ``colour``'s square in the latest frame (ITPS's target point)."""
+    c = BEHAVIOURS.index(colour)
+    return lambda obs_history: obs_history["state"][:, -1, 4 + 2 * c: 6 + 2 * c]
 
 
 def class_weights(seek: tuple[str, ...] = (), avoid: tuple[str, ...] = ()) -> list[float]:
@@ -321,12 +358,19 @@ def latent_goal_set(latents: dict[str, torch.Tensor], seek=(), avoid=(), sigma: 
 
 
 # ---------------------------------------------------------------- evaluation
+TOY_METHODS = ("base", "classifier", "dynaguide", "rank", "itps", "gc", "gc-her", "cfg")
+GOAL_POLICIES = {"gc": "gc", "gc-her": "gc_her", "cfg": "gc"}  # method -> the goal-conditioned network it samples
+
+
 @dataclass
 class ToyRun:
     """One evaluated setting: a method, what it seeks/avoids, and the sampler settings.
 
-    method: ``"base"`` (no guidance), ``"classifier"`` (the paper's toy method: d = Σ w_c log p_c) or
-    ``"dynaguide"`` (latent dynamics model + goal images, Eq. 2).
+    method: ``"base"`` (no guidance), ``"classifier"`` (the paper's toy method: d = Σ w_c log p_c),
+    ``"dynaguide"`` (latent dynamics model + goal images, Eq. 2), or a baseline of
+    ``dynaguide.baselines``: ``"rank"`` (N samples, best by Eq. 2), ``"itps"`` (position guidance
+    to the target square's centre), ``"gc"`` / ``"gc-her"`` (goal-conditioned policies), ``"cfg"``.
+    ``scale`` is λ for guided methods and w for cfg; ``num_samples`` is N for rank.
     """
 
     name: str
@@ -337,7 +381,8 @@ class ToyRun:
     repeats: int = 1
     mode: str = "renoise"
     sigma: float = 1.0
-    goals: str = "heldout"  # dynaguide only: "heldout" demo finals, or "scene" renders of the current layout
+    goals: str = "heldout"  # goal images: "heldout" demo finals, or "scene" renders of the current layout
+    num_samples: int = 4  # rank only
 
     def __post_init__(self) -> None:
         import math
@@ -345,8 +390,12 @@ class ToyRun:
         self.seek, self.avoid = tuple(self.seek), tuple(self.avoid)
         if not isinstance(self.name, str) or not self.name:
             raise ValueError(f"ToyRun.name must be a non-empty string, got {self.name!r}.")
-        if self.method not in ("base", "classifier", "dynaguide"):
-            raise ValueError(f"ToyRun {self.name!r}: unknown method {self.method!r}; use base, classifier or dynaguide.")
+        if self.method not in TOY_METHODS:
+            raise ValueError(f"ToyRun {self.name!r}: unknown method {self.method!r}; use one of {list(TOY_METHODS)}.")
+        if self.method in ("itps", "gc", "gc-her") and (len(self.seek) != 1 or self.avoid):
+            raise ValueError(f"ToyRun {self.name!r}: method {self.method!r} seeks exactly one colour and avoids none.")
+        if isinstance(self.num_samples, bool) or not isinstance(self.num_samples, int) or self.num_samples < 1:
+            raise ValueError(f"ToyRun {self.name!r}: num_samples must be an integer >= 1, got {self.num_samples!r}.")
         unknown = [c for c in self.seek + self.avoid if c not in BEHAVIOURS]
         if unknown:
             raise ValueError(f"ToyRun {self.name!r}: unknown colours {unknown}; choose from {list(BEHAVIOURS)}.")
@@ -362,6 +411,14 @@ class ToyRun:
             raise ValueError(f"ToyRun {self.name!r}: repeats must be an integer >= 1, got {self.repeats!r}.")
         if self.goals not in ("heldout", "scene"):
             raise ValueError(f"ToyRun {self.name!r}: goals must be 'heldout' or 'scene', got {self.goals!r}.")
+
+    def settings(self) -> dict:
+        """The run's fields as recorded in its row's provenance; ``num_samples`` only where it is used
+        (rank), so rows of the other methods stay valid across this knob's addition."""
+        d = dataclasses.asdict(self)
+        if self.method != "rank":
+            d.pop("num_samples")
+        return d
 
     @property
     def target(self) -> str:
@@ -398,6 +455,22 @@ def default_runs(classifier_scale: float = 2.0, latent_scale: float = 2.0, sigma
     return runs
 
 
+def baseline_runs(rank_samples: tuple[int, ...] = (4, 16), itps_scale: float = 1.0, cfg_scale: float = 1.0,
+                  goals: str = "scene") -> list[ToyRun]:
+    """The baselines on every colour and on the two multi-objective targets, with the goals DynaGuide's
+    ``dynaguide-scene-*`` runs use. ``rank_samples``: N = 4 matches DynaGuide's M = 4 denoiser calls."""
+    runs = []
+    for c in BEHAVIOURS:
+        runs += [ToyRun(f"rank{n}-{c}", "rank", (c,), num_samples=n, goals=goals) for n in rank_samples]
+        runs += [ToyRun(f"itps-{c}", "itps", (c,), scale=itps_scale),
+                 ToyRun(f"gc-{c}", "gc", (c,), goals=goals), ToyRun(f"gc-her-{c}", "gc-her", (c,), goals=goals),
+                 ToyRun(f"cfg-{c}", "cfg", (c,), scale=cfg_scale, goals=goals)]
+    for seek, avoid, tag in ((("blue",), ("red",), "blue-not-red"),):
+        runs += [ToyRun(f"rank{n}-{tag}", "rank", seek, avoid, num_samples=n, goals=goals) for n in rank_samples]
+        runs.append(ToyRun(f"cfg-{tag}", "cfg", seek, avoid, scale=cfg_scale, goals=goals))
+    return runs
+
+
 @dataclass
 class ToyModels:
     policy: DiffusionPolicy
@@ -405,6 +478,8 @@ class ToyModels:
     encoder: Any = None
     dynamics: LatentDynamicsModel | None = None
     goals: dict[str, torch.Tensor] | None = None
+    gc: DiffusionPolicy | None = None  # goal-conditioned baselines (``touchcubes-train --steps gc gc_her``)
+    gc_her: DiffusionPolicy | None = None
 
     def fingerprints(self, run: "ToyRun") -> dict[str, str]:
         """Hashes of the weights (and goals) ``run`` uses: a results row is tied to exactly these models."""
@@ -413,8 +488,11 @@ class ToyModels:
         parts: dict[str, Any] = {"policy": self.policy}
         if run.method == "classifier":
             parts["classifier"] = self.classifier
-        elif run.method == "dynaguide":
+        elif run.method in ("dynaguide", "rank"):
             parts.update(encoder=self.encoder, dynamics=self.dynamics)
+        elif run.method in GOAL_POLICIES:
+            name = GOAL_POLICIES[run.method]
+            parts = {name: getattr(self, name), "encoder": self.encoder}
         cache = self.__dict__.setdefault("_fingerprints", {})
         out = {}
         for name, module in parts.items():
@@ -423,7 +501,7 @@ class ToyModels:
             if name not in cache:
                 cache[name] = fingerprint_state(module.state_dict())
             out[name] = cache[name]
-        if run.method == "dynaguide" and run.goals == "heldout":
+        if run.method in ("dynaguide", "rank", *GOAL_POLICIES) and run.goals == "heldout":
             if self.goals is None:
                 raise ValueError(f"run {run.name!r} needs the held-out goal bank ({GOALS_FILE}); train the toy first.")
             out["goals"] = fingerprint_arrays(*[x for k, v in self.goals.items() for x in (k, v)])
@@ -445,23 +523,48 @@ class ToyModels:
             encoder=encoder,
             dynamics=load_dynamics_model(root / "dynamics" / "model") if (root / "dynamics" / "model").exists() else None,
             goals=goals,
+            **{name: load_policy(root / name / "model") for name in ("gc", "gc_her") if (root / name / "model").exists()},
         )
 
 
-def make_runner(models: ToyModels, run: ToyRun, seed: int = 0) -> PolicyRunner:
-    factory = None
+def make_runner(models: ToyModels, run: ToyRun, seed: int = 0):
+    """The ChunkPolicy of ``run``: the toy's own methods here, the baselines through ``dynaguide.baselines``."""
+    from ..baselines import PositionConfig, build_method
+
+    sampler = SamplerConfig(models.policy.config.num_inference_steps, run.repeats, run.mode)
+    knobs = dict(obs_transform=obs_features, to_env_actions=to_env_actions, seed=seed)
     if run.method == "classifier":
         factory = classifier_guide_factory(models.classifier, class_weights(run.seek, run.avoid), run.scale)
-    elif run.method == "dynaguide":
-        if run.goals not in ("heldout", "scene"):
-            raise ValueError(f"goals must be 'heldout' or 'scene', got {run.goals!r}.")
-        goals = latent_goal_set(models.goals, run.seek, run.avoid, run.sigma) if run.goals == "heldout" else None
-        factory = latent_guide_factory(EncodedDynamics(models.encoder, models.dynamics), goals, run.scale,
-                                       run.seek, run.avoid, run.sigma)
-    elif run.method != "base":
-        raise ValueError(f"unknown toy method {run.method!r}; use base, classifier or dynaguide.")
-    sampler = SamplerConfig(models.policy.config.num_inference_steps, run.repeats, run.mode)
-    painter = _outcome_painter(models) if run.method == "dynaguide" and hasattr(models.encoder, "decode_uint8") else None
+        return PolicyRunner(models.policy, factory, sampler, obs_features, to_env_actions, seed=seed)
+    if run.method == "base":
+        return PolicyRunner(models.policy, None, sampler, obs_features, to_env_actions, seed=seed)
+    if run.method == "itps":
+        return build_method("itps", policy=models.policy, start_fn=lambda o: o["agent_pos"][:, -1],
+                            target_fn=square_centre(run.seek[0]), position=PositionConfig.touchcubes(RELATIVE_SCALE),
+                            scale=run.scale, sampler_config=sampler, **knobs)
+    if models.encoder is None:
+        raise ValueError(f"run {run.name!r} needs the toy's encoder (goal images are embedded with it); train it first.")
+    if run.goals == "heldout":
+        if models.goals is None:
+            raise ValueError(f"run {run.name!r} needs the held-out goal bank ({GOALS_FILE}); train the toy first.")
+        goals = latent_goal_set(models.goals, run.seek, run.avoid, run.sigma)
+    else:
+        goals = scene_goal_source(models.encoder, run.seek, run.avoid, run.sigma)
+    if run.method in GOAL_POLICIES:
+        policy = getattr(models, GOAL_POLICIES[run.method])
+        if policy is None:
+            raise ValueError(f"run {run.name!r} needs the goal-conditioned policy {GOAL_POLICIES[run.method]!r}: "
+                             f"`dynaguide touchcubes-train --steps {GOAL_POLICIES[run.method]}`.")
+        extra = {"scale": run.scale} if run.method == "cfg" else {}
+        return build_method(run.method, policy=policy, goals=goals, sampler_config=sampler, **extra, **knobs)
+    model = EncodedDynamics(models.encoder, models.dynamics)
+    if run.method == "rank":
+        return build_method("rank", policy=models.policy, dynamics=model, goals=goals, num_samples=run.num_samples,
+                            sampler_config=sampler, **knobs)
+    # dynaguide
+    factory = latent_guide_factory(model, goals if run.goals == "heldout" else None, run.scale, run.seek, run.avoid,
+                                   run.sigma)
+    painter = _outcome_painter(models) if hasattr(models.encoder, "decode_uint8") else None
     return PolicyRunner(models.policy, factory, sampler, obs_features, to_env_actions, painter, seed=seed)
 
 
@@ -503,7 +606,7 @@ def evaluate(models: ToyModels, runs: list[ToyRun], out_dir: str | Path, n_rollo
     env_config = env_config or TouchCubesConfig()
     env = TouchCubesVecEnv(min(num_envs, n_rollouts), env_config)
     for run in runs:
-        provenance = {"settings": dataclasses.asdict(run), "seeds": [seeds[0], seeds[-1]], "n_rollouts": n_rollouts,
+        provenance = {"settings": run.settings(), "seeds": [seeds[0], seeds[-1]], "n_rollouts": n_rollouts,
                       "env": env_config.to_dict(), "models": models.fingerprints(run)}
         if not recompute and results.has(run.name, provenance):
             continue
@@ -517,10 +620,33 @@ def evaluate(models: ToyModels, runs: list[ToyRun], out_dir: str | Path, n_rollo
         results.put(run.name, row)
         if videos:
             save_rollout_gif(res, out_dir / "videos" / f"{run.name}.gif", target=run.target_labels[0] if run.target_labels else None)
-    rows = {name: results.get(name) for name in names}  # every one is fresh now
-    bar_plot(rows, out_dir / "distribution.png", title="touch-cubes: first square touched")
+    rows = results.rows  # this request's rows are fresh now; the file may hold other runs on the same scenes
+    own = {name: row for name, row in rows.items() if row["method"] in ("base", "classifier", "dynaguide")}
+    bar_plot(own or rows, out_dir / "distribution.png", title="touch-cubes: first square touched")
     (out_dir / "results.md").write_text(markdown_table(rows) + "\n")
+    if len({row["method"] for row in rows.values()}) > 3:
+        comparison(rows, out_dir)
     return out_dir / "results.json"
+
+
+def method_column(row: dict) -> str:
+    """A results row's column in the comparison: its method, with the knob that tells rows of it apart."""
+    c = row.get("config", {})
+    if row["method"] == "rank":
+        return f"rank N={c.get('num_samples')}"
+    if row["method"] in ("dynaguide", "classifier") and c.get("mode") == "repeat":
+        return f"{row['method']} (repeat)"
+    if row["method"] in ("dynaguide", "classifier") and c.get("repeats") == 1:
+        return f"{row['method']} M=1"
+    return row["method"]
+
+
+def comparison(rows: dict, out_dir: Path) -> None:
+    """``comparison.md`` / ``comparison.png``: success per target (rows) and method (columns), ± standard error."""
+    from ..eval import pivot_plot, pivot_table
+
+    (out_dir / "comparison.md").write_text(pivot_table(rows, method_column) + "\n")
+    pivot_plot(rows, method_column, out_dir / "comparison.png", title="touch-cubes: success per target and method")
 
 
 # ---------------------------------------------------------------- commands
@@ -561,6 +687,9 @@ def cmd_train(args) -> int:
             train_toy_dynamics(cfg, policy, encoder)
         if process.is_main_process:
             save_goal_bank(cfg.path(GOALS_FILE), goal_latents(cfg, encoder))
+    for step in GOAL_MODES:
+        if step in args.steps and not _done(cfg, step):
+            train_goal_policy(cfg, load_toy_encoder(cfg), step)
     return 0
 
 
@@ -570,10 +699,11 @@ def _done(cfg: ToyConfig, name: str) -> bool:
     state = cfg.path(name) / STATE_FILE
     if not state.exists():
         return False
-    return read_train_info(state)["step"] >= getattr(cfg, name).steps
+    return read_train_info(state)["step"] >= (cfg.policy if name in GOAL_MODES else getattr(cfg, name)).steps
 
 
-TRAIN_STEPS = ("policy", "classifier", "encoder", "dynamics")
+TRAIN_STEPS = ("policy", "classifier", "encoder", "dynamics", "gc", "gc_her")
+DEFAULT_TRAIN_STEPS = TRAIN_STEPS[:4]  # "gc" / "gc_her": the goal-conditioned baselines, on request
 
 
 def _encoder_done(cfg: ToyConfig) -> bool:
@@ -588,7 +718,12 @@ def _encoder_done(cfg: ToyConfig) -> bool:
 def cmd_evaluate(args) -> int:
     torch.set_num_threads(args.threads) if args.threads else None
     models = ToyModels.load(args.root)
-    runs = default_runs(args.classifier_scale, args.latent_scale, args.sigma)
+    own = default_runs(args.classifier_scale, args.latent_scale, args.sigma)
+    runs = own + baseline_runs(tuple(args.rank_samples), args.itps_scale, args.cfg_scale)
+    if args.methods:
+        runs = [r for r in runs if r.method in args.methods]
+    elif not args.runs:
+        runs = own
     if args.runs:
         unknown = [name for name in args.runs if name not in {r.name for r in runs}]
         if unknown:
@@ -608,7 +743,8 @@ def add_commands(subparsers) -> None:
 
     p = subparsers.add_parser("touchcubes-train", help="train the toy's policy, classifier, encoder and dynamics model")
     p.add_argument("--root", default="runs/touchcubes", help="directory for data and artifacts (resumed if it has them)")
-    p.add_argument("--steps", nargs="+", default=list(TRAIN_STEPS), help=f"which of {list(TRAIN_STEPS)} to train")
+    p.add_argument("--steps", nargs="+", default=list(DEFAULT_TRAIN_STEPS),
+                   help=f"which of {list(TRAIN_STEPS)} to train (default: {list(DEFAULT_TRAIN_STEPS)})")
     p.add_argument("--threads", type=threads, default=0, help="torch threads (0: torch's default)")
     p.set_defaults(func=cmd_train)
     p = subparsers.add_parser("touchcubes-eval", help="evaluate base / classifier / DynaGuide steering on the toy")
@@ -622,6 +758,13 @@ def add_commands(subparsers) -> None:
     p.add_argument("--classifier-scale", type=finite_float, default=2.0)
     p.add_argument("--latent-scale", type=finite_float, default=2.0)
     p.add_argument("--sigma", type=positive_float, default=1.0)
+    p.add_argument("--methods", nargs="*", choices=TOY_METHODS,
+                   help="only runs of these methods (default: the toy's own runs — base, classifier, dynaguide — "
+                        "and, with --runs, any named run)")
+    p.add_argument("--rank-samples", nargs="+", type=positive_int, default=[4, 16],
+                   help="N of the rank baseline (one run per N; 4 = DynaGuide's M = 4 denoiser calls)")
+    p.add_argument("--itps-scale", type=finite_float, default=ITPS_SCALE, help="λ of position guidance (validated)")
+    p.add_argument("--cfg-scale", type=finite_float, default=CFG_SCALE, help="w of classifier-free guidance (validated)")
     p.add_argument("--runs", nargs="*", help="only these run names")
     p.add_argument("--video-runs", nargs="*", default=["base", "classifier-blue", "dynaguide-blue", "dynaguide-scene-blue"],
                    help="runs that get a GIF of their first rollouts")

@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from ...envs.playtable.config import BEHAVIOURS
-from .config import STAGES
+from .config import DEFAULT_STAGES, METHODS as RUN_METHODS, STAGES
 
 SHIPPED = Path(__file__).resolve().parents[2] / "assets" / "playtable"
 SETTINGS = ("scale", "sigma", "repeats", "demo_targets")  # what playtable-validate chooses and the rest read
@@ -55,12 +55,19 @@ def _runs(args):
     if not args.seek:
         return [PlayTableRun("base")]  # the base policy's own distribution on unconstrained resets
     runs = []
-    for b in args.seek:  # each target on resets where it is possible, with and without guidance
-        if "base" in args.methods:
-            runs.append(PlayTableRun(f"base-{b}", reset_target=b))
-        if "dynaguide" in args.methods:
-            runs.append(PlayTableRun(f"dynaguide-{b}", "dynaguide", (b,), scale=args.scale, sigma=args.sigma,
-                                     repeats=args.repeats, mode=args.mode, reset_target=b))
+    for b in args.seek:  # each target on resets where it is possible, per method
+        for m in args.methods:
+            if m == "base":
+                runs.append(PlayTableRun(f"base-{b}", reset_target=b))
+            elif m == "dynaguide":
+                runs.append(PlayTableRun(f"dynaguide-{b}", "dynaguide", (b,), scale=args.scale, sigma=args.sigma,
+                                         repeats=args.repeats, mode=args.mode, reset_target=b))
+            elif m == "rank":
+                runs.append(PlayTableRun(f"rank{args.num_samples}-{b}", "rank", (b,), sigma=args.sigma,
+                                         num_samples=args.num_samples, reset_target=b))
+            else:
+                scale = {"itps": args.itps_scale, "cfg": args.cfg_scale}.get(m, 0.0)
+                runs.append(PlayTableRun(f"{m}-{b}", m, (b,), scale=scale, reset_target=b))
     return runs
 
 
@@ -211,7 +218,7 @@ def add_commands(subparsers) -> None:
     p = subparsers.add_parser("playtable-train", help="collect play data; train the encoder, base policy and dynamics model")
     p.add_argument("--root", default="runs/playtable", help="directory for data and artifacts (resumed if it exists)")
     p.add_argument("--tiny", action="store_true", help="test-size pipeline (seconds)")
-    p.add_argument("--stages", nargs="+", choices=STAGES, default=list(STAGES),
+    p.add_argument("--stages", nargs="+", choices=STAGES, default=list(DEFAULT_STAGES),
                    help="stages to run (finished ones are skipped). The dynamics stage needs only the policy's "
                         "first checkpoint (its action normalisation), so it can run beside the policy in a second "
                         "process: `--stages dynamics` once policy/model exists")
@@ -224,7 +231,12 @@ def add_commands(subparsers) -> None:
     p.add_argument("--out", required=True, help="results directory (resumed per run)")
     p.add_argument("--seek", nargs="*", default=[], choices=BEHAVIOURS,
                    help="targets: per target, base and DynaGuide on resets where it is possible (none: the base policy alone)")
-    p.add_argument("--methods", nargs="+", default=["base", "dynaguide"], choices=["base", "dynaguide"])
+    p.add_argument("--methods", nargs="+", default=["base", "dynaguide"], choices=list(RUN_METHODS),
+                   help="base, dynaguide, or baselines: rank (N samples, best by Eq. 2), itps (position guidance), "
+                        "gc / gc-her / cfg (goal-conditioned policies: `playtable-train --stages gc gc_her`)")
+    p.add_argument("--num-samples", type=positive_int, default=4, help="N of rank (4: DynaGuide's M = 4 denoiser calls)")
+    p.add_argument("--itps-scale", type=finite_float, default=0.0, help="λ of itps (choose it on validation resets)")
+    p.add_argument("--cfg-scale", type=finite_float, default=1.0, help="w of cfg (choose it on validation resets)")
     p.add_argument("--scale", type=finite_float, default=None, help="guidance scale s (Eq. 3); default: --settings")
     p.add_argument("--settings", default=None, help="a playtable-validate settings.json (scale, sigma, repeats)")
     p.add_argument("--sigma", type=positive_float, default=1.0, help="soft-min temperature σ (Eq. 2)")

@@ -13,7 +13,10 @@ from pathlib import Path
 
 from ...training import TrainConfig
 
-STAGES = ("collect", "goals", "encoder", "features", "policy", "dynamics")  # the order playtable-train runs them
+STAGES = ("collect", "goals", "encoder", "features", "policy", "dynamics", "gc", "gc_her")  # the order playtable-train runs them
+METHODS = ("base", "dynaguide", "rank", "itps", "gc", "gc-her", "cfg")  # what a play-table run can evaluate
+GOAL_POLICIES = {"gc": "gc", "gc-her": "gc_her", "cfg": "gc"}  # method -> the goal-conditioned network (stage) it samples
+DEFAULT_STAGES = STAGES[:6]  # the DynaGuide stack; "gc" / "gc_her": the goal-conditioned baselines
 
 
 @dataclass
@@ -56,6 +59,7 @@ class PlayTablePipelineConfig:
     dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(
         steps=4000, batch_size=64, lr=1e-3, warmup_steps=200, checkpoint_every=500, log_every=100))
     goals_per_behaviour: int = 20
+    gc_goal_dropout: float = 0.1  # the goal-conditioned baselines: p of the null goal (so "gc" also serves CFG)
     max_steps: int = 300  # evaluation horizon in env steps
 
     @classmethod

@@ -7,6 +7,7 @@ so an interrupted ``dynaguide playtable-train`` resumes where it stopped::
     encoder/                      convolutional autoencoder φ on the training frames (96 px camera -> 64 px -> 64×8)
     features/<name>.safetensors   φ of every frame, computed once (the policy and dynamics train on it)
     policy/                       reference diffusion policy on [φ(image) ⊕ agent_pos] -> action chunks
+    gc/, gc_her/                  the same policy conditioned on a goal frame φ(o_goal) (baselines; not by default)
     dynamics/                     latent dynamics model h(φ(o_t), agent_pos, a) -> φ(o_final)
     goals.npz                     goal images per behaviour (held-out demo finals) + their episode ids
 
@@ -32,7 +33,7 @@ from ...dynamics.modeling_dynamics import LatentDynamicsModel
 from ...dynamics.training import DynamicsData, train_dynamics
 from ...envs.playtable.config import BEHAVIOURS, PlayTableConfig
 from ...policy import DiffusionPolicy, PolicyConfig, load_policy, train_policy
-from .config import STAGES, PlayTablePipelineConfig
+from .config import DEFAULT_STAGES, GOAL_POLICIES, STAGES, PlayTablePipelineConfig
 
 FEATURE_KEY = "image_features"  # the policy's view of the static camera: φ(image) flattened
 HELDOUT_SEED_OFFSET = 1001  # held-out episodes are collected with cfg.seed + this (disjoint from training seeds)
@@ -133,21 +134,49 @@ def feature_windows(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, name: st
 def train_base_policy(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, progress: bool = True) -> DiffusionPolicy:
     w = feature_windows(cfg, tokens)
     config = policy_config(cfg, tokens.shape[1] * tokens.shape[2])
-
-    def drop_pixels(batch):  # the policy trains on the cached features, never on the raw frames
-        return {k: v for k, v in batch.items() if k != "obs/image"}
-
     return train_policy(config, w, cfg.policy, cfg.path("policy"), window_transform=drop_pixels,
                         data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress,
                         extra={"encoder": encoder_fingerprint(cfg)})
 
 
+def drop_pixels(batch: dict) -> dict:
+    """Policies train on the cached features, never on the raw frames."""
+    return {k: v for k, v in batch.items() if k != "obs/image"}
+
+
+# ---------------------------------------------------------------- goal-conditioned baselines (GC, GC + HER, CFG)
+GOAL_KEY = "goal"  # the goal-conditioned policies' goal: image_features(φ(goal frame)), as for the base policy's view
+GOAL_MODES = {"gc": "segment_end", "gc_her": "hindsight"}  # stage -> GoalWindowsConfig.mode
+
+
+def train_goal_policy(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, stage: str = "gc",
+                      progress: bool = True) -> DiffusionPolicy:
+    """The base policy's network and budget (``cfg.policy``) with a goal appended to its conditioning.
+
+    ``gc``: goal = the episode's final frame (the outcome-frame convention the goal sets use);
+    ``gc_her``: goal = a uniformly drawn later frame of the same episode (hindsight relabelling).
+    Both train with goal dropout ``cfg.gc_goal_dropout``, so the same network is also the CFG baseline.
+    """
+    from ...baselines.gc import GoalWindows, GoalWindowsConfig, goal_conditioned_config
+
+    w = feature_windows(cfg, tokens)
+    frame_goals = image_features(tokens)
+    goals = GoalWindows(w, frame_goals, GoalWindowsConfig(GOAL_KEY, GOAL_MODES[stage], seed=cfg.seed),
+                        base_transform=drop_pixels)
+    config = goal_conditioned_config(policy_config(cfg, frame_goals.shape[1]), goals.goal_dim, GOAL_KEY,
+                                     goal_dropout=cfg.gc_goal_dropout)
+    return train_policy(config, w, cfg.policy, cfg.path(stage), window_transform=goals,
+                        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress,
+                        extra={"encoder": encoder_fingerprint(cfg), "goal_mode": GOAL_MODES[stage]})
+
+
 def stage_done(cfg: PlayTablePipelineConfig, name: str) -> bool:
-    """The artifact of a trained stage ("encoder", "policy", "dynamics") exists and reached its configured steps."""
+    """The artifact of a trained stage ("encoder", "policy", "dynamics", "gc", "gc_her") exists and reached its steps."""
     path = cfg.path("encoder") if name == "encoder" else cfg.path(name) / "model"
     if not (path / "config.json").exists():
         return False
-    return read_meta(path).get("extra", {}).get("step", 0) >= getattr(cfg, name).steps
+    budget = cfg.policy if name in GOAL_MODES else getattr(cfg, name)
+    return read_meta(path).get("extra", {}).get("step", 0) >= budget.steps
 
 
 # ---------------------------------------------------------------- dynamics model
@@ -228,13 +257,22 @@ class PlayTableModels:
     dynamics: LatentDynamicsModel | None
     goal_images: dict[str, np.ndarray]
 
-    def fingerprints(self, guided: bool) -> dict[str, str]:
-        """Hashes of the weights (and goal images) a run uses, recorded as the results row's provenance."""
+    gc: DiffusionPolicy | None = None  # goal-conditioned baselines (stages "gc", "gc_her"), when trained
+    gc_her: DiffusionPolicy | None = None
+
+    def fingerprints(self, method: str = "base") -> dict[str, str]:
+        """Hashes of the weights (and goal images) a run of ``method`` uses: the results row's provenance."""
         from ...artifact import fingerprint_arrays, fingerprint_state
 
-        out = {"policy": fingerprint_state(self.policy.state_dict()), "encoder": fingerprint_state(self.encoder.state_dict())}
-        if guided:
+        goal_policy = GOAL_POLICIES.get(method)
+        policy = self.policy if goal_policy is None else getattr(self, goal_policy)
+        if policy is None:
+            raise FileNotFoundError(f"method {method!r} needs the {goal_policy!r} policy: `dynaguide playtable-train "
+                                    f"--stages {goal_policy}`.")
+        out = {"policy": fingerprint_state(policy.state_dict()), "encoder": fingerprint_state(self.encoder.state_dict())}
+        if method in ("dynaguide", "rank"):
             out["dynamics"] = fingerprint_state(self.dynamics.state_dict())
+        if method not in ("base", "itps"):
             out["goals"] = fingerprint_arrays(*[x for k, v in sorted(self.goal_images.items()) for x in (k, v)])
         return out
 
@@ -243,12 +281,14 @@ class PlayTableModels:
         cfg = PlayTablePipelineConfig.load(root)
         cfg.root = str(root)
         dyn = cfg.path("dynamics") / "model"
+        goal_policies = {name: load_policy(cfg.path(name) / "model") for name in GOAL_MODES
+                         if stage_done(cfg, name)}  # only finished ones: a half-trained baseline is never evaluated
         return cls(cfg, load_encoder(cfg), load_policy(cfg.path("policy") / "model"),
                    load_dynamics_model(dyn) if (dyn / "config.json").exists() else None,
-                   load_goal_images(cfg.path("goals.npz")) if cfg.path("goals.npz").exists() else {})
+                   load_goal_images(cfg.path("goals.npz")) if cfg.path("goals.npz").exists() else {}, **goal_policies)
 
 
-def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tuple[str, ...] = STAGES) -> dict:
+def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tuple[str, ...] = DEFAULT_STAGES) -> dict:
     """Run ``stages`` in order, skipping finished ones; returns the seconds of each stage run now.
 
     The encoder and features are built whenever a later stage needs them. The dynamics stage needs
@@ -274,7 +314,7 @@ def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tu
         timed("collect", collect, cfg, progress)
     if "goals" in stages and not cfg.path("goals.npz").exists():
         timed("goals", build_goal_images, cfg)
-    if not ({"encoder", "features", "policy", "dynamics"} & set(stages)):
+    if not ({"encoder", "features", "policy", "dynamics", *GOAL_MODES} & set(stages)):
         return seconds
     if not stage_done(cfg, "encoder"):
         timed("encoder", train_encoder, cfg, progress)
@@ -289,4 +329,7 @@ def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tu
                                     "(its first checkpoint suffices).")
         policy = load_policy(cfg.path("policy") / "model")
         timed("dynamics", train_dynamics_model, cfg, policy, encoder, tokens, progress)
+    for stage in GOAL_MODES:
+        if stage in stages and not stage_done(cfg, stage):
+            timed(stage, train_goal_policy, cfg, tokens, stage, progress)
     return seconds

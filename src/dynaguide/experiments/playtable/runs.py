@@ -1,6 +1,7 @@
-"""Play-table runs: the base policy and DynaGuide steering, evaluated on seeded CALVIN-like resets.
+"""Play-table runs: the base policy, DynaGuide and the baselines, evaluated on seeded CALVIN-like resets.
 
-A run is a method (``base`` or ``dynaguide``) with what it seeks / avoids and its sampler settings.
+A run is a method (``base``, ``dynaguide`` or a baseline of ``dynaguide.baselines``: ``rank``,
+``itps``, ``gc``, ``gc-her``, ``cfg``) with what it seeks / avoids and its sampler settings.
 Every run of an evaluation uses the same reset seeds; rows resume per run from ``results.json``.
 
 Seed ranges (disjoint by construction): collection episodes 0.. and 1_000_003·seed..; validation
@@ -21,6 +22,7 @@ from ...dynamics.encoded import EncodedDynamics
 from ...envs.playtable.config import BEHAVIOURS
 from ...guidance import GoalSet, ObjectiveGuide, SamplerConfig, dynamics_objective
 from ...policy import PolicyRunner
+from .config import GOAL_POLICIES, METHODS
 from .pipeline import FEATURE_KEY, PlayTableModels, env_config, image_features
 
 VALIDATION_SEEDS = 7_000_000
@@ -29,10 +31,11 @@ EVALUATION_SEEDS = 9_000_000
 
 @dataclass
 class PlayTableRun:
-    """One evaluated setting. ``scale`` is s of Eq. 3, ``sigma`` σ of Eq. 2, ``repeats`` M of Algorithm 1."""
+    """One evaluated setting. ``scale`` is s of Eq. 3 (λ for itps, w for cfg), ``sigma`` σ of Eq. 2,
+    ``repeats`` M of Algorithm 1, ``num_samples`` N of rank."""
 
     name: str
-    method: str = "base"  # "base" | "dynaguide"
+    method: str = "base"
     seek: tuple[str, ...] = ()
     avoid: tuple[str, ...] = ()
     scale: float = 0.0
@@ -40,17 +43,30 @@ class PlayTableRun:
     repeats: int = 1
     mode: str = "renoise"
     reset_target: str | None = None  # CALVIN protocol: this behaviour's part starts where it is possible
+    num_samples: int = 4  # rank only
 
     def __post_init__(self) -> None:
-        if self.method not in ("base", "dynaguide"):
-            raise ValueError(f"method must be 'base' or 'dynaguide', got {self.method!r}.")
+        self.seek, self.avoid = tuple(self.seek), tuple(self.avoid)
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {self.method!r}.")
+        if self.method in ("itps", "gc", "gc-her") and (len(self.seek) != 1 or self.avoid):
+            raise ValueError(f"run {self.name!r}: method {self.method!r} seeks exactly one behaviour and avoids none.")
+        if isinstance(self.num_samples, bool) or not isinstance(self.num_samples, int) or self.num_samples < 1:
+            raise ValueError(f"run {self.name!r}: num_samples must be an integer >= 1, got {self.num_samples!r}.")
         for b in self.seek + self.avoid:
             if b not in BEHAVIOURS:
                 raise ValueError(f"unknown behaviour {b!r} in run {self.name!r}; expected one of {BEHAVIOURS}.")
-        if self.method == "dynaguide" and not (self.seek or self.avoid):
-            raise ValueError(f"run {self.name!r}: DynaGuide needs behaviours to seek and/or avoid.")
+        if self.method != "base" and not (self.seek or self.avoid):
+            raise ValueError(f"run {self.name!r}: {self.method} needs behaviours to seek and/or avoid.")
         if self.reset_target is not None and self.reset_target not in BEHAVIOURS:
             raise ValueError(f"run {self.name!r}: unknown reset_target {self.reset_target!r}; expected one of {BEHAVIOURS}.")
+
+    def settings(self) -> dict:
+        """The fields recorded in a row's provenance; ``num_samples`` only where it is used (rank)."""
+        d = dataclasses.asdict(self)
+        if self.method != "rank":
+            d.pop("num_samples")
+        return d
 
     @property
     def target_labels(self) -> list[str]:
@@ -95,6 +111,13 @@ def goal_set(models: PlayTableModels, seek=(), avoid=(), sigma: float = 1.0) -> 
         return GoalSet(bank(seek), bank(avoid), sigma=sigma)
 
 
+def goal_features(models: PlayTableModels, seek=(), avoid=()) -> GoalSet:
+    """The goal-conditioned policies' view of the same goal images: image_features(φ(frame)) per image."""
+    latents = goal_set(models, seek, avoid)
+    flat = lambda bank: None if bank is None else bank.flatten(1)  # noqa: E731
+    return GoalSet(flat(latents.positives), flat(latents.negatives))
+
+
 def dynaguide_factory(dynamics: EncodedDynamics, goals: GoalSet, scale: float):
     """Per chunk: the observation context once, then Eq. 2 through h for every guided call."""
 
@@ -105,20 +128,45 @@ def dynaguide_factory(dynamics: EncodedDynamics, goals: GoalSet, scale: float):
     return factory
 
 
-def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint_outcome: bool = False) -> PolicyRunner:
-    factory, painter = None, None
+def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint_outcome: bool = False):
+    """The ChunkPolicy of ``run``; the baselines come from ``dynaguide.baselines`` by name."""
+    from ...baselines import PositionConfig, build_method
+
+    painter = None
     dynamics = EncodedDynamics(models.encoder, models.dynamics) if models.dynamics is not None else None
-    if run.method == "dynaguide":
-        if dynamics is None:
-            raise FileNotFoundError("DynaGuide needs the dynamics model: run `dynaguide playtable-train` first.")
-        factory = dynaguide_factory(dynamics, goal_set(models, run.seek, run.avoid, run.sigma), run.scale)
+    if run.method in ("dynaguide", "rank") and dynamics is None:
+        raise FileNotFoundError(f"{run.method} needs the dynamics model: run `dynaguide playtable-train` first.")
     if paint_outcome and dynamics is not None:
         def painter(obs_history, chunk):
             with torch.no_grad():
                 ctx = dynamics.encode_context(obs_history["image"][:, -1], obs_history["agent_pos"][:, -1])
                 return models.encoder.decode_uint8(dynamics.predict(ctx, chunk))
     sampler = SamplerConfig(models.policy.config.num_inference_steps, run.repeats, run.mode)
-    return PolicyRunner(models.policy, factory, sampler, obs_transform(models), None, painter, seed=seed)
+    transform = obs_transform(models)
+    knobs = dict(sampler_config=sampler, obs_transform=transform, seed=seed)
+    if run.method in GOAL_POLICIES:
+        policy = getattr(models, GOAL_POLICIES[run.method])
+        if policy is None:
+            raise FileNotFoundError(f"{run.method} needs the goal-conditioned policy: `dynaguide playtable-train "
+                                    f"--stages {GOAL_POLICIES[run.method]}`.")
+        extra = {"scale": run.scale} if run.method == "cfg" else {}
+        return build_method(run.method, policy=policy, goals=goal_features(models, run.seek, run.avoid), **extra,
+                            **knobs)
+    if run.method == "rank":
+        return build_method("rank", policy=models.policy, dynamics=dynamics,
+                            goals=goal_set(models, run.seek, run.avoid, run.sigma), num_samples=run.num_samples, **knobs)
+    if run.method == "itps":
+        from ...envs.playtable.targets import InteractionPoints
+
+        points, target = InteractionPoints(env_config(models.config)), run.seek[0]
+        return build_method("itps", policy=models.policy, start_fn=lambda o: o["agent_pos"][:, -1, :3],
+                            target_fn=lambda o: points(o["state"][:, -1], target),
+                            position=PositionConfig.playtable(env_config(models.config).action_scale),
+                            scale=run.scale, **knobs)
+    factory = None
+    if run.method == "dynaguide":
+        factory = dynaguide_factory(dynamics, goal_set(models, run.seek, run.avoid, run.sigma), run.scale)
+    return PolicyRunner(models.policy, factory, sampler, transform, None, painter, seed=seed)
 
 
 def evaluate(models: PlayTableModels, runs: list[PlayTableRun], out_dir: str | Path, n_rollouts: int = 200,
@@ -134,8 +182,8 @@ def evaluate(models: PlayTableModels, runs: list[PlayTableRun], out_dir: str | P
     env = PlayTableVecEnv(min(num_envs, n_rollouts), env_config(models.config))
     try:
         for run in runs:
-            provenance = {"settings": dataclasses.asdict(run), "seeds": [seeds[0], seeds[-1], len(seeds)],
-                          "max_steps": models.config.max_steps, "models": models.fingerprints(run.method == "dynaguide")}
+            provenance = {"settings": run.settings(), "seeds": [seeds[0], seeds[-1], len(seeds)],
+                          "max_steps": models.config.max_steps, "models": models.fingerprints(run.method)}
             if results.has(run.name, provenance):
                 continue
             videos = video_rollouts if video_runs is None or run.name in video_runs else 0
