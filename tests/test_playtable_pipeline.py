@@ -242,3 +242,46 @@ def test_shipped_models_load_and_steer_one_chunk():
     chunk = runner.predict_chunk({"image": np.repeat(frame[:, None], 2, 1), "agent_pos": np.zeros((1, 2, 4), np.float32)})
     assert chunk.shape == (1, models.config.horizon, 4) and np.isfinite(chunk).all()
     assert runner.last_outcome_image.shape[0] == 1
+
+
+def test_experiment_runner_validates_evaluates_and_resumes_without_repeating_cells(tiny_root, tmp_path, monkeypatch):
+    """A tiny experiment (2 targets, 4 rollouts): tuned knobs on validation resets, every cell, report, resume."""
+    from dynaguide.experiments.playtable import paper, runs
+
+    if not (tiny_root / "gc" / "model").exists():
+        assert main(["playtable-train", "--root", str(tiny_root), "--tiny", "--quiet", "--stages", "gc"]) == 0
+    exp = paper.Experiment(
+        "tiny", "tiny", [paper.Target("drawer_open", ("drawer_open",), reset_target="drawer_open"),
+                         paper.Target("no-door", avoid=("door_left", "door_right"))],
+        [paper.BASE, paper.DYNAGUIDE, paper.RANK, paper.ITPS, paper.CFG],
+        [paper.Target("drawer_open", ("drawer_open",), reset_target="drawer_open")],
+        grids={"itps": (1.0, 10.0), "cfg": (1.0, 2.0)}, paper={("drawer_open", "dynaguide"): "0.60"})
+    exp.targets[1] = paper.Target("drawer_open-seek", ("drawer_open",), reset_target="drawer_open")  # itps seeks one
+    monkeypatch.setitem(paper.EXPERIMENTS, "tiny", exp)
+    settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1, "demo_targets": ["drawer_open"]}
+    models = P.PlayTableModels.load(tiny_root)
+    out = tmp_path / "exp"
+    paper.run_experiment(exp, models, out, settings, rollouts=4, validation_rollouts=2, num_envs=4, progress=False)
+    chosen = json.loads((out / "validation" / "settings.json").read_text())
+    assert chosen["settings"]["itps"] in (1.0, 10.0) and chosen["settings"]["cfg"] in (1.0, 2.0)
+    rows = json.loads((out / "results.json").read_text())["runs"]
+    assert "base-drawer_open" in rows and len([k for k in rows if k.startswith("base")]) == 1  # shared base row
+    assert {"dynaguide-drawer_open", "rank4-drawer_open", "itps-drawer_open", "cfg-drawer_open"} <= set(rows)
+    table = (out / "results.md").read_text()
+    assert "[0.60]" in table and "| **mean** |" in table and (out / "plot.png").stat().st_size > 0
+    # resume: nothing is rolled out again
+    calls = []
+    monkeypatch.setattr(runs, "rollout", lambda *a, **k: calls.append(1), raising=False)
+    import dynaguide.eval as ev
+
+    monkeypatch.setattr(ev, "rollout", lambda *a, **k: calls.append(1))
+    before = (out / "results.json").read_bytes()
+    paper.run_experiment(exp, models, out, settings, rollouts=4, validation_rollouts=2, num_envs=4, progress=False)
+    assert not calls and (out / "results.json").read_bytes() == before
+    # reuse: another directory takes equal-provenance rows from this one (under its own names) without rolling out
+    again = tmp_path / "again"
+    paper.run_experiment(exp, models, again, settings, rollouts=4, validation_rollouts=2, num_envs=4, progress=False,
+                         reuse=[out / "results.json", out / "validation" / "results.json"])
+    assert not calls
+    assert json.loads((again / "results.json").read_text())["runs"]["dynaguide-drawer_open"]["distribution"] == \
+        rows["dynaguide-drawer_open"]["distribution"]

@@ -14,6 +14,7 @@ COMMAND_MODULES = (
     "dynaguide.envs.touchcubes_commands",
     "dynaguide.envs.playtable.commands",
     "dynaguide.experiments.playtable.commands",
+    "dynaguide.experiments.playtable.paper",
     "dynaguide.encoders.commands",
     "dynaguide.eval",
     "dynaguide.bench",

@@ -5,7 +5,7 @@ Talks to environments and policies only through the ``VecEnv`` / ``ChunkPolicy``
 ``docs/interfaces.md``; imports no model code.
 """
 
-from .report import add_commands, bar_plot, markdown_table, pivot_plot, pivot_table, success_stderr
+from .report import add_commands, bar_plot, grouped_bars, markdown_table, pivot_plot, pivot_table, success_stderr
 from .results import ResultsFile, make_row
 from .rollout import ChunkPolicy, RolloutResult, RolloutVideo, VecEnv, rollout
 from .stats import NO_BEHAVIOUR, summarize
@@ -21,6 +21,7 @@ __all__ = [
     "add_commands",
     "bar_plot",
     "make_row",
+    "grouped_bars",
     "markdown_table",
     "pivot_plot",
     "pivot_table",

@@ -180,30 +180,33 @@ def pivot_table(rows: Rows, column_of, digits: int = 2) -> str:
 
 def pivot_plot(rows: Rows, column_of, path: str | os.PathLike, title: str | None = None) -> Path:
     """Grouped bars: one group per target, one bar per method column (success ± s.e.)."""
+    targets, columns, cells = pivot(rows, column_of)
+    values = {(t, c): (float(r["success"]), success_stderr(r)) for (t, c), r in cells.items() if target_labels(r)}
+    return grouped_bars(targets, columns, values, path, title)
+
+
+def grouped_bars(groups: Sequence[str], bars: Sequence[str], values: Mapping[tuple[str, str], tuple[float, float]],
+                 path: str | os.PathLike, title: str | None = None, ylabel: str = "success") -> Path:
+    """One group per ``groups`` entry, one bar per ``bars`` entry: ``values[(group, bar)] = (value, error)``."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    targets, columns, cells = pivot(rows, column_of)
-    cmap = matplotlib.colormaps["tab10" if len(columns) <= 10 else "tab20"]
-    width = 0.8 / len(columns)
-    fig, ax = plt.subplots(figsize=(min(max(5.0, 1.2 + len(targets) * (0.22 * len(columns) + 0.5)), 40.0), 4.2), dpi=110)
-    for j, c in enumerate(columns):
-        xs, ys, es = [], [], []
-        for i, t in enumerate(targets):
-            r = cells.get((t, c))
-            if r is None or not target_labels(r):
-                continue
-            xs.append(i - 0.4 + (j + 0.5) * width)
-            ys.append(float(r["success"]))
-            es.append(success_stderr(r))
-        ax.bar(xs, ys, width=width * 0.92, color=cmap(j % cmap.N), label=c, yerr=es, capsize=2,
+    cmap = matplotlib.colormaps["tab10" if len(bars) <= 10 else "tab20"]
+    width = 0.8 / len(bars)
+    fig, ax = plt.subplots(figsize=(min(max(5.0, 1.2 + len(groups) * (0.22 * len(bars) + 0.5)), 40.0), 4.4), dpi=110)
+    for j, b in enumerate(bars):
+        cells = [(i, values[(g, b)]) for i, g in enumerate(groups) if (g, b) in values]
+        if not cells:
+            continue
+        ax.bar([i - 0.4 + (j + 0.5) * width for i, _ in cells], [v for _, (v, _) in cells], width=width * 0.92,
+               color=cmap(j % cmap.N), label=b, yerr=[e for _, (_, e) in cells], capsize=2,
                error_kw={"elinewidth": 0.9, "ecolor": "0.2"})
-    ax.set_xticks(range(len(targets)), targets, fontsize=8)
+    ax.set_xticks(range(len(groups)), groups, fontsize=8)
     ax.set_ylim(0, 1.05)
-    ax.set_ylabel("success")
-    ax.legend(fontsize=7, ncol=min(len(columns), 5), loc="upper center", bbox_to_anchor=(0.5, -0.12), frameon=False)
+    ax.set_ylabel(ylabel)
+    ax.legend(fontsize=7, ncol=min(len(bars), 4), loc="upper center", bbox_to_anchor=(0.5, -0.1), frameon=False)
     if title:
         ax.set_title(title, fontsize=10)
     fig.tight_layout()

@@ -45,6 +45,7 @@ RELATIVE_SCALE = 0.85  # agent-relative action range: targets up to 0.85 units f
 # the baselines' knobs, chosen on validation scenes (seeds 200000+; results/touchcubes_validation/baselines)
 ITPS_SCALE = 1.0
 CFG_SCALE = 1.0
+GUIDED_REPEATS = 4  # M of every gradient-guided run (DynaGuide, classifier, itps), as in the paper
 
 
 @dataclass
@@ -462,7 +463,7 @@ def baseline_runs(rank_samples: tuple[int, ...] = (4, 16), itps_scale: float = 1
     runs = []
     for c in BEHAVIOURS:
         runs += [ToyRun(f"rank{n}-{c}", "rank", (c,), num_samples=n, goals=goals) for n in rank_samples]
-        runs += [ToyRun(f"itps-{c}", "itps", (c,), scale=itps_scale),
+        runs += [ToyRun(f"itps-{c}", "itps", (c,), scale=itps_scale, repeats=GUIDED_REPEATS),
                  ToyRun(f"gc-{c}", "gc", (c,), goals=goals), ToyRun(f"gc-her-{c}", "gc-her", (c,), goals=goals),
                  ToyRun(f"cfg-{c}", "cfg", (c,), scale=cfg_scale, goals=goals)]
     for seek, avoid, tag in ((("blue",), ("red",), "blue-not-red"),):
@@ -540,7 +541,9 @@ def make_runner(models: ToyModels, run: ToyRun, seed: int = 0):
         return PolicyRunner(models.policy, None, sampler, obs_features, to_env_actions, seed=seed)
     if run.method == "itps":
         return build_method("itps", policy=models.policy, start_fn=lambda o: o["agent_pos"][:, -1],
-                            target_fn=square_centre(run.seek[0]), position=PositionConfig.touchcubes(RELATIVE_SCALE),
+                            target_fn=square_centre(run.seek[0]),
+                            # the executed part of the chunk: its last target is where the agent ends up heading
+                            position=PositionConfig.touchcubes(RELATIVE_SCALE, steps=models.policy.config.n_action_steps),
                             scale=run.scale, sampler_config=sampler, **knobs)
     if models.encoder is None:
         raise ValueError(f"run {run.name!r} needs the toy's encoder (goal images are embedded with it); train it first.")

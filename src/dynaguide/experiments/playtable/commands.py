@@ -67,7 +67,8 @@ def _runs(args):
                                          num_samples=args.num_samples, reset_target=b))
             else:
                 scale = {"itps": args.itps_scale, "cfg": args.cfg_scale}.get(m, 0.0)
-                runs.append(PlayTableRun(f"{m}-{b}", m, (b,), scale=scale, reset_target=b))
+                runs.append(PlayTableRun(f"{m}-{b}", m, (b,), scale=scale, reset_target=b,
+                                         repeats=args.repeats if m == "itps" else 1))
     return runs
 
 

@@ -161,7 +161,9 @@ def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint
         points, target = InteractionPoints(env_config(models.config)), run.seek[0]
         return build_method("itps", policy=models.policy, start_fn=lambda o: o["agent_pos"][:, -1, :3],
                             target_fn=lambda o: points(o["state"][:, -1], target),
-                            position=PositionConfig.playtable(env_config(models.config).action_scale),
+                            # the executed part of the chunk: where the hand is when the next chunk is planned
+                            position=PositionConfig.playtable(env_config(models.config).action_scale,
+                                                              steps=models.policy.config.n_action_steps),
                             scale=run.scale, **knobs)
     factory = None
     if run.method == "dynaguide":
@@ -169,22 +171,45 @@ def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint
     return PolicyRunner(models.policy, factory, sampler, transform, None, painter, seed=seed)
 
 
+def _unnamed(provenance: dict | None) -> str | None:
+    """A provenance without the run's name, as canonical JSON (for reusing rows across results files)."""
+    if provenance is None:
+        return None
+    import json
+
+    p = json.loads(json.dumps(provenance, default=list))
+    p.get("settings", {}).pop("name", None)
+    return json.dumps(p, sort_keys=True)
+
+
 def evaluate(models: PlayTableModels, runs: list[PlayTableRun], out_dir: str | Path, n_rollouts: int = 200,
              seed_base: int = EVALUATION_SEEDS, num_envs: int = 50, video_runs: set[str] | None = None,
-             video_rollouts: int = 4, command: str = "", progress: bool = True) -> Path:
-    """Roll out every run on resets ``seed_base + i``; resumable per run; writes table, plot, GIFs."""
+             video_rollouts: int = 4, command: str = "", progress: bool = True, reuse: list[Path] = ()) -> Path:
+    """Roll out every run on resets ``seed_base + i``; resumable per run; writes table, plot, GIFs.
+
+    Runs of the same name are rolled out once. ``reuse``: results files whose rows are taken as they
+    are when their provenance (settings but the run's name, resets, models) equals this request's.
+    """
     from ...envs.playtable.vec_env import PlayTableVecEnv
     from ...eval import ResultsFile, bar_plot, make_row, markdown_table, rollout, save_rollout_gif
 
     out_dir = Path(out_dir)
     results = ResultsFile(out_dir / "results.json")
     seeds = [seed_base + i for i in range(n_rollouts)]
+    runs = list({r.name: r for r in runs}.values())
+    earlier = [row for path in reuse for row in ResultsFile(path).rows.values()]
     env = PlayTableVecEnv(min(num_envs, n_rollouts), env_config(models.config))
     try:
         for run in runs:
             provenance = {"settings": run.settings(), "seeds": [seeds[0], seeds[-1], len(seeds)],
                           "max_steps": models.config.max_steps, "models": models.fingerprints(run.method)}
             if results.has(run.name, provenance):
+                continue
+            same = [row for row in earlier if _unnamed(row.get("provenance")) == _unnamed(provenance)]
+            if same:
+                # the same computation under another name: keep its numbers, record it under this one
+                results.put(run.name, {**same[0], "config": dataclasses.asdict(run), "provenance": provenance,
+                                       "reused_from": same[0]["config"]["name"]})
                 continue
             videos = video_rollouts if video_runs is None or run.name in video_runs else 0
             runner = make_runner(models, run, paint_outcome=videos > 0)

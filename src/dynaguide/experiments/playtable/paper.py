@@ -1,0 +1,290 @@
+"""The paper's experiments on the play table: every method on the same resets, the paper's numbers beside ours.
+
+    dynaguide experiment exp1 [--rollouts 100] [--validation-rollouts 40] [--reuse results.json ...]
+
+One experiment is a list of targets (what is sought / avoided, which part the resets make possible)
+and a list of methods (columns). Running it:
+
+1. **validation** — every method with a free knob (λ of ``itps``, w of ``cfg``) is run over its
+   grid on ``validation_targets`` at the validation resets (``VALIDATION_SEEDS``); the best mean
+   success wins (ties: the gentler value). DynaGuide's scale, σ and M are the ones
+   ``playtable-validate`` chose on the same resets (the shipped ``settings.json``).
+2. **evaluation** — every (target, method) cell at the evaluation resets (``EVALUATION_SEEDS``,
+   disjoint from every validation reset), ``--rollouts`` each, written to ``results.json`` row by
+   row (an interrupted run resumes without repeating finished cells; ``--reuse`` takes rows of
+   earlier results files whose provenance — settings, resets, models — equals the request's).
+3. **report** — ``results.md`` (success per target and method ± s.e., the paper's number beside
+   ours), ``plot.png``, GIFs of the first rollouts of a few cells under ``videos/``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from ...envs.playtable.config import BEHAVIOURS
+from .runs import EVALUATION_SEEDS, VALIDATION_SEEDS, PlayTableRun
+
+ARTICULATED = BEHAVIOURS[:8]
+
+
+@dataclass(frozen=True)
+class Target:
+    """What a cell seeks / avoids; ``reset_target``: the behaviour the resets make possible (None: unconstrained)."""
+
+    name: str
+    seek: tuple[str, ...] = ()
+    avoid: tuple[str, ...] = ()
+    reset_target: str | None = None
+
+
+@dataclass(frozen=True)
+class Column:
+    """A method column: the run's method and fixed knobs; ``tuned`` names the knob chosen on validation."""
+
+    key: str  # run-name prefix, e.g. "rank4"
+    label: str  # the column's title in results.md
+    method: str
+    mode: str = "renoise"
+    num_samples: int = 4
+    tuned: str | None = None  # "scale" for itps / cfg
+
+
+@dataclass
+class Experiment:
+    name: str
+    title: str
+    targets: list[Target]
+    columns: list[Column]
+    validation_targets: list[Target]
+    grids: dict[str, tuple[float, ...]] = field(default_factory=dict)  # column key -> values of its tuned knob
+    paper: dict[tuple[str, str], str] = field(default_factory=dict)  # (target, column key) -> the paper's number
+    videos: tuple[str, ...] = ()  # run names that get a GIF
+
+    def cell_name(self, column: Column, target: Target) -> str:
+        if column.method == "base":
+            return f"base-{target.reset_target}" if target.reset_target else "base"
+        return f"{column.key}-{target.name}"
+
+    def run(self, column: Column, target: Target, settings: dict, seeds: str = "evaluation") -> PlayTableRun:
+        """The PlayTableRun of one cell, named ``<column key>-<target>`` (validation runs add the knob).
+
+        The base policy ignores what is sought, so its run depends only on the resets: one row per
+        ``reset_target`` (``base-<reset_target>``, or ``base`` on unconstrained resets), shared by targets."""
+        if column.method == "base":
+            return PlayTableRun(self.cell_name(column, target), reset_target=target.reset_target)
+        scale, sigma, repeats = 0.0, settings["sigma"], 1
+        if column.method in ("dynaguide", "itps"):  # gradient guidance: M of Algorithm 1 as DynaGuide's
+            repeats = settings["repeats"]
+        if column.method == "dynaguide":
+            scale = settings["scale"]
+        elif column.tuned:
+            scale = settings[column.key]
+        name = self.cell_name(column, target) + (f"-s{scale:g}" if seeds == "validation" else "")
+        return PlayTableRun(name, column.method, target.seek, target.avoid, scale=scale, sigma=sigma, repeats=repeats,
+                            mode=column.mode, reset_target=target.reset_target, num_samples=column.num_samples)
+
+
+BASE = Column("base", "base", "base")
+DYNAGUIDE = Column("dynaguide", "DynaGuide", "dynaguide")
+REPEAT = Column("dynaguide-repeat", "DynaGuide (authors' repeat)", "dynaguide", mode="repeat")
+RANK = Column("rank4", "sampling + ranking (N=4)", "rank", num_samples=4)
+GC = Column("gc", "GC", "gc")
+ITPS = Column("itps", "position guidance (ITPS)", "itps", tuned="scale")
+CFG = Column("cfg", "CFG", "cfg", tuned="scale")
+
+_exp1_paper = {("button_on", "dynaguide"): "0.70", ("button_off", "dynaguide"): "0.70",
+               ("switch_on", "dynaguide"): "0.74", ("switch_off", "dynaguide"): "0.76",
+               ("drawer_open", "dynaguide"): "0.60", ("drawer_close", "dynaguide"): "0.66",
+               ("door_left", "dynaguide"): "0.74", ("door_right", "dynaguide"): "0.68"}
+_exp1_paper.update({(b, "gc"): "≈0.95" for b in ARTICULATED})
+_exp1_paper.update({(b, "base"): "≈0.08" for b in ARTICULATED})
+
+
+def _part(name: str) -> tuple[str, ...]:
+    return tuple(b for b in ARTICULATED if b.startswith(name + "_"))
+
+
+EXPERIMENTS: dict[str, Experiment] = {
+    "exp1": Experiment(
+        "exp1", "Exp 1 — articulated targets (goal set: 20 held-out demo finals of the target)",
+        [Target(b, (b,), reset_target=b) for b in ARTICULATED],
+        [BASE, DYNAGUIDE, REPEAT, RANK, GC, ITPS],
+        [Target(b, (b,), reset_target=b) for b in ("drawer_open", "button_on")],  # DynaGuide's validation targets
+        grids={"itps": (10.0, 30.0, 100.0, 300.0)},
+        paper=_exp1_paper,
+        videos=("dynaguide-switch_on", "itps-switch_on", "rank4-switch_on"),
+    ),
+    "exp4": Experiment(
+        "exp4", "Exp 4 — several objectives (seek any of; avoid), unconstrained resets",
+        [Target("button-or-switch", _part("button") + _part("switch")),
+         Target("button-or-door", _part("button") + _part("door")),
+         Target("switch-or-button-or-door", _part("switch") + _part("button") + _part("door")),
+         Target("no-drawer", avoid=_part("drawer")),
+         Target("no-door", avoid=_part("door")),
+         Target("no-drawer-no-door", avoid=_part("drawer") + _part("door"))],
+        [BASE, DYNAGUIDE, RANK, CFG],
+        [Target("button-or-switch", _part("button") + _part("switch"))],
+        grids={"cfg": (1.0, 2.0, 4.0)},
+        paper={("button-or-switch", "dynaguide"): "≈0.80", ("button-or-door", "dynaguide"): "≈0.80",
+               ("switch-or-button-or-door", "dynaguide"): "≈0.80", ("button-or-switch", "cfg"): "0.55",
+               ("button-or-door", "cfg"): "0.65", ("switch-or-button-or-door", "cfg"): "0.69"},
+        videos=("dynaguide-button-or-switch", "dynaguide-no-drawer"),
+    ),
+}
+
+
+def success(row: dict, target: Target) -> float:
+    """A cell's success: a sought behaviour came first; for avoid-only targets, a behaviour other than the
+    avoided ones came first (doing nothing is no success). Computed from the row's distribution."""
+    d = row["distribution"]
+    if target.seek:
+        return float(sum(d.get(b, 0.0) for b in target.seek))
+    return float(1.0 - sum(d.get(b, 0.0) for b in target.avoid) - d.get("none", 0.0) - d.get("invalid", 0.0))
+
+
+def _stderr(p: float, n: int) -> float:
+    return (p * (1 - p) / max(n, 1)) ** 0.5
+
+
+def validate(exp: Experiment, models, out: Path, settings: dict, rollouts: int, num_envs: int, command: str,
+             progress: bool = True, reuse: list[Path] = ()) -> dict:
+    """Grid of each tuned column on the validation targets and resets; returns settings + the choices."""
+    from ...atomic import atomic_write_json
+    from ...eval import ResultsFile
+    from .runs import evaluate
+
+    path = out / "validation" / "settings.json"
+    earlier = json.loads(path.read_text()) if path.exists() else {"settings": {}, "grids": {}}
+    chosen = {**settings, **{k: v for k, v in earlier["settings"].items() if k in earlier["grids"]}}
+    report = dict(earlier["grids"])  # knobs chosen by an earlier call on other columns are kept
+    for column in exp.columns:
+        if not column.tuned:
+            continue
+        grid = exp.grids[column.key]
+        runs = {v: [exp.run(column, t, {**settings, column.key: v}, "validation") for t in exp.validation_targets]
+                for v in grid}
+        evaluate(models, [r for rs in runs.values() for r in rs], out / "validation", rollouts, VALIDATION_SEEDS,
+                 num_envs, video_runs=set(), command=command, progress=progress, reuse=list(reuse))
+        rows = ResultsFile(out / "validation" / "results.json").rows
+        mean = {v: sum(success(rows[r.name], t) for r, t in zip(rs, exp.validation_targets)) / len(rs)
+                for v, rs in runs.items()}
+        chosen[column.key] = max(grid, key=lambda v: (mean[v], -v))
+        report[column.key] = {"chosen": chosen[column.key], "mean_success": {f"{v:g}": m for v, m in mean.items()}}
+    atomic_write_json(path, {"settings": chosen, "grids": report, "validation_seeds": VALIDATION_SEEDS,
+                       "rollouts": rollouts, "targets": [t.name for t in exp.validation_targets]})
+    return chosen
+
+
+def run_experiment(exp: Experiment, models, out: Path, settings: dict, rollouts: int = 100,
+                   validation_rollouts: int = 40, num_envs: int = 100, reuse: list[Path] = (), command: str = "",
+                   progress: bool = True, columns: list[str] | None = None) -> Path:
+    """Validation, evaluation and report of ``exp`` under ``out``; resumable at every cell.
+
+    ``columns``: only these method columns now (the report shows every finished cell; run again for the rest).
+    """
+    from .runs import evaluate
+
+    out = Path(out)
+    if columns is not None:
+        unknown = sorted(set(columns) - {c.key for c in exp.columns})
+        if unknown:
+            raise ValueError(f"unknown columns {unknown} for {exp.name}; choose from {[c.key for c in exp.columns]}.")
+    todo = [c for c in exp.columns if columns is None or c.key in columns]
+    chosen = validate(dataclasses.replace(exp, columns=todo), models, out, settings, validation_rollouts,
+                      min(num_envs, validation_rollouts), command, progress, reuse)
+    runs = [exp.run(c, t, chosen) for c in todo for t in exp.targets]  # method by method: each column finishes early
+    evaluate(models, runs, out, rollouts, EVALUATION_SEEDS, num_envs, video_runs=set(exp.videos), command=command,
+             progress=progress, reuse=list(reuse))
+    write_report(exp, out, chosen)
+    return out / "results.json"
+
+
+def write_report(exp: Experiment, out: Path, settings: dict) -> None:
+    """results.md (one line per target, one column per method, the paper's number in brackets) and plot.png."""
+    from ...atomic import atomic_write_bytes
+    from ...eval import ResultsFile, grouped_bars
+
+    rows = ResultsFile(out / "results.json").rows
+    lines = [f"# {exp.title}", "", "Success ± standard error (the paper's CALVIN number in brackets where it "
+             "reports one); bold: the best in the row.", "",
+             "| target | " + " | ".join(c.label for c in exp.columns) + " |",
+             "|---|" + "|".join("--:" for _ in exp.columns) + "|"]
+    means: dict[str, list[float]] = {c.key: [] for c in exp.columns}
+    values: dict[tuple[str, str], tuple[float, float]] = {}
+    for t in exp.targets:
+        cells = {c.key: rows.get(exp.cell_name(c, t)) for c in exp.columns}
+        scores = {k: success(r, t) for k, r in cells.items() if r is not None}
+        best = max(scores.values(), default=None)
+        line = []
+        for c in exp.columns:
+            if c.key not in scores:
+                line.append("–")
+                continue
+            p, n = scores[c.key], cells[c.key]["n_rollouts"]
+            means[c.key].append(p)
+            values[(t.name, c.label)] = (p, _stderr(p, n))
+            cell = f"{p:.2f} ± {_stderr(p, n):.2f}"
+            cell = f"**{cell}**" if p == best else cell
+            paper = exp.paper.get((t.name, c.key))
+            line.append(cell + (f" [{paper}]" if paper else ""))
+        lines.append(f"| {t.name} | " + " | ".join(line) + " |")
+    lines.append("| **mean** | " + " | ".join(f"{sum(v) / len(v):.2f}" if v else "–" for v in means.values()) + " |")
+    n = sorted({r["n_rollouts"] for r in rows.values()})
+    invalid = sum(round(r["distribution"].get("invalid", 0.0) * r["n_rollouts"]) for r in rows.values())
+    lines += ["", f"{', '.join(map(str, n))} rollouts per cell at the evaluation resets ({EVALUATION_SEEDS}+); "
+              f"invalid rollouts in the whole table: {invalid} (never counted as success). Avoid-only targets: success "
+              "= a behaviour other than the avoided ones came first (doing nothing is a failure).",
+              "", "Settings: " + json.dumps({k: v for k, v in settings.items() if k != "demo_targets"}) +
+              " (baselines' knobs chosen on validation resets: validation/settings.json).",
+              "", "Full distributions per cell: results.json (`dynaguide eval-report results.json`)."]
+    atomic_write_bytes(out / "results.md", ("\n".join(lines) + "\n").encode())
+    grouped_bars([t.name for t in exp.targets], [c.label for c in exp.columns], values, out / "plot.png", exp.title)
+
+
+def cmd_experiment(args) -> int:
+    import sys
+
+    from ...outdir import check_out_dir
+    from .commands import SHIPPED, _threads, read_settings
+    from .pipeline import PlayTableModels
+
+    _threads(args.threads)
+    exp = EXPERIMENTS[args.name]
+    out = Path(args.out or f"results/playtable/{exp.name}")
+    check_out_dir(out, resume=args.resume, overwrite=args.overwrite)
+    settings = read_settings(Path(args.settings or SHIPPED / "settings.json"))
+    models = PlayTableModels.load(args.root)
+    for path in args.reuse:
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"--reuse {path}: no such results file.")
+    run_experiment(exp, models, out, settings, args.rollouts, args.validation_rollouts, args.num_envs,
+                   [Path(p) for p in args.reuse], command="dynaguide " + " ".join(sys.argv[1:]), columns=args.columns)
+    print((out / "results.md").read_text())
+    return 0
+
+
+def add_commands(subparsers) -> None:
+    from ...argtypes import positive_int, threads
+
+    p = subparsers.add_parser("experiment", help="one of the paper's experiments on the play table (validated, resumable)")
+    p.add_argument("name", choices=sorted(EXPERIMENTS), help="; ".join(f"{k}: {e.title}" for k, e in EXPERIMENTS.items()))
+    p.add_argument("--root", default="runs/playtable", help="trained play-table stack (with `--stages gc` for GC/CFG)")
+    p.add_argument("--out", default=None, help="results directory (default: results/playtable/<name>)")
+    p.add_argument("--settings", default=None, help="DynaGuide's validated settings.json (default: the shipped one)")
+    p.add_argument("--rollouts", type=positive_int, default=100, help="rollouts per cell (evaluation resets)")
+    p.add_argument("--validation-rollouts", type=positive_int, default=40, help="rollouts per validation cell")
+    p.add_argument("--num-envs", type=positive_int, default=100)
+    p.add_argument("--reuse", nargs="*", default=[], help="results.json files whose rows may be reused when their "
+                   "provenance (settings, resets, models) equals the request's")
+    p.add_argument("--columns", nargs="*", default=None,
+                   help="only these method columns now (e.g. base dynaguide rank4); the report shows all finished cells")
+    p.add_argument("--threads", type=threads, default=0)
+    p.add_argument("--resume", action="store_true", help="keep finished cells already in --out")
+    p.add_argument("--overwrite", action="store_true", help="replace the files this command writes in --out")
+    p.set_defaults(func=cmd_experiment)
+
+
+__all__ = ["EXPERIMENTS", "Experiment", "Target", "Column", "run_experiment", "validate", "write_report", "success"]
