@@ -93,6 +93,74 @@ def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoen
     return results
 
 
+BENCH_METHODS = ("base", "dynaguide", "rank", "rank16", "itps", "gc", "cfg")
+
+
+def bench_methods(methods=BENCH_METHODS, batch_sizes=(1, 32), repeats: int = 5, seed: int = 0) -> dict:
+    """Every method's chunk through its ChunkPolicy (``dynaguide.baselines``), as a ratio to the base chunk.
+
+    The same reference networks as ``run_bench`` (random weights); the goal-conditioned policy is the
+    reference policy with a goal appended (goal = the flattened encoder latent). DynaGuide and itps
+    at M = 4; rank N = 4 (DynaGuide's denoiser budget) and N = 16; cfg with two positive goals
+    (three branches: ∅ and both goals); gc one goal per rollout.
+    """
+    import numpy as np
+
+    from .baselines import PositionConfig, build_method, goal_conditioned_config
+    from .dynamics.encoded import EncodedDynamics
+    from .encoders.base import build_encoder
+
+    unknown = sorted(set(methods) - set(BENCH_METHODS))
+    if unknown:
+        raise ValueError(f"unknown bench methods {unknown}; choose from {list(BENCH_METHODS)}.")
+    torch.manual_seed(seed)
+    base_config = PolicyConfig(lowdim_keys=("agent_pos",), lowdim_dims=(2,))
+    policy = DiffusionPolicy(base_config).eval()
+    encoder = build_encoder("autoencoder")
+    n, d = encoder.latent_shape
+    gc_policy = DiffusionPolicy(goal_conditioned_config(base_config, n * d)).eval()
+    c = policy.config
+    dyn = LatentDynamicsModel(DynamicsConfig(architecture="cached", num_tokens=n, token_dim=d, proprio_dim=2,
+                                             action_dim=c.action_dim, horizon=c.horizon)).eval().requires_grad_(False)
+    model = EncodedDynamics(encoder, dyn)
+    g = torch.Generator().manual_seed(seed)
+    goals = GoalSet(torch.randn(20, n, d, generator=g), sigma=float((n * d) ** 0.5))
+    goal_features = GoalSet(torch.randn(2, n * d, generator=g))
+    sampler4 = SamplerConfig(c.num_inference_steps, 4)
+    builders = {
+        "base": lambda: build_method("base", policy=policy),
+        "dynaguide": lambda: build_method("dynaguide", policy=policy, dynamics=model, goals=goals, scale=1.0,
+                                          sampler_config=sampler4),
+        "rank": lambda: build_method("rank", policy=policy, dynamics=model, goals=goals, num_samples=4),
+        "rank16": lambda: build_method("rank", policy=policy, dynamics=model, goals=goals, num_samples=16),
+        "itps": lambda: build_method("itps", policy=policy, start_fn=lambda o: o["agent_pos"][:, -1],
+                                     target_fn=lambda o: np.zeros_like(o["agent_pos"][:, -1]),
+                                     position=PositionConfig.touchcubes(0.85), scale=1.0, sampler_config=sampler4),
+        "gc": lambda: build_method("gc", policy=gc_policy, goals=GoalSet(goal_features.positives[:1])),
+        "cfg": lambda: build_method("cfg", policy=gc_policy, goals=goal_features, scale=2.0),
+    }
+    results: dict = {"threads": torch.get_num_threads(), "methods": list(methods)}
+    rng = np.random.default_rng(seed)
+    for b in batch_sizes:
+        obs = {"image": rng.integers(0, 256, (b, c.n_obs_steps, c.image_size, c.image_size, 3), dtype=np.uint8),
+               "agent_pos": rng.random((b, c.n_obs_steps, 2), dtype=np.float32)}
+        for name in ("base", *[m for m in methods if m != "base"]):
+            runner = builders[name]()
+            runner.reset(b)
+            results[f"{name}_b{b}"] = _median_time(lambda: runner.predict_chunk(obs), repeats)
+            results[f"{name}_b{b}_ratio"] = results[f"{name}_b{b}"] / results[f"base_b{b}"]
+    return results
+
+
+def format_methods(r: dict, batch_sizes) -> str:
+    lines = [f"torch threads {r['threads']}; chunk time per method, ratio to the base chunk in the same run", "",
+             "| method | " + " | ".join(f"batch {b}" for b in batch_sizes) + " |", "|---|" + "---|" * len(batch_sizes)]
+    for m in ("base", *[m for m in r["methods"] if m != "base"]):
+        lines.append(f"| {m} | " + " | ".join(f"{r[f'{m}_b{b}'] * 1e3:.0f} ms ({r[f'{m}_b{b}_ratio']:.2f}×)"
+                                             for b in batch_sizes) + " |")
+    return "\n".join(lines)
+
+
 def format_table(r: dict, batch_sizes) -> str:
     lines = [f"encoder {r['encoder']} latent {tuple(r['latent_shape'])}, torch threads {r['threads']}, "
              f"policy {r['policy_params_M']:.2f} M params", "",
@@ -109,6 +177,14 @@ def format_table(r: dict, batch_sizes) -> str:
 def cmd_bench(args) -> int:
     if args.threads:
         torch.set_num_threads(args.threads)
+    if args.methods:
+        r = bench_methods(tuple(args.methods), tuple(args.batch_sizes), args.repeats)
+        print(format_methods(r, args.batch_sizes))
+        if args.json:
+            from .atomic import atomic_write_json
+
+            atomic_write_json(args.json, r)
+        return 0
     r = run_bench(tuple(args.batch_sizes), args.repeats, args.encoder)
     print(format_table(r, args.batch_sizes))
     print(f"\nguided M=4 / base (cached, batch 1): {r['guided_m4_cached_b1_ratio']:.2f}× (target ≤ 5×); "
@@ -129,4 +205,6 @@ def add_commands(subparsers) -> None:
     p.add_argument("--encoder", default="autoencoder", choices=["autoencoder", "dino"])
     p.add_argument("--threads", type=threads, default=0)
     p.add_argument("--json", help="also write the figures to this JSON file")
+    p.add_argument("--methods", nargs="+", choices=BENCH_METHODS, default=None,
+                   help="time these methods' chunks (baselines included) as ratios to the base chunk, instead")
     p.set_defaults(func=cmd_bench)
