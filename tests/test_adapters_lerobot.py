@@ -1,31 +1,28 @@
-"""The LeRobot adapter against a REAL (tiny, random-weight) lerobot DiffusionPolicy.
+"""The LeRobot adapter against a REAL (random-weight) lerobot DiffusionPolicy with the real torchvision ResNet.
 
 Skipped only when lerobot is not installed (see requirements-lerobot.txt for the lean recipe).
+LeRobot is imported through :func:`dynaguide.adapters.lerobot_compat.lerobot_importing`: it makes
+a torchvision wheel whose compiled ops do not load beside this torch importable (the nms/qnms
+schemas, :mod:`dynaguide.adapters.torchvision_compat`) and hides transformers >= 5 from lerobot 0.4's
+groot config during the import. Nothing is faked: ``torchvision.models.resnet18`` is the real one.
 
-Import shims, for this test only and only when needed (documented in docs/lerobot.md):
-- torchvision is not installable beside this project's torch. lerobot imports it at module level
-  (``lerobot.datasets.utils``, ``modeling_diffusion``, transforms). When it is absent, a fake
-  ``torchvision`` package is put in ``sys.modules`` for the duration of the lerobot import only:
-  every attribute is a placeholder class that raises if used, except ``models.resnet18`` — a
-  two-conv backbone with BatchNorm (which lerobot replaces by GroupNorm) — so the real
-  ``DiffusionRgbEncoder`` (SpatialSoftmax, projection, camera stacking) runs on images.
-- transformers >= 5 breaks lerobot 0.4's groot config dataclass at import (lerobot pins
-  transformers < 5). The diffusion policy does not use transformers, so lerobot is told it is
-  absent (``lerobot.utils.import_utils._transformers_available = False``) during the import.
+Most tests use a small UNet so they run in seconds; ``test_default_size_policy_*`` use LeRobot's
+default ``DiffusionConfig`` sizes (ResNet18, 96 px images with an 84 px crop, 262.7 M parameters).
 """
 
 from __future__ import annotations
 
-import importlib
-import importlib.machinery
-import sys
 import types
 
 import pytest
 import torch
-from torch import nn
 
 pytest.importorskip("lerobot")
+from dynaguide.adapters.torchvision_compat import ensure_torchvision_importable  # noqa: E402
+
+if not ensure_torchvision_importable():
+    pytest.skip("lerobot's DiffusionPolicy needs torchvision: pip install --no-deps torchvision",
+                allow_module_level=True)
 
 from dynaguide.adapters import lerobot as adapter  # noqa: E402
 from dynaguide.adapters.errors import (  # noqa: E402
@@ -33,85 +30,21 @@ from dynaguide.adapters.errors import (  # noqa: E402
     AlreadySteeredError,
     UnsupportedPredictionTypeError,
 )
+from dynaguide.adapters.lerobot_compat import lerobot_importing  # noqa: E402
 from dynaguide.guidance import ObjectiveGuide, SamplerConfig  # noqa: E402
-
-TV_NAMES = ("torchvision", "torchvision.transforms", "torchvision.transforms.functional",
-            "torchvision.transforms.v2", "torchvision.models")
-
-
-def tiny_resnet18(weights=None):
-    """Stands in for torchvision.models.resnet18: lerobot keeps children()[:-2] as the backbone."""
-    assert weights is None, "the test backbone has no pretrained weights"
-    return nn.Sequential(nn.Conv2d(3, 16, 3, 2, 1), nn.BatchNorm2d(16), nn.ReLU(),
-                         nn.Conv2d(16, 32, 3, 2, 1), nn.BatchNorm2d(32), nn.ReLU(),
-                         nn.AdaptiveAvgPool2d(1), nn.Flatten())
-
-
-def _fake_torchvision() -> dict[str, types.ModuleType]:
-    def placeholder(name):
-        def init(self, *args, **kwargs):
-            raise RuntimeError(f"{name} is part of the test's fake torchvision and cannot be used")
-        return type(name.rsplit(".", 1)[-1], (), {"__init__": init})
-
-    modules = {}
-    for name in TV_NAMES:
-        module = types.ModuleType(name)
-        module.__spec__ = importlib.machinery.ModuleSpec(name, None, is_package=True)
-        module.__path__ = []
-
-        def getattr_(attr, _name=name):
-            if attr.startswith("__"):
-                raise AttributeError(attr)
-            return placeholder(f"{_name}.{attr}")
-
-        module.__getattr__ = getattr_
-        modules[name] = module
-    modules["torchvision"].transforms = modules["torchvision.transforms"]
-    modules["torchvision"].models = modules["torchvision.models"]
-    modules["torchvision.transforms"].functional = modules["torchvision.transforms.functional"]
-    modules["torchvision.transforms"].v2 = modules["torchvision.transforms.v2"]
-    modules["torchvision.models"].resnet18 = tiny_resnet18
-    return modules
 
 
 def import_lerobot_diffusion():
-    """Import lerobot's DiffusionPolicy, with the shims described in the module docstring if needed."""
-    has_torchvision = importlib.util.find_spec("torchvision") is not None
-    saved = {name: sys.modules.get(name) for name in TV_NAMES}
-    if not has_torchvision:
-        try:  # settle transformers' cached "torchvision absent" answer before the fake exists
-            import transformers.utils.import_utils as hf_imports
-            hf_imports.is_torchvision_available()
-        except ImportError:
-            pass
-        sys.modules.update(_fake_torchvision())
-    try:
-        import lerobot.utils.import_utils as lerobot_imports
-        saved_flag = lerobot_imports._transformers_available
-        try:
-            import transformers
-            if int(transformers.__version__.split(".")[0]) >= 5:
-                lerobot_imports._transformers_available = False
-        except ImportError:
-            pass
-        try:
-            from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
-            from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
-            from lerobot.policies.diffusion.modeling_diffusion import DiffusionModel, DiffusionPolicy
-            from lerobot.processor.normalize_processor import UnnormalizerProcessorStep
-        finally:
-            lerobot_imports._transformers_available = saved_flag
-    finally:
-        if not has_torchvision:
-            for name, module in saved.items():
-                if module is None:
-                    sys.modules.pop(name, None)
-                else:
-                    sys.modules[name] = module
+    with lerobot_importing():
+        import torchvision
+        from lerobot.configs.types import FeatureType, NormalizationMode, PolicyFeature
+        from lerobot.policies.diffusion.configuration_diffusion import DiffusionConfig
+        from lerobot.policies.diffusion.modeling_diffusion import DiffusionModel, DiffusionPolicy
+        from lerobot.processor.normalize_processor import UnnormalizerProcessorStep
     return types.SimpleNamespace(  # explicit: a linter must not see these imports as unused
         FeatureType=FeatureType, NormalizationMode=NormalizationMode, PolicyFeature=PolicyFeature,
         DiffusionConfig=DiffusionConfig, DiffusionModel=DiffusionModel, DiffusionPolicy=DiffusionPolicy,
-        UnnormalizerProcessorStep=UnnormalizerProcessorStep)
+        UnnormalizerProcessorStep=UnnormalizerProcessorStep, torchvision=torchvision)
 
 
 LR = import_lerobot_diffusion()
@@ -302,3 +235,63 @@ def test_action_transform_from_a_real_postprocessor_pipeline(policy):
     x = torch.rand(3, HORIZON, ACTION) * 2 - 1
     expected = postprocessor(x[:, adapter.executed_window(policy)])  # what LeRobot sends to the robot
     torch.testing.assert_close(adapter.make_action_transform(policy, postprocessor)(x), expected)
+
+
+def test_the_backbone_is_torchvisions_real_resnet18(policy):
+    backbone = policy.diffusion.rgb_encoder.backbone
+    blocks = [m for m in backbone.modules() if isinstance(m, LR.torchvision.models.resnet.BasicBlock)]
+    assert len(blocks) == 8  # resnet18: 4 stages x 2 basic blocks, the last two children dropped by lerobot
+    assert LR.torchvision.__version__.split("+")[0] and not hasattr(backbone, "_fake")
+
+
+# ---- LeRobot's default DiffusionConfig sizes ---------------------------------------------------------
+
+DEFAULT_IMAGE = (3, 96, 96)
+
+
+def make_default_policy(scheduler, num_inference_steps):
+    """DiffusionConfig() defaults (ResNet18, UNet down_dims (512, 1024, 2048), horizon 16, 100 train
+    steps), as for pusht: a 96 px camera with LeRobot's 84 px crop."""
+    torch.manual_seed(0)
+    config = LR.DiffusionConfig(
+        input_features={"observation.state": LR.PolicyFeature(LR.FeatureType.STATE, (ACTION,)),
+                        "observation.image": LR.PolicyFeature(LR.FeatureType.VISUAL, DEFAULT_IMAGE)},
+        output_features={"action": LR.PolicyFeature(LR.FeatureType.ACTION, (ACTION,))},
+        crop_shape=(84, 84), noise_scheduler_type=scheduler, num_inference_steps=num_inference_steps, device="cpu")
+    return LR.DiffusionPolicy(config).eval()
+
+
+def check_default_size_policy(scheduler, num_inference_steps, expected_steps):
+    policy = make_default_policy(scheduler, num_inference_steps)
+    assert policy.config.vision_backbone == "resnet18" and policy.config.down_dims == (512, 1024, 2048)
+    assert policy.config.num_train_timesteps == 100 and policy.diffusion.num_inference_steps == expected_steps
+    assert abs(sum(p.numel() for p in policy.parameters()) / 1e6 - 262.7) < 0.1
+    g = torch.Generator().manual_seed(3)
+    obs = {"observation.state": torch.randn(2, ACTION, generator=g),
+           "observation.image": torch.rand(2, *DEFAULT_IMAGE, generator=g)}
+    horizon = policy.config.horizon
+    noise = torch.randn(2, horizon, ACTION, generator=g)
+
+    def chunk(seed=0):
+        policy.reset()
+        torch.manual_seed(seed)
+        first = policy.select_action(dict(obs), noise=noise)
+        return torch.cat([first[:, None], torch.stack(list(policy._queues["action"]), dim=1)], dim=1)
+
+    reference = chunk()
+    with adapter.steer(policy, guide_factory(policy, 0.0)):
+        same = chunk()
+    with adapter.steer(policy, guide_factory(policy, 1.0)) as handle:
+        steered = chunk()
+    assert torch.equal(same, reference)  # scale 0 is the unpatched policy, bit for bit
+    assert handle.chunks_sampled == 1 and steered.shape == (2, policy.config.n_action_steps, ACTION)
+    assert (closeness(steered) > closeness(reference) + 0.5).all(), (closeness(reference), closeness(steered))
+
+
+def test_default_size_policy_ddim10_scale_zero_identity_and_steering():
+    check_default_size_policy("DDIM", 10, 10)
+
+
+@pytest.mark.slow
+def test_default_size_policy_ddpm100_scale_zero_identity_and_steering():
+    check_default_size_policy("DDPM", None, 100)  # DDPM runs all 100 training steps at inference

@@ -37,6 +37,11 @@ SIDECAR = "dynaguide_encoder.json"
 
 
 def _transformers():
+    # transformers imports torchvision whenever it is installed; a wheel whose compiled ops do not load
+    # beside this torch would fail that import (see dynaguide.adapters.torchvision_compat)
+    from dynaguide.adapters.torchvision_compat import ensure_torchvision_importable
+
+    ensure_torchvision_importable()
     try:
         import transformers
     except ImportError as e:  # pragma: no cover - depends on the environment

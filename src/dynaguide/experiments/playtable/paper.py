@@ -78,10 +78,10 @@ class Experiment:
         scale, sigma, repeats = 0.0, settings["sigma"], 1
         if column.method in ("dynaguide", "itps"):  # gradient guidance: M of Algorithm 1 as DynaGuide's
             repeats = settings["repeats"]
-        if column.method == "dynaguide":
-            scale = settings["scale"]
-        elif column.tuned:
+        if column.tuned:
             scale = settings[column.key]
+        elif column.method == "dynaguide":
+            scale = settings["scale"]
         name = self.cell_name(column, target) + (f"-s{scale:g}" if seeds == "validation" else "")
         return PlayTableRun(name, column.method, target.seek, target.avoid, scale=scale, sigma=sigma, repeats=repeats,
                             mode=column.mode, reset_target=target.reset_target, num_samples=column.num_samples)
@@ -94,6 +94,7 @@ RANK = Column("rank4", "sampling + ranking (N=4)", "rank", num_samples=4)
 GC = Column("gc", "GC", "gc")
 ITPS = Column("itps", "position guidance (ITPS)", "itps", tuned="scale")
 CFG = Column("cfg", "CFG", "cfg", tuned="scale")
+DYNAGUIDE_TUNED = Column("dynaguide", "DynaGuide", "dynaguide", tuned="scale")  # s chosen on this experiment's validation
 
 _exp1_paper = {("button_on", "dynaguide"): "0.70", ("button_off", "dynaguide"): "0.70",
                ("switch_on", "dynaguide"): "0.74", ("switch_off", "dynaguide"): "0.76",
@@ -125,9 +126,9 @@ EXPERIMENTS: dict[str, Experiment] = {
          Target("no-drawer", avoid=_part("drawer")),
          Target("no-door", avoid=_part("door")),
          Target("no-drawer-no-door", avoid=_part("drawer") + _part("door"))],
-        [BASE, DYNAGUIDE, RANK, CFG],
+        [BASE, DYNAGUIDE_TUNED, RANK, CFG],
         [Target("button-or-switch", _part("button") + _part("switch"))],
-        grids={"cfg": (1.0, 2.0, 4.0)},
+        grids={"dynaguide": (16.0, 32.0, 64.0), "cfg": (1.0, 2.0, 4.0)},
         paper={("button-or-switch", "dynaguide"): "≈0.80", ("button-or-door", "dynaguide"): "≈0.80",
                ("switch-or-button-or-door", "dynaguide"): "≈0.80", ("button-or-switch", "cfg"): "0.55",
                ("button-or-door", "cfg"): "0.65", ("switch-or-button-or-door", "cfg"): "0.69"},
@@ -143,6 +144,19 @@ def success(row: dict, target: Target) -> float:
     if target.seek:
         return float(sum(d.get(b, 0.0) for b in target.seek))
     return float(1.0 - sum(d.get(b, 0.0) for b in target.avoid) - d.get("none", 0.0) - d.get("invalid", 0.0))
+
+
+BASELINES = ("rank", "gc", "gc-her", "itps", "cfg")  # methods DynaGuide is compared against (not base, not itself)
+
+
+def _ratio(scores: dict[str, float], columns: list[Column]) -> str:
+    """DynaGuide's success over the strongest baseline's in the same row ("–" if either is missing)."""
+    method = {c.key: c.method for c in columns}
+    rivals = [v for k, v in scores.items() if method[k] in BASELINES]
+    if "dynaguide" not in scores or not rivals:
+        return "–"
+    best = max(rivals)
+    return f"{scores['dynaguide'] / best:.2f}×" if best > 0 else "∞"
 
 
 def _stderr(p: float, n: int) -> float:
@@ -210,8 +224,8 @@ def write_report(exp: Experiment, out: Path, settings: dict) -> None:
     rows = ResultsFile(out / "results.json").rows
     lines = [f"# {exp.title}", "", "Success ± standard error (the paper's CALVIN number in brackets where it "
              "reports one); bold: the best in the row.", "",
-             "| target | " + " | ".join(c.label for c in exp.columns) + " |",
-             "|---|" + "|".join("--:" for _ in exp.columns) + "|"]
+             "| target | " + " | ".join(c.label for c in exp.columns) + " | DynaGuide / strongest baseline |",
+             "|---|" + "|".join("--:" for _ in exp.columns) + "|--:|"]
     means: dict[str, list[float]] = {c.key: [] for c in exp.columns}
     values: dict[tuple[str, str], tuple[float, float]] = {}
     for t in exp.targets:
@@ -230,8 +244,10 @@ def write_report(exp: Experiment, out: Path, settings: dict) -> None:
             cell = f"**{cell}**" if p == best else cell
             paper = exp.paper.get((t.name, c.key))
             line.append(cell + (f" [{paper}]" if paper else ""))
-        lines.append(f"| {t.name} | " + " | ".join(line) + " |")
-    lines.append("| **mean** | " + " | ".join(f"{sum(v) / len(v):.2f}" if v else "–" for v in means.values()) + " |")
+        lines.append(f"| {t.name} | " + " | ".join(line) + f" | {_ratio(scores, exp.columns)} |")
+    mean = {k: sum(v) / len(v) for k, v in means.items() if v}
+    lines.append("| **mean** | " + " | ".join(f"{mean[c.key]:.2f}" if c.key in mean else "–" for c in exp.columns)
+                 + f" | {_ratio(mean, exp.columns)} |")
     n = sorted({r["n_rollouts"] for r in rows.values()})
     invalid = sum(round(r["distribution"].get("invalid", 0.0) * r["n_rollouts"]) for r in rows.values())
     lines += ["", f"{', '.join(map(str, n))} rollouts per cell at the evaluation resets ({EVALUATION_SEEDS}+); "
