@@ -87,6 +87,28 @@ def test_every_baseline_runs_in_the_toy_harness_beside_dynaguide(trained, tmp_pa
         tc.ToyRun("gc-x", "gc", ("blue",), ("red",))
 
 
+def test_scene_goals_are_embedded_once_per_batch_of_scenes(trained):
+    models = tc.ToyModels.load(trained.root)
+    calls = []
+
+    def embed(images):
+        calls.append(len(images))
+        return models.encoder(images)
+
+    source = tc.scene_goal_source(embed, ("blue",), ("red",))
+    rng = np.random.default_rng(0)
+    state = rng.uniform(-0.8, 0.8, (3, 2, 12)).astype(np.float32)
+    first = source({"state": state})
+    moved = state.copy()
+    moved[..., 0:4] += 0.1  # the agent moves, the squares stay: the same goals, not embedded again
+    assert source({"state": moved}) is first and len(calls) == 2
+    fresh = tc.scene_goal_source(models.encoder, ("blue",), ("red",))({"state": state})
+    assert torch.equal(first.positives, fresh.positives) and torch.equal(first.negatives, fresh.negatives)
+    other = state.copy()
+    other[..., 4:6] += 0.1  # a new scene: embedded anew
+    assert not torch.equal(source({"state": other}).positives, first.positives) and len(calls) == 4
+
+
 def test_scene_goal_images_show_the_agent_at_the_target_square():
     from dynaguide.envs.touchcubes import TouchCubesVecEnv
 

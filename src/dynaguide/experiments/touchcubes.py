@@ -293,9 +293,17 @@ def scene_goal_source(embed_goals: Callable, seek=(), avoid=(), sigma: float = 1
             banks.append(latents.view(state.shape[0], len(SIDES), *latents.shape[1:]))
         return torch.cat(banks, dim=1)
 
+    cache: dict[bytes, GoalSet] = {}
+
     def goals(obs_history: dict[str, np.ndarray]) -> GoalSet:
         state = obs_history["state"][:, -1]
-        return GoalSet(embed(state, seek), embed(state, avoid), sigma=sigma, per_sample=True)
+        # the renders depend only on the square centres, which never move within an episode: a batch's
+        # goals are computed at its first chunk and reused (bit for bit the same) until the scenes change
+        key = np.ascontiguousarray(state[:, 4:12]).tobytes()
+        if key not in cache:
+            cache.clear()
+            cache[key] = GoalSet(embed(state, seek), embed(state, avoid), sigma=sigma, per_sample=True)
+        return cache[key]
 
     return goals
 

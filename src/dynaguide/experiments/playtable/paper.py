@@ -7,8 +7,9 @@ and a list of methods (columns). Running it:
 
 1. **validation** — every method with a free knob (λ of ``itps``, w of ``cfg``) is run over its
    grid on ``validation_targets`` at the validation resets (``VALIDATION_SEEDS``); the best mean
-   success wins (ties: the gentler value). DynaGuide's scale, σ and M are the ones
-   ``playtable-validate`` chose on the same resets (the shipped ``settings.json``).
+   success wins (ties: the gentler value). DynaGuide's σ and M — and its scale, unless the
+   experiment tunes it too (Exp 4) — are the ones ``playtable-validate`` chose on the same resets
+   (the shipped ``settings.json``).
 2. **evaluation** — every (target, method) cell at the evaluation resets (``EVALUATION_SEEDS``,
    disjoint from every validation reset), ``--rollouts`` each, written to ``results.json`` row by
    row (an interrupted run resumes without repeating finished cells; ``--reuse`` takes rows of
