@@ -33,7 +33,7 @@ from dynaguide.adapters.errors import (
 from dynaguide.guidance import ObjectiveGuide, SamplerConfig
 
 DA, DO, T, TO, TA = 2, 3, 8, 2, 4
-TARGET = torch.tensor([1.5, -0.5])  # raw action units
+TARGET = torch.tensor([1.5, -0.5])  # in the units the objective sees
 
 
 def ddim():
@@ -161,12 +161,25 @@ def test_diffusion_policy_scale_zero_is_exact_and_guidance_improves(global_cond)
         obs = dp_obs()
         guided = policy.predict_action(obs)
     assert torch.equal(same["trajectory"], reference["trajectory"])
-    assert (closeness(guided["action"]) > closeness(reference["action"]) + 0.5).all()
+    normalised = policy.normalizer["action"].normalize  # the guide works in the policy's normalised units
+    assert (closeness(normalised(guided["action"])) > closeness(normalised(reference["action"])) + 0.5).all()
     assert seen_obs[-1] is obs and handle.chunks_sampled == 1
-    assert set(seen_shapes) == {(3, TA, DA)}  # the guide saw executed raw actions, never obs channels
+    assert set(seen_shapes) == {(3, TA, DA)}  # the guide saw executed actions, never obs channels
     if not global_cond:  # the inpainted observations are exactly the condition data
         nobs = policy.normalizer["obs"].normalize(obs["obs"])
         assert torch.equal(guided["trajectory"][:, :TO, DA:], nobs)
+
+
+def test_diffusion_policy_transform_is_normalised_unless_raw_units_is_asked_for():
+    policy = FakeDiffusionUnetLowdimPolicy(True)
+    x = torch.randn(2, T, DA)
+    executed = x[:, TO - 1:TO - 1 + TA]
+    assert torch.equal(dp.make_action_transform(policy)(x), executed)
+    assert torch.equal(dp.make_action_transform(policy, "full")(x), x)
+    raw = dp.make_action_transform(policy, raw_units=True)(x)
+    assert torch.equal(raw, policy.normalizer["action"].unnormalize(executed))
+    with pytest.raises(TypeError, match="raw_units"):
+        dp.make_action_transform(policy, raw_units="yes")
 
 
 def test_action_dims_guide_zeroes_the_observation_channels():
@@ -266,7 +279,7 @@ def test_robomimic_unguided_matches_the_authors_loop_and_guidance_improves(ema):
     ours = rm.sample_actions(algo, cond, noise=noise)
     assert torch.equal(ours, reference)
     window = rm.executed_window(algo)
-    guide = ObjectiveGuide(lambda a: -((a - 0.3) ** 2).sum((1, 2)), 1.0, action_transform=lambda x: x[:, window])
+    guide = ObjectiveGuide(lambda a: -((a - 0.3) ** 2).sum((1, 2)), 1.0, action_transform=rm.make_action_transform(algo))
     guided = rm.sample_actions(algo, cond, guide, noise=noise)
     dist = lambda a: ((a[:, window] - 0.3) ** 2).sum((1, 2))  # noqa: E731
     assert (dist(guided) < dist(reference)).all()
@@ -332,7 +345,7 @@ def test_lerobot_layout_ddpm_scale_zero_exact_and_guided():
     def factory(scale):
         def make(raw):
             seen.append(raw)
-            return ObjectiveGuide(closeness, scale, action_transform=lr.make_action_transform(policy, stats))
+            return ObjectiveGuide(closeness, scale, action_transform=lr.make_action_transform(policy, raw_units=stats))
         return make
 
     with lr.steer(policy, factory(0.0)):

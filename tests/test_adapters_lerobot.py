@@ -190,19 +190,36 @@ def test_state_only_policy_and_predict_action_chunk_path():
     assert (closeness(guided) > closeness(reference)).all()
 
 
-def test_action_transform_matches_lerobots_own_unnormalizer(policy):
-    stats = {"action": {"min": torch.tensor([-2.0, 0.0]), "max": torch.tensor([2.0, 10.0]),
-                        "mean": torch.tensor([0.5, 3.0]), "std": torch.tensor([1.5, 2.0])}}
+def test_default_action_transform_is_the_executed_window_in_normalised_units(policy):
     x = torch.rand(3, HORIZON, ACTION) * 2 - 1
-    for mode in (LR.NormalizationMode.MIN_MAX, LR.NormalizationMode.MEAN_STD):
-        step = LR.UnnormalizerProcessorStep(
-            features={"action": LR.PolicyFeature(LR.FeatureType.ACTION, (ACTION,))},
-            norm_map={LR.FeatureType.ACTION: mode}, stats=stats)
-        expected = step._normalize_action(x[:, adapter.executed_window(policy)], inverse=True)
-        ours = adapter.make_action_transform(policy, stats, mode)(x)
-        from_pipeline = adapter.make_action_transform(policy, types.SimpleNamespace(steps=[step]))(x)
-        torch.testing.assert_close(ours, expected)
-        torch.testing.assert_close(from_pipeline, expected)
+    assert torch.equal(adapter.make_action_transform(policy)(x), x[:, N_OBS - 1:N_OBS - 1 + N_ACT])
+    assert torch.equal(adapter.make_action_transform(policy, "full")(x), x)
+
+
+STATS = {"action": {"min": torch.tensor([-2.0, 0.0]), "max": torch.tensor([2.0, 10.0]),
+                    "mean": torch.tensor([0.5, 3.0]), "std": torch.tensor([1.5, 2.0]),
+                    "q01": torch.tensor([-1.9, 0.5]), "q99": torch.tensor([1.9, 9.5]),
+                    "q10": torch.tensor([-1.0, 2.0]), "q90": torch.tensor([1.0, 8.0])}}
+
+
+@pytest.mark.parametrize("mode", ["MIN_MAX", "MEAN_STD", "QUANTILES", "QUANTILE10"])
+def test_raw_unit_transform_and_normaliser_match_lerobots_own_steps(policy, mode):
+    from lerobot.processor.normalize_processor import NormalizerProcessorStep
+
+    mode = LR.NormalizationMode[mode]
+    features = {"action": LR.PolicyFeature(LR.FeatureType.ACTION, (ACTION,))}
+    unnormalizer = LR.UnnormalizerProcessorStep(features=features, norm_map={LR.FeatureType.ACTION: mode}, stats=STATS)
+    normalizer = NormalizerProcessorStep(features=features, norm_map={LR.FeatureType.ACTION: mode}, stats=STATS)
+    x = torch.rand(3, HORIZON, ACTION) * 2 - 1
+    expected = unnormalizer._normalize_action(x[:, adapter.executed_window(policy)], inverse=True)
+    ours = adapter.make_action_transform(policy, raw_units=STATS, mode=mode)(x)
+    from_pipeline = adapter.make_action_transform(policy, raw_units=types.SimpleNamespace(steps=[unnormalizer]))(x)
+    torch.testing.assert_close(ours, expected)
+    torch.testing.assert_close(from_pipeline, expected)
+    raw = torch.randn(5, 4, ACTION) * 3
+    torch.testing.assert_close(adapter.action_normalizer(STATS, mode)(raw), normalizer._normalize_action(raw, inverse=False))
+    torch.testing.assert_close(adapter.action_unnormalizer(STATS, mode)(adapter.action_normalizer(STATS, mode)(raw)), raw,
+                               atol=1e-5, rtol=1e-5)
     assert adapter.executed_window(policy) == slice(N_OBS - 1, N_OBS - 1 + N_ACT)
 
 
@@ -234,7 +251,7 @@ def test_action_transform_from_a_real_postprocessor_pipeline(policy):
     _, postprocessor = make_pre_post_processors(policy.config, dataset_stats=stats)
     x = torch.rand(3, HORIZON, ACTION) * 2 - 1
     expected = postprocessor(x[:, adapter.executed_window(policy)])  # what LeRobot sends to the robot
-    torch.testing.assert_close(adapter.make_action_transform(policy, postprocessor)(x), expected)
+    torch.testing.assert_close(adapter.make_action_transform(policy, raw_units=postprocessor)(x), expected)
 
 
 def test_the_backbone_is_torchvisions_real_resnet18(policy):

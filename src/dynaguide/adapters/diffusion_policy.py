@@ -12,7 +12,8 @@ with ``self.model`` a ``ConditionalUnet1D(sample, timestep, local_cond, global_c
 (``obs_as_global_cond=False``) it is ``(B, T, action_dim + obs_dim)``; the known entries
 (``condition_mask``) are written back before every model call and once at the end. The adapter keeps
 exactly that, and guides only the action dimensions ``[..., :action_dim]``: the guide sees an action
-chunk ``(B, T, action_dim)`` in the policy's normalised action space.
+chunk ``(B, T, action_dim)`` in the policy's normalised action space, and :func:`make_action_transform`
+keeps it there by default (raw units only with ``raw_units=True``).
 
 ``attach`` swaps the instance's ``conditional_sample`` and wraps ``predict_action(obs_dict)`` to
 capture the raw (un-normalised: the normaliser runs inside ``predict_action``) observation dict for
@@ -97,16 +98,23 @@ def executed_window(policy: Any) -> slice:
     return slice(start, start + int(policy.n_action_steps))
 
 
-def make_action_transform(policy: Any, unnormalize: bool = True, window: str = "executed") -> Callable[[torch.Tensor], torch.Tensor]:
-    """Map the guided (normalised, full-horizon) action chunk to raw executed actions, differentiably:
-    ``policy.normalizer['action'].unnormalize(x[:, executed_window])``."""
+def make_action_transform(policy: Any, window: str = "executed", *, raw_units: bool = False) -> Callable[[torch.Tensor], torch.Tensor]:
+    """Map the guided (normalised, full-horizon) action chunk to what the dynamics model was trained on.
+
+    Default: the executed window in the policy's normalised units, ``x[:, executed_window]`` (what
+    ``dynaguide train-dynamics`` trains on). ``raw_units=True`` is only for a model trained on raw
+    chunks: it adds the policy's own differentiable un-normalisation,
+    ``policy.normalizer['action'].unnormalize(x[:, executed_window])``.
+    """
     if window not in ("executed", "full"):
         raise ValueError(f"window must be 'executed' or 'full', got {window!r}.")
+    if not isinstance(raw_units, bool):
+        raise TypeError(f"raw_units must be True or False, got {raw_units!r} (the window is the first argument).")
     part = executed_window(policy) if window == "executed" else slice(None)
 
     def transform(x: torch.Tensor) -> torch.Tensor:
         x = x[:, part]
-        return policy.normalizer["action"].unnormalize(x) if unnormalize else x
+        return policy.normalizer["action"].unnormalize(x) if raw_units else x
 
     return transform
 

@@ -17,9 +17,15 @@ compute its observation context (e.g. the dynamics model's image tokens) once, n
 3. the batch given to ``policy.diffusion.generate_actions`` (``n_obs_steps``-stacked, policy space);
 4. ``None`` when ``conditional_sample`` is called directly.
 
-The guide works on LeRobot's *normalised* action chunk ``(B, horizon, action_dim)``. A dynamics model
-trained on raw executed chunks needs :func:`make_action_transform` (executed window + differentiable
-un-normalisation); autograd then applies the chain rule through it. LeRobot's ``select_action`` and
+Action space: the guide works on LeRobot's *normalised* action chunk ``(B, horizon, action_dim)``,
+and so does a dynamics model trained by ``dynaguide train-dynamics`` (it normalises the dataset's
+actions with the policy's own statistics, :func:`action_normalizer`, before training). So the default
+:func:`make_action_transform` only takes the executed window; it does not change units. Guidance in
+raw action units is opt-in and explicit (``make_action_transform(policy, raw_units=postprocessor)``,
+a differentiable un-normalisation, for a model trained on raw chunks); autograd then applies the
+chain rule through it. Raw units and normalised units must never be mixed: the noise augmentation a
+dynamics model is trained with perturbs whatever units its data holds, and guidance queries the
+model at noise levels defined in the policy's normalised space. LeRobot's ``select_action`` and
 ``predict_action_chunk`` run under ``@torch.no_grad``; guides re-enable gradients themselves
 (:class:`~dynaguide.guidance.ObjectiveGuide` does).
 """
@@ -128,62 +134,79 @@ def executed_window(policy: Any) -> slice:
     return slice(start, start + int(policy.config.n_action_steps))
 
 
+BOUNDS = {"MIN_MAX": ("min", "max"), "QUANTILES": ("q01", "q99"), "QUANTILE10": ("q10", "q90")}
+
+
 def action_unnormalizer(stats: Any, mode: str = "MIN_MAX", eps: float = 1e-8) -> Callable[[torch.Tensor], torch.Tensor]:
     """The inverse of LeRobot's action normalisation, as a differentiable map normalised -> raw actions.
 
     Args:
         stats: the action statistics: a mapping with ``min``/``max`` (MIN_MAX), ``mean``/``std``
             (MEAN_STD), ``q01``/``q99`` (QUANTILES) or ``q10``/``q90`` (QUANTILE10) — e.g.
-            ``dataset.meta.stats["action"]``; a whole stats dict with an ``"action"`` entry; or the
-            post-processor pipeline from ``make_pre_post_processors`` (its un-normaliser step's stats
-            and mode are used, and ``mode`` is ignored).
+            ``dataset.meta.stats["action"]``; a whole stats dict with an ``"action"`` entry; or a
+            LeRobot processor pipeline from ``make_pre_post_processors`` (its normaliser or
+            un-normaliser step's stats and mode are used, and ``mode`` is ignored).
         mode: LeRobot's ``NormalizationMode`` for actions (name or enum).
         eps: the denominator LeRobot substitutes when max == min (its ``eps``, default 1e-8).
     """
-    stats, mode = _action_stats_and_mode(stats, mode)
-    name = str(getattr(mode, "value", mode)).upper()
-
-    def tensor(key: str) -> torch.Tensor:
-        if key not in stats:
-            raise ValueError(f"{name} un-normalisation needs action stats {key!r}; got keys {sorted(stats)}.")
-        return torch.as_tensor(_to_numpy_like(stats[key]), dtype=torch.float32)
-
+    name, tensors = _affine_stats(stats, mode)
     if name == "IDENTITY":
         return lambda x: x
     if name == "MEAN_STD":
-        mean, std = tensor("mean"), tensor("std")
+        mean, std = tensors
         return lambda x: x * std.to(x) + mean.to(x)  # x_raw = x·std + mean
-    bounds = {"MIN_MAX": ("min", "max"), "QUANTILES": ("q01", "q99"), "QUANTILE10": ("q10", "q90")}
-    if name not in bounds:
-        raise ValueError(f"unknown action normalisation mode {name!r}; LeRobot's are IDENTITY, MEAN_STD, {', '.join(bounds)}.")
-    low, high = (tensor(k) for k in bounds[name])
+    low, high = tensors
     span = torch.where(high - low == 0, torch.full_like(low, eps), high - low)
     return lambda x: (x + 1) / 2 * span.to(x) + low.to(x)  # x_raw = (x + 1)/2 · (high − low) + low
 
 
-def make_action_transform(policy: Any, stats: Any = None, mode: str | None = None,
-                          window: str = "executed") -> Callable[[torch.Tensor], torch.Tensor]:
-    """Map the sampler's chunk (normalised, full horizon) to what a dynamics model trained on executed
-    raw chunks sees: ``unnormalize(x[:, executed_window])``.
+def action_normalizer(stats: Any, mode: str = "MIN_MAX", eps: float = 1e-8) -> Callable[[torch.Tensor], torch.Tensor]:
+    """LeRobot's action normalisation (raw -> normalised), exactly as its ``NormalizerProcessorStep`` does it.
+
+    ``train-dynamics`` maps a dataset's actions into the policy's normalised space with this, so the
+    dynamics model and the guide see the same units. Arguments as for :func:`action_unnormalizer`.
+    """
+    name, tensors = _affine_stats(stats, mode)
+    if name == "IDENTITY":
+        return lambda x: x
+    if name == "MEAN_STD":
+        mean, std = tensors
+        return lambda x: (x - mean.to(x)) / (std.to(x) + eps)
+    low, high = tensors
+    span = torch.where(high - low == 0, torch.full_like(low, eps), high - low)
+    return lambda x: 2 * (x - low.to(x)) / span.to(x) - 1
+
+
+def make_action_transform(policy: Any, window: str = "executed", *, raw_units: Any = None,
+                          mode: str | None = None) -> Callable[[torch.Tensor], torch.Tensor]:
+    """Map the sampler's chunk (normalised, full horizon) to what the dynamics model was trained on.
+
+    By default that is the executed window in the policy's normalised units,
+    ``x[:, executed_window]`` — what ``dynaguide train-dynamics`` trains on.
 
     Args:
         policy: the LeRobot policy (for the window and the default normalisation mode).
-        stats: action statistics as for :func:`action_unnormalizer`; None keeps normalised actions.
-        mode: normalisation mode; defaults to ``policy.config.normalization_mapping["ACTION"]``.
         window: ``"executed"`` (the n_action_steps LeRobot runs) or ``"full"`` (the whole horizon).
+        raw_units: only for a dynamics model trained on *raw* action chunks: action statistics as for
+            :func:`action_unnormalizer` (e.g. the postprocessor pipeline); the window is then mapped to
+            raw units with the differentiable inverse of LeRobot's normalisation.
+        mode: normalisation mode for ``raw_units`` given as plain stats; defaults to
+            ``policy.config.normalization_mapping["ACTION"]``.
     """
     if window not in ("executed", "full"):
         raise ValueError(f"window must be 'executed' or 'full', got {window!r}.")
     part = executed_window(policy) if window == "executed" else slice(None)
-    if mode is None:
-        mapping = getattr(policy.config, "normalization_mapping", {}) or {}
-        mode = mapping.get("ACTION", "MIN_MAX")
-    unnormalize = (lambda x: x) if stats is None else action_unnormalizer(stats, mode)
+    if raw_units is None:
+        return lambda x: x[:, part]
+    unnormalize = action_unnormalizer(raw_units, policy_action_mode(policy) if mode is None else mode)
+    return lambda x: unnormalize(x[:, part])
 
-    def transform(x: torch.Tensor) -> torch.Tensor:
-        return unnormalize(x[:, part])
 
-    return transform
+def policy_action_mode(policy_or_config: Any) -> Any:
+    """The policy's action ``NormalizationMode`` (``config.normalization_mapping["ACTION"]``), MIN_MAX if unset."""
+    config = getattr(policy_or_config, "config", policy_or_config)
+    mapping = getattr(config, "normalization_mapping", {}) or {}
+    return mapping.get("ACTION", "MIN_MAX")
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -281,15 +304,34 @@ def _make_guided_conditional_sample(handle: LeRobotSteering, policy: Any) -> Cal
     return conditional_sample
 
 
+def _affine_stats(stats: Any, mode: Any) -> tuple[str, tuple[torch.Tensor, ...]]:
+    """(mode name, the two float32 stat tensors the mode's affine map uses)."""
+    stats, mode = _action_stats_and_mode(stats, mode)
+    name = str(getattr(mode, "value", mode)).upper()
+
+    def tensor(key: str) -> torch.Tensor:
+        if key not in stats:
+            raise ValueError(f"{name} action normalisation needs action stats {key!r}; got keys {sorted(stats)}.")
+        return torch.as_tensor(_to_numpy_like(stats[key]), dtype=torch.float32)
+
+    if name == "IDENTITY":
+        return name, ()
+    if name == "MEAN_STD":
+        return name, (tensor("mean"), tensor("std"))
+    if name not in BOUNDS:
+        raise ValueError(f"unknown action normalisation mode {name!r}; LeRobot's are IDENTITY, MEAN_STD, {', '.join(BOUNDS)}.")
+    return name, tuple(tensor(k) for k in BOUNDS[name])
+
+
 def _action_stats_and_mode(stats: Any, mode: Any) -> tuple[Mapping[str, Any], Any]:
     steps = getattr(stats, "steps", None)
     if steps is not None:  # a LeRobot processor pipeline: use its un-normaliser step
         for step in steps:
             step_stats = getattr(step, "stats", None)
-            if step_stats and "action" in step_stats and hasattr(step, "norm_map"):
+            if step_stats and "action" in step_stats and hasattr(step, "norm_map"):  # (un)normaliser step
                 step_mode = next((m for k, m in step.norm_map.items() if str(getattr(k, "value", k)) == "ACTION"), mode)
                 return step_stats["action"], step_mode
-        raise ValueError("the processor pipeline has no normalisation step holding 'action' stats.")
+        raise ValueError("the processor pipeline has no (un)normaliser step holding 'action' stats.")
     if not isinstance(stats, Mapping):
         raise TypeError(f"action stats must be a mapping (e.g. dataset.meta.stats['action']); got {type(stats).__name__}.")
     if "action" in stats and isinstance(stats["action"], Mapping):

@@ -13,7 +13,7 @@ their action queue, as the authors' sampling baseline does).
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import torch
 
@@ -91,6 +91,14 @@ def executed_window(algo: Any) -> slice:
     horizon = algo.algo_config.horizon
     start = int(horizon.observation_horizon) - 1
     return slice(start, start + int(horizon.action_horizon))
+
+
+def make_action_transform(algo: Any, window: str = "executed") -> Callable[[torch.Tensor], torch.Tensor]:
+    """The chunk the dynamics model sees: the executed window, in the algo's normalised units (as sampled)."""
+    if window not in ("executed", "full"):
+        raise ValueError(f"window must be 'executed' or 'full', got {window!r}.")
+    part = executed_window(algo) if window == "executed" else slice(None)
+    return lambda x: x[:, part]
 
 
 def inference_steps(algo: Any) -> int:
