@@ -66,6 +66,8 @@ class PlayTableRun:
         d = dataclasses.asdict(self)
         if self.method != "rank":
             d.pop("num_samples")
+        if self.method == "cfg":
+            d["goals_per_behaviour"] = CFG_GOALS_PER_BEHAVIOUR
         return d
 
     @property
@@ -96,8 +98,9 @@ def obs_transform(models: PlayTableModels):
     return transform
 
 
-def goal_set(models: PlayTableModels, seek=(), avoid=(), sigma: float = 1.0) -> GoalSet:
-    """Eq. 2 conditions: φ of the held-out demo finals of the sought / avoided behaviours."""
+def goal_set(models: PlayTableModels, seek=(), avoid=(), sigma: float = 1.0, per_behaviour: int | None = None) -> GoalSet:
+    """Eq. 2 conditions: φ of the held-out demo finals of the sought / avoided behaviours
+    (the first ``per_behaviour`` of each; None: all)."""
     def bank(names):
         if not names:
             return None
@@ -105,15 +108,20 @@ def goal_set(models: PlayTableModels, seek=(), avoid=(), sigma: float = 1.0) -> 
         if missing:
             raise FileNotFoundError(f"no goal images for {missing} under {models.config.root} (goals.npz): finish "
                                     "`dynaguide playtable-train` first.")
-        return torch.cat([models.encoder(models.goal_images[b]) for b in names])
+        return torch.cat([models.encoder(models.goal_images[b][:per_behaviour]) for b in names])
 
     with torch.no_grad():
         return GoalSet(bank(seek), bank(avoid), sigma=sigma)
 
 
-def goal_features(models: PlayTableModels, seek=(), avoid=()) -> GoalSet:
+# CFG evaluates one UNet branch per goal image: all 20 per behaviour would make a six-behaviour set
+# 121 branches per denoiser call. It averages the first few per behaviour instead (equal weights).
+CFG_GOALS_PER_BEHAVIOUR = 4
+
+
+def goal_features(models: PlayTableModels, seek=(), avoid=(), per_behaviour: int | None = None) -> GoalSet:
     """The goal-conditioned policies' view of the same goal images: image_features(φ(frame)) per image."""
-    latents = goal_set(models, seek, avoid)
+    latents = goal_set(models, seek, avoid, per_behaviour=per_behaviour)
     flat = lambda bank: None if bank is None else bank.flatten(1)  # noqa: E731
     return GoalSet(flat(latents.positives), flat(latents.negatives))
 
@@ -150,7 +158,8 @@ def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint
             raise FileNotFoundError(f"{run.method} needs the goal-conditioned policy: `dynaguide playtable-train "
                                     f"--stages {GOAL_POLICIES[run.method]}`.")
         extra = {"scale": run.scale} if run.method == "cfg" else {}
-        return build_method(run.method, policy=policy, goals=goal_features(models, run.seek, run.avoid), **extra,
+        cap = CFG_GOALS_PER_BEHAVIOUR if run.method == "cfg" else None  # gc draws one goal: no cost to cap
+        return build_method(run.method, policy=policy, goals=goal_features(models, run.seek, run.avoid, cap), **extra,
                             **knobs)
     if run.method == "rank":
         return build_method("rank", policy=models.policy, dynamics=dynamics,
