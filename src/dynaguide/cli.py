@@ -18,6 +18,7 @@ COMMAND_MODULES = (
     "dynaguide.encoders.commands",
     "dynaguide.eval",
     "dynaguide.bench",
+    "dynaguide.datasets.commands",
 )
 
 
