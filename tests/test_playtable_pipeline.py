@@ -246,7 +246,7 @@ def test_shipped_models_load_and_steer_one_chunk():
 
 def test_experiment_runner_validates_evaluates_and_resumes_without_repeating_cells(tiny_root, tmp_path, monkeypatch):
     """A tiny experiment (2 targets, 4 rollouts): tuned knobs on validation resets, every cell, report, resume."""
-    from dynaguide.experiments.playtable import paper, runs
+    from dynaguide.experiments.playtable import paper
 
     if not (tiny_root / "gc" / "model").exists():
         assert main(["playtable-train", "--root", str(tiny_root), "--tiny", "--quiet", "--stages", "gc"]) == 0
@@ -261,7 +261,26 @@ def test_experiment_runner_validates_evaluates_and_resumes_without_repeating_cel
     settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1, "demo_targets": ["drawer_open"]}
     models = P.PlayTableModels.load(tiny_root)
     out = tmp_path / "exp"
+    import dynaguide.eval as ev
+
+    real_rollout, done = ev.rollout, []
+
+    def interrupted(*a, **k):  # the 6th rollout is interrupted (Ctrl-C)
+        if len(done) == 5:
+            raise KeyboardInterrupt
+        done.append(1)
+        return real_rollout(*a, **k)
+
+    monkeypatch.setattr(ev, "rollout", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        paper.run_experiment(exp, models, out, settings, rollouts=4, validation_rollouts=2, num_envs=4, progress=False)
+    finished = set(json.loads((out / "validation" / "results.json").read_text())["runs"])
+    assert len(finished) == 4  # the 4 validation cells (itps, cfg × 2 values) before the interrupt; 5th: a cell
+    counted = []
+    monkeypatch.setattr(ev, "rollout", lambda *a, **k: counted.append(1) or real_rollout(*a, **k))
     paper.run_experiment(exp, models, out, settings, rollouts=4, validation_rollouts=2, num_envs=4, progress=False)
+    rows_now = json.loads((out / "results.json").read_text())["runs"]
+    assert len(counted) == len(rows_now) - 1  # every cell but the one finished before the interrupt, once
     chosen = json.loads((out / "validation" / "settings.json").read_text())
     assert chosen["settings"]["itps"] in (1.0, 10.0) and chosen["settings"]["cfg"] in (1.0, 2.0)
     rows = json.loads((out / "results.json").read_text())["runs"]
@@ -271,9 +290,6 @@ def test_experiment_runner_validates_evaluates_and_resumes_without_repeating_cel
     assert "[0.60]" in table and "| **mean** |" in table and (out / "plot.png").stat().st_size > 0
     # resume: nothing is rolled out again
     calls = []
-    monkeypatch.setattr(runs, "rollout", lambda *a, **k: calls.append(1), raising=False)
-    import dynaguide.eval as ev
-
     monkeypatch.setattr(ev, "rollout", lambda *a, **k: calls.append(1))
     before = (out / "results.json").read_bytes()
     paper.run_experiment(exp, models, out, settings, rollouts=4, validation_rollouts=2, num_envs=4, progress=False)

@@ -115,7 +115,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         [Target(b, (b,), reset_target=b) for b in ARTICULATED],
         [BASE, DYNAGUIDE, REPEAT, RANK, GC, ITPS],
         [Target(b, (b,), reset_target=b) for b in ("drawer_open", "button_on")],  # DynaGuide's validation targets
-        grids={"itps": (10.0, 30.0, 100.0, 300.0)},
+        grids={"itps": (10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0)},
         paper=_exp1_paper,
         videos=("dynaguide-switch_on", "itps-switch_on", "rank4-switch_on"),
     ),
