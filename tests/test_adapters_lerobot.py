@@ -312,3 +312,15 @@ def test_default_size_policy_ddim10_scale_zero_identity_and_steering():
 @pytest.mark.slow
 def test_default_size_policy_ddpm100_scale_zero_identity_and_steering():
     check_default_size_policy("DDPM", None, 100, scale=1.0, batch=2)  # DDPM runs all 100 training steps at inference
+
+
+def test_steering_works_under_inference_mode_as_lerobot_eval_calls_it(policy):
+    obs, noise = observation(batch=2), prior(batch=2)
+    with torch.inference_mode():
+        reference = chunk_via_select_action(policy, obs, noise)
+        with adapter.steer(policy, guide_factory(policy, 0.0)):
+            same = chunk_via_select_action(policy, obs, noise)
+        with adapter.steer(policy, guide_factory(policy, 1.0)):
+            guided = chunk_via_select_action(policy, obs, noise)
+    assert torch.equal(same, reference)
+    assert (closeness(guided) > closeness(reference) + 0.5).all()

@@ -10,12 +10,19 @@ Once per sampled chunk the adapter calls ``guide_factory(raw_batch) -> Guide | N
 compute its observation context (e.g. the dynamics model's image tokens) once, not K·M times.
 ``raw_batch`` is, in this order of preference:
 
-1. the batch last given to :meth:`LeRobotSteering.observe` (use this when a preprocessor pipeline
-   normalises images before the policy sees them: pass the raw observation here);
+1. the observation the preprocessor pipeline saw before normalising it, when ``attach`` is given
+   ``preprocessor=`` (a capture step is inserted before its normaliser,
+   :mod:`dynaguide.adapters.lerobot_processor`; ``detach`` takes it out), or the batch last given to
+   :meth:`LeRobotSteering.observe` by hand;
 2. the batch given to the outermost ``select_action`` / ``predict_action_chunk`` call in progress
-   (the current step's observation, exactly as the caller passed it);
+   (the current step's observation, exactly as the caller passed it: already normalised when it
+   came through the preprocessor);
 3. the batch given to ``policy.diffusion.generate_actions`` (``n_obs_steps``-stacked, policy space);
 4. ``None`` when ``conditional_sample`` is called directly.
+
+:func:`make_dynamics_guide` is the factory for a dynamics model from ``dynaguide train-dynamics``: it
+reads the camera and state the model was trained on from the raw observation and steers in the
+action space the model records.
 
 Action space: the guide works on LeRobot's *normalised* action chunk ``(B, horizon, action_dim)``,
 and so does a dynamics model trained by ``dynaguide train-dynamics`` (it normalises the dataset's
@@ -63,6 +70,7 @@ class LeRobotSteering(SteeringHandle):
     _entry_batch: Any = field(default=None, repr=False)
     _entry_depth: int = field(default=0, repr=False)
     _model_batch: Any = field(default=None, repr=False)
+    _capture: Any = field(default=None, repr=False)  # (preprocessor, capture step) while attached
 
 
     def observe(self, raw_batch: Mapping[str, Any]) -> None:
@@ -89,7 +97,7 @@ class LeRobotSteering(SteeringHandle):
 
 
 def attach(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: SamplerConfig | None = None,
-           *, record_trace: bool = False) -> LeRobotSteering:
+           *, record_trace: bool = False, preprocessor: Any = None) -> LeRobotSteering:
     """Steer ``policy`` (a LeRobot ``DiffusionPolicy``) until :func:`detach`.
 
     Args:
@@ -100,6 +108,9 @@ def attach(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: Sam
             guided DDIM/DDPM). A given config is used as is: set its ``num_inference_steps`` to
             ``policy.diffusion.num_inference_steps`` to keep the policy's step count.
         record_trace: keep the last chunk's per-step trace on the handle.
+        preprocessor: the policy's preprocessor pipeline (``make_pre_post_processors``): a step that
+            passes each raw observation to the guide factory is inserted before its normaliser until
+            :func:`detach`, so ``select_action(preprocessor(raw))`` needs no ``handle.observe``.
     """
     diffusion = _diffusion_model(policy)
     LeRobotSteering.check_not_steered(policy)
@@ -109,6 +120,10 @@ def attach(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: Sam
     handle = LeRobotSteering(policy, guide_factory, sampler_config, record_trace)
     _bind_entry_points(handle, policy, diffusion)
     handle._patches.bind(diffusion, "conditional_sample", _make_guided_conditional_sample(handle, policy))
+    if preprocessor is not None:
+        from .lerobot_processor import add_observation_capture
+
+        handle._capture = (preprocessor, add_observation_capture(preprocessor, handle))
     handle.register()
     return handle
 
@@ -116,13 +131,67 @@ def attach(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: Sam
 def detach(handle: LeRobotSteering) -> None:
     """Undo :func:`attach`: the instance attributes it set are removed (or earlier ones put back)."""
     handle.release()
+    if handle._capture is not None:
+        from .lerobot_processor import remove_observation_capture
+
+        remove_observation_capture(*handle._capture)
+        handle._capture = None
     handle._observation = handle._entry_batch = handle._model_batch = None
 
 
 def steer(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: SamplerConfig | None = None,
-          *, record_trace: bool = False) -> contextlib.AbstractContextManager[LeRobotSteering]:
-    """``with steer(policy, factory) as handle: ...`` — attach, and detach on exit (also on errors)."""
-    return attached(attach, detach, policy, guide_factory, sampler_config, record_trace=record_trace)
+          *, record_trace: bool = False, preprocessor: Any = None) -> contextlib.AbstractContextManager[LeRobotSteering]:
+    """``with steer(policy, factory, preprocessor=pre) as handle: ...`` — attach, and detach on exit (also on errors)."""
+    return attached(attach, detach, policy, guide_factory, sampler_config, record_trace=record_trace,
+                    preprocessor=preprocessor)
+
+
+def make_dynamics_guide(policy: Any, dynamics: Any, goals: Any, scale: float, *, image_key: str | None = None,
+                        state_key: str | None = None, raw_units: Any = None) -> GuideFactory:
+    """The guide factory for an ``EncodedDynamics`` (e.g. from ``dynaguide train-dynamics``) and a ``GoalSet``.
+
+    Per chunk it encodes the raw observation's camera (float (B, 3, H, W) in [0, 1], as LeRobot's env
+    preprocessing and datasets give it) and proprio once, and returns DynaGuide's guide (Eq. 2 on the
+    predicted latent). The camera and state keys default to those the model was trained on
+    (``dynamics.info["dataset"]``), else the policy's first camera and ``observation.state``.
+
+    Action space: a model that records ``action_space == "normalized"`` (train-dynamics) is steered
+    on the policy's normalised executed window; a model that records raw units needs
+    ``raw_units=`` (the postprocessor or action stats) and is refused without it.
+    """
+    from ..guidance import ObjectiveGuide, dynamics_objective
+
+    info = getattr(dynamics, "info", {}) or {}
+    dataset = info.get("dataset") or {}
+    space = info.get("action_space")
+    if space not in (None, "normalized") and raw_units is None:
+        raise ValueError(
+            f"the dynamics model was trained in the {space!r} action space; pass raw_units=<the postprocessor "
+            "or the action stats> so the guide maps the policy's normalised chunks into it."
+        )
+    if space == "normalized" and raw_units is not None:
+        raise ValueError("the dynamics model was trained on normalised chunks: do not pass raw_units.")
+    image_key = image_key or dataset.get("image_key") or next(iter(getattr(policy.config, "image_features", {}) or {}), None)
+    if image_key is None:
+        raise ValueError("no camera to encode: pass image_key= (the observation key of the camera the model saw).")
+    model_config = getattr(getattr(dynamics, "model", None), "config", None)
+    proprio_dim = int(getattr(model_config, "proprio_dim", 0) or 0)
+    if proprio_dim and state_key is None:
+        state_key = dataset.get("state_key") or "observation.state"
+    transform = make_action_transform(policy, raw_units=raw_units)
+
+    def factory(raw: Any) -> Any:
+        if not isinstance(raw, Mapping) or image_key not in raw:
+            found = sorted(raw) if isinstance(raw, Mapping) else type(raw).__name__
+            raise ValueError(
+                f"the guide needs the raw observation's {image_key!r}, got {found}: attach with "
+                "preprocessor=<the policy's preprocessor> (or call handle.observe(raw) before each step)."
+            )
+        proprio = raw[state_key] if proprio_dim else None
+        context = dynamics.encode_context(raw[image_key], proprio)
+        return ObjectiveGuide(dynamics_objective(dynamics, context, goals), scale, action_transform=transform)
+
+    return factory
 
 
 def executed_window(policy: Any) -> slice:
@@ -286,17 +355,25 @@ def _make_guided_conditional_sample(handle: LeRobotSteering, policy: Any) -> Cal
                 f"noise has shape {tuple(noise.shape)} but this policy samples chunks of "
                 f"(batch, horizon={horizon}, action_dim={action_dim})."
             )
-        guide = handle.guide_factory(handle._raw_batch_for_chunk())
-        checked = None
-        if guide is not None:
-            checked = CheckedGuide(guide, f"LeRobot normalised actions, horizon {horizon}, action_dim {action_dim}")
-        trace = Trace() if handle.record_trace else None
+        # lerobot-eval calls select_action under torch.inference_mode(), where no gradient can be taken
+        # even with enable_grad: the loop leaves inference mode, with inference-tensor inputs cloned
+        # into normal ones (same values, so scale 0 still reproduces the policy bit for bit)
+        escaping = torch.is_inference_mode_enabled()
+        with torch.inference_mode(False) if escaping else contextlib.nullcontext():
+            if escaping:
+                noise = noise.clone()
+                global_cond = None if global_cond is None else global_cond.clone()
+            guide = handle.guide_factory(handle._raw_batch_for_chunk())
+            checked = None
+            if guide is not None:
+                checked = CheckedGuide(guide, f"LeRobot normalised actions, horizon {horizon}, action_dim {action_dim}")
+            trace = Trace() if handle.record_trace else None
 
-        def denoiser(x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor | None) -> torch.Tensor:
-            return self.unet(x, t, global_cond=cond)
+            def denoiser(x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor | None) -> torch.Tensor:
+                return self.unet(x, t, global_cond=cond)
 
-        sample = guided_sample(denoiser, self.noise_scheduler, noise, global_cond, checked,
-                               handle.sampler_config, generator, trace)
+            sample = guided_sample(denoiser, self.noise_scheduler, noise, global_cond, checked,
+                                   handle.sampler_config, generator, trace)
         handle.last_guide, handle.last_trace = guide, trace
         handle.chunks_sampled += 1
         return sample

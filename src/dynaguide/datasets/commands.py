@@ -1,4 +1,7 @@
-"""CLI: ``dynaguide train-dynamics`` — a dynamics model from someone's dataset, in their policy's action space.
+"""CLI of the LeRobot user's journey: ``dynaguide train-dynamics`` (here) and ``dynaguide lerobot-eval``
+(:mod:`dynaguide.adapters.lerobot_eval`).
+
+``train-dynamics`` — a dynamics model from someone's dataset, in their policy's action space:
 
     dynaguide train-dynamics --dataset <LeRobotDataset dir | cached repo id> --policy <LeRobot policy dir> \
         --encoder <encoder dir> --out <dir>
@@ -63,6 +66,10 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--threads", type=threads, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_train_dynamics)
+
+    from ..adapters.lerobot_eval import add_command as add_lerobot_eval
+
+    add_lerobot_eval(subparsers)
 
 
 def cmd_train_dynamics(args: argparse.Namespace) -> int:
