@@ -9,6 +9,11 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 __version__ = "0.1.0"
 
-from dynaguide.envs.registration import register_envs as _register_envs  # noqa: E402
+try:  # gymnasium is optional (the `envs` extra): steering a policy does not need it
+    import gymnasium as _gymnasium  # noqa: E402, F401
+except ImportError:
+    pass
+else:
+    from dynaguide.envs.registration import register_envs as _register_envs  # noqa: E402
 
-_register_envs()  # gymnasium.make("dynaguide/PlayTable-v0") and ("dynaguide/TouchCubes-v0")
+    _register_envs()  # gymnasium.make("dynaguide/PlayTable-v0") and ("dynaguide/TouchCubes-v0")

@@ -39,6 +39,7 @@ import h5py
 import numpy as np
 
 UNKNOWN = "unknown"
+ROBOMIMIC_GYM_TYPE = 2  # robomimic.envs.env_base.EnvType.GYM_TYPE
 COMPRESSION = "gzip"
 COMPRESSION_LEVEL = 4
 
@@ -196,9 +197,10 @@ class EpisodeWriter:
     def _write_file_attrs(self) -> None:
         self._data.attrs["env"] = self.env_name
         self._data.attrs["env_config"] = self._config_json
-        # robomimic reads env metadata from this JSON attribute.
+        # robomimic reads env metadata from this JSON attribute; "type" is its EnvType: 1 robosuite,
+        # 2 gym (ours are gymnasium envs), 3 iGibson MOMART (0 is not a type robomimic knows)
         self._data.attrs["env_args"] = json.dumps(
-            {"env_name": self.env_name, "type": 0, "env_kwargs": self.env_config}, sort_keys=True
+            {"env_name": self.env_name, "type": ROBOMIMIC_GYM_TYPE, "env_kwargs": self.env_config}, sort_keys=True
         )
         self._data.attrs["total"] = int(
             sum(int(self._data[n].attrs.get("num_samples", 0)) for n in _sorted_demo_names(self._data))

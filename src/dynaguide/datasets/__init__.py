@@ -9,7 +9,10 @@ last action and frame repeat), which is LeRobot's own rule.
 
 - :mod:`.lerobot` — a LeRobotDataset (v3) directory or a repo id in the local cache, read with
   LeRobot itself (its image and video decoding, its ``delta_timestamps`` windowing).
+- :mod:`.robomimic` — a robomimic ``.hdf5`` file, one split of it with ``--filter-key`` (``mask/<key>``).
+- :mod:`.replay_buffer` — a Diffusion Policy ``.zarr`` replay buffer (``data/*``, ``meta/episode_ends``;
+  the ``zarr`` extra).
 - :mod:`.lerobot_policy` — what training needs from a LeRobot policy directory: window sizes, the
   action normalisation statistics, the noise schedule.
-- :mod:`.commands` — ``dynaguide train-dynamics``.
+- :mod:`.commands` — ``dynaguide train-dynamics`` (and registers ``dynaguide lerobot-eval``).
 """

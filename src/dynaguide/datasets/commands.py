@@ -31,24 +31,35 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
 
     p = subparsers.add_parser(
         "train-dynamics",
-        help="train a latent dynamics model on a LeRobotDataset, in a LeRobot policy's normalised action space",
+        help="train a latent dynamics model on a dataset (LeRobot, robomimic .hdf5, Diffusion Policy .zarr), "
+             "in the policy's normalised action space",
         description=(
             "Train the latent dynamics model that steers a policy (DynaGuide) from a dataset of demonstrations. "
             "--dataset is a LeRobotDataset (v3) directory or a repo id already in the local LeRobot cache "
-            "(nothing is downloaded). Actions are normalised with --policy's own statistics, so the model "
-            "and the guide work in the policy's normalised action space. --out is a Hub-format model "
-            "directory (EncodedDynamics.from_pretrained / push_to_hub) with a model card; its resumable "
+            "(nothing is downloaded), a robomimic .hdf5 file (--filter-key selects a split), or a Diffusion "
+            "Policy .zarr replay buffer. Actions are normalised with --policy's own statistics (a LeRobot "
+            "policy directory), so the model and the guide work in the policy's normalised action space; "
+            "without --policy, --chunk gives the chunk length and actions are min-max normalised to [-1, 1] "
+            "over the training episodes (robomimic's and Diffusion Policy's convention). --out is a Hub-format "
+            "model directory (EncodedDynamics.from_pretrained / push_to_hub) with a model card; its resumable "
             "training state is kept beside it."
         ),
     )
-    p.add_argument("--dataset", required=True, help="LeRobotDataset directory, or a repo id in the local LeRobot cache")
-    p.add_argument("--policy", required=True, help="LeRobot policy directory (config.json + policy_preprocessor.json)")
+    p.add_argument("--dataset", required=True,
+                   help="LeRobotDataset directory or cached repo id, robomimic .hdf5 file, or Diffusion Policy .zarr")
+    p.add_argument("--policy", default=None, help="LeRobot policy directory (config.json + policy_preprocessor.json)")
+    p.add_argument("--chunk", type=positive_int, default=None,
+                   help="without --policy: the executed chunk length H (the policy's n_action_steps)")
+    p.add_argument("--filter-key", default=None, help="robomimic: read only the demos of mask/<key> (e.g. train)")
+    p.add_argument("--action-key", default="action", help="Diffusion Policy zarr: the action array (default: action)")
     p.add_argument("--encoder", required=True,
                    help="frozen encoder directory: `dynaguide train-encoder` output, encoder.save(dir), or a DINOv2 directory")
     p.add_argument("--out", required=True, help="output directory (refused if it holds files, unless --resume/--overwrite)")
-    p.add_argument("--image-key", default=None, help="camera feature (default: the policy's first camera in the dataset)")
+    p.add_argument("--image-key", default=None,
+                   help="camera feature / obs key (default: the policy's first camera, else the dataset's only one)")
     p.add_argument("--state-key", default=None,
-                   help="proprio feature (default: the policy's state feature, if any); 'none' for no proprio")
+                   help="proprio feature / obs key (default: the LeRobot policy's state feature; none otherwise); "
+                        "'none' for no proprio")
     p.add_argument("--val-episodes", type=nonneg_int, default=None,
                    help="episodes held out for the diagnostics (default: 10%% of them, at least 1 when there are 2+)")
     p.add_argument("--steps", type=nonneg_int, default=2000, help="optimiser steps (default: 2000)")
@@ -72,6 +83,16 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     add_lerobot_eval(subparsers)
 
 
+def dataset_kind(spec: str) -> str:
+    """``lerobot`` | ``robomimic`` | ``zarr`` from the --dataset value."""
+    lowered = spec.lower().rstrip("/")
+    if lowered.endswith((".hdf5", ".h5")):
+        return "robomimic"
+    if lowered.endswith((".zarr", ".zarr.zip")):
+        return "zarr"
+    return "lerobot"
+
+
 def cmd_train_dynamics(args: argparse.Namespace) -> int:
     import torch
 
@@ -82,37 +103,53 @@ def cmd_train_dynamics(args: argparse.Namespace) -> int:
     from ..encoders.base import load_encoder
     from ..outdir import check_out_dir
     from ..training import TrainConfig
-    from .lerobot import read_lerobot
     from .lerobot_policy import read_lerobot_policy
 
+    kind = dataset_kind(args.dataset)
+    if args.policy is None and args.chunk is None:
+        raise ValueError("pass --policy <LeRobot policy directory> (its n_action_steps and action statistics), "
+                         "or --chunk <H> to train without one.")
+    if args.policy is not None and args.chunk is not None:
+        raise ValueError("--chunk comes from --policy (its n_action_steps): pass one of them.")
+    if args.filter_key is not None and kind != "robomimic":
+        raise ValueError(f"--filter-key is for robomimic .hdf5 datasets; '{args.dataset}' is read as {kind}.")
     out = check_out_dir(args.out, args.resume, args.overwrite)
     if args.threads:
         torch.set_num_threads(args.threads)
-    spec = read_lerobot_policy(args.policy)
+    spec = read_lerobot_policy(args.policy) if args.policy is not None else None
     encoder = load_encoder(args.encoder)
-    state_key = spec.state_key if args.state_key is None else (None if args.state_key.lower() == "none" else args.state_key)
-    image_key = args.image_key or (spec.image_keys[0] if spec.image_keys else None)
-    chunk = spec.n_action_steps
+    default_state = spec.state_key if (spec is not None and kind == "lerobot") else None
+    state_key = default_state if args.state_key is None else (None if args.state_key.lower() == "none" else args.state_key)
+    image_key = args.image_key or (spec.image_keys[0] if spec is not None and spec.image_keys and kind == "lerobot" else None)
+    chunk = spec.n_action_steps if spec is not None else args.chunk
     tokens: list[torch.Tensor] = []
 
     def encode(frames: np.ndarray) -> None:
         with torch.no_grad():
             tokens.append(encoder(frames).float().cpu())
 
-    windows = read_lerobot(args.dataset, encode, chunk=chunk, target_offset=chunk, image_key=image_key,
-                           state_key=state_key, batch_size=args.encode_batch, progress=not args.quiet)
-    if windows.actions.shape[-1] != spec.action_dim:
-        raise ValueError(f"--dataset actions have {windows.actions.shape[-1]} dims but --policy acts in {spec.action_dim}.")
+    windows = _read(kind, args, encode, chunk, image_key, state_key)
     if len(windows) == 0:
         raise ValueError(f"--dataset '{args.dataset}' holds no frames.")
-    actions = spec.normalizer()(torch.from_numpy(windows.actions))  # the policy's normalised action space
+    action_dim = int(windows.actions.shape[-1])
+    if spec is not None and action_dim != spec.action_dim:
+        raise ValueError(f"--dataset actions have {action_dim} dims but --policy acts in {spec.action_dim}.")
+    episodes = np.unique(windows.episode)
+    train_mask, split = _split(windows.episode, args.val_episodes)
+    if spec is not None:
+        normalizer, normalization, scheduler = spec.normalizer(), {"mode": spec.mode, "eps": spec.eps,
+                                                                   "stats": spec.stats, "from": "policy"}, spec.noise_scheduler()
+    else:
+        normalizer, normalization, scheduler = _dataset_min_max(windows.actions[train_mask][:, 0])
+    actions = normalizer(torch.from_numpy(windows.actions))  # the policy's normalised action space
     proprio = None if windows.proprio is None else torch.from_numpy(windows.proprio)
     data = DynamicsData(torch.cat(tokens), torch.from_numpy(windows.obs_frame), torch.from_numpy(windows.target_frame),
                         actions, proprio, torch.from_numpy(windows.progress), torch.from_numpy(windows.episode))
-    train_data, val_data, split = _split(data, windows.episode, args.val_episodes)
+    mask = torch.from_numpy(train_mask)
+    train_data, val_data = data.subset(mask), data.subset(~mask)
     num_tokens, token_dim = (int(n) for n in encoder.latent_shape)
     config = DynamicsConfig(architecture=args.architecture, num_tokens=num_tokens, token_dim=token_dim,
-                            proprio_dim=0 if proprio is None else int(proprio.shape[1]), action_dim=spec.action_dim,
+                            proprio_dim=0 if proprio is None else int(proprio.shape[1]), action_dim=action_dim,
                             horizon=chunk, d_model=args.d_model, num_heads=args.heads, num_layers=args.layers,
                             target=chunk)
     train_config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
@@ -120,18 +157,17 @@ def cmd_train_dynamics(args: argparse.Namespace) -> int:
     fingerprint = fingerprint_arrays(windows.frames_sha256, windows.actions, windows.obs_frame, windows.target_frame,
                                      *(() if windows.proprio is None else (windows.proprio,)))
     info: dict[str, Any] = {
-        "action_space": "normalized", "window": "executed",
-        "action_normalization": {"mode": spec.mode, "eps": spec.eps, "stats": spec.stats},
-        "policy": spec.describe(), "dataset": windows.source,
+        "action_space": "normalized", "window": "executed", "action_normalization": normalization,
+        "policy": spec.describe() if spec is not None else None, "dataset": windows.source,
         "encoder": {"path": str(args.encoder), "kind": getattr(encoder, "name", type(encoder).__name__),
                     "latent_shape": [num_tokens, token_dim]},
         "training": {"steps": args.steps, "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
-                     "windows": len(train_data), "split": split},
+                     "windows": len(train_data), "episodes": int(len(episodes)), "split": split},
     }
     print(f"train-dynamics: {windows.num_frames} frames of '{windows.source['image_key']}' "
           f"({windows.source['image_storage']}), {len(train_data)} training windows of {chunk} normalised "
-          f"({spec.mode}) actions -> {out}")
-    model = train_dynamics(config, train_data, spec.noise_scheduler(), train_config, out, extra=info,
+          f"({normalization['mode']}, {normalization['from']} statistics) actions -> {out}")
+    model = train_dynamics(config, train_data, scheduler, train_config, out, extra=info,
                            data_fingerprint=fingerprint, resume=args.resume, progress=not args.quiet)
     info["final_loss"] = float(model.history["loss"][-1]) if model.history.get("loss") else None
     info["diagnostics"] = _diagnostics(model, val_data if len(val_data) else train_data,
@@ -144,16 +180,47 @@ def cmd_train_dynamics(args: argparse.Namespace) -> int:
     return 0
 
 
-def _split(data: Any, episode: np.ndarray, val_episodes: int | None) -> tuple[Any, Any, dict[str, Any]]:
-    import torch
+def _read(kind: str, args: argparse.Namespace, encode: Any, chunk: int, image_key: str | None,
+          state_key: str | None) -> Any:
+    if kind == "robomimic":
+        from .robomimic import read_robomimic
 
+        return read_robomimic(args.dataset, encode, chunk=chunk, target_offset=chunk, image_key=image_key,
+                              state_key=state_key, filter_key=args.filter_key, batch_size=args.encode_batch)
+    if kind == "zarr":
+        from .replay_buffer import read_replay_buffer
+
+        return read_replay_buffer(args.dataset, encode, chunk=chunk, target_offset=chunk, image_key=image_key,
+                                  state_key=state_key, action_key=args.action_key, batch_size=args.encode_batch)
+    from .lerobot import read_lerobot
+
+    return read_lerobot(args.dataset, encode, chunk=chunk, target_offset=chunk, image_key=image_key,
+                        state_key=state_key, batch_size=args.encode_batch, progress=not args.quiet)
+
+
+def _dataset_min_max(per_frame_actions: np.ndarray) -> tuple[Any, dict[str, Any], Any]:
+    """Without a policy: MIN_MAX to [-1, 1] over the training episodes' actions, and the default DDPM schedule
+    (100 steps, squaredcos_cap_v2: Diffusion Policy's and LeRobot's default)."""
+    from diffusers import DDPMScheduler
+
+    from ..adapters.lerobot import action_normalizer
+
+    stats = {"min": per_frame_actions.min(0).astype(np.float64).tolist(),
+             "max": per_frame_actions.max(0).astype(np.float64).tolist()}
+    normalizer = action_normalizer({k: np.asarray(v, dtype=np.float32) for k, v in stats.items()}, "MIN_MAX")
+    schedule = {"num_train_timesteps": 100, "beta_schedule": "squaredcos_cap_v2"}
+    return normalizer, {"mode": "MIN_MAX", "eps": 1e-8, "stats": stats, "from": "dataset",
+                        "noise_schedule": schedule}, DDPMScheduler(**schedule)
+
+
+def _split(episode: np.ndarray, val_episodes: int | None) -> tuple[np.ndarray, dict[str, Any]]:
+    """(training-window mask, split record): the last episodes are held out for the diagnostics."""
     episodes = np.unique(episode)
     n_val = max(1, len(episodes) // 10) if val_episodes is None and len(episodes) >= 2 else (val_episodes or 0)
     if n_val >= len(episodes):
         raise ValueError(f"--val-episodes {n_val} leaves no training episode (the dataset has {len(episodes)}).")
     held_out = episodes[len(episodes) - n_val:]
-    mask = torch.from_numpy(np.isin(episode, held_out))
-    return data.subset(~mask), data.subset(mask), {"val_episodes": [int(e) for e in held_out]}
+    return ~np.isin(episode, held_out), {"val_episodes": [int(e) for e in held_out]}
 
 
 def _diagnostics(model: Any, data: Any, split: str) -> dict[str, Any]:
