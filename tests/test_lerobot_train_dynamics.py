@@ -138,3 +138,14 @@ def test_bad_arguments_are_named(journey, tmp_path, capsys):
     assert "policy_preprocessor.json" in capsys.readouterr().err
     assert main(base + ["--dataset", str(journey["image"]), "--out", str(tmp_path / "o3"), "--image-key", "cam"]) == 2
     assert "--image-key 'cam'" in capsys.readouterr().err
+
+
+def test_a_killed_run_resumes_from_its_last_checkpoint(journey, tmp_path):
+    out = tmp_path / "dynamics"
+    base = ["train-dynamics", "--dataset", str(journey["image"]), "--policy", str(journey["policy"]), "--encoder",
+            str(journey["encoder"]), "--out", str(out), "--batch-size", "8", "--d-model", "16", "--layers", "1",
+            "--heads", "2", "--checkpoint-every", "5", "--quiet"]
+    assert main(base + ["--steps", "10"]) == 0
+    assert main(base + ["--steps", "10"]) == 2  # a non-empty --out needs --resume or --overwrite
+    assert main(base + ["--steps", "20", "--resume"]) == 0
+    assert EncodedDynamics.from_pretrained(out).info["step"] == 20

@@ -20,6 +20,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 from typing import Any
 
@@ -65,6 +66,8 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--steps", type=nonneg_int, default=2000, help="optimiser steps (default: 2000)")
     p.add_argument("--batch-size", type=positive_int, default=64)
     p.add_argument("--lr", type=positive_float, default=3e-4)
+    p.add_argument("--warmup-steps", type=nonneg_int, default=100,
+                   help="linear learning-rate warm-up (default: 100; not tied to --steps, so --resume can extend a run)")
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--architecture", choices=("cached", "full"), default="cached")
     p.add_argument("--d-model", type=positive_int, default=128)
@@ -153,7 +156,9 @@ def cmd_train_dynamics(args: argparse.Namespace) -> int:
                             horizon=chunk, d_model=args.d_model, num_heads=args.heads, num_layers=args.layers,
                             target=chunk)
     train_config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
-                               checkpoint_every=args.checkpoint_every, warmup_steps=min(100, args.steps // 10))
+                               checkpoint_every=args.checkpoint_every, warmup_steps=args.warmup_steps,
+                               # a loss is logged at every checkpoint (the artifact records the last one)
+                               log_every=math.gcd(50, args.checkpoint_every))
     fingerprint = fingerprint_arrays(windows.frames_sha256, windows.actions, windows.obs_frame, windows.target_frame,
                                      *(() if windows.proprio is None else (windows.proprio,)))
     info: dict[str, Any] = {
@@ -169,7 +174,10 @@ def cmd_train_dynamics(args: argparse.Namespace) -> int:
           f"({normalization['mode']}, {normalization['from']} statistics) actions -> {out}")
     model = train_dynamics(config, train_data, scheduler, train_config, out, extra=info,
                            data_fingerprint=fingerprint, resume=args.resume, progress=not args.quiet)
-    info["final_loss"] = float(model.history["loss"][-1]) if model.history.get("loss") else None
+    from ..artifact import read_meta
+
+    saved = read_meta(Path(out) / "model", "dynamics").get("extra", {})  # what the trainer recorded last
+    info.update(step=saved.get("step"), final_loss=saved.get("final_loss"))
     info["diagnostics"] = _diagnostics(model, val_data if len(val_data) else train_data,
                                        "held-out" if len(val_data) else "training")
     trained = EncodedDynamics(encoder, model, info, fingerprint)
