@@ -656,6 +656,13 @@ def comparison(rows: dict, out_dir: Path) -> None:
     """``comparison.md`` / ``comparison.png``: success per target (rows) and method (columns), ± standard error."""
     from ..eval import pivot_plot, pivot_table
 
+    base = next((row for row in rows.values() if row["method"] == "base"), None)
+    rows = {name: row for name, row in rows.items() if row.get("target_labels")}  # rows with a success to compare
+    if base is not None:  # the base policy's share of each row's target labels, as the first column
+        targets = {row["target"]: row["target_labels"] for row in rows.values()}
+        rows = {**{f"base-{t}": {**base, "target": t, "target_labels": labels,
+                                 "success": sum(base["distribution"][c] for c in labels)}
+                   for t, labels in targets.items()}, **rows}
     (out_dir / "comparison.md").write_text(pivot_table(rows, method_column) + "\n")
     pivot_plot(rows, method_column, out_dir / "comparison.png", title="touch-cubes: success per target and method")
 
