@@ -20,7 +20,7 @@ from dynaguide.eval import ResultsFile
 from dynaguide.experiments import touchcubes as tc
 
 torch.set_num_threads(1)
-GRIDS = {"itps": (1.0, 4.0, 16.0, 64.0, 256.0, 1024.0), "cfg": (1.0, 2.0, 4.0, 8.0)}
+GRIDS = {"itps": (1.0, 4.0, 16.0, 64.0, 256.0, 1024.0), "cfg": (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)}
 SEEDS, N = 200_000, 100
 OUT = Path("results/touchcubes_validation/baselines")
 

@@ -129,7 +129,7 @@ EXPERIMENTS: dict[str, Experiment] = {
          Target("no-drawer-no-door", avoid=_part("drawer") + _part("door"))],
         [BASE, DYNAGUIDE_TUNED, RANK, CFG],
         [Target("button-or-switch", _part("button") + _part("switch"))],
-        grids={"dynaguide": (16.0, 32.0, 64.0), "cfg": (1.0, 2.0, 4.0)},
+        grids={"dynaguide": (16.0, 32.0, 64.0, 128.0), "cfg": (1.0, 2.0, 4.0)},
         paper={("button-or-switch", "dynaguide"): "≈0.80", ("button-or-door", "dynaguide"): "≈0.80",
                ("switch-or-button-or-door", "dynaguide"): "≈0.80", ("button-or-switch", "cfg"): "0.55",
                ("button-or-door", "cfg"): "0.65", ("switch-or-button-or-door", "cfg"): "0.69"},
@@ -195,10 +195,11 @@ def validate(exp: Experiment, models, out: Path, settings: dict, rollouts: int, 
 
 def run_experiment(exp: Experiment, models, out: Path, settings: dict, rollouts: int = 100,
                    validation_rollouts: int = 40, num_envs: int = 100, reuse: list[Path] = (), command: str = "",
-                   progress: bool = True, columns: list[str] | None = None) -> Path:
+                   progress: bool = True, columns: list[str] | None = None, targets: list[str] | None = None) -> Path:
     """Validation, evaluation and report of ``exp`` under ``out``; resumable at every cell.
 
-    ``columns``: only these method columns now (the report shows every finished cell; run again for the rest).
+    ``columns`` / ``targets``: only these method columns / targets now (the report shows every finished
+    cell; run again for the rest).
     """
     from .runs import evaluate
 
@@ -210,7 +211,12 @@ def run_experiment(exp: Experiment, models, out: Path, settings: dict, rollouts:
     todo = [c for c in exp.columns if columns is None or c.key in columns]
     chosen = validate(dataclasses.replace(exp, columns=todo), models, out, settings, validation_rollouts,
                       min(num_envs, validation_rollouts), command, progress, reuse)
-    runs = [exp.run(c, t, chosen) for c in todo for t in exp.targets]  # method by method: each column finishes early
+    if targets is not None:
+        unknown = sorted(set(targets) - {t.name for t in exp.targets})
+        if unknown:
+            raise ValueError(f"unknown targets {unknown} for {exp.name}; choose from {[t.name for t in exp.targets]}.")
+    cells = [t for t in exp.targets if targets is None or t.name in targets]
+    runs = [exp.run(c, t, chosen) for c in todo for t in cells]  # method by method: each column finishes early
     evaluate(models, runs, out, rollouts, EVALUATION_SEEDS, num_envs, video_runs=set(exp.videos), command=command,
              progress=progress, reuse=list(reuse))
     write_report(exp, out, chosen)
@@ -278,7 +284,8 @@ def cmd_experiment(args) -> int:
         if not Path(path).is_file():
             raise FileNotFoundError(f"--reuse {path}: no such results file.")
     run_experiment(exp, models, out, settings, args.rollouts, args.validation_rollouts, args.num_envs,
-                   [Path(p) for p in args.reuse], command="dynaguide " + " ".join(sys.argv[1:]), columns=args.columns)
+                   [Path(p) for p in args.reuse], command="dynaguide " + " ".join(sys.argv[1:]), columns=args.columns,
+                   targets=args.targets)
     print((out / "results.md").read_text())
     return 0
 
@@ -298,6 +305,7 @@ def add_commands(subparsers) -> None:
                    "provenance (settings, resets, models) equals the request's")
     p.add_argument("--columns", nargs="*", default=None,
                    help="only these method columns now (e.g. base dynaguide rank4); the report shows all finished cells")
+    p.add_argument("--targets", nargs="*", default=None, help="only these targets now (e.g. switch_on)")
     p.add_argument("--threads", type=threads, default=0)
     p.add_argument("--resume", action="store_true", help="keep finished cells already in --out")
     p.add_argument("--overwrite", action="store_true", help="replace the files this command writes in --out")
