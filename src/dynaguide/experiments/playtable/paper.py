@@ -252,9 +252,11 @@ def write_report(exp: Experiment, out: Path, settings: dict) -> None:
             paper = exp.paper.get((t.name, c.key))
             line.append(cell + (f" [{paper}]" if paper else ""))
         lines.append(f"| {t.name} | " + " | ".join(line) + f" | {_ratio(scores, exp.columns)} |")
-    mean = {k: sum(v) / len(v) for k, v in means.items() if v}
-    lines.append("| **mean** | " + " | ".join(f"{mean[c.key]:.2f}" if c.key in mean else "–" for c in exp.columns)
-                 + f" | {_ratio(mean, exp.columns)} |")
+    mean = {k: sum(v) / len(v) for k, v in means.items() if len(v) == len(exp.targets)}  # complete columns only
+    partial = {k: f"{sum(v) / len(v):.2f} ({len(v)} of {len(exp.targets)})" for k, v in means.items()
+               if 0 < len(v) < len(exp.targets)}
+    lines.append("| **mean** | " + " | ".join(f"{mean[c.key]:.2f}" if c.key in mean else partial.get(c.key, "–")
+                                            for c in exp.columns) + f" | {_ratio(mean, exp.columns)} |")
     n = sorted({r["n_rollouts"] for r in rows.values()})
     invalid = sum(round(r["distribution"].get("invalid", 0.0) * r["n_rollouts"]) for r in rows.values())
     lines += ["", f"{', '.join(map(str, n))} rollouts per cell at the evaluation resets ({EVALUATION_SEEDS}+); "
