@@ -83,7 +83,7 @@ def test_every_baseline_runs_in_the_toy_harness_beside_dynaguide(trained, tmp_pa
     # the comparison file and results.md keep every row of the file, also after a partial request
     tc.evaluate(models, runs[:1], tmp_path, n_rollouts=4, num_envs=4, video_rollouts=0, progress=False)
     assert "itps-blue" in (tmp_path / "results.md").read_text()
-    with pytest.raises(ValueError, match="seeks exactly one colour"):
+    with pytest.raises(ValueError, match="seeks exactly one target"):
         tc.ToyRun("gc-x", "gc", ("blue",), ("red",))
 
 

@@ -115,6 +115,28 @@ METHODS: dict[str, Method] = {m.name: m for m in (
 )}
 
 
+SINGLE_TARGET = ("itps", "gc", "gc-her")  # methods that seek one outcome and cannot avoid
+
+
+def check_run_knobs(label: str, method: str, seek: tuple, avoid: tuple, num_samples: int) -> None:
+    """The checks every harness's run record shares: single-target methods, and rank's N."""
+    if method in SINGLE_TARGET and (len(seek) != 1 or avoid):
+        raise ValueError(f"{label}: method {method!r} seeks exactly one target and avoids none.")
+    if isinstance(num_samples, bool) or not isinstance(num_samples, int) or num_samples < 1:
+        raise ValueError(f"{label}: num_samples must be an integer >= 1, got {num_samples!r}.")
+
+
+def run_settings(run: Any) -> dict:
+    """A run record's fields as a results row's provenance records them: ``num_samples`` only where
+    it is used (rank), so the rows of the other methods stay valid across that knob's addition."""
+    import dataclasses
+
+    d = dataclasses.asdict(run)
+    if run.method != "rank":
+        d.pop("num_samples")
+    return d
+
+
 def build_method(name: str, **kwargs: Any):
     """The ChunkPolicy of method ``name`` (see ``METHODS``); errors name what is missing or unknown."""
     if name not in METHODS:
@@ -134,7 +156,7 @@ def build_method(name: str, **kwargs: Any):
 
 
 __all__ = [
-    "METHODS", "Method", "build_method", "build_base", "build_rank", "build_itps", "build_cfg", "build_gc",
+    "METHODS", "Method", "build_method", "SINGLE_TARGET", "check_run_knobs", "run_settings", "build_base", "build_rank", "build_itps", "build_cfg", "build_gc",
     "build_dynaguide", "dynaguide_guide_factory",
     "RankingConfig", "RankingRunner", "dynamics_score_factory", "matched_num_samples", "compute_cost", "ComputeCost",
     "PositionConfig", "end_position", "position_objective", "position_guide_factory",

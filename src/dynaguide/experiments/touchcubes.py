@@ -401,10 +401,9 @@ class ToyRun:
             raise ValueError(f"ToyRun.name must be a non-empty string, got {self.name!r}.")
         if self.method not in TOY_METHODS:
             raise ValueError(f"ToyRun {self.name!r}: unknown method {self.method!r}; use one of {list(TOY_METHODS)}.")
-        if self.method in ("itps", "gc", "gc-her") and (len(self.seek) != 1 or self.avoid):
-            raise ValueError(f"ToyRun {self.name!r}: method {self.method!r} seeks exactly one colour and avoids none.")
-        if isinstance(self.num_samples, bool) or not isinstance(self.num_samples, int) or self.num_samples < 1:
-            raise ValueError(f"ToyRun {self.name!r}: num_samples must be an integer >= 1, got {self.num_samples!r}.")
+        from ..baselines import check_run_knobs
+
+        check_run_knobs(f"ToyRun {self.name!r}", self.method, self.seek, self.avoid, self.num_samples)
         unknown = [c for c in self.seek + self.avoid if c not in BEHAVIOURS]
         if unknown:
             raise ValueError(f"ToyRun {self.name!r}: unknown colours {unknown}; choose from {list(BEHAVIOURS)}.")
@@ -422,12 +421,10 @@ class ToyRun:
             raise ValueError(f"ToyRun {self.name!r}: goals must be 'heldout' or 'scene', got {self.goals!r}.")
 
     def settings(self) -> dict:
-        """The run's fields as recorded in its row's provenance; ``num_samples`` only where it is used
-        (rank), so rows of the other methods stay valid across this knob's addition."""
-        d = dataclasses.asdict(self)
-        if self.method != "rank":
-            d.pop("num_samples")
-        return d
+        """The run's fields as recorded in its row's provenance (``baselines.run_settings``)."""
+        from ..baselines import run_settings
+
+        return run_settings(self)
 
     @property
     def target(self) -> str:

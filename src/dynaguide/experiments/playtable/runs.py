@@ -49,10 +49,9 @@ class PlayTableRun:
         self.seek, self.avoid = tuple(self.seek), tuple(self.avoid)
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}.")
-        if self.method in ("itps", "gc", "gc-her") and (len(self.seek) != 1 or self.avoid):
-            raise ValueError(f"run {self.name!r}: method {self.method!r} seeks exactly one behaviour and avoids none.")
-        if isinstance(self.num_samples, bool) or not isinstance(self.num_samples, int) or self.num_samples < 1:
-            raise ValueError(f"run {self.name!r}: num_samples must be an integer >= 1, got {self.num_samples!r}.")
+        from ...baselines import check_run_knobs
+
+        check_run_knobs(f"run {self.name!r}", self.method, self.seek, self.avoid, self.num_samples)
         for b in self.seek + self.avoid:
             if b not in BEHAVIOURS:
                 raise ValueError(f"unknown behaviour {b!r} in run {self.name!r}; expected one of {BEHAVIOURS}.")
@@ -62,10 +61,10 @@ class PlayTableRun:
             raise ValueError(f"run {self.name!r}: unknown reset_target {self.reset_target!r}; expected one of {BEHAVIOURS}.")
 
     def settings(self) -> dict:
-        """The fields recorded in a row's provenance; ``num_samples`` only where it is used (rank)."""
-        d = dataclasses.asdict(self)
-        if self.method != "rank":
-            d.pop("num_samples")
+        """The fields recorded in a row's provenance (``baselines.run_settings``), with CFG's goal cap."""
+        from ...baselines import run_settings
+
+        d = run_settings(self)
         if self.method == "cfg":
             d["goals_per_behaviour"] = CFG_GOALS_PER_BEHAVIOUR
         return d
