@@ -7,7 +7,6 @@ the guide can load. Everything runs offline.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest

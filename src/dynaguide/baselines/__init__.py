@@ -27,7 +27,7 @@ import numpy as np
 from ..guidance import GoalSet, ObjectiveGuide, SamplerConfig, dynamics_objective
 from ..policy import PolicyRunner
 from .cfg import CFGConfig, CFGDenoiser, CFGRunner, branch_weights, stack_branches
-from .gc import GCRunner, GoalWindows, GoalWindowsConfig, encode_frame_goals, goal_conditioned_config
+from .gc import GOAL_MODES, GOAL_POLICIES, GCRunner, GoalWindows, GoalWindowsConfig, encode_frame_goals, goal_conditioned_config
 from .position import PositionConfig, end_position, position_guide_factory, position_objective
 from .ranking import (ComputeCost, RankingConfig, RankingRunner, compute_cost, dynamics_score_factory,
                       matched_num_samples, observation_context)
@@ -149,7 +149,7 @@ def build_method(name: str, **kwargs: Any):
     unknown = sorted(set(kwargs) - accepted)
     if unknown:
         raise TypeError(f"method {name!r} does not take {unknown}; it accepts {sorted(accepted)}.")
-    if name in ("cfg", "gc", "gc-her") and getattr(kwargs["policy"].config, "goal_key", None) is None:
+    if name in GOAL_POLICIES and getattr(kwargs["policy"].config, "goal_key", None) is None:
         raise ValueError(f"method {name!r} needs a goal-conditioned policy (PolicyConfig.goal_key set); train one on "
                          "GoalWindows (dynaguide.baselines.gc).")
     return method.build(**kwargs)
@@ -161,5 +161,5 @@ __all__ = [
     "RankingConfig", "RankingRunner", "dynamics_score_factory", "matched_num_samples", "compute_cost", "ComputeCost",
     "PositionConfig", "end_position", "position_objective", "position_guide_factory",
     "CFGConfig", "CFGDenoiser", "CFGRunner", "branch_weights", "stack_branches",
-    "GCRunner", "GoalWindows", "GoalWindowsConfig", "encode_frame_goals", "goal_conditioned_config",
+    "GOAL_MODES", "GOAL_POLICIES", "GCRunner", "GoalWindows", "GoalWindowsConfig", "encode_frame_goals", "goal_conditioned_config",
 ]

@@ -30,6 +30,10 @@ import torch
 from ..policy import PolicyConfig
 
 GoalMode = Literal["segment_end", "hindsight"]
+# the goal-conditioned networks a harness trains (by their artifact / stage name) and their training goals
+GOAL_MODES: dict[str, GoalMode] = {"gc": "segment_end", "gc_her": "hindsight"}
+# baseline method -> the goal-conditioned network it samples ("cfg" uses the GC network, trained with dropout)
+GOAL_POLICIES = {"gc": "gc", "gc-her": "gc_her", "cfg": "gc"}
 WindowTransform = Callable[[dict[str, Any]], dict[str, Any]]
 
 

@@ -27,6 +27,7 @@ import numpy as np
 import torch
 
 from ..artifact import load_artifact, load_weights, save_artifact
+from ..baselines.gc import GOAL_MODES, GOAL_POLICIES  # training steps "gc" / "gc_her"; method -> network
 from ..data.store import EpisodeReader, EpisodeWriter, WindowIndex, dataset_fingerprint
 from ..dynamics.configuration_dynamics import DynamicsConfig
 from ..dynamics.diagnostics import action_sensitivity, error_by_progress
@@ -143,7 +144,6 @@ def train_toy_policy(cfg: ToyConfig, progress: bool = True) -> DiffusionPolicy:
 
 
 GOAL_KEY = "goal"  # the goal-conditioned baselines' goal: φ(goal frame) flattened, the same φ as the goal banks
-GOAL_MODES = {"gc": "segment_end", "gc_her": "hindsight"}  # training step -> GoalWindowsConfig.mode
 GOAL_DROPOUT = 0.1  # both train with goal dropout, so "gc" is also the CFG baseline's network
 
 
@@ -152,7 +152,7 @@ def train_goal_policy(cfg: ToyConfig, encoder, step: str = "gc", progress: bool 
     from ..baselines.gc import GoalWindows, GoalWindowsConfig, encode_frame_goals, goal_conditioned_config
 
     w = windows(cfg)
-    frame_goals = encode_frame_goals(w, lambda frames: encoder(frames))
+    frame_goals = encode_frame_goals(w, encoder)
     goals = GoalWindows(w, frame_goals, GoalWindowsConfig(GOAL_KEY, GOAL_MODES[step], seed=cfg.seed),
                         base_transform=window_features)
     config = goal_conditioned_config(policy_config(cfg), goals.goal_dim, GOAL_KEY, goal_dropout=GOAL_DROPOUT)
@@ -368,7 +368,6 @@ def latent_goal_set(latents: dict[str, torch.Tensor], seek=(), avoid=(), sigma: 
 
 # ---------------------------------------------------------------- evaluation
 TOY_METHODS = ("base", "classifier", "dynaguide", "rank", "itps", "gc", "gc-her", "cfg")
-GOAL_POLICIES = {"gc": "gc", "gc-her": "gc_her", "cfg": "gc"}  # method -> the goal-conditioned network it samples
 
 
 @dataclass

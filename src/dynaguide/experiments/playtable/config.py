@@ -15,7 +15,6 @@ from ...training import TrainConfig
 
 STAGES = ("collect", "goals", "encoder", "features", "policy", "dynamics", "gc", "gc_her")  # the order playtable-train runs them
 METHODS = ("base", "dynaguide", "rank", "itps", "gc", "gc-her", "cfg")  # what a play-table run can evaluate
-GOAL_POLICIES = {"gc": "gc", "gc-her": "gc_her", "cfg": "gc"}  # method -> the goal-conditioned network (stage) it samples
 DEFAULT_STAGES = STAGES[:6]  # the DynaGuide stack; "gc" / "gc_her": the goal-conditioned baselines
 
 

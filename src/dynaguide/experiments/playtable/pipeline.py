@@ -33,7 +33,8 @@ from ...dynamics.modeling_dynamics import LatentDynamicsModel
 from ...dynamics.training import DynamicsData, train_dynamics
 from ...envs.playtable.config import BEHAVIOURS, PlayTableConfig
 from ...policy import DiffusionPolicy, PolicyConfig, load_policy, train_policy
-from .config import DEFAULT_STAGES, GOAL_POLICIES, STAGES, PlayTablePipelineConfig
+from ...baselines.gc import GOAL_MODES, GOAL_POLICIES  # stages "gc" / "gc_her"; method -> network
+from .config import DEFAULT_STAGES, STAGES, PlayTablePipelineConfig
 
 FEATURE_KEY = "image_features"  # the policy's view of the static camera: φ(image) flattened
 HELDOUT_SEED_OFFSET = 1001  # held-out episodes are collected with cfg.seed + this (disjoint from training seeds)
@@ -146,7 +147,6 @@ def drop_pixels(batch: dict) -> dict:
 
 # ---------------------------------------------------------------- goal-conditioned baselines (GC, GC + HER, CFG)
 GOAL_KEY = "goal"  # the goal-conditioned policies' goal: image_features(φ(goal frame)), as for the base policy's view
-GOAL_MODES = {"gc": "segment_end", "gc_her": "hindsight"}  # stage -> GoalWindowsConfig.mode
 
 
 def train_goal_policy(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, stage: str = "gc",

@@ -22,7 +22,8 @@ from ...dynamics.encoded import EncodedDynamics
 from ...envs.playtable.config import BEHAVIOURS
 from ...guidance import GoalSet, ObjectiveGuide, SamplerConfig, dynamics_objective
 from ...policy import PolicyRunner
-from .config import GOAL_POLICIES, METHODS
+from ...baselines.gc import GOAL_POLICIES
+from .config import METHODS
 from .pipeline import FEATURE_KEY, PlayTableModels, env_config, image_features
 
 VALIDATION_SEEDS = 7_000_000
