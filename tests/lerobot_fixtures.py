@@ -22,7 +22,7 @@ def render(position: np.ndarray) -> np.ndarray:
     """uint8 (SIZE, SIZE, 3): a 6 px square centred at ``position`` in [-1, 1]^2."""
     image = np.full((SIZE, SIZE, 3), 20, dtype=np.uint8)
     cx, cy = ((position + 1) / 2 * (SIZE - 7)).round().astype(int) + 3
-    image[cy - 3:cy + 3, cx - 3:cx + 3] = (230, 200, 60)
+    image[cy - 3 : cy + 3, cx - 3 : cx + 3] = (230, 200, 60)
     return image
 
 
@@ -39,8 +39,13 @@ def episodes(count: int = 4, length: int = 16, seed: int = 0) -> list[dict[str, 
             actions.append(action)
             images.append(render(position))
             position = np.clip(position + STEP * action, -1, 1)
-        out.append({"state": np.asarray(states, np.float32), "action": np.asarray(actions, np.float32) * 2.0,
-                    "image": np.stack(images)})  # actions ×2: raw units differ from the normalised ones
+        out.append(
+            {
+                "state": np.asarray(states, np.float32),
+                "action": np.asarray(actions, np.float32) * 2.0,
+                "image": np.stack(images),
+            }
+        )  # actions ×2: raw units differ from the normalised ones
     return out
 
 
@@ -49,11 +54,14 @@ def create_dataset(root: Path, storage: str = "image", repo_id: str | None = Non
     with lerobot_importing():
         from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
-    features = {IMAGE_KEY: {"dtype": storage, "shape": (SIZE, SIZE, 3), "names": ["height", "width", "channels"]},
-                STATE_KEY: {"dtype": "float32", "shape": (2,), "names": ["x", "y"]},
-                "action": {"dtype": "float32", "shape": (2,), "names": ["vx", "vy"]}}
-    dataset = LeRobotDataset.create(repo_id or f"test/points_{storage}", fps=FPS, features=features, root=root,
-                                    use_videos=storage == "video")
+    features = {
+        IMAGE_KEY: {"dtype": storage, "shape": (SIZE, SIZE, 3), "names": ["height", "width", "channels"]},
+        STATE_KEY: {"dtype": "float32", "shape": (2,), "names": ["x", "y"]},
+        "action": {"dtype": "float32", "shape": (2,), "names": ["vx", "vy"]},
+    }
+    dataset = LeRobotDataset.create(
+        repo_id or f"test/points_{storage}", fps=FPS, features=features, root=root, use_videos=storage == "video"
+    )
     for episode in episodes(**kwargs):
         for state, action, image in zip(episode["state"], episode["action"], episode["image"]):
             dataset.add_frame({IMAGE_KEY: image, STATE_KEY: state, "action": action, "task": "reach a corner"})
@@ -74,13 +82,26 @@ def make_policy(dataset_root: Path, out: Path | None = None, seed: int = 0, **ov
 
     meta = LeRobotDatasetMetadata("local/points", root=dataset_root)
     features = dataset_to_policy_features(meta.features)
-    settings = dict(n_obs_steps=2, horizon=8, n_action_steps=4, down_dims=(16, 32), kernel_size=3, n_groups=4,
-                    diffusion_step_embed_dim=16, spatial_softmax_num_keypoints=4, noise_scheduler_type="DDIM",
-                    num_inference_steps=5, device="cpu")
+    settings = dict(
+        n_obs_steps=2,
+        horizon=8,
+        n_action_steps=4,
+        down_dims=(16, 32),
+        kernel_size=3,
+        n_groups=4,
+        diffusion_step_embed_dim=16,
+        spatial_softmax_num_keypoints=4,
+        noise_scheduler_type="DDIM",
+        num_inference_steps=5,
+        device="cpu",
+    )
     settings.update(overrides)
     torch.manual_seed(seed)
-    config = DiffusionConfig(input_features={k: v for k, v in features.items() if k != "action"},
-                             output_features={"action": features["action"]}, **settings)
+    config = DiffusionConfig(
+        input_features={k: v for k, v in features.items() if k != "action"},
+        output_features={"action": features["action"]},
+        **settings,
+    )
     policy = DiffusionPolicy(config).eval()
     pre, post = make_pre_post_processors(config, dataset_stats=meta.stats)
     if out is not None:

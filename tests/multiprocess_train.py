@@ -19,8 +19,16 @@ from dynaguide.training import TrainConfig
 
 
 def config(steps: int, ema: bool = True) -> TrainConfig:
-    return TrainConfig(steps=steps, batch_size=4, lr=1e-3, schedule="constant", warmup_steps=0, checkpoint_every=2,
-                       log_every=1, ema_decay=0.9 if ema else None)
+    return TrainConfig(
+        steps=steps,
+        batch_size=4,
+        lr=1e-3,
+        schedule="constant",
+        warmup_steps=0,
+        checkpoint_every=2,
+        log_every=1,
+        ema_decay=0.9 if ema else None,
+    )
 
 
 class Windows:
@@ -50,17 +58,43 @@ def train_all(out: Path, steps: int) -> None:
     from dynaguide.training import train
 
     torch.set_num_threads(1)
-    policy = PolicyConfig(action_dim=2, horizon=8, n_obs_steps=2, n_action_steps=4, image_keys=(), lowdim_keys=("p",),
-                          lowdim_dims=(2,), down_dims=(8, 16), diffusion_step_embed_dim=8, n_groups=4)
+    policy = PolicyConfig(
+        action_dim=2,
+        horizon=8,
+        n_obs_steps=2,
+        n_action_steps=4,
+        image_keys=(),
+        lowdim_keys=("p",),
+        lowdim_dims=(2,),
+        down_dims=(8, 16),
+        diffusion_step_embed_dim=8,
+        n_groups=4,
+    )
     train_policy(policy, Windows(), config(steps), out / "policy", progress=False)
 
     g = torch.Generator().manual_seed(0)
     n = 32
     tokens, actions = torch.randn(n, 4, 3, generator=g), torch.randn(n, 4, 2, generator=g)
-    data = DynamicsData(torch.cat([tokens, tokens + 1]), torch.arange(n), torch.arange(n) + n, actions,
-                        torch.randn(n, 2, generator=g), torch.zeros(n), torch.arange(n))
-    dynamics = DynamicsConfig(num_tokens=4, token_dim=3, proprio_dim=2, action_dim=2, horizon=4, d_model=16,
-                              num_heads=2, num_layers=1, num_decoder_layers=1)
+    data = DynamicsData(
+        torch.cat([tokens, tokens + 1]),
+        torch.arange(n),
+        torch.arange(n) + n,
+        actions,
+        torch.randn(n, 2, generator=g),
+        torch.zeros(n),
+        torch.arange(n),
+    )
+    dynamics = DynamicsConfig(
+        num_tokens=4,
+        token_dim=3,
+        proprio_dim=2,
+        action_dim=2,
+        horizon=4,
+        d_model=16,
+        num_heads=2,
+        num_layers=1,
+        num_decoder_layers=1,
+    )
     scheduler = DDIMScheduler(num_train_timesteps=100)
     train_dynamics(dynamics, data, scheduler, config(steps), out / "dynamics", progress=False)
 
@@ -77,10 +111,13 @@ def train_all(out: Path, steps: int) -> None:
         return {"features": feats[idx], "actions": noise_augment(actions[idx], scheduler, gen), "label": labels[idx]}
 
     def save(m, info):
-        save_artifact(out / "classifier" / "model", "outcome_classifier", cls_config, m.state_dict(), None,
-                      {"step": info["step"]})
+        save_artifact(
+            out / "classifier" / "model", "outcome_classifier", cls_config, m.state_dict(), None, {"step": info["step"]}
+        )
 
-    train(classifier, lambda m, b: m.loss(b), sample, config(steps, ema=False), out / "classifier", save, progress=False)
+    train(
+        classifier, lambda m, b: m.loss(b), sample, config(steps, ema=False), out / "classifier", save, progress=False
+    )
 
 
 if __name__ == "__main__":

@@ -77,8 +77,10 @@ class FieldNormalizer:
 
 class FakeLinearNormalizer:
     def __init__(self):
-        self.fields = {"action": FieldNormalizer(torch.tensor([0.5, 2.0]), torch.tensor([0.0, 1.0])),
-                       "obs": FieldNormalizer(torch.tensor(0.25), torch.tensor(0.0))}
+        self.fields = {
+            "action": FieldNormalizer(torch.tensor([0.5, 2.0]), torch.tensor([0.0, 1.0])),
+            "obs": FieldNormalizer(torch.tensor(0.25), torch.tensor(0.0)),
+        }
 
     def __getitem__(self, key):
         return self.fields[key]
@@ -97,10 +99,12 @@ class FakeDiffusionUnetLowdimPolicy:
         channels = DA if obs_as_global_cond else DA + DO
         self.model = TinyConditionalUnet(channels, DO * TO if obs_as_global_cond else 0, seed)
 
-    def conditional_sample(self, condition_data, condition_mask, local_cond=None, global_cond=None,
-                           generator=None, **kwargs):
-        trajectory = torch.randn(condition_data.shape, dtype=condition_data.dtype,
-                                 device=condition_data.device, generator=generator)
+    def conditional_sample(
+        self, condition_data, condition_mask, local_cond=None, global_cond=None, generator=None, **kwargs
+    ):
+        trajectory = torch.randn(
+            condition_data.shape, dtype=condition_data.dtype, device=condition_data.device, generator=generator
+        )
         self.noise_scheduler.set_timesteps(self.num_inference_steps)
         for t in self.noise_scheduler.timesteps:
             trajectory[condition_mask] = condition_data[condition_mask]
@@ -123,16 +127,19 @@ class FakeDiffusionUnetLowdimPolicy:
             cond_mask = torch.zeros_like(cond_data, dtype=torch.bool)
             cond_data[:, :TO, DA:] = nobs[:, :TO]
             cond_mask[:, :TO, DA:] = True
-        nsample = self.conditional_sample(cond_data, cond_mask, global_cond=global_cond,
-                                          generator=obs_dict.get("generator"))
+        nsample = self.conditional_sample(
+            cond_data, cond_mask, global_cond=global_cond, generator=obs_dict.get("generator")
+        )
         action_pred = self.normalizer["action"].unnormalize(nsample[..., :DA])
         start = TO - 1
-        return {"action": action_pred[:, start:start + TA], "action_pred": action_pred, "trajectory": nsample}
+        return {"action": action_pred[:, start : start + TA], "action_pred": action_pred, "trajectory": nsample}
 
 
 def dp_obs(batch=3, seed=1, generator_seed=5):
-    return {"obs": torch.randn(batch, TO, DO, generator=torch.Generator().manual_seed(seed)),
-            "generator": torch.Generator().manual_seed(generator_seed)}
+    return {
+        "obs": torch.randn(batch, TO, DO, generator=torch.Generator().manual_seed(seed)),
+        "generator": torch.Generator().manual_seed(generator_seed),
+    }
 
 
 def closeness(actions):
@@ -153,6 +160,7 @@ def test_diffusion_policy_scale_zero_is_exact_and_guidance_improves(global_cond)
         def make(obs_dict):
             seen_obs.append(obs_dict)
             return ObjectiveGuide(objective, scale, action_transform=dp.make_action_transform(policy))
+
         return make
 
     with dp.steer(policy, factory(0.0)):
@@ -173,7 +181,7 @@ def test_diffusion_policy_scale_zero_is_exact_and_guidance_improves(global_cond)
 def test_diffusion_policy_transform_is_normalised_unless_raw_units_is_asked_for():
     policy = FakeDiffusionUnetLowdimPolicy(True)
     x = torch.randn(2, T, DA)
-    executed = x[:, TO - 1:TO - 1 + TA]
+    executed = x[:, TO - 1 : TO - 1 + TA]
     assert torch.equal(dp.make_action_transform(policy)(x), executed)
     assert torch.equal(dp.make_action_transform(policy, "full")(x), x)
     raw = dp.make_action_transform(policy, raw_units=True)(x)
@@ -242,14 +250,19 @@ class NoisePredNet(TinyConditionalUnet):
 
 def make_algo(ema=False):
     torch.manual_seed(0)
-    nets = nn.ModuleDict({"policy": nn.ModuleDict({"obs_encoder": FakeObsEncoder(),
-                                                     "noise_pred_net": NoisePredNet(DA, 4 * TO)})})
+    nets = nn.ModuleDict(
+        {"policy": nn.ModuleDict({"obs_encoder": FakeObsEncoder(), "noise_pred_net": NoisePredNet(DA, 4 * TO)})}
+    )
     horizon = types.SimpleNamespace(observation_horizon=TO, action_horizon=TA, prediction_horizon=T)
-    config = types.SimpleNamespace(horizon=horizon, ddim=types.SimpleNamespace(enabled=True, num_inference_timesteps=6),
-                                   ddpm=types.SimpleNamespace(enabled=False))
+    config = types.SimpleNamespace(
+        horizon=horizon,
+        ddim=types.SimpleNamespace(enabled=True, num_inference_timesteps=6),
+        ddpm=types.SimpleNamespace(enabled=False),
+    )
     algo = types.SimpleNamespace(nets=nets, noise_scheduler=ddim(), algo_config=config, ac_dim=DA, ema=None)
     if ema:
         import copy
+
         algo._shadow_nets = copy.deepcopy(nets).eval()
         algo.ema = FakeEMA(nets.parameters())
     return algo
@@ -279,9 +292,11 @@ def test_robomimic_unguided_matches_the_authors_loop_and_guidance_improves(ema):
     ours = rm.sample_actions(algo, cond, noise=noise)
     assert torch.equal(ours, reference)
     window = rm.executed_window(algo)
-    guide = ObjectiveGuide(lambda a: -((a - 0.3) ** 2).sum((1, 2)), 1.0, action_transform=rm.make_action_transform(algo))
+    guide = ObjectiveGuide(
+        lambda a: -((a - 0.3) ** 2).sum((1, 2)), 1.0, action_transform=rm.make_action_transform(algo)
+    )
     guided = rm.sample_actions(algo, cond, guide, noise=noise)
-    dist = lambda a: ((a[:, window] - 0.3) ** 2).sum((1, 2))  # noqa: E731
+    dist = lambda a: ((a[:, window] - 0.3) ** 2).sum((1, 2))
     assert (dist(guided) < dist(reference)).all()
 
 
@@ -314,7 +329,7 @@ class FakeLeRobotDiffusionModel(nn.Module):
     def generate_actions(self, batch, noise=None):
         global_cond = batch["observation.state"].flatten(1)
         actions = self.conditional_sample(global_cond.shape[0], global_cond=global_cond, noise=noise)
-        return actions[:, TO - 1: TO - 1 + TA]
+        return actions[:, TO - 1 : TO - 1 + TA]
 
 
 class FakeLeRobotPolicy(nn.Module):
@@ -322,12 +337,17 @@ class FakeLeRobotPolicy(nn.Module):
 
     def __init__(self, scheduler=None):
         super().__init__()
-        self.config = types.SimpleNamespace(horizon=T, n_obs_steps=TO, n_action_steps=TA,
-                                            action_feature=types.SimpleNamespace(shape=(DA,)),
-                                            normalization_mapping={"ACTION": "MIN_MAX"})
+        self.config = types.SimpleNamespace(
+            horizon=T,
+            n_obs_steps=TO,
+            n_action_steps=TA,
+            action_feature=types.SimpleNamespace(shape=(DA,)),
+            normalization_mapping={"ACTION": "MIN_MAX"},
+        )
         torch.manual_seed(0)
-        self.diffusion = FakeLeRobotDiffusionModel(self.config, scheduler or DDPMScheduler(
-            num_train_timesteps=100, beta_schedule="squaredcos_cap_v2"))
+        self.diffusion = FakeLeRobotDiffusionModel(
+            self.config, scheduler or DDPMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2")
+        )
 
     @torch.no_grad()
     def predict_action_chunk(self, batch, noise=None):
@@ -346,6 +366,7 @@ def test_lerobot_layout_ddpm_scale_zero_exact_and_guided():
         def make(raw):
             seen.append(raw)
             return ObjectiveGuide(closeness, scale, action_transform=lr.make_action_transform(policy, raw_units=stats))
+
         return make
 
     with lr.steer(policy, factory(0.0)):
@@ -415,6 +436,7 @@ def test_sample_chunk_matches_a_plain_diffusers_loop_and_unwraps_outputs():
     assert (closeness(guided) > closeness(x)).all()
     with pytest.raises(ValueError, match="shape"):
         plain.sample_chunk(denoiser, scheduler, None, (2, T, 3), noise=noise)
-    drawn = plain.sample_chunk(denoiser, scheduler, None, (4, T, DA), SamplerConfig and None,
-                               generator=torch.Generator().manual_seed(1))
+    drawn = plain.sample_chunk(
+        denoiser, scheduler, None, (4, T, DA), SamplerConfig and None, generator=torch.Generator().manual_seed(1)
+    )
     assert drawn.shape == (4, T, DA)

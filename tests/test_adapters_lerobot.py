@@ -3,7 +3,7 @@
 Skipped only when lerobot is not installed (see requirements-lerobot.txt for the lean recipe).
 LeRobot is imported through :func:`dynaguide.adapters.lerobot_compat.lerobot_importing`: it makes
 a torchvision wheel whose compiled ops do not load beside this torch importable (the nms/qnms
-schemas, :mod:`dynaguide.adapters.torchvision_compat`) and hides transformers >= 5 from lerobot 0.4's
+schemas, :mod:`dynaguide.torchvision_compat`) and hides transformers >= 5 from lerobot 0.4's
 groot config during the import. Nothing is faked: ``torchvision.models.resnet18`` is the real one.
 
 Most tests use a small UNet so they run in seconds; ``test_default_size_policy_*`` use LeRobot's
@@ -18,20 +18,21 @@ import pytest
 import torch
 
 pytest.importorskip("lerobot")
-from dynaguide.adapters.torchvision_compat import ensure_torchvision_importable  # noqa: E402
+from dynaguide.torchvision_compat import ensure_torchvision_importable
 
 if not ensure_torchvision_importable():
-    pytest.skip("lerobot's DiffusionPolicy needs torchvision: pip install --no-deps torchvision",
-                allow_module_level=True)
+    pytest.skip(
+        "lerobot's DiffusionPolicy needs torchvision: pip install --no-deps torchvision", allow_module_level=True
+    )
 
-from dynaguide.adapters import lerobot as adapter  # noqa: E402
-from dynaguide.adapters.errors import (  # noqa: E402
+from dynaguide.adapters import lerobot as adapter
+from dynaguide.adapters.errors import (
     ActionShapeMismatchError,
     AlreadySteeredError,
     UnsupportedPredictionTypeError,
 )
-from dynaguide.adapters.lerobot_compat import lerobot_importing  # noqa: E402
-from dynaguide.guidance import ObjectiveGuide, SamplerConfig  # noqa: E402
+from dynaguide.adapters.lerobot_compat import lerobot_importing
+from dynaguide.guidance import ObjectiveGuide, SamplerConfig
 
 
 def import_lerobot_diffusion():
@@ -42,9 +43,15 @@ def import_lerobot_diffusion():
         from lerobot.policies.diffusion.modeling_diffusion import DiffusionModel, DiffusionPolicy
         from lerobot.processor.normalize_processor import UnnormalizerProcessorStep
     return types.SimpleNamespace(  # explicit: a linter must not see these imports as unused
-        FeatureType=FeatureType, NormalizationMode=NormalizationMode, PolicyFeature=PolicyFeature,
-        DiffusionConfig=DiffusionConfig, DiffusionModel=DiffusionModel, DiffusionPolicy=DiffusionPolicy,
-        UnnormalizerProcessorStep=UnnormalizerProcessorStep, torchvision=torchvision)
+        FeatureType=FeatureType,
+        NormalizationMode=NormalizationMode,
+        PolicyFeature=PolicyFeature,
+        DiffusionConfig=DiffusionConfig,
+        DiffusionModel=DiffusionModel,
+        DiffusionPolicy=DiffusionPolicy,
+        UnnormalizerProcessorStep=UnnormalizerProcessorStep,
+        torchvision=torchvision,
+    )
 
 
 LR = import_lerobot_diffusion()
@@ -60,10 +67,21 @@ def make_policy(scheduler="DDIM", images=True, seed=0, **overrides):
     else:
         inputs["observation.environment_state"] = LR.PolicyFeature(LR.FeatureType.ENV, (4,))
     config = LR.DiffusionConfig(
-        input_features=inputs, output_features={"action": LR.PolicyFeature(LR.FeatureType.ACTION, (ACTION,))},
-        n_obs_steps=N_OBS, horizon=HORIZON, n_action_steps=N_ACT, down_dims=(16, 32), kernel_size=3, n_groups=4,
-        diffusion_step_embed_dim=16, spatial_softmax_num_keypoints=4, noise_scheduler_type=scheduler,
-        num_inference_steps=5, device="cpu", **overrides)
+        input_features=inputs,
+        output_features={"action": LR.PolicyFeature(LR.FeatureType.ACTION, (ACTION,))},
+        n_obs_steps=N_OBS,
+        horizon=HORIZON,
+        n_action_steps=N_ACT,
+        down_dims=(16, 32),
+        kernel_size=3,
+        n_groups=4,
+        diffusion_step_embed_dim=16,
+        spatial_softmax_num_keypoints=4,
+        noise_scheduler_type=scheduler,
+        num_inference_steps=5,
+        device="cpu",
+        **overrides,
+    )
     return LR.DiffusionPolicy(config).eval()
 
 
@@ -74,8 +92,10 @@ def policy():
 
 def observation(batch=3, seed=1):
     g = torch.Generator().manual_seed(seed)
-    return {"observation.state": torch.randn(batch, STATE, generator=g),
-            "observation.image": torch.rand(batch, 3, 32, 32, generator=g)}
+    return {
+        "observation.state": torch.randn(batch, STATE, generator=g),
+        "observation.image": torch.rand(batch, 3, 32, 32, generator=g),
+    }
 
 
 def prior(batch=3, seed=2):
@@ -99,6 +119,7 @@ def guide_factory(policy, scale, seen=None):
         if seen is not None:
             seen.append(raw_batch)
         return ObjectiveGuide(closeness, scale, action_transform=adapter.make_action_transform(policy))
+
     return factory
 
 
@@ -131,8 +152,10 @@ def test_batched_guidance_equals_per_sample_guidance(policy):
     config = SamplerConfig(num_inference_steps=5, repeats=2, mode="repeat")  # deterministic
     with adapter.steer(policy, guide_factory(policy, 0.5), config):
         batched = chunk_via_select_action(policy, obs, noise)
-        singles = [chunk_via_select_action(policy, {k: v[i:i + 1] for k, v in obs.items()}, noise[i:i + 1])
-                   for i in range(3)]
+        singles = [
+            chunk_via_select_action(policy, {k: v[i : i + 1] for k, v in obs.items()}, noise[i : i + 1])
+            for i in range(3)
+        ]
     torch.testing.assert_close(batched, torch.cat(singles), atol=1e-5, rtol=1e-5)
 
 
@@ -192,14 +215,22 @@ def test_state_only_policy_and_predict_action_chunk_path():
 
 def test_default_action_transform_is_the_executed_window_in_normalised_units(policy):
     x = torch.rand(3, HORIZON, ACTION) * 2 - 1
-    assert torch.equal(adapter.make_action_transform(policy)(x), x[:, N_OBS - 1:N_OBS - 1 + N_ACT])
+    assert torch.equal(adapter.make_action_transform(policy)(x), x[:, N_OBS - 1 : N_OBS - 1 + N_ACT])
     assert torch.equal(adapter.make_action_transform(policy, "full")(x), x)
 
 
-STATS = {"action": {"min": torch.tensor([-2.0, 0.0]), "max": torch.tensor([2.0, 10.0]),
-                    "mean": torch.tensor([0.5, 3.0]), "std": torch.tensor([1.5, 2.0]),
-                    "q01": torch.tensor([-1.9, 0.5]), "q99": torch.tensor([1.9, 9.5]),
-                    "q10": torch.tensor([-1.0, 2.0]), "q90": torch.tensor([1.0, 8.0])}}
+STATS = {
+    "action": {
+        "min": torch.tensor([-2.0, 0.0]),
+        "max": torch.tensor([2.0, 10.0]),
+        "mean": torch.tensor([0.5, 3.0]),
+        "std": torch.tensor([1.5, 2.0]),
+        "q01": torch.tensor([-1.9, 0.5]),
+        "q99": torch.tensor([1.9, 9.5]),
+        "q10": torch.tensor([-1.0, 2.0]),
+        "q90": torch.tensor([1.0, 8.0]),
+    }
+}
 
 
 @pytest.mark.parametrize("mode", ["MIN_MAX", "MEAN_STD", "QUANTILES", "QUANTILE10"])
@@ -217,9 +248,12 @@ def test_raw_unit_transform_and_normaliser_match_lerobots_own_steps(policy, mode
     torch.testing.assert_close(ours, expected)
     torch.testing.assert_close(from_pipeline, expected)
     raw = torch.randn(5, 4, ACTION) * 3
-    torch.testing.assert_close(adapter.action_normalizer(STATS, mode)(raw), normalizer._normalize_action(raw, inverse=False))
-    torch.testing.assert_close(adapter.action_unnormalizer(STATS, mode)(adapter.action_normalizer(STATS, mode)(raw)), raw,
-                               atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(
+        adapter.action_normalizer(STATS, mode)(raw), normalizer._normalize_action(raw, inverse=False)
+    )
+    torch.testing.assert_close(
+        adapter.action_unnormalizer(STATS, mode)(adapter.action_normalizer(STATS, mode)(raw)), raw, atol=1e-5, rtol=1e-5
+    )
     assert adapter.executed_window(policy) == slice(N_OBS - 1, N_OBS - 1 + N_ACT)
 
 
@@ -271,10 +305,16 @@ def make_default_policy(scheduler, num_inference_steps):
     steps), as for pusht: a 96 px camera with LeRobot's 84 px crop."""
     torch.manual_seed(0)
     config = LR.DiffusionConfig(
-        input_features={"observation.state": LR.PolicyFeature(LR.FeatureType.STATE, (ACTION,)),
-                        "observation.image": LR.PolicyFeature(LR.FeatureType.VISUAL, DEFAULT_IMAGE)},
+        input_features={
+            "observation.state": LR.PolicyFeature(LR.FeatureType.STATE, (ACTION,)),
+            "observation.image": LR.PolicyFeature(LR.FeatureType.VISUAL, DEFAULT_IMAGE),
+        },
         output_features={"action": LR.PolicyFeature(LR.FeatureType.ACTION, (ACTION,))},
-        crop_shape=(84, 84), noise_scheduler_type=scheduler, num_inference_steps=num_inference_steps, device="cpu")
+        crop_shape=(84, 84),
+        noise_scheduler_type=scheduler,
+        num_inference_steps=num_inference_steps,
+        device="cpu",
+    )
     return LR.DiffusionPolicy(config).eval()
 
 
@@ -284,8 +324,10 @@ def check_default_size_policy(scheduler, num_inference_steps, expected_steps, sc
     assert policy.config.num_train_timesteps == 100 and policy.diffusion.num_inference_steps == expected_steps
     assert abs(sum(p.numel() for p in policy.parameters()) / 1e6 - 262.7) < 0.1
     g = torch.Generator().manual_seed(3)
-    obs = {"observation.state": torch.randn(batch, ACTION, generator=g),
-           "observation.image": torch.rand(batch, *DEFAULT_IMAGE, generator=g)}
+    obs = {
+        "observation.state": torch.randn(batch, ACTION, generator=g),
+        "observation.image": torch.rand(batch, *DEFAULT_IMAGE, generator=g),
+    }
     noise = torch.randn(batch, policy.config.horizon, ACTION, generator=g)
 
     def chunk(seed=0):

@@ -43,7 +43,7 @@ def test_a_reader_always_sees_one_whole_artifact_while_it_is_replaced(tmp_path):
         while not stop.is_set():
             try:
                 seen.add(check_consistent(d))
-            except Exception as error:  # noqa: BLE001 - any failure to read is the bug under test
+            except Exception as error:
                 errors.append(repr(error))
 
     thread = threading.Thread(target=reader)
@@ -124,14 +124,23 @@ def test_artifacts_written_before_the_header_carried_the_config_still_load(tmp_p
 
     from safetensors.torch import save_file
 
-    cfg = PolicyConfig(action_dim=2, horizon=8, n_obs_steps=2, n_action_steps=4, image_keys=(), lowdim_keys=("p",),
-                       lowdim_dims=(2,), down_dims=(8, 16))
+    cfg = PolicyConfig(
+        action_dim=2,
+        horizon=8,
+        n_obs_steps=2,
+        n_action_steps=4,
+        image_keys=(),
+        lowdim_keys=("p",),
+        lowdim_dims=(2,),
+        down_dims=(8, 16),
+    )
     d = tmp_path / "old"
     d.mkdir()
     save_file({"w": torch.ones(2)}, str(d / WEIGHTS))
     import dataclasses
 
-    (d / CONFIG).write_text(json.dumps({"kind": "policy", "config": dataclasses.asdict(cfg), "data_fingerprint": None,
-                                        "extra": {}}))
+    (d / CONFIG).write_text(
+        json.dumps({"kind": "policy", "config": dataclasses.asdict(cfg), "data_fingerprint": None, "extra": {}})
+    )
     config, state, _ = load_artifact(d, "policy", PolicyConfig)
     assert config == cfg and torch.equal(state["w"], torch.ones(2))

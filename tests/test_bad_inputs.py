@@ -43,10 +43,29 @@ from dynaguide.train_state import STATE_FILE, load_train_state, read_train_info,
 from dynaguide.training import TrainConfig, train
 
 ASSETS = pathlib.Path(__file__).resolve().parents[1] / "src" / "dynaguide" / "assets" / "touchcubes"
-POLICY = PolicyConfig(action_dim=2, horizon=8, n_obs_steps=2, n_action_steps=4, image_keys=(), lowdim_keys=("p",),
-                      lowdim_dims=(2,), down_dims=(8, 16), diffusion_step_embed_dim=8, n_groups=4)
-DYNAMICS = DynamicsConfig(num_tokens=4, token_dim=3, proprio_dim=2, action_dim=2, horizon=4, d_model=16, num_heads=2,
-                          num_layers=1, num_decoder_layers=1)
+POLICY = PolicyConfig(
+    action_dim=2,
+    horizon=8,
+    n_obs_steps=2,
+    n_action_steps=4,
+    image_keys=(),
+    lowdim_keys=("p",),
+    lowdim_dims=(2,),
+    down_dims=(8, 16),
+    diffusion_step_embed_dim=8,
+    n_groups=4,
+)
+DYNAMICS = DynamicsConfig(
+    num_tokens=4,
+    token_dim=3,
+    proprio_dim=2,
+    action_dim=2,
+    horizon=4,
+    d_model=16,
+    num_heads=2,
+    num_layers=1,
+    num_decoder_layers=1,
+)
 AE = AutoencoderConfig(image_size=16, downsample=4, base_channels=4, max_channels=8, latent_channels=2)
 
 
@@ -66,8 +85,13 @@ def ws(tmp_path_factory) -> pathlib.Path:
     rng = np.random.default_rng(0)
     with EpisodeWriter(root / "frames.hdf5", "toy", {}) as w:
         for _ in range(2):
-            w.add_episode(np.zeros((4, 2), np.float32), {"image": rng.integers(0, 255, (4, 16, 16, 3), dtype=np.uint8),
-                                                          "pos": np.zeros((4, 2), np.float32)}, None, "none", "none")
+            w.add_episode(
+                np.zeros((4, 2), np.float32),
+                {"image": rng.integers(0, 255, (4, 16, 16, 3), dtype=np.uint8), "pos": np.zeros((4, 2), np.float32)},
+                None,
+                "none",
+                "none",
+            )
     results = ResultsFile(root / "results.json")
     results.put("base", make_row("base", "none", [["blue", "none"]], ["blue", "red"]))
     _train_tiny(root / "run")  # a training state
@@ -81,13 +105,23 @@ def ws(tmp_path_factory) -> pathlib.Path:
 def _train_tiny(out_dir, config: TrainConfig | None = None, model=None):
     model = model or torch.nn.Linear(2, 1)
     config = config or TrainConfig(steps=2, batch_size=4, checkpoint_every=1, log_every=1, warmup_steps=0)
-    return train(model, lambda m, b: m(b).pow(2).mean(), lambda g: torch.randn(4, 2, generator=g), config, out_dir,
-                 lambda m, info: None, progress=False)
+    return train(
+        model,
+        lambda m, b: m(b).pow(2).mean(),
+        lambda g: torch.randn(4, 2, generator=g),
+        config,
+        out_dir,
+        lambda m, info: None,
+        progress=False,
+    )
 
 
 def snapshot(root: pathlib.Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file() and "bad" not in p.relative_to(root).parts}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file() and "bad" not in p.relative_to(root).parts
+    }
 
 
 def bad_copy(ws: pathlib.Path, name: str) -> pathlib.Path:
@@ -102,8 +136,11 @@ def bad_copy(ws: pathlib.Path, name: str) -> pathlib.Path:
 def rewrite_header_config(directory: pathlib.Path, edit) -> pathlib.Path:
     """Re-save an artifact with its config edited (the header and config.json both get the edit)."""
     meta = read_meta(directory)
-    _, state, _ = load_artifact(directory, meta["kind"], {"policy": PolicyConfig, "dynamics": DynamicsConfig,
-                                                          "encoder/autoencoder": AutoencoderConfig}[meta["kind"]])
+    _, state, _ = load_artifact(
+        directory,
+        meta["kind"],
+        {"policy": PolicyConfig, "dynamics": DynamicsConfig, "encoder/autoencoder": AutoencoderConfig}[meta["kind"]],
+    )
     config = dict(meta["config"])
     edit(config)
     save_artifact(directory, meta["kind"], config, state)
@@ -130,6 +167,7 @@ def api(name, error, match):
     def register(fn):
         API.append((name, fn, error, match))
         return fn
+
     return register
 
 
@@ -137,6 +175,7 @@ def files(name, error, match):
     def register(fn):
         FILES.append((name, fn, error, match))
         return fn
+
     return register
 
 
@@ -146,28 +185,46 @@ def objective(a):
 
 # TrainConfig
 for field, value, error, match in [
-    ("steps", -1, ValueError, "steps"), ("steps", 2.5, TypeError, "steps must be an integer"),
-    ("batch_size", 0, ValueError, "batch_size"), ("batch_size", "64", TypeError, "batch_size"),
-    ("lr", math.nan, ValueError, "lr"), ("lr", 0.0, ValueError, "lr must be > 0"), ("lr", -1e-3, ValueError, "lr"),
-    ("schedule", "linear", ValueError, "schedule"), ("ema_decay", 1.5, ValueError, "ema_decay"),
-    ("checkpoint_every", 0, ValueError, "checkpoint_every"), ("log_every", 0, ValueError, "log_every"),
-    ("warmup_steps", -1, ValueError, "warmup_steps"), ("seed", 1.5, TypeError, "seed"),
-    ("weight_decay", -1.0, ValueError, "weight_decay"), ("grad_clip", math.inf, ValueError, "grad_clip"),
+    ("steps", -1, ValueError, "steps"),
+    ("steps", 2.5, TypeError, "steps must be an integer"),
+    ("batch_size", 0, ValueError, "batch_size"),
+    ("batch_size", "64", TypeError, "batch_size"),
+    ("lr", math.nan, ValueError, "lr"),
+    ("lr", 0.0, ValueError, "lr must be > 0"),
+    ("lr", -1e-3, ValueError, "lr"),
+    ("schedule", "linear", ValueError, "schedule"),
+    ("ema_decay", 1.5, ValueError, "ema_decay"),
+    ("checkpoint_every", 0, ValueError, "checkpoint_every"),
+    ("log_every", 0, ValueError, "log_every"),
+    ("warmup_steps", -1, ValueError, "warmup_steps"),
+    ("seed", 1.5, TypeError, "seed"),
+    ("weight_decay", -1.0, ValueError, "weight_decay"),
+    ("grad_clip", math.inf, ValueError, "grad_clip"),
 ]:
     api(f"TrainConfig.{field}={value!r}", error, match)(lambda ws, f=field, v=value: TrainConfig(**{f: v}))
 
 # SamplerConfig
 for kwargs, error, match in [
-    ({"mode": "ddim"}, ValueError, "mode"), ({"repeats": 0}, ValueError, "repeats"),
-    ({"num_inference_steps": 0}, ValueError, "num_inference_steps"), ({"repeats": 1.5}, TypeError, "repeats"),
-    ({"eta": math.nan}, ValueError, "eta"), ({"langevin_snr": -1.0}, ValueError, "langevin_snr"),
-    ({"on_nonfinite": "ignore"}, ValueError, "on_nonfinite"), ({"clipped_model_output": "yes"}, ValueError, "clipped"),
+    ({"mode": "ddim"}, ValueError, "mode"),
+    ({"repeats": 0}, ValueError, "repeats"),
+    ({"num_inference_steps": 0}, ValueError, "num_inference_steps"),
+    ({"repeats": 1.5}, TypeError, "repeats"),
+    ({"eta": math.nan}, ValueError, "eta"),
+    ({"langevin_snr": -1.0}, ValueError, "langevin_snr"),
+    ({"on_nonfinite": "ignore"}, ValueError, "on_nonfinite"),
+    ({"clipped_model_output": "yes"}, ValueError, "clipped"),
 ]:
     api(f"SamplerConfig{kwargs}", error, match)(lambda ws, k=kwargs: SamplerConfig(**k))
 
 # guidance scale and guide
-for scale, error in [(math.nan, ValueError), (math.inf, ValueError), (-math.inf, ValueError), ("1", TypeError),
-                     (None, TypeError), (True, TypeError)]:
+for scale, error in [
+    (math.nan, ValueError),
+    (math.inf, ValueError),
+    (-math.inf, ValueError),
+    ("1", TypeError),
+    (None, TypeError),
+    (True, TypeError),
+]:
     api(f"ObjectiveGuide(scale={scale!r})", error, "guidance scale")(lambda ws, s=scale: ObjectiveGuide(objective, s))
 api("ObjectiveGuide(objective=3)", TypeError, "callable")(lambda ws: ObjectiveGuide(3, 1.0))
 
@@ -186,23 +243,32 @@ def _scheduler():
 
 
 api("guided_sample(guide.scale=nan)", ValueError, "guidance scale must be finite")(
-    lambda ws: guided_sample(lambda x, t, c: x, _scheduler(), torch.zeros(1, 4, 2), None, _NanScaleGuide()))
+    lambda ws: guided_sample(lambda x, t, c: x, _scheduler(), torch.zeros(1, 4, 2), None, _NanScaleGuide())
+)
 api("guided_sample(noise 2-D)", ValueError, "noise must be a tensor")(
-    lambda ws: guided_sample(lambda x, t, c: x, _scheduler(), torch.zeros(4, 2)))
+    lambda ws: guided_sample(lambda x, t, c: x, _scheduler(), torch.zeros(4, 2))
+)
 api("guided_sample(noise NaN)", ValueError, "noise contains NaN")(
-    lambda ws: guided_sample(lambda x, t, c: x, _scheduler(), torch.full((1, 4, 2), math.nan)))
+    lambda ws: guided_sample(lambda x, t, c: x, _scheduler(), torch.full((1, 4, 2), math.nan))
+)
 api("guided_sample(config=dict)", TypeError, "SamplerConfig")(
-    lambda ws: guided_sample(lambda x, t, c: x, _scheduler(), torch.zeros(1, 4, 2), config={"repeats": 2}))
+    lambda ws: guided_sample(lambda x, t, c: x, _scheduler(), torch.zeros(1, 4, 2), config={"repeats": 2})
+)
 
 # GoalSet
 for name, kwargs, match in [
-    ("no goals", {}, "at least one"), ("sigma=0", {"positives": torch.zeros(2, 3), "sigma": 0.0}, "sigma"),
+    ("no goals", {}, "at least one"),
+    ("sigma=0", {"positives": torch.zeros(2, 3), "sigma": 0.0}, "sigma"),
     ("sigma=nan", {"positives": torch.zeros(2, 3), "sigma": math.nan}, "sigma"),
     ("distance=l1", {"positives": torch.zeros(2, 3), "distance": "l1"}, "distance"),
     ("NaN positives", {"positives": torch.full((2, 3), math.nan)}, "NaN"),
     ("1-D positives", {"positives": torch.zeros(3)}, "batch of latents"),
     ("shape mismatch", {"positives": torch.zeros(2, 3), "negatives": torch.zeros(2, 4)}, "same encoder"),
-    ("negative weights", {"positives": torch.zeros(2, 3), "positive_weights": torch.tensor([1.0, -1.0])}, "positive finite"),
+    (
+        "negative weights",
+        {"positives": torch.zeros(2, 3), "positive_weights": torch.tensor([1.0, -1.0])},
+        "positive finite",
+    ),
 ]:
     api(f"GoalSet({name})", ValueError, match)(lambda ws, k=kwargs: GoalSet(**k))
 
@@ -217,50 +283,75 @@ for name, tokens, proprio, match in [
     ("proprio batch", torch.zeros(2, 4, 3), torch.zeros(3, 2), "proprio must be"),
 ]:
     api(f"dynamics.encode_context({name})", ValueError, match)(
-        lambda ws, t=tokens, p=proprio: _dyn.encode_context(t, p))
+        lambda ws, t=tokens, p=proprio: _dyn.encode_context(t, p)
+    )
 api("dynamics.predict(action shape)", ValueError, "action chunks")(
-    lambda ws: _dyn.predict(_dyn.encode_context(torch.zeros(1, 4, 3), torch.zeros(1, 2)), torch.zeros(1, 4, 3)))
+    lambda ws: _dyn.predict(_dyn.encode_context(torch.zeros(1, 4, 3), torch.zeros(1, 2)), torch.zeros(1, 4, 3))
+)
 
 # autoencoder
-for kwargs, match in [({"image_size": 0}, "image_size"), ({"downsample": 3}, "power of 2"),
-                      ({"image_size": 20, "downsample": 8}, "multiple"), ({"latent_channels": "8"}, "latent_channels")]:
+for kwargs, match in [
+    ({"image_size": 0}, "image_size"),
+    ({"downsample": 3}, "power of 2"),
+    ({"image_size": 20, "downsample": 8}, "multiple"),
+    ({"latent_channels": "8"}, "latent_channels"),
+]:
     api(f"AutoencoderConfig{kwargs}", ValueError, match)(lambda ws, k=kwargs: AutoencoderConfig(**k))
 _frames = np.zeros((4, 16, 16, 3), np.uint8)
 for name, kwargs, match in [
-    ("steps=-1", {"steps": -1}, "steps"), ("steps=2.5", {"steps": 2.5}, "steps"), ("batch_size=0", {"batch_size": 0}, "batch_size"),
-    ("lr=nan", {"lr": math.nan}, "lr"), ("checkpoint_every=0", {"checkpoint_every": 0}, "checkpoint_every"),
+    ("steps=-1", {"steps": -1}, "steps"),
+    ("steps=2.5", {"steps": 2.5}, "steps"),
+    ("batch_size=0", {"batch_size": 0}, "batch_size"),
+    ("lr=nan", {"lr": math.nan}, "lr"),
+    ("checkpoint_every=0", {"checkpoint_every": 0}, "checkpoint_every"),
     ("float images", {"images_uint8": _frames.astype(np.float32)}, "uint8"),
     ("no images", {"images_uint8": _frames[:0]}, "zero images"),
 ]:
+
     def _ae(ws, k=kwargs):
         args = {"images_uint8": _frames, "config": AE, "steps": 1, "progress": False, **k}
         return train_autoencoder(**args)
+
     api(f"train_autoencoder({name})", ValueError, match)(_ae)
 
 # toy runs and evaluation
 for name, kwargs, match in [
-    ("method", {"method": "gpc"}, "unknown method"), ("colour", {"seek": ("purple",)}, "unknown colours"),
-    ("scale=nan", {"scale": math.nan}, "scale must be a finite"), ("sigma=0", {"sigma": 0.0}, "sigma must be > 0"),
-    ("repeats=0", {"repeats": 0}, "repeats"), ("goals", {"goals": "random"}, "goals must be"),
+    ("method", {"method": "gpc"}, "unknown method"),
+    ("colour", {"seek": ("purple",)}, "unknown colours"),
+    ("scale=nan", {"scale": math.nan}, "scale must be a finite"),
+    ("sigma=0", {"sigma": 0.0}, "sigma must be > 0"),
+    ("repeats=0", {"repeats": 0}, "repeats"),
+    ("goals", {"goals": "random"}, "goals must be"),
     ("nothing to seek", {"seek": ()}, "seek or avoid"),
 ]:
     api(f"ToyRun({name})", ValueError, match)(
-        lambda ws, k=kwargs: tc.ToyRun(**{"name": "r", "method": "dynaguide", "seek": ("blue",), **k}))
-for name, kwargs, match in [("n_rollouts=0", {"n_rollouts": 0}, "n_rollouts"), ("num_envs=-1", {"num_envs": -1}, "num_envs"),
-                            ("seed_base=-5", {"seed_base": -5}, "seed_base")]:
+        lambda ws, k=kwargs: tc.ToyRun(**{"name": "r", "method": "dynaguide", "seek": ("blue",), **k})
+    )
+for name, kwargs, match in [
+    ("n_rollouts=0", {"n_rollouts": 0}, "n_rollouts"),
+    ("num_envs=-1", {"num_envs": -1}, "num_envs"),
+    ("seed_base=-5", {"seed_base": -5}, "seed_base"),
+]:
     api(f"evaluate({name})", ValueError, match)(
-        lambda ws, k=kwargs: tc.evaluate(None, [tc.ToyRun("base", "base")], ws / "bad" / "eval", progress=False, **k))
+        lambda ws, k=kwargs: tc.evaluate(None, [tc.ToyRun("base", "base")], ws / "bad" / "eval", progress=False, **k)
+    )
 api("evaluate(duplicate runs)", ValueError, "unique")(
-    lambda ws: tc.evaluate(None, [tc.ToyRun("b", "base"), tc.ToyRun("b", "base")], ws / "bad" / "eval"))
+    lambda ws: tc.evaluate(None, [tc.ToyRun("b", "base"), tc.ToyRun("b", "base")], ws / "bad" / "eval")
+)
 
 # results rows
 api("ResultsFile.put(empty name)", ValueError, "non-empty")(
-    lambda ws: ResultsFile(ws / "bad" / "r.json").put("", make_row("base", "none", [["a"]], ["a"])))
-api("ResultsFile.put(row without fields)", ValueError, "lacks")(lambda ws: ResultsFile(ws / "bad" / "r.json").put("x", {}))
+    lambda ws: ResultsFile(ws / "bad" / "r.json").put("", make_row("base", "none", [["a"]], ["a"]))
+)
+api("ResultsFile.put(row without fields)", ValueError, "lacks")(
+    lambda ws: ResultsFile(ws / "bad" / "r.json").put("x", {})
+)
 api("make_row(non-JSON field)", TypeError, "JSON-ready")(
-    lambda ws: ResultsFile(ws / "bad" / "r.json").put("x", make_row("base", "none", [["a"]], ["a"], obj=object())))
+    lambda ws: ResultsFile(ws / "bad" / "r.json").put("x", make_row("base", "none", [["a"]], ["a"], obj=object()))
+)
 api("make_row(unknown target label)", ValueError, "target_labels")(
-    lambda ws: make_row("base", "none", [["a"]], ["a"], target_labels=["zzz"]))
+    lambda ws: make_row("base", "none", [["a"]], ["a"], target_labels=["zzz"])
+)
 
 # typed configs from dicts
 for name, data, error, match in [
@@ -279,15 +370,23 @@ class _Required:
 
 
 api("config_from_dict(missing required)", ValueError, "missing the required fields")(
-    lambda ws: config_from_dict(_Required, {}))
+    lambda ws: config_from_dict(_Required, {})
+)
 
 # goal banks and output directories
-for name, bank, match in [("empty", {}, "non-empty dict"), ("NaN", {"a": torch.full((2, 3), math.nan)}, "finite"),
-                          ("shapes", {"a": torch.zeros(2, 3), "b": torch.zeros(2, 4)}, "different latent shapes"),
-                          ("integers", {"a": torch.zeros(2, 3, dtype=torch.long)}, "finite floats")]:
-    api(f"save_goal_bank({name})", ValueError, match)(lambda ws, b=bank: save_goal_bank(ws / "bad" / "g.safetensors", b))
+for name, bank, match in [
+    ("empty", {}, "non-empty dict"),
+    ("NaN", {"a": torch.full((2, 3), math.nan)}, "finite"),
+    ("shapes", {"a": torch.zeros(2, 3), "b": torch.zeros(2, 4)}, "different latent shapes"),
+    ("integers", {"a": torch.zeros(2, 3, dtype=torch.long)}, "finite floats"),
+]:
+    api(f"save_goal_bank({name})", ValueError, match)(
+        lambda ws, b=bank: save_goal_bank(ws / "bad" / "g.safetensors", b)
+    )
 api("check_out_dir(a file)", FileExistsError, "is a file")(lambda ws: check_out_dir(ws / "afile"))
-api("check_out_dir(resume and overwrite)", ValueError, "exclude each other")(lambda ws: check_out_dir(ws / "x", True, True))
+api("check_out_dir(resume and overwrite)", ValueError, "exclude each other")(
+    lambda ws: check_out_dir(ws / "x", True, True)
+)
 api("check_out_dir(non-empty)", FileExistsError, "--resume")(lambda ws: check_out_dir(ws / "out"))
 
 
@@ -300,7 +399,8 @@ def _load_frames(**kwargs):
 api("load_frames(every=0)", ValueError, "--every")(_load_frames(every=0))
 api("load_frames(max_images=-4)", ValueError, "--max-images")(_load_frames(max_images=-4))
 api("load_frames(obs key not RGB)", ValueError, "RGB images")(
-    lambda ws: __import__("dynaguide.encoders.commands", fromlist=["x"]).load_frames(str(ws / "frames.hdf5"), "pos"))
+    lambda ws: __import__("dynaguide.encoders.commands", fromlist=["x"]).load_frames(str(ws / "frames.hdf5"), "pos")
+)
 
 
 # ------------------------------------------------------------------------------------------ files
@@ -309,20 +409,27 @@ def _damaged_weights(content):
         d = bad_copy(ws, "policy")
         (d / WEIGHTS).write_bytes(content(d / WEIGHTS))
         return load_policy(d)
+
     return case
 
 
-for name, content in [("truncated", lambda p: p.read_bytes()[: len(p.read_bytes()) // 2]),
-                      ("empty", lambda p: b""), ("garbage", lambda p: b"\x00garbage" * 10),
-                      ("JSON text", lambda p: b'{"kind": "policy"}')]:
+for name, content in [
+    ("truncated", lambda p: p.read_bytes()[: len(p.read_bytes()) // 2]),
+    ("empty", lambda p: b""),
+    ("garbage", lambda p: b"\x00garbage" * 10),
+    ("JSON text", lambda p: b'{"kind": "policy"}'),
+]:
     files(f"model.safetensors {name}", ValueError, "truncated or corrupt")(_damaged_weights(content))
 
-for name, text, match in [("invalid JSON", b"{kind: policy", "valid artifact JSON"),
-                          ("no kind", b'{"config": {}}', "string 'kind'"),
-                          ("kind not a string", b'{"kind": 3, "config": {}}', "string 'kind'"),
-                          ("config a list", b'{"kind": "policy", "config": []}', "'config' object")]:
+for name, text, match in [
+    ("invalid JSON", b"{kind: policy", "valid artifact JSON"),
+    ("no kind", b'{"config": {}}', "string 'kind'"),
+    ("kind not a string", b'{"kind": 3, "config": {}}', "string 'kind'"),
+    ("config a list", b'{"kind": "policy", "config": []}', "'config' object"),
+]:
     files(f"legacy config.json {name}", ValueError, match)(
-        lambda ws, t=text: load_policy(legacy_artifact(ws / "bad" / "legacy", t)))
+        lambda ws, t=text: load_policy(legacy_artifact(ws / "bad" / "legacy", t))
+    )
 
 for name, edit, match in [
     ("missing field taken as a default that does not fit", lambda c: c.pop("down_dims"), "do not fit"),
@@ -332,7 +439,8 @@ for name, edit, match in [
     ("invalid value", lambda c: c.update(horizon=7), "multiple"),
 ]:
     files(f"artifact config {name}", ValueError, match)(
-        lambda ws, e=edit: load_policy(rewrite_header_config(bad_copy(ws, "policy"), e)))
+        lambda ws, e=edit: load_policy(rewrite_header_config(bad_copy(ws, "policy"), e))
+    )
 
 
 def _swap_weights(ws):
@@ -351,7 +459,8 @@ for name, loader, directory, match in [
     ("policy loader on an empty directory", load_policy, "out", "No artifact"),
 ]:
     files(name, FileNotFoundError if "empty" in name else ValueError, match)(
-        lambda ws, f=loader, d=directory: f(ws / d))
+        lambda ws, f=loader, d=directory: f(ws / d)
+    )
 
 
 def _state_case(make, reader=load_train_state):
@@ -359,6 +468,7 @@ def _state_case(make, reader=load_train_state):
         path = ws / "bad" / STATE_FILE
         make(path, ws)
         return reader(path)
+
     return case
 
 
@@ -367,6 +477,7 @@ def _resave_state(edit):
         state = load_train_state(ws / "run" / STATE_FILE)
         edit(state)
         save_train_state(path, state)
+
     return make
 
 
@@ -375,11 +486,16 @@ def _raw_safetensors(metadata):
         from safetensors.torch import save_file
 
         save_file({"x": torch.zeros(1)}, str(path), metadata=metadata)
+
     return make
 
 
 for name, make, match in [
-    ("truncated", lambda p, ws: p.write_bytes((ws / "run" / STATE_FILE).read_bytes()[:100]), "not a readable training state"),
+    (
+        "truncated",
+        lambda p, ws: p.write_bytes((ws / "run" / STATE_FILE).read_bytes()[:100]),
+        "not a readable training state",
+    ),
     ("garbage", lambda p, ws: p.write_bytes(b"\x80\x04junk"), "not a readable training state"),
     ("no dynaguide header", _raw_safetensors({"format": "pt"}), "not a dynaguide training state"),
     ("other format", _raw_safetensors({"dynaguide": json.dumps({"format": "other/9"})}), "has format"),
@@ -390,11 +506,17 @@ for name, make, match in [
     reader = (lambda p: _train_tiny(p.parent)) if name == "a generator missing" else load_train_state
     files(f"train state {name}", ValueError, match)(_state_case(make, reader))
 files("train state with another config", ValueError, "different training config")(
-    lambda ws: _train_tiny(ws / "run", TrainConfig(steps=2, batch_size=8, checkpoint_every=1, log_every=1, warmup_steps=0)))
+    lambda ws: _train_tiny(
+        ws / "run", TrainConfig(steps=2, batch_size=8, checkpoint_every=1, log_every=1, warmup_steps=0)
+    )
+)
 files("train state for another model", ValueError, "does not fit this model")(
-    lambda ws: _train_tiny(ws / "run", model=torch.nn.Linear(3, 1)))
+    lambda ws: _train_tiny(ws / "run", model=torch.nn.Linear(3, 1))
+)
 files("train state header read", ValueError, "not a readable training state")(
-    _state_case(lambda p, ws: p.write_bytes(b"tiny"), read_train_info))
+    _state_case(lambda p, ws: p.write_bytes(b"tiny"), read_train_info)
+)
+
 
 def _goal_case(make):
     def case(ws):
@@ -402,14 +524,22 @@ def _goal_case(make):
         path.unlink(missing_ok=True)
         make(path, ws)
         return load_goal_bank(path)
+
     return case
 
 
 for name, make, match in [
-    ("truncated", lambda p, ws: p.write_bytes((ws / "goals.safetensors").read_bytes()[:50]), "not a readable goal bank"),
+    (
+        "truncated",
+        lambda p, ws: p.write_bytes((ws / "goals.safetensors").read_bytes()[:50]),
+        "not a readable goal bank",
+    ),
     ("a model file", lambda p, ws: p.write_bytes((ws / "policy" / WEIGHTS).read_bytes()), "not a dynaguide goal bank"),
-    ("names that do not match", _raw_safetensors({"dynaguide": json.dumps({"format": "dynaguide-goal-bank/1",
-                                                                            "names": ["blue"]})}), "not a dynaguide goal bank"),
+    (
+        "names that do not match",
+        _raw_safetensors({"dynaguide": json.dumps({"format": "dynaguide-goal-bank/1", "names": ["blue"]})}),
+        "not a dynaguide goal bank",
+    ),
     ("missing", lambda p, ws: None, "no goal bank"),
 ]:
     files(f"goal bank {name}", FileNotFoundError if name == "missing" else ValueError, match)(_goal_case(make))
@@ -420,19 +550,39 @@ def _results(content):
         path = ws / "bad" / "results.json"
         path.write_bytes(content)
         return ResultsFile(path)
+
     return case
 
 
 good_row = make_row("base", "none", [["a"]], ["a"])
 for name, content, match in [
-    ("invalid JSON", b'{"format": ', "not valid JSON"), ("binary", b"\xff\xfe\x00", "not valid JSON"),
+    ("invalid JSON", b'{"format": ', "not valid JSON"),
+    ("binary", b"\xff\xfe\x00", "not valid JSON"),
     ("other format", json.dumps({"format": "x", "runs": {}}).encode(), "not a dynaguide results file"),
     ("runs a list", json.dumps({"format": "dynaguide-results/1", "runs": []}).encode(), "not a dynaguide results file"),
     ("row a number", json.dumps({"format": "dynaguide-results/1", "runs": {"a": 3}}).encode(), "is not an object"),
-    ("fraction above 1", json.dumps({"format": "dynaguide-results/1", "runs": {"a": {**good_row, "distribution": {**good_row["distribution"], "a": 2.0}}}}).encode(),
-     "must be in"),
-    ("n_rollouts 0", json.dumps({"format": "dynaguide-results/1", "runs": {"a": {**good_row, "n_rollouts": 0}}}).encode(), "n_rollouts"),
-    ("stderr a string", json.dumps({"format": "dynaguide-results/1", "runs": {"a": {**good_row, "stderr": {**good_row["stderr"], "a": "x"}}}}).encode(), "finite stderr"),
+    (
+        "fraction above 1",
+        json.dumps(
+            {
+                "format": "dynaguide-results/1",
+                "runs": {"a": {**good_row, "distribution": {**good_row["distribution"], "a": 2.0}}},
+            }
+        ).encode(),
+        "must be in",
+    ),
+    (
+        "n_rollouts 0",
+        json.dumps({"format": "dynaguide-results/1", "runs": {"a": {**good_row, "n_rollouts": 0}}}).encode(),
+        "n_rollouts",
+    ),
+    (
+        "stderr a string",
+        json.dumps(
+            {"format": "dynaguide-results/1", "runs": {"a": {**good_row, "stderr": {**good_row["stderr"], "a": "x"}}}}
+        ).encode(),
+        "finite stderr",
+    ),
 ]:
     files(f"results.json {name}", ValueError, match)(_results(content))
 
@@ -444,6 +594,7 @@ def _episodes(content):
         path = ws / "bad" / "data.hdf5"
         path.write_bytes(content(ws))
         return EpisodeReader(path)
+
     return case
 
 
@@ -458,13 +609,17 @@ def _settings(content):
         path = ws / "bad" / "settings.json"
         path.write_text(content)
         return read_settings(path)
+
     return case
 
 
-for name, content, match in [("invalid JSON", "{", "not valid JSON"), ("a list", "[1]", "JSON object"),
-                             ("missing key", '{"sigma": 1, "classifier_scale": 1}', "latent_scale"),
-                             ("sigma 0", '{"latent_scale": 1, "sigma": 0, "classifier_scale": 1}', "sigma"),
-                             ("NaN scale", '{"latent_scale": NaN, "sigma": 1, "classifier_scale": 1}', "latent_scale")]:
+for name, content, match in [
+    ("invalid JSON", "{", "not valid JSON"),
+    ("a list", "[1]", "JSON object"),
+    ("missing key", '{"sigma": 1, "classifier_scale": 1}', "latent_scale"),
+    ("sigma 0", '{"latent_scale": 1, "sigma": 0, "classifier_scale": 1}', "sigma"),
+    ("NaN scale", '{"latent_scale": NaN, "sigma": 1, "classifier_scale": 1}', "latent_scale"),
+]:
     files(f"settings.json {name}", ValueError, match)(_settings(content))
 
 
@@ -473,47 +628,135 @@ def cli(name, argv, match):
     CLI.append((name, argv, match))
 
 
-for option, value in [("--rollouts", "-5"), ("--rollouts", "0"), ("--rollouts", "abc"), ("--threads", "-1"),
-                      ("--threads", "two"), ("--seed-base", "-1")]:
+for option, value in [
+    ("--rollouts", "-5"),
+    ("--rollouts", "0"),
+    ("--rollouts", "abc"),
+    ("--threads", "-1"),
+    ("--threads", "two"),
+    ("--seed-base", "-1"),
+]:
     cli(f"demo {option} {value}", ["demo", "--out", "{ws}/bad/demo", option, value], f"argument {option}")
 cli("demo --target purple", ["demo", "--out", "{ws}/bad/demo", "--target", "purple"], "--target must be one of")
 cli("demo --out a file", ["demo", "--out", "{ws}/afile"], "is a file")
 cli("demo --out non-empty", ["demo", "--out", "{ws}/out"], "--overwrite")
 cli("demo --models missing", ["demo", "--out", "{ws}/bad/demo", "--models", "{ws}/nothing"], "demo models missing")
 cli("demo --resume --overwrite", ["demo", "--out", "{ws}/out", "--resume", "--overwrite"], "exclude each other")
-for option, value in [("--classifier-scale", "nan"), ("--latent-scale", "inf"), ("--sigma", "0"), ("--sigma", "-1"),
-                      ("--rollouts", "-1"), ("--num-envs", "0"), ("--threads", "-3")]:
-    cli(f"touchcubes-eval {option} {value}", ["touchcubes-eval", "--root", str(ASSETS), "--out", "{ws}/bad/e", option, value],
-        f"argument {option}")
-cli("touchcubes-eval --runs unknown", ["touchcubes-eval", "--root", str(ASSETS), "--out", "{ws}/bad/e", "--runs", "nope"],
-    "unknown run names")
-cli("touchcubes-eval --root missing", ["touchcubes-eval", "--root", "{ws}/nothing", "--out", "{ws}/bad/e"], "No artifact")
-cli("touchcubes-train --steps unknown", ["touchcubes-train", "--root", "{ws}/bad/t", "--steps", "everything"], "unknown steps")
-cli("touchcubes-train --threads -2", ["touchcubes-train", "--root", "{ws}/bad/t", "--threads", "-2"], "argument --threads")
+for option, value in [
+    ("--classifier-scale", "nan"),
+    ("--latent-scale", "inf"),
+    ("--sigma", "0"),
+    ("--sigma", "-1"),
+    ("--rollouts", "-1"),
+    ("--num-envs", "0"),
+    ("--threads", "-3"),
+]:
+    cli(
+        f"touchcubes-eval {option} {value}",
+        ["touchcubes-eval", "--root", str(ASSETS), "--out", "{ws}/bad/e", option, value],
+        f"argument {option}",
+    )
+cli(
+    "touchcubes-eval --runs unknown",
+    ["touchcubes-eval", "--root", str(ASSETS), "--out", "{ws}/bad/e", "--runs", "nope"],
+    "unknown run names",
+)
+cli(
+    "touchcubes-eval --root missing",
+    ["touchcubes-eval", "--root", "{ws}/nothing", "--out", "{ws}/bad/e"],
+    "No artifact",
+)
+cli(
+    "touchcubes-train --steps unknown",
+    ["touchcubes-train", "--root", "{ws}/bad/t", "--steps", "everything"],
+    "unknown steps",
+)
+cli(
+    "touchcubes-train --threads -2",
+    ["touchcubes-train", "--root", "{ws}/bad/t", "--threads", "-2"],
+    "argument --threads",
+)
 cli("touchcubes-train --root a file", ["touchcubes-train", "--root", "{ws}/afile"], "is a file")
 scales = ["--latent-scale", "1", "--sigma", "1", "--classifier-scale", "1"]
 cli("touchcubes-export without --dest", ["touchcubes-export", "--root", str(ASSETS)] + scales, "--dest")
-cli("touchcubes-export --sigma 0", ["touchcubes-export", "--root", str(ASSETS), "--dest", "{ws}/bad/x", "--latent-scale", "1",
-                                    "--sigma", "0", "--classifier-scale", "1"], "argument --sigma")
-cli("touchcubes-export --latent-scale nan", ["touchcubes-export", "--root", str(ASSETS), "--dest", "{ws}/bad/x",
-                                             "--latent-scale", "nan", "--sigma", "1", "--classifier-scale", "1"],
-    "argument --latent-scale")
-cli("touchcubes-export --root missing", ["touchcubes-export", "--root", "{ws}/nothing", "--dest", "{ws}/bad/x"] + scales,
-    "No encoder|No artifact")
-cli("touchcubes-export into a non-empty --dest", ["touchcubes-export", "--root", str(ASSETS), "--dest", "{ws}/out"] + scales,
-    "--overwrite")
+cli(
+    "touchcubes-export --sigma 0",
+    [
+        "touchcubes-export",
+        "--root",
+        str(ASSETS),
+        "--dest",
+        "{ws}/bad/x",
+        "--latent-scale",
+        "1",
+        "--sigma",
+        "0",
+        "--classifier-scale",
+        "1",
+    ],
+    "argument --sigma",
+)
+cli(
+    "touchcubes-export --latent-scale nan",
+    [
+        "touchcubes-export",
+        "--root",
+        str(ASSETS),
+        "--dest",
+        "{ws}/bad/x",
+        "--latent-scale",
+        "nan",
+        "--sigma",
+        "1",
+        "--classifier-scale",
+        "1",
+    ],
+    "argument --latent-scale",
+)
+cli(
+    "touchcubes-export --root missing",
+    ["touchcubes-export", "--root", "{ws}/nothing", "--dest", "{ws}/bad/x"] + scales,
+    "No encoder|No artifact",
+)
+cli(
+    "touchcubes-export into a non-empty --dest",
+    ["touchcubes-export", "--root", str(ASSETS), "--dest", "{ws}/out"] + scales,
+    "--overwrite",
+)
 enc = ["train-encoder", "--data", "{ws}/frames.hdf5", "--out", "{ws}/bad/enc", "--downsample", "4"]
-for option, value in [("--max-images", "-4"), ("--max-images", "0"), ("--steps", "-1"), ("--steps", "1.5"),
-                      ("--batch-size", "0"), ("--every", "0"), ("--threads", "-1"), ("--lr", "0"), ("--lr", "nan"),
-                      ("--image-size", "0"), ("--checkpoint-every", "0"), ("--latent-l2", "-1")]:
+for option, value in [
+    ("--max-images", "-4"),
+    ("--max-images", "0"),
+    ("--steps", "-1"),
+    ("--steps", "1.5"),
+    ("--batch-size", "0"),
+    ("--every", "0"),
+    ("--threads", "-1"),
+    ("--lr", "0"),
+    ("--lr", "nan"),
+    ("--image-size", "0"),
+    ("--checkpoint-every", "0"),
+    ("--latent-l2", "-1"),
+]:
     cli(f"train-encoder {option} {value}", enc + [option, value], f"argument {option}")
-cli("train-encoder --data missing", ["train-encoder", "--data", "{ws}/nothing.hdf5", "--out", "{ws}/bad/enc"], "does not exist")
-cli("train-encoder --data not HDF5", ["train-encoder", "--data", "{ws}/notes.txt", "--out", "{ws}/bad/enc"], "not an HDF5 file")
+cli(
+    "train-encoder --data missing",
+    ["train-encoder", "--data", "{ws}/nothing.hdf5", "--out", "{ws}/bad/enc"],
+    "does not exist",
+)
+cli(
+    "train-encoder --data not HDF5",
+    ["train-encoder", "--data", "{ws}/notes.txt", "--out", "{ws}/bad/enc"],
+    "not an HDF5 file",
+)
 cli("train-encoder --obs-key not images", enc + ["--obs-key", "pos"], "RGB images")
 cli("train-encoder --obs-key missing", enc + ["--obs-key", "depth"], "depth")
 cli("train-encoder --out non-empty", ["train-encoder", "--data", "{ws}/frames.hdf5", "--out", "{ws}/out"], "--resume")
-cli("train-encoder --downsample 3", ["train-encoder", "--data", "{ws}/frames.hdf5", "--out", "{ws}/bad/enc",
-                                     "--downsample", "3"], "power of 2")
+cli(
+    "train-encoder --downsample 3",
+    ["train-encoder", "--data", "{ws}/frames.hdf5", "--out", "{ws}/bad/enc", "--downsample", "3"],
+    "power of 2",
+)
 cli("train-encoder --out a file", ["train-encoder", "--data", "{ws}/frames.hdf5", "--out", "{ws}/afile"], "is a file")
 cli("eval-report on a corrupt file", ["eval-report", "{ws}/notes.txt"], "not valid JSON")
 cli("bench --repeats 0", ["bench", "--repeats", "0"], "argument --repeats")

@@ -4,16 +4,43 @@ import numpy as np
 import pytest
 import torch
 
-from dynaguide.baselines import (METHODS, CFGConfig, CFGDenoiser, CFGRunner, GoalWindows, GoalWindowsConfig,
-                                 PositionConfig, RankingConfig, RankingRunner, branch_weights, build_method,
-                                 compute_cost, dynamics_score_factory, end_position, goal_conditioned_config,
-                                 matched_num_samples, position_guide_factory, position_objective, stack_branches)
+from dynaguide.baselines import (
+    METHODS,
+    CFGConfig,
+    CFGDenoiser,
+    CFGRunner,
+    GoalWindows,
+    GoalWindowsConfig,
+    PositionConfig,
+    RankingConfig,
+    RankingRunner,
+    branch_weights,
+    build_method,
+    compute_cost,
+    dynamics_score_factory,
+    end_position,
+    goal_conditioned_config,
+    matched_num_samples,
+    position_guide_factory,
+    position_objective,
+    stack_branches,
+)
 from dynaguide.dynamics.modeling_dynamics import DynamicsContext
-from dynaguide.guidance import GoalSet, SamplerConfig
+from dynaguide.guidance import DynaGuide, GoalSet, GuidanceConfig, SamplerConfig
 from dynaguide.policy import DiffusionPolicy, PolicyConfig, PolicyRunner
 
-TINY = dict(action_dim=2, horizon=8, n_obs_steps=2, n_action_steps=4, image_keys=(), lowdim_keys=("agent_pos",),
-            lowdim_dims=(2,), down_dims=(16, 32), diffusion_step_embed_dim=16, n_groups=4)
+TINY = dict(
+    action_dim=2,
+    horizon=8,
+    n_obs_steps=2,
+    n_action_steps=4,
+    image_keys=(),
+    lowdim_keys=("agent_pos",),
+    lowdim_dims=(2,),
+    down_dims=(16, 32),
+    diffusion_step_embed_dim=16,
+    n_groups=4,
+)
 
 
 def tiny_policy(seed=0, **kw) -> DiffusionPolicy:
@@ -25,8 +52,10 @@ def tiny_policy(seed=0, **kw) -> DiffusionPolicy:
 
 def obs_history(b=3, seed=0):
     rng = np.random.default_rng(seed)
-    return {"agent_pos": rng.random((b, 2, 2), dtype=np.float32),
-            "image": rng.integers(0, 256, (b, 2, 4, 4, 3), dtype=np.uint8)}
+    return {
+        "agent_pos": rng.random((b, 2, 2), dtype=np.float32),
+        "image": rng.integers(0, 256, (b, 2, 4, 4, 3), dtype=np.uint8),
+    }
 
 
 class FakeDynamics:
@@ -79,8 +108,12 @@ def test_ranking_executes_the_argmax_of_eq2():
 def test_ranking_per_scene_goals_are_repeated_per_sample():
     policy, o, n = tiny_policy(), obs_history(2), 5
     per_env = torch.tensor([[[[3.0, 3.0]]], [[[-3.0, -3.0]]]])  # (B, P=1, 1, 2): each env its own goal
-    runner = RankingRunner(policy, dynamics_score_factory(FakeDynamics(), lambda h: GoalSet(per_env, per_sample=True)),
-                           RankingConfig(n), seed=1)
+    runner = RankingRunner(
+        policy,
+        dynamics_score_factory(FakeDynamics(), lambda h: GoalSet(per_env, per_sample=True)),
+        RankingConfig(n),
+        seed=1,
+    )
     runner.reset(2)
     runner.predict_chunk(o)
     _, z = candidates(policy, o, n, seed=1)
@@ -93,8 +126,9 @@ def test_ranking_per_scene_goals_are_repeated_per_sample():
 def test_ranking_with_one_sample_is_the_base_policy_bit_for_bit(scheduler):
     policy = tiny_policy(scheduler=scheduler)
     base = PolicyRunner(policy, seed=7)
-    ranked = RankingRunner(policy, dynamics_score_factory(FakeDynamics(), GoalSet(torch.zeros(1, 1, 2))),
-                           RankingConfig(1), seed=7)
+    ranked = RankingRunner(
+        policy, dynamics_score_factory(FakeDynamics(), GoalSet(torch.zeros(1, 1, 2))), RankingConfig(1), seed=7
+    )
     for runner in (base, ranked):
         runner.reset(3)
     for step in range(2):  # the generator advances identically from chunk to chunk
@@ -107,7 +141,9 @@ def test_compute_matching():
     assert matched_num_samples(dg) == 4  # same K: N = M
     assert matched_num_samples(dg, SamplerConfig(5)) == 8
     assert matched_num_samples(SamplerConfig(10, 3), SamplerConfig(4)) == 7  # rounded down: never more than DynaGuide
-    assert compute_cost("rank", SamplerConfig(10), 4).denoiser_evals == compute_cost("dynaguide", dg).denoiser_evals == 40
+    assert (
+        compute_cost("rank", SamplerConfig(10), 4).denoiser_evals == compute_cost("dynaguide", dg).denoiser_evals == 40
+    )
     assert compute_cost("rank", SamplerConfig(10), 4).dynamics_backwards == 0
     with pytest.raises(ValueError, match="num_samples"):
         RankingConfig(0)
@@ -128,13 +164,17 @@ def _fd_grad(f, x, eps=1e-6):
     return grad
 
 
-@pytest.mark.parametrize("config", [PositionConfig.playtable(0.02), PositionConfig.playtable(0.02, steps=5),
-                                    PositionConfig.touchcubes(0.85)])
+@pytest.mark.parametrize(
+    "config", [PositionConfig.playtable(0.02), PositionConfig.playtable(0.02, steps=5), PositionConfig.touchcubes(0.85)]
+)
 def test_position_objective_gradient_matches_finite_differences(config):
     g = torch.Generator().manual_seed(0)
     a = torch.randn(3, 8, 4 if config.integrator == "delta" else 2, generator=g, dtype=torch.float64)
     d = len(config.dims)
-    start, target = torch.randn(3, d, generator=g, dtype=torch.float64), torch.randn(3, d, generator=g, dtype=torch.float64)
+    start, target = (
+        torch.randn(3, d, generator=g, dtype=torch.float64),
+        torch.randn(3, d, generator=g, dtype=torch.float64),
+    )
     objective = position_objective(start, target, config)
     x = a.clone().requires_grad_(True)
     (grad,) = torch.autograd.grad(objective(x).sum(), x)
@@ -160,10 +200,14 @@ def test_position_guide_differentiates_through_unnormalize():
     start, target = np.array([[0.0, 0.1, 0.2], [0.05, -0.1, 0.15]]), np.array([[0.1, 0.0, 0.1], [0.0, 0.0, 0.0]])
     guide = position_guide_factory(policy, lambda o: start, lambda o: target, config, scale=2.0)({})
     x = torch.randn(2, 8, 4, dtype=torch.float64, generator=torch.Generator().manual_seed(2))
-    objective = position_objective(torch.as_tensor(start, dtype=torch.float32), torch.as_tensor(target, dtype=torch.float32), config)
+    objective = position_objective(
+        torch.as_tensor(start, dtype=torch.float32), torch.as_tensor(target, dtype=torch.float32), config
+    )
     fd = _fd_grad(lambda y: objective(policy.unnormalize_actions(y)), x.clone())
     assert torch.allclose(guide(x, 0), 2.0 * fd, atol=1e-7)
-    assert torch.equal(guide(x, 0)[..., 3], torch.zeros(2, 8, dtype=torch.float64))  # the gripper does not move the hand
+    assert torch.equal(
+        guide(x, 0)[..., 3], torch.zeros(2, 8, dtype=torch.float64)
+    )  # the gripper does not move the hand
 
 
 def test_position_config_errors_name_the_argument():
@@ -187,8 +231,14 @@ def test_goal_conditioning_is_opt_in():
     plain, goal = DiffusionPolicy(PolicyConfig(**TINY)), gc_policy()
     assert not any("goal" in k for k in plain.state_dict())
     assert {k for k in goal.state_dict() if "goal" in k} == {
-        "goal_null", "goal_mean", "goal_std", "goal_projection.0.weight", "goal_projection.0.bias",
-        "goal_projection.1.weight", "goal_projection.1.bias"}
+        "goal_null",
+        "goal_mean",
+        "goal_std",
+        "goal_projection.0.weight",
+        "goal_projection.0.bias",
+        "goal_projection.1.weight",
+        "goal_projection.1.bias",
+    }
     assert goal.config.cond_dim == plain.config.cond_dim + 8
     with pytest.raises(ValueError, match="goal_dim=3 was given without goal_key"):
         PolicyConfig(**TINY, goal_dim=3)
@@ -231,9 +281,11 @@ def test_goal_dropout_uses_the_null_embedding_at_rate_p():
 
 def _goal_runner(policy, goal, seed):
     """PolicyRunner with the goal (or None: the null embedding) added to the features: the plain conditional model."""
-    return PolicyRunner(policy, obs_transform=lambda o: {**o, "goal": None if goal is None else
-                                                         np.tile(goal, (o["agent_pos"].shape[0], 1))},
-                        seed=seed)
+    return PolicyRunner(
+        policy,
+        obs_transform=lambda o: {**o, "goal": None if goal is None else np.tile(goal, (o["agent_pos"].shape[0], 1))},
+        seed=seed,
+    )
 
 
 def test_cfg_endpoints_are_the_unconditional_and_conditional_policy_bit_for_bit():
@@ -294,7 +346,7 @@ def test_cfg_combines_branches_in_one_batched_call():
     x, t = torch.randn(2, 8, 2), torch.full((2,), 50)
     with torch.no_grad():
         got = denoiser(x, t, cond)
-        eps = [policy.denoiser(x, t, cond[i * 2:(i + 1) * 2]) for i in range(4)]
+        eps = [policy.denoiser(x, t, cond[i * 2 : (i + 1) * 2]) for i in range(4)]
     assert calls == [8]  # one UNet call for all branches
     e_u = eps[0]
     expected = e_u + sum(w * (e - e_u) for w, e in zip(weights, eps[1:]))
@@ -304,11 +356,26 @@ def test_cfg_combines_branches_in_one_batched_call():
 def test_gc_training_moves_actions_toward_the_goal():
     """1-D toy: the demonstrated action equals the goal's sign; a few hundred steps learn it."""
     torch.manual_seed(0)
-    config = PolicyConfig(action_dim=1, horizon=4, n_obs_steps=1, n_action_steps=4, image_keys=(), lowdim_keys=("x",),
-                          lowdim_dims=(1,), down_dims=(16,), diffusion_step_embed_dim=16, n_groups=4, goal_key="goal",
-                          goal_dim=1, goal_embed_dim=8, goal_dropout=0.2)
+    config = PolicyConfig(
+        action_dim=1,
+        horizon=4,
+        n_obs_steps=1,
+        n_action_steps=4,
+        image_keys=(),
+        lowdim_keys=("x",),
+        lowdim_dims=(1,),
+        down_dims=(16,),
+        diffusion_step_embed_dim=16,
+        n_groups=4,
+        goal_key="goal",
+        goal_dim=1,
+        goal_embed_dim=8,
+        goal_dropout=0.2,
+    )
     policy = DiffusionPolicy(config)
-    policy.set_normalization(torch.tensor([[-1.0], [1.0]]), torch.tensor([[0.0], [1.0]]), goals=torch.tensor([[-1.0], [1.0]]))
+    policy.set_normalization(
+        torch.tensor([[-1.0], [1.0]]), torch.tensor([[0.0], [1.0]]), goals=torch.tensor([[-1.0], [1.0]])
+    )
     scheduler, g = policy.make_scheduler(), torch.Generator().manual_seed(0)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=3e-3)
     for _ in range(300):
@@ -333,8 +400,13 @@ def _store(tmp_path, lengths=(5, 7, 1, 4)):
 
     with EpisodeWriter(tmp_path / "d.hdf5", "toy", {}) as w:
         for T in lengths:
-            w.add_episode(np.zeros((T, 2), np.float32), {"image": np.zeros((T, 4, 4, 3), np.uint8),
-                                                        "agent_pos": np.zeros((T, 2), np.float32)}, None, "x", "x")
+            w.add_episode(
+                np.zeros((T, 2), np.float32),
+                {"image": np.zeros((T, 4, 4, 3), np.uint8), "agent_pos": np.zeros((T, 2), np.float32)},
+                None,
+                "x",
+                "x",
+            )
     return WindowIndex(EpisodeReader(tmp_path / "d.hdf5"), ["agent_pos"], n_obs_steps=2, horizon=8, target_key="image")
 
 
@@ -370,12 +442,17 @@ def test_every_method_builds_a_chunk_policy():
     kwargs = {
         "base": dict(policy=policy),
         "rank": dict(policy=policy, dynamics=FakeDynamics(), goals=goals, num_samples=3),
-        "itps": dict(policy=policy, start_fn=lambda h: h["agent_pos"][:, -1], target_fn=lambda h: np.zeros((2, 2)),
-                     position=PositionConfig.touchcubes(0.85), scale=1.0),
+        "itps": dict(
+            policy=policy,
+            start_fn=lambda h: h["agent_pos"][:, -1],
+            target_fn=lambda h: np.zeros((2, 2)),
+            position=PositionConfig.touchcubes(0.85),
+            scale=1.0,
+        ),
         "cfg": dict(policy=gc, goals=GoalSet(torch.zeros(1, 3)), scale=2.0),
         "gc": dict(policy=gc, goals=GoalSet(torch.zeros(1, 3))),
         "gc-her": dict(policy=gc, goals=GoalSet(torch.zeros(1, 3))),
-        "dynaguide": dict(policy=policy, dynamics=FakeDynamics(), goals=goals, scale=1.0),
+        "dynaguide": dict(policy=policy, dynaguide=DynaGuide(FakeDynamics(), goals, GuidanceConfig(scale=1.0))),
     }
     assert set(kwargs) == set(METHODS)
     for name, kw in kwargs.items():
@@ -403,8 +480,14 @@ def test_train_policy_on_goal_windows(tmp_path):
     frame_goals = np.arange(len(windows), dtype=np.float32)[:, None]
     transform = GoalWindows(windows, frame_goals, GoalWindowsConfig(mode="hindsight"))
     config = goal_conditioned_config(PolicyConfig(**TINY), goal_dim=transform.goal_dim, goal_embed_dim=8)
-    policy = train_policy(config, windows, TrainConfig(steps=2, batch_size=4, warmup_steps=1, checkpoint_every=2),
-                          tmp_path / "gc", window_transform=transform, progress=False)
+    policy = train_policy(
+        config,
+        windows,
+        TrainConfig(steps=2, batch_size=4, warmup_steps=1, checkpoint_every=2),
+        tmp_path / "gc",
+        window_transform=transform,
+        progress=False,
+    )
     assert policy.config.goal_key == "goal" and policy.goal_mean.item() > 0
     with pytest.raises(ValueError, match=r"needs observation keys \['obs/goal'\]"):
         train_policy(config, windows, TrainConfig(steps=1, batch_size=4), tmp_path / "gc2", progress=False)
@@ -426,9 +509,18 @@ def test_registry_dynaguide_is_the_toy_pipelines_runner():
 
     models = tc.ToyModels.load("src/dynaguide/assets/touchcubes")
     run = tc.ToyRun("dynaguide-blue", "dynaguide", ("blue",), scale=2.0, repeats=2)
-    ours = build_method("dynaguide", policy=models.policy, dynamics=EncodedDynamics(models.encoder, models.dynamics),
-                        goals=tc.latent_goal_set(models.goals, ("blue",)), scale=2.0, sampler_config=SamplerConfig(10, 2),
-                        obs_transform=tc.obs_features, to_env_actions=tc.to_env_actions)
+    dynaguide = DynaGuide(
+        EncodedDynamics(models.encoder, models.dynamics),
+        tc.latent_goal_set(models.goals, ("blue",)),
+        GuidanceConfig(scale=2.0, repeats=2),
+    )
+    ours = build_method(
+        "dynaguide",
+        policy=models.policy,
+        dynaguide=dynaguide,
+        obs_transform=tc.obs_features,
+        to_env_actions=tc.to_env_actions,
+    )
     theirs = tc.make_runner(models, run)
     obs = TouchCubesVecEnv(3).reset([100_000, 100_001, 100_002])
     history = {k: np.repeat(v[:, None], 2, axis=1) for k, v in obs.items()}

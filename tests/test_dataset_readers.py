@@ -26,9 +26,14 @@ ROBOMIMIC_ENV_TYPES = {1, 2, 3}  # robomimic.envs.env_base.EnvType: ROBOSUITE, G
 
 def demos(seed=0):
     rng = np.random.default_rng(seed)
-    return [{"actions": rng.normal(size=(n, 2)).astype(np.float32) * 3,
-             "image": rng.integers(0, 255, (n, 16, 16, 3), dtype=np.uint8),
-             "agent_pos": rng.normal(size=(n, 2)).astype(np.float32)} for n in LENGTHS]
+    return [
+        {
+            "actions": rng.normal(size=(n, 2)).astype(np.float32) * 3,
+            "image": rng.integers(0, 255, (n, 16, 16, 3), dtype=np.uint8),
+            "agent_pos": rng.normal(size=(n, 2)).astype(np.float32),
+        }
+        for n in LENGTHS
+    ]
 
 
 def write_robomimic(path, episodes, masks):
@@ -101,21 +106,59 @@ def test_train_dynamics_on_a_robomimic_split_normalises_with_the_training_demos(
 
     seen = {}
     real = training.train_dynamics
-    monkeypatch.setattr(training, "train_dynamics", lambda c, d, *a, **k: (seen.setdefault("data", d), real(c, d, *a, **k))[1])
+    monkeypatch.setattr(
+        training, "train_dynamics", lambda c, d, *a, **k: (seen.setdefault("data", d), real(c, d, *a, **k))[1]
+    )
     episodes = demos()
-    path = write_robomimic(tmp_path / "d.hdf5", episodes, {"train": ["demo_0", "demo_1", "demo_2"], "valid": ["demo_3"]})
+    path = write_robomimic(
+        tmp_path / "d.hdf5", episodes, {"train": ["demo_0", "demo_1", "demo_2"], "valid": ["demo_3"]}
+    )
     out = tmp_path / "dyn"
-    assert main(["train-dynamics", "--dataset", str(path), "--filter-key", "train", "--chunk", "3", "--state-key",
-                 "agent_pos", "--encoder", str(encoder_dir), "--out", str(out), "--steps", "3", "--batch-size", "4",
-                 "--d-model", "16", "--layers", "1", "--heads", "2", "--val-episodes", "1", "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "train-dynamics",
+                "--dataset",
+                str(path),
+                "--filter-key",
+                "train",
+                "--chunk",
+                "3",
+                "--state-key",
+                "agent_pos",
+                "--encoder",
+                str(encoder_dir),
+                "--out",
+                str(out),
+                "--steps",
+                "3",
+                "--batch-size",
+                "4",
+                "--d-model",
+                "16",
+                "--layers",
+                "1",
+                "--heads",
+                "2",
+                "--val-episodes",
+                "1",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     train = np.concatenate([e["actions"] for e in episodes[:2]])  # demo_2 is the held-out one
     low, high = train.min(0), train.max(0)
     model = EncodedDynamics.from_pretrained(out)
     norm = model.info["action_normalization"]
-    assert norm["from"] == "dataset" and np.allclose(norm["stats"]["min"], low) and np.allclose(norm["stats"]["max"], high)
+    assert (
+        norm["from"] == "dataset" and np.allclose(norm["stats"]["min"], low) and np.allclose(norm["stats"]["max"], high)
+    )
     expected = 2 * (torch.from_numpy(train[[0, 1, 2]]) - torch.from_numpy(low)) / torch.from_numpy(high - low) - 1
     torch.testing.assert_close(seen["data"].actions[0], expected)
-    assert model.info["dataset"]["filter_key"] == "train" and model.info["training"]["windows"] == LENGTHS[0] + LENGTHS[1]
+    assert (
+        model.info["dataset"]["filter_key"] == "train" and model.info["training"]["windows"] == LENGTHS[0] + LENGTHS[1]
+    )
 
 
 def test_diffusion_policy_zarr_replay_buffer(tmp_path, encoder_dir):
@@ -129,9 +172,33 @@ def test_diffusion_policy_zarr_replay_buffer(tmp_path, encoder_dir):
     assert len(w) == sum(LENGTHS) and np.array_equal(w.actions[LENGTHS[0] - 2], episodes[0]["actions"][[-2, -1, -1]])
     assert np.array_equal(w.proprio[LENGTHS[0]], episodes[1]["agent_pos"][0]) and w.source["image_key"] == "img"
     out = tmp_path / "dyn"
-    assert main(["train-dynamics", "--dataset", str(path), "--chunk", "3", "--encoder", str(encoder_dir), "--out",
-                 str(out), "--steps", "2", "--batch-size", "4", "--d-model", "16", "--layers", "1", "--heads", "2",
-                 "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "train-dynamics",
+                "--dataset",
+                str(path),
+                "--chunk",
+                "3",
+                "--encoder",
+                str(encoder_dir),
+                "--out",
+                str(out),
+                "--steps",
+                "2",
+                "--batch-size",
+                "4",
+                "--d-model",
+                "16",
+                "--layers",
+                "1",
+                "--heads",
+                "2",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert EncodedDynamics.from_pretrained(out).info["dataset"]["format"] == "diffusion_policy_zarr"
 
 

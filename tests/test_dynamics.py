@@ -11,8 +11,17 @@ from dynaguide.dynamics.modeling_dynamics import LatentDynamicsModel
 from dynaguide.dynamics.training import DynamicsData, noise_augment, sample_noise_levels, train_dynamics
 from dynaguide.training import TrainConfig
 
-SMALL = dict(num_tokens=4, token_dim=3, proprio_dim=2, action_dim=2, horizon=4, d_model=32, num_heads=2,
-             num_layers=1, num_decoder_layers=1)
+SMALL = dict(
+    num_tokens=4,
+    token_dim=3,
+    proprio_dim=2,
+    action_dim=2,
+    horizon=4,
+    d_model=32,
+    num_heads=2,
+    num_layers=1,
+    num_decoder_layers=1,
+)
 
 
 def scheduler():
@@ -28,8 +37,15 @@ def synthetic_data(n=512, seed=0):
     target = tokens.clone()
     target[..., :2] += shift[:, None, :] * 0.5
     frames = torch.cat([tokens, target])
-    return DynamicsData(frames, torch.arange(n), torch.arange(n) + n, actions, torch.randn(n, 2, generator=g),
-                        torch.rand(n, generator=g), torch.arange(n))
+    return DynamicsData(
+        frames,
+        torch.arange(n),
+        torch.arange(n) + n,
+        actions,
+        torch.randn(n, 2, generator=g),
+        torch.rand(n, generator=g),
+        torch.arange(n),
+    )
 
 
 @pytest.mark.parametrize("architecture", ["full", "cached"])
@@ -48,9 +64,15 @@ def test_predict_from_cached_context_equals_forward(architecture):
 def test_learns_an_action_dependent_target_and_the_diagnostic_sees_it(architecture, tmp_path):
     data = synthetic_data()
     cfg = DynamicsConfig(architecture=architecture, **SMALL)
-    model = train_dynamics(cfg, data, scheduler(), TrainConfig(steps=300, batch_size=64, lr=2e-3, warmup_steps=20,
-                                                               checkpoint_every=300, ema_decay=None),
-                           tmp_path, progress=False, noise_fraction=0.0)
+    model = train_dynamics(
+        cfg,
+        data,
+        scheduler(),
+        TrainConfig(steps=300, batch_size=64, lr=2e-3, warmup_steps=20, checkpoint_every=300, ema_decay=None),
+        tmp_path,
+        progress=False,
+        noise_fraction=0.0,
+    )
     h = model.history["loss"]
     assert h[-1] < 0.3 * h[0]
     sens = action_sensitivity(model, data)
@@ -84,6 +106,7 @@ def test_resume_continues_to_the_same_total(tmp_path):
     full = load_artifact(tmp_path / "a" / "model", "dynamics", DynamicsConfig)[1]
     # an interrupted run: train 10 steps, then a new call resumes to 20 with identical result
     import dataclasses
+
     train_dynamics(cfg, data, scheduler(), dataclasses.replace(tc, steps=10), tmp_path / "b", progress=False)
     from dynaguide.train_state import STATE_FILE, load_train_state, save_train_state
 
@@ -126,13 +149,25 @@ def test_encoded_dynamics_saves_loads_and_checks_the_encoder(tmp_path):
     from dynaguide.dynamics import EncodedDynamics, load_dynamics
     from dynaguide.encoders.identity import IdentityEncoder
 
-    cfg = DynamicsConfig(num_tokens=1, token_dim=5, proprio_dim=0, action_dim=2, horizon=4, d_model=16, num_heads=2,
-                         num_layers=1, num_decoder_layers=1, residual=False)
+    cfg = DynamicsConfig(
+        num_tokens=1,
+        token_dim=5,
+        proprio_dim=0,
+        action_dim=2,
+        horizon=4,
+        d_model=16,
+        num_heads=2,
+        num_layers=1,
+        num_decoder_layers=1,
+        residual=False,
+    )
     model = EncodedDynamics(IdentityEncoder(5), LatentDynamicsModel(cfg))
     model.save(tmp_path / "dyn")
     loaded = load_dynamics(tmp_path / "dyn")
     state, actions = torch.randn(3, 5), torch.randn(3, 4, 2)
-    assert torch.equal(loaded.predict(loaded.encode_context(state), actions), model.predict(model.encode_context(state), actions))
+    assert torch.equal(
+        loaded.predict(loaded.encode_context(state), actions), model.predict(model.encode_context(state), actions)
+    )
     assert loaded.embed_goals(state).shape == (3, 1, 5)
     with pytest.raises(ValueError, match="trained with"):
         EncodedDynamics(IdentityEncoder(4), LatentDynamicsModel(cfg))

@@ -19,11 +19,28 @@ from dynaguide.dynamics import DynamicsConfig, EncodedDynamics, LatentDynamicsMo
 from dynaguide.dynamics import hub
 from dynaguide.encoders.identity import IdentityEncoder
 
-CONFIG = DynamicsConfig(num_tokens=1, token_dim=5, proprio_dim=0, action_dim=2, horizon=4, d_model=16, num_heads=2,
-                        num_layers=1, residual=False)
-INFO = {"action_space": "normalized", "window": "executed", "dataset": {"format": "lerobot", "repo_id": "someone/points"},
-        "diagnostics": {"split": "held-out", "windows": 7, "error_by_progress": [],
-                        "action_sensitivity": {"real_error": 0.5, "shuffled_error": 1.5, "ratio": 3.0}}}
+CONFIG = DynamicsConfig(
+    num_tokens=1,
+    token_dim=5,
+    proprio_dim=0,
+    action_dim=2,
+    horizon=4,
+    d_model=16,
+    num_heads=2,
+    num_layers=1,
+    residual=False,
+)
+INFO = {
+    "action_space": "normalized",
+    "window": "executed",
+    "dataset": {"format": "lerobot", "repo_id": "someone/points"},
+    "diagnostics": {
+        "split": "held-out",
+        "windows": 7,
+        "error_by_progress": [],
+        "action_sensitivity": {"real_error": 0.5, "shuffled_error": 1.5, "ratio": 3.0},
+    },
+}
 
 
 def model():

@@ -41,7 +41,13 @@ def squares(n: int, size: int = 32, seed: int = 0) -> np.ndarray:
 
 def tiny_dino_config(**kw) -> Dinov2Config:
     return Dinov2Config(
-        hidden_size=32, num_hidden_layers=2, num_attention_heads=2, intermediate_size=64, patch_size=14, image_size=224, **kw
+        hidden_size=32,
+        num_hidden_layers=2,
+        num_attention_heads=2,
+        intermediate_size=64,
+        patch_size=14,
+        image_size=224,
+        **kw,
     )
 
 
@@ -198,7 +204,12 @@ def test_dino_from_pretrained_missing_dir_says_how_to_get_weights(tmp_path):
 
 def test_dino_with_registers_skips_register_tokens():
     cfg = Dinov2WithRegistersConfig(
-        hidden_size=32, num_hidden_layers=1, num_attention_heads=2, intermediate_size=64, patch_size=14, num_register_tokens=4
+        hidden_size=32,
+        num_hidden_layers=1,
+        num_attention_heads=2,
+        intermediate_size=64,
+        patch_size=14,
+        num_register_tokens=4,
     )
     enc = DinoEncoder.from_config(cfg, image_size=56)
     assert enc.num_prefix_tokens == 5
@@ -246,8 +257,9 @@ def test_autoencoder_trains_and_reconstruction_improves(tmp_path):
     x = to_model_images(held_out)
     mse_before = float(((untrained.reconstruct(held_out) - x) ** 2).mean())
 
-    result = train_autoencoder(train, TINY_AE, steps=120, batch_size=16, out_dir=tmp_path / "ae", seed=0,
-                               checkpoint_every=50, progress=False)
+    result = train_autoencoder(
+        train, TINY_AE, steps=120, batch_size=16, out_dir=tmp_path / "ae", seed=0, checkpoint_every=50, progress=False
+    )
     assert result.start_step == 0 and result.step == 120 and len(result.losses) == 120
     first, last = np.mean(result.losses[:10]), np.mean(result.losses[-10:])
     assert last < first / 3, (first, last)
@@ -351,13 +363,37 @@ def test_train_encoder_command_on_an_episode_file(tmp_path):
     with store.EpisodeWriter(path, "toy", {}) as w:
         for e in range(3):
             frames = squares(6, seed=e)
-            w.add_episode(np.zeros((6, 2), np.float32), {"image": frames, "pos": np.zeros((6, 2), np.float32)},
-                          None, "none", "none")
+            w.add_episode(
+                np.zeros((6, 2), np.float32),
+                {"image": frames, "pos": np.zeros((6, 2), np.float32)},
+                None,
+                "none",
+                "none",
+            )
     parser = argparse.ArgumentParser()
     add_commands(parser.add_subparsers())
     out = tmp_path / "enc"
-    argv = ["train-encoder", "--data", str(path), "--out", str(out), "--steps", "4", "--batch-size", "4",
-            "--downsample", "4", "--base-channels", "8", "--checkpoint-every", "2", "--every", "2", "--threads", "1"]
+    argv = [
+        "train-encoder",
+        "--data",
+        str(path),
+        "--out",
+        str(out),
+        "--steps",
+        "4",
+        "--batch-size",
+        "4",
+        "--downsample",
+        "4",
+        "--base-channels",
+        "8",
+        "--checkpoint-every",
+        "2",
+        "--every",
+        "2",
+        "--threads",
+        "1",
+    ]
     args = parser.parse_args(argv)
     assert args.func(args) == 0
     enc = load_encoder(out)

@@ -119,8 +119,11 @@ def expected(seed: int, max_steps: int) -> tuple[str, int]:
     """Label and step count of HintPolicy in CorridorEnv for one seed."""
     x0 = seed % 3 - 1
     if seed % 2 == 0:
-        return ("near_right", GOAL - x0) if GOAL - x0 <= max_steps else (
-            ("near_right", max_steps) if MARK - x0 <= max_steps else ("none", max_steps))
+        return (
+            ("near_right", GOAL - x0)
+            if GOAL - x0 <= max_steps
+            else (("near_right", max_steps) if MARK - x0 <= max_steps else ("none", max_steps))
+        )
     return ("left", GOAL + x0) if GOAL + x0 <= max_steps else ("none", max_steps)
 
 
@@ -333,7 +336,11 @@ def test_summarize_unequal_groups_and_bad_input():
 
 def test_results_file_resumes_and_writes_valid_json(tmp_path):
     path = tmp_path / "out" / "results.json"
-    runs = {"base/right": ("base", "right"), "guided/right": ("dynaguide", "right"), "guided/left": ("dynaguide", "left")}
+    runs = {
+        "base/right": ("base", "right"),
+        "guided/right": ("dynaguide", "right"),
+        "guided/left": ("dynaguide", "left"),
+    }
     evaluated: list[str] = []
 
     def evaluate(stop_after: int | None):
@@ -380,10 +387,17 @@ def test_results_file_rejects_bad_rows_and_files(tmp_path):
 def _rows():
     behaviours = ("left", "right", "near_right")
     return {
-        "base": make_row("base", "right", [["left", "right", "none", "left"], ["left", "near_right", "left", "left"]], behaviours),
+        "base": make_row(
+            "base", "right", [["left", "right", "none", "left"], ["left", "near_right", "left", "left"]], behaviours
+        ),
         "dynaguide→right": make_row("dynaguide", "right", [["right"] * 3 + ["left"], ["right"] * 4], behaviours),
-        "avoid-left": make_row("dynaguide", "no left", [["right", "none"], ["near_right", "right"]], behaviours,
-                               target_labels=["right", "near_right", "none"]),
+        "avoid-left": make_row(
+            "dynaguide",
+            "no left",
+            [["right", "none"], ["near_right", "right"]],
+            behaviours,
+            target_labels=["right", "near_right", "none"],
+        ),
     }
 
 

@@ -55,13 +55,34 @@ def run_training(out_dir: str):
     tokens = torch.randn(n, 4, 3, generator=g)
     actions = torch.randn(n, 4, 2, generator=g)
     target = tokens + actions.sum((1, 2))[:, None, None]
-    data = DynamicsData(torch.cat([tokens, target]), torch.arange(n), torch.arange(n) + n, actions,
-                        torch.randn(n, 2, generator=g), torch.zeros(n), torch.arange(n))
-    config = DynamicsConfig(num_tokens=4, token_dim=3, proprio_dim=2, action_dim=2, horizon=4, d_model=16,
-                            num_heads=2, num_layers=1, num_decoder_layers=1)
-    train_dynamics(config, data, DDIMScheduler(num_train_timesteps=100),
-                   TrainConfig(steps=STEPS, batch_size=8, checkpoint_every=EVERY, log_every=1, warmup_steps=1),
-                   out_dir, progress=False)
+    data = DynamicsData(
+        torch.cat([tokens, target]),
+        torch.arange(n),
+        torch.arange(n) + n,
+        actions,
+        torch.randn(n, 2, generator=g),
+        torch.zeros(n),
+        torch.arange(n),
+    )
+    config = DynamicsConfig(
+        num_tokens=4,
+        token_dim=3,
+        proprio_dim=2,
+        action_dim=2,
+        horizon=4,
+        d_model=16,
+        num_heads=2,
+        num_layers=1,
+        num_decoder_layers=1,
+    )
+    train_dynamics(
+        config,
+        data,
+        DDIMScheduler(num_train_timesteps=100),
+        TrainConfig(steps=STEPS, batch_size=8, checkpoint_every=EVERY, log_every=1, warmup_steps=1),
+        out_dir,
+        progress=False,
+    )
 
 
 def write_results(out_dir: str):
@@ -75,8 +96,13 @@ def write_results(out_dir: str):
 
 def kill_child(out_dir, point: str, entry: str) -> None:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    proc = subprocess.run([sys.executable, "-c", CHILD, str(out_dir), point, str(TESTS), entry], env=env,
-                          capture_output=True, text=True, timeout=300)
+    proc = subprocess.run(
+        [sys.executable, "-c", CHILD, str(out_dir), point, str(TESTS), entry],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert proc.returncode == -signal.SIGKILL, (proc.returncode, proc.stderr[-2000:])
 
 

@@ -17,8 +17,21 @@ import tomllib
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
-OPTIONAL = ("gymnasium", "h5py", "matplotlib", "mujoco", "imageio", "accelerate", "transformers", "lerobot", "zarr",
-            "torchvision", "pandas", "datasets", "av")  # not PIL: diffusers itself requires Pillow
+OPTIONAL = (
+    "gymnasium",
+    "h5py",
+    "matplotlib",
+    "mujoco",
+    "imageio",
+    "accelerate",
+    "transformers",
+    "lerobot",
+    "zarr",
+    "torchvision",
+    "pandas",
+    "datasets",
+    "av",
+)  # not PIL: diffusers itself requires Pillow
 CORE = {"torch", "numpy", "diffusers", "safetensors", "huggingface_hub", "tqdm"}
 # import name -> distribution, for the imports whose names differ
 DISTRIBUTION = {"PIL": "pillow"}
@@ -61,8 +74,13 @@ def test_steering_needs_only_the_core_dependencies(tmp_path):
         absent = [m for m in {OPTIONAL!r} if sys.modules.get(m) is not None]
         print("ok", absent)
     """)
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
-                            env={**os.environ, "OMP_NUM_THREADS": "1"})
+    result = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     assert result.stdout.strip() == "ok []"
 
@@ -76,12 +94,16 @@ def test_core_is_small_and_every_third_party_import_is_declared():
     imported = set()
     for path in (ROOT / "src" / "dynaguide").rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
-            names = [a.name for a in node.names] if isinstance(node, ast.Import) else (
-                [node.module] if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module else [])
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else ([node.module] if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module else [])
+            )
             imported |= {n.split(".")[0] for n in names}
     third_party = {n for n in imported if n not in sys.stdlib_module_names and n != "dynaguide"}
-    undeclared = {n for n in third_party
-                  if DISTRIBUTION.get(n, n).lower() not in core | extras and n not in LEROBOT_SET}
+    undeclared = {
+        n for n in third_party if DISTRIBUTION.get(n, n).lower() not in core | extras and n not in LEROBOT_SET
+    }
     assert not undeclared, f"imported but in no dependency list of pyproject.toml: {sorted(undeclared)}"
     lerobot_file = (ROOT / "requirements-lerobot.txt").read_text()
     assert all(f"\n{name}==" in lerobot_file for name in LEROBOT_SET)

@@ -15,14 +15,14 @@ from pathlib import Path
 import pytest
 
 pytest.importorskip("lerobot")
-from dynaguide.adapters.torchvision_compat import ensure_torchvision_importable  # noqa: E402
+from dynaguide.torchvision_compat import ensure_torchvision_importable
 
 if not ensure_torchvision_importable():
     pytest.skip("LeRobot needs torchvision", allow_module_level=True)
 
-import lerobot_fixtures as fx  # noqa: E402
+import lerobot_fixtures as fx
 
-from dynaguide.cli import main  # noqa: E402
+from dynaguide.cli import main
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "lerobot.md"
 BLOCK = re.compile(r"^```(bash|python)\n(.*?)^```", re.S | re.M)
@@ -34,8 +34,15 @@ def blocks() -> list[tuple[str, str]]:
 
 def test_the_page_has_the_whole_journey():
     text = "\n".join(code for _, code in blocks())
-    for step in ("build_encoder(", "dynaguide train-dynamics", "EncodedDynamics.from_pretrained", "goals/",
-                 "steering.steer(", "preprocessor=preprocess", "dynaguide lerobot-eval"):
+    for step in (
+        "build_encoder(",
+        "dynaguide train-dynamics",
+        "EncodedDynamics.from_pretrained",
+        "goals/",
+        "steering.steer(",
+        "preprocessor=preprocess",
+        "dynaguide lerobot-eval",
+    ):
         assert step in text, step
     assert "handle.observe(" not in text  # the processor hook makes it unnecessary
 

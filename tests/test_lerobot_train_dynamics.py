@@ -13,17 +13,17 @@ import pytest
 import torch
 
 pytest.importorskip("lerobot")
-from dynaguide.adapters.torchvision_compat import ensure_torchvision_importable  # noqa: E402
+from dynaguide.torchvision_compat import ensure_torchvision_importable
 
 if not ensure_torchvision_importable():
     pytest.skip("LeRobot needs torchvision", allow_module_level=True)
 
-import lerobot_fixtures as fx  # noqa: E402
+import lerobot_fixtures as fx
 
-from dynaguide.cli import main  # noqa: E402
-from dynaguide.datasets.lerobot import read_lerobot, resolve_dataset  # noqa: E402
-from dynaguide.datasets.lerobot_policy import read_lerobot_policy  # noqa: E402
-from dynaguide.dynamics import EncodedDynamics, load_dynamics  # noqa: E402
+from dynaguide.cli import main
+from dynaguide.datasets.lerobot import read_lerobot, resolve_dataset
+from dynaguide.datasets.lerobot_policy import read_lerobot_policy
+from dynaguide.dynamics import EncodedDynamics, load_dynamics
 
 CHUNK = 4  # the fixture policy's n_action_steps
 
@@ -31,9 +31,12 @@ CHUNK = 4  # the fixture policy's n_action_steps
 @pytest.fixture(scope="module")
 def journey(tmp_path_factory):
     root = tmp_path_factory.mktemp("journey")
-    paths = {"image": fx.create_dataset(root / "points_image", "image"),
-             "video": fx.create_dataset(root / "points_video", "video"),
-             "policy": root / "policy", "encoder": fx.make_encoder(root / "encoder")}
+    paths = {
+        "image": fx.create_dataset(root / "points_image", "image"),
+        "video": fx.create_dataset(root / "points_video", "video"),
+        "policy": root / "policy",
+        "encoder": fx.make_encoder(root / "encoder"),
+    }
     fx.make_policy(paths["image"], paths["policy"])
     return paths
 
@@ -55,7 +58,9 @@ def test_windows_and_frames_are_lerobots_own(journey):
             i = starts[e] + t
             clamped = [min(t + k, len(demo["action"]) - 1) for k in range(CHUNK)]  # LeRobot repeats the last action
             assert np.array_equal(windows.actions[i], demo["action"][clamped])
-            assert windows.obs_frame[i] == i and windows.target_frame[i] == starts[e] + min(t + CHUNK, len(demo["action"]) - 1)
+            assert windows.obs_frame[i] == i and windows.target_frame[i] == starts[e] + min(
+                t + CHUNK, len(demo["action"]) - 1
+            )
             assert np.array_equal(windows.proprio[i], demo["state"][t]) and windows.episode[i] == e
     assert windows.progress[starts[1] - 1] == 1.0 and windows.progress[starts[1]] == 0.0
     assert windows.source["image_storage"] == "image" and windows.source["image_key"] == fx.IMAGE_KEY
@@ -87,9 +92,32 @@ def test_train_dynamics_trains_on_the_policys_normalised_chunks_and_writes_a_hub
 
     monkeypatch.setattr(training, "train_dynamics", spy)
     out = tmp_path / "dynamics"
-    code = main(["train-dynamics", "--dataset", str(journey["image"]), "--policy", str(journey["policy"]),
-                 "--encoder", str(journey["encoder"]), "--out", str(out), "--steps", "30", "--batch-size", "16",
-                 "--d-model", "32", "--layers", "1", "--heads", "2", "--quiet", "--threads", "1"])
+    code = main(
+        [
+            "train-dynamics",
+            "--dataset",
+            str(journey["image"]),
+            "--policy",
+            str(journey["policy"]),
+            "--encoder",
+            str(journey["encoder"]),
+            "--out",
+            str(out),
+            "--steps",
+            "30",
+            "--batch-size",
+            "16",
+            "--d-model",
+            "32",
+            "--layers",
+            "1",
+            "--heads",
+            "2",
+            "--quiet",
+            "--threads",
+            "1",
+        ]
+    )
     assert code == 0
 
     # the chunks it trained on are LeRobot's own normalisation of the dataset's actions (the policy's stats)
@@ -100,8 +128,9 @@ def test_train_dynamics_trains_on_the_policys_normalised_chunks_and_writes_a_hub
     expected = normaliser._normalize_action(torch.from_numpy(windows.actions[~held_out]), inverse=False)
     torch.testing.assert_close(seen["data"].actions, expected)
     assert seen["data"].actions.abs().max() <= 1.0 + 1e-6 < np.abs(windows.actions).max()
-    assert torch.equal(seen["scheduler"].alphas_cumprod,
-                       read_lerobot_policy(journey["policy"]).noise_scheduler().alphas_cumprod)
+    assert torch.equal(
+        seen["scheduler"].alphas_cumprod, read_lerobot_policy(journey["policy"]).noise_scheduler().alphas_cumprod
+    )
 
     model = EncodedDynamics.from_pretrained(out)
     assert model.action_space == "normalized" and model.info["window"] == "executed"
@@ -132,8 +161,23 @@ def test_bad_arguments_are_named(journey, tmp_path, capsys):
     (tmp_path / "taken" / "notes.txt").write_text("mine")
     assert main(base + ["--dataset", str(journey["image"]), "--out", str(tmp_path / "taken")]) == 2
     assert "--out" in capsys.readouterr().err and (tmp_path / "taken" / "notes.txt").read_text() == "mine"
-    assert main(["train-dynamics", "--policy", str(journey["encoder"]), "--encoder", str(journey["encoder"]),
-                 "--dataset", str(journey["image"]), "--out", str(tmp_path / "o2"), "--quiet"]) == 2
+    assert (
+        main(
+            [
+                "train-dynamics",
+                "--policy",
+                str(journey["encoder"]),
+                "--encoder",
+                str(journey["encoder"]),
+                "--dataset",
+                str(journey["image"]),
+                "--out",
+                str(tmp_path / "o2"),
+                "--quiet",
+            ]
+        )
+        == 2
+    )
     assert "policy_preprocessor.json" in capsys.readouterr().err
     assert main(base + ["--dataset", str(journey["image"]), "--out", str(tmp_path / "o3"), "--image-key", "cam"]) == 2
     assert "--image-key 'cam'" in capsys.readouterr().err
@@ -141,9 +185,28 @@ def test_bad_arguments_are_named(journey, tmp_path, capsys):
 
 def test_a_killed_run_resumes_from_its_last_checkpoint(journey, tmp_path):
     out = tmp_path / "dynamics"
-    base = ["train-dynamics", "--dataset", str(journey["image"]), "--policy", str(journey["policy"]), "--encoder",
-            str(journey["encoder"]), "--out", str(out), "--batch-size", "8", "--d-model", "16", "--layers", "1",
-            "--heads", "2", "--checkpoint-every", "5", "--quiet"]
+    base = [
+        "train-dynamics",
+        "--dataset",
+        str(journey["image"]),
+        "--policy",
+        str(journey["policy"]),
+        "--encoder",
+        str(journey["encoder"]),
+        "--out",
+        str(out),
+        "--batch-size",
+        "8",
+        "--d-model",
+        "16",
+        "--layers",
+        "1",
+        "--heads",
+        "2",
+        "--checkpoint-every",
+        "5",
+        "--quiet",
+    ]
     assert main(base + ["--steps", "10"]) == 0
     assert main(base + ["--steps", "10"]) == 2  # a non-empty --out needs --resume or --overwrite
     assert main(base + ["--steps", "20", "--resume"]) == 0

@@ -24,8 +24,24 @@ def launch(out: pathlib.Path, steps: int) -> None:
     if accelerate is None:
         pytest.skip("the accelerate launcher is not installed")
     # --multi_gpu is Accelerate's multi-process launcher; without GPUs the processes use gloo on the CPU
-    cmd = [accelerate, "launch", "--multi_gpu", "--num_processes", "2", "--num_machines", "1", "--mixed_precision", "no",
-           "--dynamo_backend", "no", "--main_process_port", "0", str(TESTS / "multiprocess_train.py"), str(out), str(steps)]
+    cmd = [
+        accelerate,
+        "launch",
+        "--multi_gpu",
+        "--num_processes",
+        "2",
+        "--num_machines",
+        "1",
+        "--mixed_precision",
+        "no",
+        "--dynamo_backend",
+        "no",
+        "--main_process_port",
+        "0",
+        str(TESTS / "multiprocess_train.py"),
+        str(out),
+        str(steps),
+    ]
     proc = subprocess.run(cmd, env={**os.environ, "OMP_NUM_THREADS": "1"}, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
 

@@ -54,9 +54,15 @@ def _refused(fn, marker, match, error=ValueError):
 
 def _train_tiny(out_dir, steps=1):
     model = torch.nn.Linear(2, 1)
-    return train(model, lambda m, b: m(b).pow(2).mean(), lambda g: torch.randn(4, 2, generator=g),
-                 TrainConfig(steps=steps, batch_size=4, checkpoint_every=1, log_every=1, warmup_steps=0),
-                 out_dir, lambda m, info: None, progress=False)
+    return train(
+        model,
+        lambda m, b: m(b).pow(2).mean(),
+        lambda g: torch.randn(4, 2, generator=g),
+        TrainConfig(steps=steps, batch_size=4, checkpoint_every=1, log_every=1, warmup_steps=0),
+        out_dir,
+        lambda m, info: None,
+        progress=False,
+    )
 
 
 def test_train_state_payloads_are_refused(payload, tmp_path):
@@ -98,8 +104,11 @@ def test_train_encoder_resume_refuses_payload_states(payload, tmp_path, capsys):
 
     images = np.zeros((4, 16, 16, 3), np.uint8)
     cfg = AutoencoderConfig(image_size=16, downsample=4, base_channels=4, max_channels=8, latent_channels=2)
-    _refused(lambda: train_autoencoder(images, cfg, 1, 2, out_dir=tmp_path / "enc2", progress=False), marker,
-             "not a readable training state|No artifact")
+    _refused(
+        lambda: train_autoencoder(images, cfg, 1, 2, out_dir=tmp_path / "enc2", progress=False),
+        marker,
+        "not a readable training state|No artifact",
+    )
 
 
 def test_goal_bank_payloads_are_refused(payload, tmp_path, capsys):
@@ -119,8 +128,18 @@ def test_goal_bank_payloads_are_refused(payload, tmp_path, capsys):
 
 def test_artifact_file_payloads_are_refused(payload, tmp_path):
     blob, marker = payload
-    cfg = PolicyConfig(action_dim=2, horizon=8, n_obs_steps=2, n_action_steps=4, image_keys=(), lowdim_keys=("p",),
-                       lowdim_dims=(2,), down_dims=(8, 16), diffusion_step_embed_dim=8, n_groups=4)
+    cfg = PolicyConfig(
+        action_dim=2,
+        horizon=8,
+        n_obs_steps=2,
+        n_action_steps=4,
+        image_keys=(),
+        lowdim_keys=("p",),
+        lowdim_dims=(2,),
+        down_dims=(8, 16),
+        diffusion_step_embed_dim=8,
+        n_groups=4,
+    )
     weights = tmp_path / "weights"
     save_artifact(weights, "policy", cfg, {"w": torch.zeros(2)})
     (weights / WEIGHTS).write_bytes(blob)
@@ -157,10 +176,16 @@ def test_results_settings_and_dataset_payloads_are_refused(payload, tmp_path, ca
 
 def test_no_loader_in_the_package_can_unpickle():
     """Static guard: the package never calls an unpickling loader."""
-    pattern = re.compile(r"torch\.load\(|pickle\.loads?\(|weights_only\s*=\s*False|allow_pickle\s*=\s*True|"
-                         r"joblib\.load|dill\.load")
-    offenders = [f"{p.relative_to(SRC)}:{i}" for p in SRC.rglob("*.py")
-                 for i, line in enumerate(p.read_text().splitlines(), 1) if pattern.search(line)]
+    pattern = re.compile(
+        r"torch\.load\(|pickle\.loads?\(|weights_only\s*=\s*False|allow_pickle\s*=\s*True|"
+        r"joblib\.load|dill\.load"
+    )
+    offenders = [
+        f"{p.relative_to(SRC)}:{i}"
+        for p in SRC.rglob("*.py")
+        for i, line in enumerate(p.read_text().splitlines(), 1)
+        if pattern.search(line)
+    ]
     assert not offenders, offenders
     assert not list((SRC / "assets").rglob("*.pt")) and not list((SRC / "assets").rglob("*.pkl"))
 

@@ -15,8 +15,11 @@ ASSETS = pathlib.Path(__file__).resolve().parents[1] / "src" / "dynaguide" / "as
 
 
 def snapshot(root: pathlib.Path) -> dict[str, str]:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture
@@ -58,15 +61,37 @@ def _episode_file(path):
     rng = np.random.default_rng(0)
     with EpisodeWriter(path, "toy", {}) as w:
         for _ in range(2):
-            w.add_episode(np.zeros((4, 2), np.float32), {"image": rng.integers(0, 255, (4, 16, 16, 3), dtype=np.uint8)},
-                          None, "none", "none")
+            w.add_episode(
+                np.zeros((4, 2), np.float32),
+                {"image": rng.integers(0, 255, (4, 16, 16, 3), dtype=np.uint8)},
+                None,
+                "none",
+                "none",
+            )
     return path
 
 
 def test_train_encoder_refuses_a_non_empty_out_and_overwrite_keeps_other_files(user_dir, tmp_path, capsys):
     data = _episode_file(tmp_path / "frames.hdf5")
-    argv = ["train-encoder", "--data", str(data), "--out", str(user_dir), "--steps", "2", "--batch-size", "2",
-            "--downsample", "4", "--base-channels", "4", "--latent-channels", "2", "--checkpoint-every", "1"]
+    argv = [
+        "train-encoder",
+        "--data",
+        str(data),
+        "--out",
+        str(user_dir),
+        "--steps",
+        "2",
+        "--batch-size",
+        "2",
+        "--downsample",
+        "4",
+        "--base-channels",
+        "4",
+        "--latent-channels",
+        "2",
+        "--checkpoint-every",
+        "1",
+    ]
     before = snapshot(user_dir)
     assert main(argv) == 2
     assert "--overwrite" in capsys.readouterr().err and snapshot(user_dir) == before

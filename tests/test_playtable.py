@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from dynaguide.envs.playtable import (  # noqa: E402
+from dynaguide.envs.playtable import (
     BEHAVIOURS,
     PlayTableConfig,
     PlayTableEnv,
@@ -23,8 +23,8 @@ from dynaguide.envs.playtable import (  # noqa: E402
     run_expert,
     segment_stream,
 )
-from dynaguide.envs.playtable import scene  # noqa: E402
-from dynaguide.envs.playtable.behaviours import STATE_DIM, STATE_SLICES  # noqa: E402
+from dynaguide.envs.playtable import scene
+from dynaguide.envs.playtable.behaviours import STATE_DIM, STATE_SLICES
 
 
 def make_state(**values) -> np.ndarray:
@@ -99,7 +99,11 @@ def test_reset_makes_target_feasible_and_places_blocks_apart(env, target):
     for seed in range(4):
         env.reset(seed=seed, options={"target": target})
         assert target in feasible_behaviours(env)
-        for part, extremes in (("switch", (0, scene.SWITCH_RANGE)), ("drawer", (0, scene.DRAWER_RANGE)), ("door", (0, scene.DOOR_RANGE))):
+        for part, extremes in (
+            ("switch", (0, scene.SWITCH_RANGE)),
+            ("drawer", (0, scene.DRAWER_RANGE)),
+            ("door", (0, scene.DOOR_RANGE)),
+        ):
             assert min(abs(env.part_value(part) - e) for e in extremes) < 1e-6
         xy = np.stack([env.block_position(c)[:2] for c in ("red", "blue", "pink")])
         dists = [np.linalg.norm(xy[i] - xy[j]) for i in range(3) for j in range(i + 1, 3)]
@@ -190,7 +194,9 @@ def test_one_outcome_frame_for_episodes_segments_and_goals():
         assert demo["detected"] == behaviour and demo["outcome"] == len(states) - 1
         assert is_clear(states[-1], behaviour)
         if not behaviour.startswith("lift_"):
-            assert np.linalg.norm(states[-1][STATE_SLICES["tcp"]] - env.handle_position(behaviour.split("_")[0])) >= 0.04
+            assert (
+                np.linalg.norm(states[-1][STATE_SLICES["tcp"]] - env.handle_position(behaviour.split("_")[0])) >= 0.04
+            )
         goal = demo_final_frames(env, behaviour, 1, max_tries=1)  # held-out seeds; same convention
         assert goal.shape == (1, 64, 64, 3)
         env.set_sim_state(demo["final_state"])
@@ -277,7 +283,9 @@ def test_stream_collection_writes_labelled_segments(tmp_path):
     from dynaguide.data.store import EpisodeReader
     from dynaguide.envs.playtable.collect import collect_streams
 
-    summary = collect_streams(tmp_path / "s.hdf5", 1, behaviours_per_stream=2, seed=1, config=PlayTableConfig(image_size=64), progress=False)
+    summary = collect_streams(
+        tmp_path / "s.hdf5", 1, behaviours_per_stream=2, seed=1, config=PlayTableConfig(image_size=64), progress=False
+    )
     stream, segments = EpisodeReader(summary["streams"]), EpisodeReader(summary["segments"])
     commanded = stream.episode(0).commanded.split("+")
     labels = [segments.episode(i).detected for i in range(len(segments))]

@@ -14,10 +14,10 @@ import dynaguide  # noqa: F401  (first: sets MUJOCO_GL before mujoco is imported
 
 pytest.importorskip("mujoco")
 
-import gymnasium as gym  # noqa: E402
-from gymnasium.utils.env_checker import check_env  # noqa: E402
+import gymnasium as gym
+from gymnasium.utils.env_checker import check_env
 
-from dynaguide.envs.playtable import STATE_DIM, PlayTableConfig, PlayTableEnv  # noqa: E402
+from dynaguide.envs.playtable import STATE_DIM, PlayTableConfig, PlayTableEnv
 
 
 @pytest.mark.parametrize("render", [False, True])
@@ -92,7 +92,9 @@ def test_registered_ids_make_and_vectorise():
     vec.close()
     from dynaguide.envs.touchcubes import TouchCubesConfig
 
-    cubes = gym.vector.SyncVectorEnv([lambda: gym.make("dynaguide/TouchCubes-v0", config=TouchCubesConfig(image_size=32))] * 2)
+    cubes = gym.vector.SyncVectorEnv(
+        [lambda: gym.make("dynaguide/TouchCubes-v0", config=TouchCubesConfig(image_size=32))] * 2
+    )
     obs, _ = cubes.reset(seed=[0, 1])
     obs, *_ = cubes.step(np.zeros((2, 2), np.float32))
     assert obs["image"].shape == (2, 32, 32, 3)

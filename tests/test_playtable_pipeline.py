@@ -23,8 +23,16 @@ def tiny_root(tmp_path_factory):
 
 
 def test_train_writes_every_stage_and_a_rerun_is_a_no_op(tiny_root):
-    for name in ("train.hdf5", "heldout.hdf5", "encoder/model.safetensors", "features/train.safetensors",
-                 "policy/model/model.safetensors", "dynamics/model/model.safetensors", "goals.npz", "pipeline.json"):
+    for name in (
+        "train.hdf5",
+        "heldout.hdf5",
+        "encoder/model.safetensors",
+        "features/train.safetensors",
+        "policy/model/model.safetensors",
+        "dynamics/model/model.safetensors",
+        "goals.npz",
+        "pipeline.json",
+    ):
         assert (tiny_root / name).exists(), name
     before = (tiny_root / "policy/model/model.safetensors").read_bytes()
     assert main(["playtable-train", "--root", str(tiny_root), "--tiny", "--quiet"]) == 0
@@ -83,14 +91,27 @@ def test_policy_and_dynamics_training_resume_bit_identically(tiny_root, tmp_path
             c = PlayTablePipelineConfig(**{**cfg.__dict__})
             c.root = str(tiny_root)
             c.policy = TrainConfig(steps=steps, batch_size=8, lr=1e-3, warmup_steps=2, checkpoint_every=3, log_every=1)
-            c.dynamics = TrainConfig(steps=steps, batch_size=8, lr=1e-3, warmup_steps=2, checkpoint_every=3, log_every=1)
-            policy = P.train_policy(P.policy_config(c, tokens.shape[1] * tokens.shape[2]), P.feature_windows(c, tokens),
-                                    c.policy, tmp_path / dirname / "policy", progress=False,
-                                    window_transform=lambda b: {k: v for k, v in b.items() if k != "obs/image"})
+            c.dynamics = TrainConfig(
+                steps=steps, batch_size=8, lr=1e-3, warmup_steps=2, checkpoint_every=3, log_every=1
+            )
+            policy = P.train_policy(
+                P.policy_config(c, tokens.shape[1] * tokens.shape[2]),
+                P.feature_windows(c, tokens),
+                c.policy,
+                tmp_path / dirname / "policy",
+                progress=False,
+                window_transform=lambda b: {k: v for k, v in b.items() if k != "obs/image"},
+            )
             from dynaguide.dynamics.training import train_dynamics
 
-            dyn = train_dynamics(P.dynamics_config(c, encoder), P.dynamics_data(c, policy, tokens), policy.make_scheduler(),
-                                 c.dynamics, tmp_path / dirname / "dynamics", progress=False)
+            dyn = train_dynamics(
+                P.dynamics_config(c, encoder),
+                P.dynamics_data(c, policy, tokens),
+                policy.make_scheduler(),
+                c.dynamics,
+                tmp_path / dirname / "dynamics",
+                progress=False,
+            )
             out = [policy.state_dict(), dyn.state_dict()]
         return out
 
@@ -108,8 +129,10 @@ def test_goal_retrieval_on_a_constructed_case():
         return z
 
     centres = {"a": point(0), "b": point(1), "c": point(2)}
-    goals = {k: v[None] + 0.1 * torch.randn(6, 4, 2, generator=torch.Generator().manual_seed(i))
-             for i, (k, v) in enumerate(centres.items())}
+    goals = {
+        k: v[None] + 0.1 * torch.randn(6, 4, 2, generator=torch.Generator().manual_seed(i))
+        for i, (k, v) in enumerate(centres.items())
+    }
     predicted = torch.stack([centres["a"], centres["b"], centres["c"], centres["b"]]) + 0.05
     labels = ["a", "b", "c", "c"]  # the last prediction is wrong on purpose: c's demo predicted near b
     r = goal_retrieval(predicted, labels, goals, sigma=1.0)
@@ -124,9 +147,19 @@ def test_goal_retrieval_on_a_constructed_case():
 
 
 def test_policy_on_cached_features_standardises_and_projects():
-    config = PolicyConfig(action_dim=4, horizon=8, n_obs_steps=2, image_keys=(), lowdim_keys=("agent_pos",),
-                          lowdim_dims=(4,), feature_keys=("f",), feature_dims=(10,), image_feature_dim=6,
-                          down_dims=(8, 16), n_action_steps=4)
+    config = PolicyConfig(
+        action_dim=4,
+        horizon=8,
+        n_obs_steps=2,
+        image_keys=(),
+        lowdim_keys=("agent_pos",),
+        lowdim_dims=(4,),
+        feature_keys=("f",),
+        feature_dims=(10,),
+        image_feature_dim=6,
+        down_dims=(8, 16),
+        n_action_steps=4,
+    )
     assert config.cond_dim == 2 * (6 + 4)
     policy = DiffusionPolicy(config)
     feats = torch.randn(50, 2, 10) * 7 + 3
@@ -140,18 +173,66 @@ def test_policy_on_cached_features_standardises_and_projects():
 
 def test_eval_and_diagnose_commands_end_to_end(tiny_root, tmp_path):
     out = tmp_path / "eval"
-    argv = ["playtable-eval", "--root", str(tiny_root), "--out", str(out), "--seek", "drawer_open",
-            "--rollouts", "2", "--num-envs", "2", "--repeats", "1", "--scale", "1", "--video-runs", "base-drawer_open"]
+    argv = [
+        "playtable-eval",
+        "--root",
+        str(tiny_root),
+        "--out",
+        str(out),
+        "--seek",
+        "drawer_open",
+        "--rollouts",
+        "2",
+        "--num-envs",
+        "2",
+        "--repeats",
+        "1",
+        "--scale",
+        "1",
+        "--video-runs",
+        "base-drawer_open",
+    ]
     assert main(argv) == 0
     rows = json.loads((out / "results.json").read_text())["runs"]
     assert set(rows) == {"base-drawer_open", "dynaguide-drawer_open"}
     assert rows["base-drawer_open"]["config"]["reset_target"] == "drawer_open"
     assert (out / "distribution.png").exists() and (out / "videos" / "base-drawer_open.gif").exists()
     # DynaGuide without a scale is refused (no silent default), and the base alone runs without one
-    assert main(["playtable-eval", "--root", str(tiny_root), "--out", str(tmp_path / "e2"), "--seek", "door_left",
-                 "--rollouts", "1", "--num-envs", "1"]) == 2
-    assert main(["playtable-eval", "--root", str(tiny_root), "--out", str(tmp_path / "e3"), "--rollouts", "1",
-                 "--num-envs", "1", "--video-runs"]) == 0
+    assert (
+        main(
+            [
+                "playtable-eval",
+                "--root",
+                str(tiny_root),
+                "--out",
+                str(tmp_path / "e2"),
+                "--seek",
+                "door_left",
+                "--rollouts",
+                "1",
+                "--num-envs",
+                "1",
+            ]
+        )
+        == 2
+    )
+    assert (
+        main(
+            [
+                "playtable-eval",
+                "--root",
+                str(tiny_root),
+                "--out",
+                str(tmp_path / "e3"),
+                "--rollouts",
+                "1",
+                "--num-envs",
+                "1",
+                "--video-runs",
+            ]
+        )
+        == 0
+    )
     assert main(["playtable-diagnose", "--root", str(tiny_root), "--out", str(tmp_path / "diag")]) == 0
     report = json.loads((tmp_path / "diag" / "diagnostics.json").read_text())
     confusion = report["retrieval"]["progress_0.00"]["gain"]["confusion"]
@@ -165,18 +246,48 @@ def test_goal_conditioned_stages_and_every_baseline_through_the_harness(tiny_roo
     assert models.gc.config.goal_key == P.GOAL_KEY and models.gc.config.goal_dropout == models.config.gc_goal_dropout
     assert models.gc_her.config.goal_dim == models.gc.config.goal_dim
     out = tmp_path / "baselines"
-    argv = ["playtable-eval", "--root", str(tiny_root), "--out", str(out), "--seek", "drawer_open", "--rollouts", "2",
-            "--num-envs", "2", "--methods", "rank", "itps", "gc", "gc-her", "cfg", "--num-samples", "2",
-            "--itps-scale", "10", "--cfg-scale", "2"]
+    argv = [
+        "playtable-eval",
+        "--root",
+        str(tiny_root),
+        "--out",
+        str(out),
+        "--seek",
+        "drawer_open",
+        "--rollouts",
+        "2",
+        "--num-envs",
+        "2",
+        "--methods",
+        "rank",
+        "itps",
+        "gc",
+        "gc-her",
+        "cfg",
+        "--num-samples",
+        "2",
+        "--itps-scale",
+        "10",
+        "--cfg-scale",
+        "2",
+    ]
     assert main(argv) == 0
     rows = json.loads((out / "results.json").read_text())["runs"]
-    assert set(rows) == {"rank2-drawer_open", "itps-drawer_open", "gc-drawer_open", "gc-her-drawer_open", "cfg-drawer_open"}
+    assert set(rows) == {
+        "rank2-drawer_open",
+        "itps-drawer_open",
+        "gc-drawer_open",
+        "gc-her-drawer_open",
+        "cfg-drawer_open",
+    }
     assert rows["cfg-drawer_open"]["config"]["scale"] == 2.0 and rows["rank2-drawer_open"]["config"]["num_samples"] == 2
     assert "dynamics" in rows["rank2-drawer_open"]["provenance"]["models"]
     assert "dynamics" not in rows["gc-drawer_open"]["provenance"]["models"]
     assert "num_samples" not in rows["gc-drawer_open"]["provenance"]["settings"]  # knobs a method ignores stay out
-    assert (rows["gc-drawer_open"]["provenance"]["models"]["policy"]
-            != rows["gc-her-drawer_open"]["provenance"]["models"]["policy"])
+    assert (
+        rows["gc-drawer_open"]["provenance"]["models"]["policy"]
+        != rows["gc-her-drawer_open"]["provenance"]["models"]["policy"]
+    )
 
 
 def test_interaction_points_are_the_envs_handles_and_blocks():
@@ -200,12 +311,46 @@ def test_interaction_points_are_the_envs_handles_and_blocks():
 
 def test_validate_export_and_demo_on_exported_models(tiny_root, tmp_path):
     val = tmp_path / "validation"
-    assert main(["playtable-validate", "--root", str(tiny_root), "--out", str(val), "--targets", "drawer_open",
-                 "--scales", "0", "1", "--rollouts", "2", "--num-envs", "2", "--repeats", "1"]) == 0
+    assert (
+        main(
+            [
+                "playtable-validate",
+                "--root",
+                str(tiny_root),
+                "--out",
+                str(val),
+                "--targets",
+                "drawer_open",
+                "--scales",
+                "0",
+                "1",
+                "--rollouts",
+                "2",
+                "--num-envs",
+                "2",
+                "--repeats",
+                "1",
+            ]
+        )
+        == 0
+    )
     settings = json.loads((val / "settings.json").read_text())
     assert settings["scale"] in (0.0, 1.0) and settings["demo_targets"] == ["drawer_open"]
     dest = tmp_path / "shipped"
-    assert main(["playtable-export", "--root", str(tiny_root), "--dest", str(dest), "--settings", str(val / "settings.json")]) == 0
+    assert (
+        main(
+            [
+                "playtable-export",
+                "--root",
+                str(tiny_root),
+                "--dest",
+                str(dest),
+                "--settings",
+                str(val / "settings.json"),
+            ]
+        )
+        == 0
+    )
     assert not list(dest.rglob("train_state*"))  # weights and configs only, no optimiser state
     out = tmp_path / "demo"
     assert main(["playtable-demo", "--models", str(dest), "--out", str(out), "--rollouts", "2"]) == 0
@@ -234,12 +379,15 @@ def test_shipped_models_load_and_steer_one_chunk():
     models = P.PlayTableModels.load(SHIPPED)
     settings = read_settings(SHIPPED / "settings.json")
     assert set(settings["demo_targets"]) <= set(models.goal_images)
-    run = PlayTableRun("t", "dynaguide", (settings["demo_targets"][0],), scale=settings["scale"], sigma=settings["sigma"],
-                       repeats=1)
+    run = PlayTableRun(
+        "t", "dynaguide", (settings["demo_targets"][0],), scale=settings["scale"], sigma=settings["sigma"], repeats=1
+    )
     runner = make_runner(models, run, paint_outcome=True)
     runner.reset(1)
     frame = models.goal_images[run.seek[0]][:1]
-    chunk = runner.predict_chunk({"image": np.repeat(frame[:, None], 2, 1), "agent_pos": np.zeros((1, 2, 4), np.float32)})
+    chunk = runner.predict_chunk(
+        {"image": np.repeat(frame[:, None], 2, 1), "agent_pos": np.zeros((1, 2, 4), np.float32)}
+    )
     assert chunk.shape == (1, models.config.horizon, 4) and np.isfinite(chunk).all()
     assert runner.last_outcome_image.shape[0] == 1
 
@@ -251,11 +399,17 @@ def test_experiment_runner_validates_evaluates_and_resumes_without_repeating_cel
     if not (tiny_root / "gc" / "model").exists():
         assert main(["playtable-train", "--root", str(tiny_root), "--tiny", "--quiet", "--stages", "gc"]) == 0
     exp = paper.Experiment(
-        "tiny", "tiny", [paper.Target("drawer_open", ("drawer_open",), reset_target="drawer_open"),
-                         paper.Target("no-door", avoid=("door_left", "door_right"))],
+        "tiny",
+        "tiny",
+        [
+            paper.Target("drawer_open", ("drawer_open",), reset_target="drawer_open"),
+            paper.Target("no-door", avoid=("door_left", "door_right")),
+        ],
         [paper.BASE, paper.DYNAGUIDE, paper.RANK, paper.ITPS, paper.CFG],
         [paper.Target("drawer_open", ("drawer_open",), reset_target="drawer_open")],
-        grids={"itps": (1.0, 10.0), "cfg": (1.0, 2.0)}, paper={("drawer_open", "dynaguide"): "0.60"})
+        grids={"itps": (1.0, 10.0), "cfg": (1.0, 2.0)},
+        paper={("drawer_open", "dynaguide"): "0.60"},
+    )
     exp.targets[1] = paper.Target("drawer_open-seek", ("drawer_open",), reset_target="drawer_open")  # itps seeks one
     monkeypatch.setitem(paper.EXPERIMENTS, "tiny", exp)
     settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1, "demo_targets": ["drawer_open"]}
@@ -296,8 +450,19 @@ def test_experiment_runner_validates_evaluates_and_resumes_without_repeating_cel
     assert not calls and (out / "results.json").read_bytes() == before
     # reuse: another directory takes equal-provenance rows from this one (under its own names) without rolling out
     again = tmp_path / "again"
-    paper.run_experiment(exp, models, again, settings, rollouts=4, validation_rollouts=2, num_envs=4, progress=False,
-                         reuse=[out / "results.json", out / "validation" / "results.json"])
+    paper.run_experiment(
+        exp,
+        models,
+        again,
+        settings,
+        rollouts=4,
+        validation_rollouts=2,
+        num_envs=4,
+        progress=False,
+        reuse=[out / "results.json", out / "validation" / "results.json"],
+    )
     assert not calls
-    assert json.loads((again / "results.json").read_text())["runs"]["dynaguide-drawer_open"]["distribution"] == \
-        rows["dynaguide-drawer_open"]["distribution"]
+    assert (
+        json.loads((again / "results.json").read_text())["runs"]["dynaguide-drawer_open"]["distribution"]
+        == rows["dynaguide-drawer_open"]["distribution"]
+    )

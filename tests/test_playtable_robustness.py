@@ -11,9 +11,9 @@ import pytest
 
 pytest.importorskip("mujoco")
 
-from dynaguide.envs.playtable import PlayTableConfig, PlayTableEnv, PlayTableVecEnv  # noqa: E402
-from dynaguide.envs.playtable import scene  # noqa: E402
-from dynaguide.envs.playtable.stress import FAR_DISTANCE, StressReport, random_episode  # noqa: E402
+from dynaguide.envs.playtable import PlayTableConfig, PlayTableEnv, PlayTableVecEnv
+from dynaguide.envs.playtable import scene
+from dynaguide.envs.playtable.stress import FAR_DISTANCE, StressReport, random_episode
 
 RANGES = {
     "switch": (0.0, scene.SWITCH_RANGE),
@@ -164,7 +164,9 @@ def run_random_play(num_episodes: int, kinds=("waypoints", "uniform")) -> Stress
 
 def check_random_play(report: StressReport) -> None:
     assert report.invalid_episodes == 0, report
-    assert report.far_events == [], f"behaviours fired with the hand > {FAR_DISTANCE} m from the part: {report.far_events}"
+    assert report.far_events == [], (
+        f"behaviours fired with the hand > {FAR_DISTANCE} m from the part: {report.far_events}"
+    )
     assert report.max_values["tilt_deg"] == pytest.approx(0.0, abs=1e-6)
     assert report.max_values["finger_gap"] <= MAX_GAP + 2 * STIFF
     assert report.min_values["finger_gap"] >= MIN_GAP - 2 * FINGER_SLACK
@@ -185,4 +187,3 @@ def test_random_play_never_breaks_the_scene_300_episodes():
     report = run_random_play(300)
     check_random_play(report)
     print(f"\n300 random episodes: {report.events} events, max {report.max_values}, min {report.min_values}")
-

@@ -8,15 +8,29 @@ from dynaguide.artifact import save_artifact
 from dynaguide.guidance import ObjectiveGuide, SamplerConfig
 from dynaguide.policy import DiffusionPolicy, PolicyConfig, PolicyRunner, load_policy
 
-TINY = dict(action_dim=2, horizon=8, n_obs_steps=2, n_action_steps=4, image_keys=("image",), image_size=16,
-            lowdim_keys=("agent_pos",), lowdim_dims=(2,), image_channels=(8, 16), image_feature_dim=16,
-            down_dims=(16, 32), diffusion_step_embed_dim=16, n_groups=4)
+TINY = dict(
+    action_dim=2,
+    horizon=8,
+    n_obs_steps=2,
+    n_action_steps=4,
+    image_keys=("image",),
+    image_size=16,
+    lowdim_keys=("agent_pos",),
+    lowdim_dims=(2,),
+    image_channels=(8, 16),
+    image_feature_dim=16,
+    down_dims=(16, 32),
+    diffusion_step_embed_dim=16,
+    n_groups=4,
+)
 
 
 def obs(b=3, seed=0):
     g = torch.Generator().manual_seed(seed)
-    return {"image": torch.randint(0, 256, (b, 2, 16, 16, 3), dtype=torch.uint8, generator=g),
-            "agent_pos": torch.rand(b, 2, 2, generator=g)}
+    return {
+        "image": torch.randint(0, 256, (b, 2, 16, 16, 3), dtype=torch.uint8, generator=g),
+        "agent_pos": torch.rand(b, 2, 2, generator=g),
+    }
 
 
 def test_unguided_sampling_is_the_plain_diffusers_loop():
@@ -35,14 +49,15 @@ def test_unguided_sampling_is_the_plain_diffusers_loop():
 def test_guidance_moves_the_chunk_toward_the_objective():
     policy = DiffusionPolicy(PolicyConfig(**TINY)).eval()
     o, noise = obs(16), torch.randn(16, 8, 2, generator=torch.Generator().manual_seed(1))
-    objective = lambda a: -(a - 0.8).pow(2).sum((1, 2))  # noqa: E731
+    objective = lambda a: -(a - 0.8).pow(2).sum((1, 2))
     base = policy.sample(o, noise=noise)
     # a random UNet's x̂₀ is mostly clipped (clip_sample=True): guidance must still pull the right way
     for m in (1, 2):
         steered = policy.sample(o, ObjectiveGuide(objective, 1.0), SamplerConfig(10, m), noise=noise)
         assert objective(steered).mean() > 0.5 * objective(base).mean()  # scores are negative: closer to 0
-    with_authors_step = policy.sample(o, ObjectiveGuide(objective, 1.0),
-                                      SamplerConfig(10, 1, clipped_model_output=False), noise=noise)
+    with_authors_step = policy.sample(
+        o, ObjectiveGuide(objective, 1.0), SamplerConfig(10, 1, clipped_model_output=False), noise=noise
+    )
     assert objective(with_authors_step).mean() < objective(steered).mean()
 
 

@@ -57,8 +57,13 @@ def test_a_stale_row_is_recomputed_not_reported(models, tmp_path):
 
     # a row some other run wrote under the same name with other settings: replaced, and the table shows the new one
     results = ResultsFile(tmp_path / "results.json")
-    fake = make_row("base", "none", [["red"] * 3], list(tc.BEHAVIOURS) + ["none"],
-                    provenance={**prov, "settings": {**prov["settings"], "scale": 9.0}})
+    fake = make_row(
+        "base",
+        "none",
+        [["red"] * 3],
+        list(tc.BEHAVIOURS) + ["none"],
+        provenance={**prov, "settings": {**prov["settings"], "scale": 9.0}},
+    )
     results.put("base", fake)
     tc.evaluate(models, [run], tmp_path, seed_base=7, **{**kw, "n_rollouts": 3, "num_envs": 3})
     assert rows(tmp_path)["base"]["provenance"]["settings"]["scale"] == 0.0

@@ -31,13 +31,18 @@ def ddim(**kw):
 def sample_std(mode, repeats, n=20000, steps=10):
     sch = ddim()
     noise = torch.randn(n, 1, 1, generator=torch.Generator().manual_seed(0))
-    x = guided_sample(gaussian_denoiser(sch), sch, noise, config=SamplerConfig(steps, repeats, mode),
-                      generator=torch.Generator().manual_seed(1))
+    x = guided_sample(
+        gaussian_denoiser(sch),
+        sch,
+        noise,
+        config=SamplerConfig(steps, repeats, mode),
+        generator=torch.Generator().manual_seed(1),
+    )
     return x.std().item(), x.mean().item()
 
 
 def test_plain_ddim_matches_the_reference_spread():
-    assert abs(sample_std("renoise", 1)[0] - 0.247) < 0.01  # method.md's value for DDIM at 10 steps
+    assert abs(sample_std("renoise", 1)[0] - 0.247) < 0.01  # docs/method.md's value for DDIM at 10 steps
 
 
 def test_renoise_keeps_the_spread_while_the_authors_repeat_collapses_it():
@@ -77,15 +82,18 @@ def plain_diffusers_loop(unet, scheduler, noise, steps):
     x = noise
     for t in scheduler.timesteps:
         with torch.no_grad():
-            x = scheduler.step(unet(x, t.expand(x.shape[0]), None), t, x,
-                               generator=torch.Generator().manual_seed(5)).prev_sample
+            x = scheduler.step(
+                unet(x, t.expand(x.shape[0]), None), t, x, generator=torch.Generator().manual_seed(5)
+            ).prev_sample
     return x
 
 
-@pytest.mark.parametrize("make", [ddim, lambda: DDPMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2")])
+@pytest.mark.parametrize(
+    "make", [ddim, lambda: DDPMScheduler(num_train_timesteps=100, beta_schedule="squaredcos_cap_v2")]
+)
 def test_scale_zero_is_exactly_the_plain_loop_and_never_calls_the_guide(make):
     net = torch.nn.Linear(3, 3)
-    unet = lambda x, t, c: net(x) * (t.float()[:, None, None] / 100)  # noqa: E731
+    unet = lambda x, t, c: net(x) * (t.float()[:, None, None] / 100)
     noise = torch.randn(5, 4, 3, generator=torch.Generator().manual_seed(0))
     calls = []
 
@@ -96,8 +104,14 @@ def test_scale_zero_is_exactly_the_plain_loop_and_never_calls_the_guide(make):
     expected = plain_diffusers_loop(unet, make(), noise, 10)
     sch = make()
     # DDPM draws its posterior noise from the generator: one seeded generator per loop, same draws
-    got = guided_sample(unet, sch, noise, guide=ObjectiveGuide(objective, scale=0.0),
-                        config=SamplerConfig(10), generator=torch.Generator().manual_seed(5))
+    got = guided_sample(
+        unet,
+        sch,
+        noise,
+        guide=ObjectiveGuide(objective, scale=0.0),
+        config=SamplerConfig(10),
+        generator=torch.Generator().manual_seed(5),
+    )
     if isinstance(sch, DDIMScheduler):
         assert torch.equal(got, expected)
     assert not calls
@@ -116,7 +130,7 @@ def test_quadratic_objective_pulls_samples_to_its_optimum():
 
 def test_batch_gives_the_same_per_sample_gradients_as_single_calls():
     w = torch.randn(6)
-    objective = lambda a: torch.tanh(a.flatten(1) @ w) + a.pow(3).sum((1, 2))  # noqa: E731
+    objective = lambda a: torch.tanh(a.flatten(1) @ w) + a.pow(3).sum((1, 2))
     guide = ObjectiveGuide(objective, scale=1.5)
     x = torch.randn(8, 3, 2)
     batched = guide(x, 10)
@@ -127,8 +141,9 @@ def test_batch_gives_the_same_per_sample_gradients_as_single_calls():
 def test_trace_records_every_step_and_repeat():
     sch, trace = ddim(), Trace()
     guide = ObjectiveGuide(lambda a: -a.pow(2).sum((1, 2)), scale=1.0)
-    guided_sample(gaussian_denoiser(sch), sch, torch.randn(2, 1, 1), guide=guide,
-                  config=SamplerConfig(5, repeats=3), trace=trace)
+    guided_sample(
+        gaussian_denoiser(sch), sch, torch.randn(2, 1, 1), guide=guide, config=SamplerConfig(5, repeats=3), trace=trace
+    )
     assert [s.t for s in trace.steps] == [t for t in [80, 60, 40, 20, 0] for _ in range(3)]
     s = trace.steps[0]
     expected = s.eps - math.sqrt(1 - float(sch.alphas_cumprod[80])) * s.grad
@@ -142,8 +157,9 @@ def test_nonfinite_guidance_never_returns_nans():
         x = guided_sample(gaussian_denoiser(sch), sch, torch.randn(3, 1, 1), guide=bad)
     assert torch.isfinite(x).all()
     with pytest.raises(FloatingPointError, match="lower the guidance scale"):
-        guided_sample(gaussian_denoiser(sch), sch, torch.randn(3, 1, 1), guide=bad,
-                      config=SamplerConfig(on_nonfinite="raise"))
+        guided_sample(
+            gaussian_denoiser(sch), sch, torch.randn(3, 1, 1), guide=bad, config=SamplerConfig(on_nonfinite="raise")
+        )
 
 
 def test_bad_configuration_errors():

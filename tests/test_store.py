@@ -245,8 +245,13 @@ def test_window_index_history_padding_action_padding_and_segment_end(hand_made):
     assert b["obs/img"].shape == (7, 3, 2, 2, 3) and b["obs/img"][6, :, 0, 0, 0].tolist() == [10, 10, 11]
     chunk = b["actions"][..., 0]
     assert chunk.tolist() == [
-        [0, 1, 2, 3], [1, 2, 3, 4], [2, 3, 4, 4], [3, 4, 4, 4], [4, 4, 4, 4],  # episode 0, T=5
-        [100, 101, 101, 101], [101, 101, 101, 101],  # episode 1, T=2
+        [0, 1, 2, 3],
+        [1, 2, 3, 4],
+        [2, 3, 4, 4],
+        [3, 4, 4, 4],
+        [4, 4, 4, 4],  # episode 0, T=5
+        [100, 101, 101, 101],
+        [101, 101, 101, 101],  # episode 1, T=2
     ]
     assert np.array_equal(b["actions"][..., 1], -(chunk - np.where(chunk >= 100, 100, 0)))
     assert b["target/frame"][:, 0].tolist() == [4, 4, 4, 4, 4, 101, 101]

@@ -1,4 +1,4 @@
-"""dynaguide.adapters.torchvision_compat: the real torchvision's Python half works when its compiled ops cannot load.
+"""dynaguide.torchvision_compat: the real torchvision's Python half works when its compiled ops cannot load.
 
 Each check runs in a fresh interpreter: whether ``import torchvision`` works depends on what was
 registered with torch before it, which the test process has already done.
@@ -13,7 +13,7 @@ import textwrap
 
 import pytest
 
-from dynaguide.adapters import torchvision_compat  # noqa: E402
+from dynaguide import torchvision_compat
 
 if torchvision_compat.compiled_ops_load() is None:
     pytest.skip("torchvision is not installed", allow_module_level=True)
@@ -21,14 +21,15 @@ if torchvision_compat.compiled_ops_load() is None:
 
 def run(code: str) -> subprocess.CompletedProcess:
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
-    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, env=env,
-                          timeout=120)
+    return subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, env=env, timeout=120
+    )
 
 
 def test_resnet18_and_transforms_work_after_the_schemas_are_defined():
     result = run("""
         import torch
-        from dynaguide.adapters.torchvision_compat import ensure_torchvision_importable
+        from dynaguide.torchvision_compat import ensure_torchvision_importable
         assert ensure_torchvision_importable()
         import torchvision, torchvision.transforms as T
         from torchvision.transforms import v2
@@ -49,7 +50,7 @@ def test_resnet18_and_transforms_work_after_the_schemas_are_defined():
 def test_it_defines_nothing_when_the_compiled_ops_load_and_only_nms_qnms_otherwise():
     result = run("""
         import torch
-        from dynaguide.adapters import torchvision_compat as tc
+        from dynaguide import torchvision_compat as tc
         loads = tc.compiled_ops_load()
         tc.ensure_torchvision_importable()
         defined = [] if tc._library is None else sorted(tc.SCHEMAS)

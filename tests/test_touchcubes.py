@@ -166,7 +166,7 @@ def test_gym_env_terminated_vs_truncated_and_spaces():
     obs, info = env.reset(seed=0)
     assert env.observation_space.contains(obs) and info["label"] == "none"
     pos = obs["agent_pos"].copy()
-    for t in range(3):
+    for _t in range(3):
         obs, _, term, trunc, info = env.step(pos)
     assert trunc and not term and info["label"] == "none"
     obs, _ = env.reset(options={"state": state((0.0, 0.0), [0.15, 0.0, 5, 5, 5, -5, -5, -5])})
@@ -222,7 +222,7 @@ def test_render_state_draws_squares_and_agent_where_they_are():
     s = state((0.0, 0.0), [-0.5, 0.5, 0.5, 0.5, -0.5, -0.5, 0.5, -0.5])
     img = render_state(s, TouchCubesConfig(image_size=64))
     assert img.shape == (64, 64, 3) and img.dtype == np.uint8
-    px = lambda x, y: img[int((1 - y) / 2 * 64), int((x + 1) / 2 * 64)]  # noqa: E731
+    px = lambda x, y: img[int((1 - y) / 2 * 64), int((x + 1) / 2 * 64)]
     assert np.array_equal(px(-0.5, 0.5), SQUARE_COLOURS[0])  # blue top-left
     assert np.array_equal(px(0.5, 0.5), SQUARE_COLOURS[1])  # red top-right
     assert np.array_equal(px(-0.5, -0.5), SQUARE_COLOURS[2])  # green bottom-left

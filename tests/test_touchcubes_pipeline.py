@@ -32,8 +32,11 @@ def test_features_and_relative_actions_round_trip():
     state[..., 4:6] = [0.7, 0.1]
     rel = tc.rel_state(state)
     assert rel.shape == (1, 2, 10) and np.allclose(rel[0, 0, :2], [0.2, -0.4])
-    batch = {"obs/agent_pos": np.full((1, 2, 2), 0.5, np.float32), "obs/state": state,
-             "actions": np.full((1, 16, 2), 0.6, np.float32)}
+    batch = {
+        "obs/agent_pos": np.full((1, 2, 2), 0.5, np.float32),
+        "obs/state": state,
+        "actions": np.full((1, 16, 2), 0.6, np.float32),
+    }
     rel_actions = tc.window_features(batch)["actions"]
     back = tc.to_env_actions(rel_actions, {"agent_pos": batch["obs/agent_pos"]})
     assert np.allclose(back, 0.6, atol=1e-6)
@@ -51,8 +54,11 @@ def test_pipeline_trains_steers_and_reports(trained, tmp_path):
     assert diag["action_sensitivity"]["ratio"] > 0
     models = tc.ToyModels.load(cfg.root)
     assert set(models.goals) == {"blue", "red", "green", "yellow"}
-    runs = [tc.ToyRun("base", "base"), tc.ToyRun("classifier-blue", "classifier", ("blue",), scale=1.0, repeats=2),
-            tc.ToyRun("dynaguide-blue", "dynaguide", ("blue",), ("red",), scale=1.0, repeats=2)]
+    runs = [
+        tc.ToyRun("base", "base"),
+        tc.ToyRun("classifier-blue", "classifier", ("blue",), scale=1.0, repeats=2),
+        tc.ToyRun("dynaguide-blue", "dynaguide", ("blue",), ("red",), scale=1.0, repeats=2),
+    ]
     path = tc.evaluate(models, runs, tmp_path, n_rollouts=6, num_envs=6, video_rollouts=2, progress=False)
     results = json.loads(path.read_text())["runs"]
     assert set(results) == {"base", "classifier-blue", "dynaguide-blue"}
@@ -71,7 +77,10 @@ def test_every_baseline_runs_in_the_toy_harness_beside_dynaguide(trained, tmp_pa
     """Each baseline by name, on the same scenes, resumable, with a comparison table per target and method."""
     models = tc.ToyModels.load(trained.root)
     assert models.gc.config.goal_key == tc.GOAL_KEY and models.gc_her.config.goal_dim == models.gc.config.goal_dim
-    runs = [tc.ToyRun("base", "base"), tc.ToyRun("dynaguide-scene-blue", "dynaguide", ("blue",), scale=1.0, goals="scene")]
+    runs = [
+        tc.ToyRun("base", "base"),
+        tc.ToyRun("dynaguide-scene-blue", "dynaguide", ("blue",), scale=1.0, goals="scene"),
+    ]
     runs += [r for r in tc.baseline_runs(rank_samples=(2,)) if r.seek == ("blue",)]
     assert {r.method for r in runs} == {"base", "dynaguide", "rank", "itps", "gc", "gc-her", "cfg"}
     path = tc.evaluate(models, runs, tmp_path, n_rollouts=4, num_envs=4, video_rollouts=0, progress=False)
@@ -131,8 +140,24 @@ def test_demo_runs_on_exported_models_and_says_what_is_missing(trained, tmp_path
     from dynaguide.cli import main
 
     assets = tmp_path / "assets"
-    assert main(["touchcubes-export", "--root", trained.root, "--dest", str(assets), "--latent-scale", "1",
-                 "--sigma", "1", "--classifier-scale", "1"]) == 0
+    assert (
+        main(
+            [
+                "touchcubes-export",
+                "--root",
+                trained.root,
+                "--dest",
+                str(assets),
+                "--latent-scale",
+                "1",
+                "--sigma",
+                "1",
+                "--classifier-scale",
+                "1",
+            ]
+        )
+        == 0
+    )
     assert not list(assets.rglob("*.pt")) and not list(assets.rglob("train_state*"))  # no optimiser state, no pickle
     assert (assets / GOALS_FILE).is_file()
     out = tmp_path / "demo"

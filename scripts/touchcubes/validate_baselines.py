@@ -29,16 +29,30 @@ if which not in GRIDS:
     sys.exit(f"usage: validate_baselines.py {{{'|'.join(GRIDS)}}}")
 models = tc.ToyModels.load("runs/touchcubes")
 repeats = tc.GUIDED_REPEATS if which == "itps" else 1  # M = 4 for gradient guidance; CFG needs no repeats
-runs = [tc.ToyRun(f"{which}-blue-s{s:g}", which, ("blue",), scale=s, repeats=repeats, goals="scene")
-        for s in GRIDS[which]]
-tc.evaluate(models, runs, OUT, n_rollouts=N, seed_base=SEEDS, num_envs=N, video_rollouts=0,
-            command="python " + " ".join(sys.argv))
+runs = [
+    tc.ToyRun(f"{which}-blue-s{s:g}", which, ("blue",), scale=s, repeats=repeats, goals="scene") for s in GRIDS[which]
+]
+tc.evaluate(
+    models,
+    runs,
+    OUT,
+    n_rollouts=N,
+    seed_base=SEEDS,
+    num_envs=N,
+    video_rollouts=0,
+    command="python " + " ".join(sys.argv),
+)
 rows = ResultsFile(OUT / "results.json").rows
 success = {s: rows[f"{which}-blue-s{s:g}"]["success"] for s in GRIDS[which]}
 best = max(GRIDS[which], key=lambda s: (success[s], -s))
 path = OUT / "settings.json"
 settings = json.loads(path.read_text()) if path.exists() else {}
-settings[which] = {"scale": best, "success_by_scale": {f"{s:g}": v for s, v in success.items()},
-                   "validation_seeds": [SEEDS, SEEDS + N - 1], "target": "blue", "goals": "scene"}
+settings[which] = {
+    "scale": best,
+    "success_by_scale": {f"{s:g}": v for s, v in success.items()},
+    "validation_seeds": [SEEDS, SEEDS + N - 1],
+    "target": "blue",
+    "goals": "scene",
+}
 atomic_write_json(path, settings)
 print(json.dumps(settings[which], indent=1))

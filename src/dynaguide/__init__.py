@@ -10,10 +10,10 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 __version__ = "0.1.0"
 
 try:  # gymnasium is optional (the `envs` extra): steering a policy does not need it
-    import gymnasium as _gymnasium  # noqa: E402, F401
+    import gymnasium as _gymnasium  # noqa: F401
 except ImportError:
     pass
 else:
-    from dynaguide.envs.registration import register_envs as _register_envs  # noqa: E402
+    from dynaguide.envs.registration import register_envs as _register_envs
 
     _register_envs()  # gymnasium.make("dynaguide/PlayTable-v0") and ("dynaguide/TouchCubes-v0")

@@ -83,7 +83,9 @@ def save_artifact(
 
     directory = Path(directory)
     if directory.exists() and not directory.is_dir():
-        raise FileExistsError(f"cannot save an artifact to '{directory}': it is a file, not a directory; pass another path.")
+        raise FileExistsError(
+            f"cannot save an artifact to '{directory}': it is a file, not a directory; pass another path."
+        )
     meta = {
         "kind": kind,
         "config": dataclasses.asdict(config) if dataclasses.is_dataclass(config) else dict(config),
@@ -123,7 +125,9 @@ def _parse_meta(text: str | bytes, where: Path) -> dict[str, Any]:
     try:
         meta = json.loads(text)
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise ValueError(f"'{where}' does not hold valid artifact JSON ({error}); retrain or re-export the model.") from error
+        raise ValueError(
+            f"'{where}' does not hold valid artifact JSON ({error}); retrain or re-export the model."
+        ) from error
     if not isinstance(meta, dict) or not isinstance(meta.get("kind"), str) or not isinstance(meta.get("config"), dict):
         raise ValueError(
             f"'{where}' is not artifact metadata (expected a JSON object with a string 'kind' and a 'config' "
@@ -169,7 +173,9 @@ def load_artifact(
     return config, state, meta
 
 
-def read_artifact(directory: str | os.PathLike, kind: str | None = None) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+def read_artifact(
+    directory: str | os.PathLike, kind: str | None = None
+) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
     """(meta, state_dict) of an artifact, the config left as a plain dict (e.g. to copy an artifact)."""
     from safetensors import safe_open
 
@@ -213,8 +219,11 @@ def config_from_dict(config_cls: type[C], data: dict[str, Any]) -> C:
     unknown = set(data) - set(fields)
     if unknown:
         raise ValueError(f"Unknown fields {sorted(unknown)} for {config_cls.__name__}; known: {sorted(fields)}")
-    missing = [n for n, f in fields.items() if n not in data and f.default is dataclasses.MISSING
-               and f.default_factory is dataclasses.MISSING]
+    missing = [
+        n
+        for n, f in fields.items()
+        if n not in data and f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+    ]
     if missing:
         raise ValueError(f"{config_cls.__name__} is missing the required fields {missing}.")
     hints = typing.get_type_hints(config_cls)

@@ -18,7 +18,7 @@ def _temp_prefix(name: str) -> str:
 
 def _writer_pid(tmp: Path, name: str) -> int | None:
     """The pid in a temporary's name (``.<name>.<pid>.<random>.tmp``), or None for another naming."""
-    middle = tmp.name[len(_temp_prefix(name)):].split(".", 1)[0]
+    middle = tmp.name[len(_temp_prefix(name)) :].split(".", 1)[0]
     return int(middle) if middle.isdigit() else None
 
 

@@ -21,8 +21,9 @@ import time
 import torch
 
 from .dynamics.configuration_dynamics import DynamicsConfig
+from .dynamics.encoded import EncodedDynamics
 from .dynamics.modeling_dynamics import LatentDynamicsModel
-from .guidance import GoalSet, ObjectiveGuide, SamplerConfig, dynamics_objective
+from .guidance import DynaGuide, GoalSet, GuidanceConfig, ObjectiveGuide, SamplerConfig
 from .policy import DiffusionPolicy, PolicyConfig
 
 
@@ -42,21 +43,41 @@ def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoen
     torch.manual_seed(seed)
     policy = DiffusionPolicy(PolicyConfig(lowdim_keys=("agent_pos",), lowdim_dims=(2,))).eval()
     if encoder_name == "dino":  # ViT-S/14 shape (random weights; cost does not depend on them), 8×8 pooled grid
-        vit_s = dict(hidden_size=384, num_hidden_layers=12, num_attention_heads=6, intermediate_size=1536, patch_size=14)
+        vit_s = dict(
+            hidden_size=384, num_hidden_layers=12, num_attention_heads=6, intermediate_size=1536, patch_size=14
+        )
         encoder = build_encoder("dino", config=vit_s, pool=2)
     else:
         encoder = build_encoder(encoder_name)
     n, d = encoder.latent_shape
     c = policy.config
-    results: dict = {"encoder": encoder_name, "latent_shape": [n, d], "threads": torch.get_num_threads(),
-                     "policy_params_M": sum(p.numel() for p in policy.parameters()) / 1e6}
+    results: dict = {
+        "encoder": encoder_name,
+        "latent_shape": [n, d],
+        "threads": torch.get_num_threads(),
+        "policy_params_M": sum(p.numel() for p in policy.parameters()) / 1e6,
+    }
     for arch in ("cached", "full"):
-        dyn = LatentDynamicsModel(DynamicsConfig(architecture=arch, num_tokens=n, token_dim=d, proprio_dim=2,
-                                                 action_dim=c.action_dim, horizon=c.horizon)).eval().requires_grad_(False)
+        dyn = (
+            LatentDynamicsModel(
+                DynamicsConfig(
+                    architecture=arch,
+                    num_tokens=n,
+                    token_dim=d,
+                    proprio_dim=2,
+                    action_dim=c.action_dim,
+                    horizon=c.horizon,
+                )
+            )
+            .eval()
+            .requires_grad_(False)
+        )
         results[f"dynamics_{arch}_params_M"] = sum(p.numel() for p in dyn.parameters()) / 1e6
         for b in batch_sizes:
             g = torch.Generator().manual_seed(seed)
-            image = torch.randint(0, 256, (b, c.n_obs_steps, c.image_size, c.image_size, 3), dtype=torch.uint8, generator=g)
+            image = torch.randint(
+                0, 256, (b, c.n_obs_steps, c.image_size, c.image_size, 3), dtype=torch.uint8, generator=g
+            )
             obs = {"image": image, "agent_pos": torch.zeros(b, c.n_obs_steps, 2)}
             goals = GoalSet(torch.randn(20, n, d, generator=g), sigma=float((n * d) ** 0.5))
             noise = torch.randn(b, c.horizon, c.action_dim, generator=g)
@@ -65,17 +86,21 @@ def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoen
                 policy.sample(obs, noise=noise)
 
             def guided(m, cached=True):
+                dynaguide = DynaGuide(EncodedDynamics(encoder, dyn), goals, GuidanceConfig(scale=1.0, repeats=m))
+                sampler = dynaguide.sampler_config(c.num_inference_steps)
+
                 def run():
-                    last = obs["image"][:, -1]
-                    proprio = obs["agent_pos"][:, -1]
-                    if cached:
-                        with torch.no_grad():
-                            ctx = dyn.encode_context(encoder(last), proprio)
-                        objective = dynamics_objective(dyn, ctx, goals)
+                    if cached:  # ours: φ(o_t) and h's context once per chunk
+                        guide = dynaguide(obs)
                     else:  # the authors': encoder + context inside every gradient call
+                        last, proprio = obs["image"][:, -1], obs["agent_pos"][:, -1]
+
                         def objective(a):
                             return goals.score(dyn.predict(dyn.encode_context(encoder(last), proprio), a))
-                    policy.sample(obs, ObjectiveGuide(objective, 1.0), SamplerConfig(c.num_inference_steps, m), noise=noise)
+
+                        guide = ObjectiveGuide(objective, 1.0)
+                    policy.sample(obs, guide, sampler, noise=noise)
+
                 return run
 
             key = f"{arch}_b{b}"
@@ -107,7 +132,6 @@ def bench_methods(methods=BENCH_METHODS, batch_sizes=(1, 32), repeats: int = 5, 
     import numpy as np
 
     from .baselines import PositionConfig, build_method, goal_conditioned_config
-    from .dynamics.encoded import EncodedDynamics
     from .encoders.base import build_encoder
 
     unknown = sorted(set(methods) - set(BENCH_METHODS))
@@ -120,8 +144,20 @@ def bench_methods(methods=BENCH_METHODS, batch_sizes=(1, 32), repeats: int = 5, 
     n, d = encoder.latent_shape
     gc_policy = DiffusionPolicy(goal_conditioned_config(base_config, n * d)).eval()
     c = policy.config
-    dyn = LatentDynamicsModel(DynamicsConfig(architecture="cached", num_tokens=n, token_dim=d, proprio_dim=2,
-                                             action_dim=c.action_dim, horizon=c.horizon)).eval().requires_grad_(False)
+    dyn = (
+        LatentDynamicsModel(
+            DynamicsConfig(
+                architecture="cached",
+                num_tokens=n,
+                token_dim=d,
+                proprio_dim=2,
+                action_dim=c.action_dim,
+                horizon=c.horizon,
+            )
+        )
+        .eval()
+        .requires_grad_(False)
+    )
     model = EncodedDynamics(encoder, dyn)
     g = torch.Generator().manual_seed(seed)
     goals = GoalSet(torch.randn(20, n, d, generator=g), sigma=float((n * d) ** 0.5))
@@ -129,21 +165,30 @@ def bench_methods(methods=BENCH_METHODS, batch_sizes=(1, 32), repeats: int = 5, 
     sampler4 = SamplerConfig(c.num_inference_steps, 4)
     builders = {
         "base": lambda: build_method("base", policy=policy),
-        "dynaguide": lambda: build_method("dynaguide", policy=policy, dynamics=model, goals=goals, scale=1.0,
-                                          sampler_config=sampler4),
+        "dynaguide": lambda: build_method(
+            "dynaguide", policy=policy, dynaguide=DynaGuide(model, goals, GuidanceConfig(scale=1.0, repeats=4))
+        ),
         "rank": lambda: build_method("rank", policy=policy, dynamics=model, goals=goals, num_samples=4),
         "rank16": lambda: build_method("rank", policy=policy, dynamics=model, goals=goals, num_samples=16),
-        "itps": lambda: build_method("itps", policy=policy, start_fn=lambda o: o["agent_pos"][:, -1],
-                                     target_fn=lambda o: np.zeros_like(o["agent_pos"][:, -1]),
-                                     position=PositionConfig.touchcubes(0.85), scale=1.0, sampler_config=sampler4),
+        "itps": lambda: build_method(
+            "itps",
+            policy=policy,
+            start_fn=lambda o: o["agent_pos"][:, -1],
+            target_fn=lambda o: np.zeros_like(o["agent_pos"][:, -1]),
+            position=PositionConfig.touchcubes(0.85),
+            scale=1.0,
+            sampler_config=sampler4,
+        ),
         "gc": lambda: build_method("gc", policy=gc_policy, goals=GoalSet(goal_features.positives[:1])),
         "cfg": lambda: build_method("cfg", policy=gc_policy, goals=goal_features, scale=2.0),
     }
     results: dict = {"threads": torch.get_num_threads(), "methods": list(methods)}
     rng = np.random.default_rng(seed)
     for b in batch_sizes:
-        obs = {"image": rng.integers(0, 256, (b, c.n_obs_steps, c.image_size, c.image_size, 3), dtype=np.uint8),
-               "agent_pos": rng.random((b, c.n_obs_steps, 2), dtype=np.float32)}
+        obs = {
+            "image": rng.integers(0, 256, (b, c.n_obs_steps, c.image_size, c.image_size, 3), dtype=np.uint8),
+            "agent_pos": rng.random((b, c.n_obs_steps, 2), dtype=np.float32),
+        }
         for name in ("base", *[m for m in methods if m != "base"]):
             runner = builders[name]()
             runner.reset(b)
@@ -153,23 +198,36 @@ def bench_methods(methods=BENCH_METHODS, batch_sizes=(1, 32), repeats: int = 5, 
 
 
 def format_methods(r: dict, batch_sizes) -> str:
-    lines = [f"torch threads {r['threads']}; chunk time per method, ratio to the base chunk in the same run", "",
-             "| method | " + " | ".join(f"batch {b}" for b in batch_sizes) + " |", "|---|" + "---|" * len(batch_sizes)]
+    lines = [
+        f"torch threads {r['threads']}; chunk time per method, ratio to the base chunk in the same run",
+        "",
+        "| method | " + " | ".join(f"batch {b}" for b in batch_sizes) + " |",
+        "|---|" + "---|" * len(batch_sizes),
+    ]
     for m in ("base", *[m for m in r["methods"] if m != "base"]):
-        lines.append(f"| {m} | " + " | ".join(f"{r[f'{m}_b{b}'] * 1e3:.0f} ms ({r[f'{m}_b{b}_ratio']:.2f}×)"
-                                             for b in batch_sizes) + " |")
+        lines.append(
+            f"| {m} | "
+            + " | ".join(f"{r[f'{m}_b{b}'] * 1e3:.0f} ms ({r[f'{m}_b{b}_ratio']:.2f}×)" for b in batch_sizes)
+            + " |"
+        )
     return "\n".join(lines)
 
 
 def format_table(r: dict, batch_sizes) -> str:
-    lines = [f"encoder {r['encoder']} latent {tuple(r['latent_shape'])}, torch threads {r['threads']}, "
-             f"policy {r['policy_params_M']:.2f} M params", "",
-             "| batch | base chunk | dynamics arch | guided M=1 | guided M=4 | uncached M=4 (authors') |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        f"encoder {r['encoder']} latent {tuple(r['latent_shape'])}, torch threads {r['threads']}, "
+        f"policy {r['policy_params_M']:.2f} M params",
+        "",
+        "| batch | base chunk | dynamics arch | guided M=1 | guided M=4 | uncached M=4 (authors') |",
+        "|---|---|---|---|---|---|",
+    ]
     for b in batch_sizes:
         for arch in ("cached", "full"):
             k = f"{arch}_b{b}"
-            cells = [f"{r[f'{n}_{k}'] * 1e3:.0f} ms ({r[f'{n}_{k}_ratio']:.1f}×)" for n in ("guided_m1", "guided_m4", "uncached_m4")]
+            cells = [
+                f"{r[f'{n}_{k}'] * 1e3:.0f} ms ({r[f'{n}_{k}_ratio']:.1f}×)"
+                for n in ("guided_m1", "guided_m4", "uncached_m4")
+            ]
             lines.append(f"| {b} | {r[f'base_b{b}'] * 1e3:.0f} ms | {arch} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -187,8 +245,10 @@ def cmd_bench(args) -> int:
         return 0
     r = run_bench(tuple(args.batch_sizes), args.repeats, args.encoder)
     print(format_table(r, args.batch_sizes))
-    print(f"\nguided M=4 / base (cached, batch 1): {r['guided_m4_cached_b1_ratio']:.2f}× (target ≤ 5×); "
-          f"caching speed-up at M=4: {r['caching_speedup_m4']:.2f}× (target ≥ 2×)")
+    print(
+        f"\nguided M=4 / base (cached, batch 1): {r['guided_m4_cached_b1_ratio']:.2f}× (target ≤ 5×); "
+        f"caching speed-up at M=4: {r['caching_speedup_m4']:.2f}× (target ≥ 2×)"
+    )
     if args.json:
         from .atomic import atomic_write_json
 
@@ -205,6 +265,11 @@ def add_commands(subparsers) -> None:
     p.add_argument("--encoder", default="autoencoder", choices=["autoencoder", "dino"])
     p.add_argument("--threads", type=threads, default=0)
     p.add_argument("--json", help="also write the figures to this JSON file")
-    p.add_argument("--methods", nargs="+", choices=BENCH_METHODS, default=None,
-                   help="time these methods' chunks (baselines included) as ratios to the base chunk, instead")
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        choices=BENCH_METHODS,
+        default=None,
+        help="time these methods' chunks (baselines included) as ratios to the base chunk, instead",
+    )
     p.set_defaults(func=cmd_bench)

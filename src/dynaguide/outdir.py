@@ -11,7 +11,9 @@ import os
 from pathlib import Path
 
 
-def check_out_dir(path: str | os.PathLike, resume: bool = False, overwrite: bool = False, option: str = "--out") -> Path:
+def check_out_dir(
+    path: str | os.PathLike, resume: bool = False, overwrite: bool = False, option: str = "--out"
+) -> Path:
     path = Path(path)
     if resume and overwrite:
         raise ValueError("--resume and --overwrite exclude each other: pass one of them.")

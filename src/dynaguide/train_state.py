@@ -31,8 +31,16 @@ META_KEY = "dynaguide"
 class TrainState:
     """What :func:`dynaguide.training.train` needs to continue a run exactly."""
 
-    def __init__(self, model: dict[str, torch.Tensor], optimizer: dict[str, Any], ema: dict[str, torch.Tensor] | None,
-                 generators: list[torch.Tensor], step: int, history: dict, config: dict) -> None:
+    def __init__(
+        self,
+        model: dict[str, torch.Tensor],
+        optimizer: dict[str, Any],
+        ema: dict[str, torch.Tensor] | None,
+        generators: list[torch.Tensor],
+        step: int,
+        history: dict,
+        config: dict,
+    ) -> None:
         self.model, self.optimizer, self.ema = model, optimizer, ema
         self.generators, self.step, self.history, self.config = generators, step, history, config
 
@@ -69,8 +77,12 @@ def save_train_state(path: str | os.PathLike, state: TrainState) -> None:
     for rank, g in enumerate(state.generators):
         tensors[f"rng.{rank}"] = g
     info = {
-        "format": FORMAT, "step": state.step, "history": state.history, "config": state.config,
-        "processes": len(state.generators), "has_ema": state.ema is not None,
+        "format": FORMAT,
+        "step": state.step,
+        "history": state.history,
+        "config": state.config,
+        "processes": len(state.generators),
+        "has_ema": state.ema is not None,
         "optimizer": {"param_groups": state.optimizer["param_groups"], "scalars": scalars},
     }
     tensors = {k: v.detach().cpu().contiguous().clone() for k, v in tensors.items()}  # no shared storage
@@ -116,13 +128,22 @@ def load_train_state(path: str | os.PathLike) -> TrainState:
             opt_state.setdefault(int(index), {})[name] = value
         groups = [{**g, "betas": tuple(g["betas"])} if "betas" in g else g for g in info["optimizer"]["param_groups"]]
     except (KeyError, ValueError, TypeError) as error:
-        raise ValueError(f"'{path}' is not a complete training state ({error!r}); move it away to start over.") from error
-    return TrainState(model, {"state": opt_state, "param_groups": groups}, ema, generators, info["step"],
-                      info["history"], info["config"])
+        raise ValueError(
+            f"'{path}' is not a complete training state ({error!r}); move it away to start over."
+        ) from error
+    return TrainState(
+        model,
+        {"state": opt_state, "param_groups": groups},
+        ema,
+        generators,
+        info["step"],
+        info["history"],
+        info["config"],
+    )
 
 
 def _prefixed(tensors: dict[str, torch.Tensor], prefix: str) -> dict[str, torch.Tensor]:
-    return {k[len(prefix):]: v for k, v in tensors.items() if k.startswith(prefix)}
+    return {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
 
 
 def _corrupt(path: Path, error: Exception) -> ValueError:
@@ -138,8 +159,10 @@ def _parse_info(header: dict[str, str], path: Path) -> dict[str, Any]:
     except (KeyError, json.JSONDecodeError) as error:
         raise ValueError(f"'{path}' is a safetensors file but not a dynaguide training state; move it away.") from error
     if not isinstance(info, dict) or info.get("format") != FORMAT:
-        raise ValueError(f"'{path}' has format {info.get('format') if isinstance(info, dict) else info!r}, "
-                         f"expected {FORMAT!r}; move it away to start over.")
+        raise ValueError(
+            f"'{path}' has format {info.get('format') if isinstance(info, dict) else info!r}, "
+            f"expected {FORMAT!r}; move it away to start over."
+        )
     step = info.get("step")
     if isinstance(step, bool) or not isinstance(step, int) or step < 0:
         raise ValueError(f"'{path}': step must be a non-negative integer, got {step!r}; move the file away.")

@@ -76,7 +76,13 @@ class TrainConfig:
             raise ValueError(f"TrainConfig.lr must be > 0, got {self.lr!r}.")
         if self.ema_decay is not None and not (isinstance(self.ema_decay, (int, float)) and 0 < self.ema_decay < 1):
             raise ValueError(f"TrainConfig.ema_decay must be in (0, 1) or None, got {self.ema_decay!r}.")
-        if self.steps < 0 or self.batch_size < 1 or self.checkpoint_every < 1 or self.log_every < 1 or self.warmup_steps < 0:
+        if (
+            self.steps < 0
+            or self.batch_size < 1
+            or self.checkpoint_every < 1
+            or self.log_every < 1
+            or self.warmup_steps < 0
+        ):
             raise ValueError(
                 f"steps ({self.steps}) and warmup_steps ({self.warmup_steps}) must be >= 0 and batch_size "
                 f"({self.batch_size}), checkpoint_every ({self.checkpoint_every}), log_every ({self.log_every}) >= 1."
@@ -101,8 +107,9 @@ def train(
     out_dir = Path(out_dir)
     # find_unused_parameters: some models leave parts unused for some inputs (e.g. no proprio);
     # it only matters, and only costs, with several processes
-    accelerator = Accelerator(cpu=not torch.cuda.is_available(),
-                              kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)])
+    accelerator = Accelerator(
+        cpu=not torch.cuda.is_available(), kwargs_handlers=[DistributedDataParallelKwargs(find_unused_parameters=True)]
+    )
     if accelerator.is_main_process:
         out_dir.mkdir(parents=True, exist_ok=True)
     optimizer = torch.optim.AdamW(model.parameters(), lr=config.lr, weight_decay=config.weight_decay)
@@ -132,7 +139,9 @@ def train(
         optimizer.load_state_dict(state.optimizer)
         if ema is not None:
             if state.ema is None:
-                raise ValueError(f"{state_path} has no EMA weights but this config uses an EMA; pass a new output directory.")
+                raise ValueError(
+                    f"{state_path} has no EMA weights but this config uses an EMA; pass a new output directory."
+                )
             _load(ema, state.ema, state_path)
         generator.set_state(state.generators[accelerator.process_index])
         step, history = state.step, state.history
@@ -173,9 +182,18 @@ def train(
             generators = _gather_generators(accelerator, generator)
             if accelerator.is_main_process:  # one writer for the artifact and the state
                 save(ema if ema is not None else model, {"step": step, "history": history})
-                save_train_state(state_path, TrainState(
-                    model.state_dict(), optimizer.state_dict(), ema.state_dict() if ema is not None else None,
-                    generators, step, history, asdict(config)))
+                save_train_state(
+                    state_path,
+                    TrainState(
+                        model.state_dict(),
+                        optimizer.state_dict(),
+                        ema.state_dict() if ema is not None else None,
+                        generators,
+                        step,
+                        history,
+                        asdict(config),
+                    ),
+                )
             accelerator.wait_for_everyone()
     bar.close()
     return history
@@ -204,7 +222,9 @@ def _load(module: torch.nn.Module, state: dict, path: Path) -> None:
     try:
         module.load_state_dict(state)
     except RuntimeError as error:
-        raise ValueError(f"{path} does not fit this model ({str(error).splitlines()[0]}); pass a new output directory.") from error
+        raise ValueError(
+            f"{path} does not fit this model ({str(error).splitlines()[0]}); pass a new output directory."
+        ) from error
 
 
 def _lr_at(step: int, config: TrainConfig) -> float:
@@ -232,4 +252,3 @@ def _to_device(batch: Any, device: torch.device) -> Any:
     if isinstance(batch, (list, tuple)):
         return type(batch)(_to_device(v, device) for v in batch)
     return batch
-

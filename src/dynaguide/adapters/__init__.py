@@ -20,7 +20,13 @@ from .errors import (
 )
 
 __all__ = [
-    "diffusers", "diffusion_policy", "lerobot", "robomimic",
-    "ActionShapeMismatchError", "AlreadySteeredError", "FlowMatchingPolicyError",
-    "NotADiffusionPolicyError", "UnsupportedPredictionTypeError",
+    "diffusers",
+    "diffusion_policy",
+    "lerobot",
+    "robomimic",
+    "ActionShapeMismatchError",
+    "AlreadySteeredError",
+    "FlowMatchingPolicyError",
+    "NotADiffusionPolicyError",
+    "UnsupportedPredictionTypeError",
 ]

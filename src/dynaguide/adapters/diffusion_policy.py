@@ -32,10 +32,17 @@ import torch
 from ..guidance.guide import Guide
 from ..guidance.sampler import SamplerConfig, Trace, guided_sample
 from .errors import NotADiffusionPolicyError
-from .patching import CheckedGuide, SteeringHandle, as_guide_factory, attached, check_diffusion_scheduler, recording_method
+from .patching import (
+    CheckedGuide,
+    SteeringHandle,
+    as_guide_factory,
+    attached,
+    check_diffusion_scheduler,
+    default_sampler_config,
+    recording_method,
+)
 
 GuideFactory = Callable[[Any], "Guide | None"]
-
 
 
 @dataclass(eq=False)
@@ -43,7 +50,6 @@ class DiffusionPolicySteering(SteeringHandle):
     """The handle :func:`attach` returns (fields: :class:`dynaguide.adapters.patching.SteeringHandle`)."""
 
     _obs_dict: Any = field(default=None, repr=False)
-
 
 
 class ActionDimsGuide:
@@ -63,15 +69,20 @@ class ActionDimsGuide:
         return grad
 
 
-def attach(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: SamplerConfig | None = None,
-           *, record_trace: bool = False) -> DiffusionPolicySteering:
+def attach(
+    policy: Any,
+    guide_factory: GuideFactory | Guide,
+    sampler_config: SamplerConfig | None = None,
+    *,
+    record_trace: bool = False,
+) -> DiffusionPolicySteering:
     """Steer ``policy`` until :func:`detach`. Same contract as :func:`dynaguide.adapters.lerobot.attach`;
     the factory receives the ``obs_dict`` of the ``predict_action`` call in progress (or None)."""
     _check_policy(policy)
     DiffusionPolicySteering.check_not_steered(policy)
-    guide_factory = as_guide_factory(guide_factory)
     if sampler_config is None:
-        sampler_config = SamplerConfig(num_inference_steps=int(policy.num_inference_steps))
+        sampler_config = default_sampler_config(guide_factory, int(policy.num_inference_steps))
+    guide_factory = as_guide_factory(guide_factory)
     handle = DiffusionPolicySteering(policy, guide_factory, sampler_config, record_trace)
     if hasattr(policy, "predict_action"):
         handle._patches.bind(policy, "predict_action", recording_method(policy.predict_action, handle, "_obs_dict"))
@@ -86,8 +97,13 @@ def detach(handle: DiffusionPolicySteering) -> None:
     handle._obs_dict = None
 
 
-def steer(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: SamplerConfig | None = None,
-          *, record_trace: bool = False) -> contextlib.AbstractContextManager[DiffusionPolicySteering]:
+def steer(
+    policy: Any,
+    guide_factory: GuideFactory | Guide,
+    sampler_config: SamplerConfig | None = None,
+    *,
+    record_trace: bool = False,
+) -> contextlib.AbstractContextManager[DiffusionPolicySteering]:
     """``with steer(policy, factory) as handle: ...`` — attach, and detach on exit (also on errors)."""
     return attached(attach, detach, policy, guide_factory, sampler_config, record_trace=record_trace)
 
@@ -98,7 +114,9 @@ def executed_window(policy: Any) -> slice:
     return slice(start, start + int(policy.n_action_steps))
 
 
-def make_action_transform(policy: Any, window: str = "executed", *, raw_units: bool = False) -> Callable[[torch.Tensor], torch.Tensor]:
+def make_action_transform(
+    policy: Any, window: str = "executed", *, raw_units: bool = False
+) -> Callable[[torch.Tensor], torch.Tensor]:
     """Map the guided (normalised, full-horizon) action chunk to what the dynamics model was trained on.
 
     Default: the executed window in the policy's normalised units, ``x[:, executed_window]`` (what
@@ -120,7 +138,9 @@ def make_action_transform(policy: Any, window: str = "executed", *, raw_units: b
 
 
 def _check_policy(policy: Any) -> None:
-    missing = [a for a in ("conditional_sample", "model", "num_inference_steps", "action_dim") if not hasattr(policy, a)]
+    missing = [
+        a for a in ("conditional_sample", "model", "num_inference_steps", "action_dim") if not hasattr(policy, a)
+    ]
     if missing:
         raise NotADiffusionPolicyError(
             f"{type(policy).__name__} lacks {missing}: expected a Diffusion Policy (Chi et al.) with "
@@ -131,9 +151,15 @@ def _check_policy(policy: Any) -> None:
 
 
 def _make_guided_conditional_sample(handle: DiffusionPolicySteering) -> Callable[..., torch.Tensor]:
-    def conditional_sample(self, condition_data: torch.Tensor, condition_mask: torch.Tensor,
-                           local_cond: torch.Tensor | None = None, global_cond: torch.Tensor | None = None,
-                           generator: torch.Generator | None = None, **scheduler_kwargs: Any) -> torch.Tensor:
+    def conditional_sample(
+        self,
+        condition_data: torch.Tensor,
+        condition_mask: torch.Tensor,
+        local_cond: torch.Tensor | None = None,
+        global_cond: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+        **scheduler_kwargs: Any,
+    ) -> torch.Tensor:
         config = handle.sampler_config
         if "eta" in scheduler_kwargs:
             config = dataclasses.replace(config, eta=float(scheduler_kwargs.pop("eta")))
@@ -143,8 +169,9 @@ def _make_guided_conditional_sample(handle: DiffusionPolicySteering) -> Callable
                 "(only eta, through SamplerConfig.eta)."
             )
         # the prior exactly as the original loop draws it
-        noise = torch.randn(condition_data.shape, dtype=condition_data.dtype, device=condition_data.device,
-                            generator=generator)
+        noise = torch.randn(
+            condition_data.shape, dtype=condition_data.dtype, device=condition_data.device, generator=generator
+        )
         action_dim = int(self.action_dim)
         guide = handle.guide_factory(handle._obs_dict)
         checked = None

@@ -52,7 +52,15 @@ from .errors import (
     FlowMatchingPolicyError,
     NotADiffusionPolicyError,
 )
-from .patching import CheckedGuide, SteeringHandle, as_guide_factory, attached, check_diffusion_scheduler, recording_method
+from .patching import (
+    CheckedGuide,
+    SteeringHandle,
+    as_guide_factory,
+    attached,
+    check_diffusion_scheduler,
+    default_sampler_config,
+    recording_method,
+)
 
 GuideFactory = Callable[[Any], "Guide | None"]  # raw observation batch (or None) -> guide for this chunk
 
@@ -71,7 +79,6 @@ class LeRobotSteering(SteeringHandle):
     _entry_depth: int = field(default=0, repr=False)
     _model_batch: Any = field(default=None, repr=False)
     _capture: Any = field(default=None, repr=False)  # (preprocessor, capture step) while attached
-
 
     def observe(self, raw_batch: Mapping[str, Any]) -> None:
         """Give the raw (un-normalised) observation that the *next* chunk's guide factory receives.
@@ -96,17 +103,23 @@ class LeRobotSteering(SteeringHandle):
         return self._model_batch
 
 
-def attach(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: SamplerConfig | None = None,
-           *, record_trace: bool = False, preprocessor: Any = None) -> LeRobotSteering:
+def attach(
+    policy: Any,
+    guide_factory: GuideFactory | Guide,
+    sampler_config: SamplerConfig | None = None,
+    *,
+    record_trace: bool = False,
+    preprocessor: Any = None,
+) -> LeRobotSteering:
     """Steer ``policy`` (a LeRobot ``DiffusionPolicy``) until :func:`detach`.
 
     Args:
         policy: the policy instance; only this instance is patched.
         guide_factory: ``guide_factory(raw_batch) -> Guide | None``, called once per chunk. A Guide
             object itself (anything with a ``scale`` attribute) is accepted and used for every chunk.
-        sampler_config: defaults to the policy's own ``num_inference_steps`` with one repeat (plain
-            guided DDIM/DDPM). A given config is used as is: set its ``num_inference_steps`` to
-            ``policy.diffusion.num_inference_steps`` to keep the policy's step count.
+        sampler_config: defaults to a DynaGuide's own settings (M and mode of its GuidanceConfig at
+            the policy's ``num_inference_steps``), or for another guide the policy's step count with
+            one repeat (plain guided DDIM/DDPM). A given config is used as is.
         record_trace: keep the last chunk's per-step trace on the handle.
         preprocessor: the policy's preprocessor pipeline (``make_pre_post_processors``): a step that
             passes each raw observation to the guide factory is inserted before its normaliser until
@@ -114,9 +127,9 @@ def attach(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: Sam
     """
     diffusion = _diffusion_model(policy)
     LeRobotSteering.check_not_steered(policy)
-    guide_factory = as_guide_factory(guide_factory)
     if sampler_config is None:
-        sampler_config = SamplerConfig(num_inference_steps=int(diffusion.num_inference_steps))
+        sampler_config = default_sampler_config(guide_factory, int(diffusion.num_inference_steps))
+    guide_factory = as_guide_factory(guide_factory)
     handle = LeRobotSteering(policy, guide_factory, sampler_config, record_trace)
     _bind_entry_points(handle, policy, diffusion)
     handle._patches.bind(diffusion, "conditional_sample", _make_guided_conditional_sample(handle, policy))
@@ -139,16 +152,33 @@ def detach(handle: LeRobotSteering) -> None:
     handle._observation = handle._entry_batch = handle._model_batch = None
 
 
-def steer(policy: Any, guide_factory: GuideFactory | Guide, sampler_config: SamplerConfig | None = None,
-          *, record_trace: bool = False, preprocessor: Any = None) -> contextlib.AbstractContextManager[LeRobotSteering]:
+def steer(
+    policy: Any,
+    guide_factory: GuideFactory | Guide,
+    sampler_config: SamplerConfig | None = None,
+    *,
+    record_trace: bool = False,
+    preprocessor: Any = None,
+) -> contextlib.AbstractContextManager[LeRobotSteering]:
     """``with steer(policy, factory, preprocessor=pre) as handle: ...`` — attach, and detach on exit (also on errors)."""
-    return attached(attach, detach, policy, guide_factory, sampler_config, record_trace=record_trace,
-                    preprocessor=preprocessor)
+    return attached(
+        attach, detach, policy, guide_factory, sampler_config, record_trace=record_trace, preprocessor=preprocessor
+    )
 
 
-def make_dynamics_guide(policy: Any, dynamics: Any, goals: Any, scale: float, *, image_key: str | None = None,
-                        state_key: str | None = None, raw_units: Any = None) -> GuideFactory:
-    """The guide factory for an ``EncodedDynamics`` (e.g. from ``dynaguide train-dynamics``) and a ``GoalSet``.
+def make_dynamics_guide(
+    policy: Any,
+    dynamics: Any,
+    goals: Any,
+    config: Any,
+    *,
+    image_key: str | None = None,
+    state_key: str | None = None,
+    raw_units: Any = None,
+) -> Any:
+    """The :class:`~dynaguide.guidance.DynaGuide` of an ``EncodedDynamics`` (e.g. from ``dynaguide
+    train-dynamics``) and a ``GoalSet`` for this policy: ``config`` is a ``GuidanceConfig`` (or a bare
+    guidance scale, for the defaults of the rest).
 
     Per chunk it encodes the raw observation's camera (float (B, 3, H, W) in [0, 1], as LeRobot's env
     preprocessing and datasets give it) and proprio once, and returns DynaGuide's guide (Eq. 2 on the
@@ -159,7 +189,7 @@ def make_dynamics_guide(policy: Any, dynamics: Any, goals: Any, scale: float, *,
     on the policy's normalised executed window; a model that records raw units needs
     ``raw_units=`` (the postprocessor or action stats) and is refused without it.
     """
-    from ..guidance import ObjectiveGuide, dynamics_objective
+    from ..guidance import DynaGuide, GuidanceConfig
 
     info = getattr(dynamics, "info", {}) or {}
     dataset = info.get("dataset") or {}
@@ -171,27 +201,25 @@ def make_dynamics_guide(policy: Any, dynamics: Any, goals: Any, scale: float, *,
         )
     if space == "normalized" and raw_units is not None:
         raise ValueError("the dynamics model was trained on normalised chunks: do not pass raw_units.")
-    image_key = image_key or dataset.get("image_key") or next(iter(getattr(policy.config, "image_features", {}) or {}), None)
+    image_key = (
+        image_key or dataset.get("image_key") or next(iter(getattr(policy.config, "image_features", {}) or {}), None)
+    )
     if image_key is None:
         raise ValueError("no camera to encode: pass image_key= (the observation key of the camera the model saw).")
     model_config = getattr(getattr(dynamics, "model", None), "config", None)
     proprio_dim = int(getattr(model_config, "proprio_dim", 0) or 0)
     if proprio_dim and state_key is None:
         state_key = dataset.get("state_key") or "observation.state"
-    transform = make_action_transform(policy, raw_units=raw_units)
-
-    def factory(raw: Any) -> Any:
-        if not isinstance(raw, Mapping) or image_key not in raw:
-            found = sorted(raw) if isinstance(raw, Mapping) else type(raw).__name__
-            raise ValueError(
-                f"the guide needs the raw observation's {image_key!r}, got {found}: attach with "
-                "preprocessor=<the policy's preprocessor> (or call handle.observe(raw) before each step)."
-            )
-        proprio = raw[state_key] if proprio_dim else None
-        context = dynamics.encode_context(raw[image_key], proprio)
-        return ObjectiveGuide(dynamics_objective(dynamics, context, goals), scale, action_transform=transform)
-
-    return factory
+    config = config if isinstance(config, GuidanceConfig) else GuidanceConfig(scale=config)
+    return DynaGuide(
+        dynamics,
+        goals,
+        config,
+        image_key=image_key,
+        proprio_key=state_key if proprio_dim else None,
+        history=False,
+        action_transform=make_action_transform(policy, raw_units=raw_units),
+    )
 
 
 def executed_window(policy: Any) -> slice:
@@ -246,8 +274,9 @@ def action_normalizer(stats: Any, mode: str = "MIN_MAX", eps: float = 1e-8) -> C
     return lambda x: 2 * (x - low.to(x)) / span.to(x) - 1
 
 
-def make_action_transform(policy: Any, window: str = "executed", *, raw_units: Any = None,
-                          mode: str | None = None) -> Callable[[torch.Tensor], torch.Tensor]:
+def make_action_transform(
+    policy: Any, window: str = "executed", *, raw_units: Any = None, mode: str | None = None
+) -> Callable[[torch.Tensor], torch.Tensor]:
     """Map the sampler's chunk (normalised, full horizon) to what the dynamics model was trained on.
 
     By default that is the executed window in the policy's normalised units,
@@ -337,19 +366,26 @@ def _bind_entry_points(handle: LeRobotSteering, policy: Any, diffusion: Any) -> 
         handle._patches.bind(policy, name, entry)
 
     if hasattr(diffusion, "generate_actions"):
-        handle._patches.bind(diffusion, "generate_actions",
-                             recording_method(diffusion.generate_actions, handle, "_model_batch"))
+        handle._patches.bind(
+            diffusion, "generate_actions", recording_method(diffusion.generate_actions, handle, "_model_batch")
+        )
 
 
 def _make_guided_conditional_sample(handle: LeRobotSteering, policy: Any) -> Callable[..., torch.Tensor]:
-    def conditional_sample(self, batch_size: int, global_cond: torch.Tensor | None = None,
-                           generator: torch.Generator | None = None, noise: torch.Tensor | None = None) -> torch.Tensor:
+    def conditional_sample(
+        self,
+        batch_size: int,
+        global_cond: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+        noise: torch.Tensor | None = None,
+    ) -> torch.Tensor:
         horizon, action_dim = _chunk_shape(policy, self)
         if noise is None:
             # the prior exactly as LeRobot draws it, so equal seeds give equal chunks at scale 0
             parameter = next(self.parameters())
-            noise = torch.randn((batch_size, horizon, action_dim), dtype=parameter.dtype,
-                                device=parameter.device, generator=generator)
+            noise = torch.randn(
+                (batch_size, horizon, action_dim), dtype=parameter.dtype, device=parameter.device, generator=generator
+            )
         elif tuple(noise.shape[1:]) != (horizon, action_dim):
             raise ActionShapeMismatchError(
                 f"noise has shape {tuple(noise.shape)} but this policy samples chunks of "
@@ -372,8 +408,9 @@ def _make_guided_conditional_sample(handle: LeRobotSteering, policy: Any) -> Cal
             def denoiser(x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor | None) -> torch.Tensor:
                 return self.unet(x, t, global_cond=cond)
 
-            sample = guided_sample(denoiser, self.noise_scheduler, noise, global_cond, checked,
-                                   handle.sampler_config, generator, trace)
+            sample = guided_sample(
+                denoiser, self.noise_scheduler, noise, global_cond, checked, handle.sampler_config, generator, trace
+            )
         handle.last_guide, handle.last_trace = guide, trace
         handle.chunks_sampled += 1
         return sample
@@ -396,7 +433,9 @@ def _affine_stats(stats: Any, mode: Any) -> tuple[str, tuple[torch.Tensor, ...]]
     if name == "MEAN_STD":
         return name, (tensor("mean"), tensor("std"))
     if name not in BOUNDS:
-        raise ValueError(f"unknown action normalisation mode {name!r}; LeRobot's are IDENTITY, MEAN_STD, {', '.join(BOUNDS)}.")
+        raise ValueError(
+            f"unknown action normalisation mode {name!r}; LeRobot's are IDENTITY, MEAN_STD, {', '.join(BOUNDS)}."
+        )
     return name, tuple(tensor(k) for k in BOUNDS[name])
 
 
@@ -410,7 +449,9 @@ def _action_stats_and_mode(stats: Any, mode: Any) -> tuple[Mapping[str, Any], An
                 return step_stats["action"], step_mode
         raise ValueError("the processor pipeline has no (un)normaliser step holding 'action' stats.")
     if not isinstance(stats, Mapping):
-        raise TypeError(f"action stats must be a mapping (e.g. dataset.meta.stats['action']); got {type(stats).__name__}.")
+        raise TypeError(
+            f"action stats must be a mapping (e.g. dataset.meta.stats['action']); got {type(stats).__name__}."
+        )
     if "action" in stats and isinstance(stats["action"], Mapping):
         stats = stats["action"]
     return stats, mode

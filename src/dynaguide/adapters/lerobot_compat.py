@@ -4,7 +4,7 @@ Why: the lean, ``--no-deps`` LeRobot install (requirements-lerobot.txt) meets tw
 problems that have nothing to do with the diffusion policy or the datasets:
 
 - torchvision: a wheel whose compiled ops do not load beside this torch fails at import;
-  :func:`dynaguide.adapters.torchvision_compat.ensure_torchvision_importable` fixes that (and does
+  :func:`dynaguide.torchvision_compat.ensure_torchvision_importable` fixes that (and does
   nothing when the ops load).
 - transformers >= 5 breaks lerobot 0.4's groot config dataclass at import (lerobot 0.4 pins
   transformers < 5). Diffusion policies and datasets never use transformers, so while LeRobot is
@@ -23,7 +23,7 @@ import importlib
 from types import ModuleType
 from typing import Iterator
 
-from .torchvision_compat import ensure_torchvision_importable
+from ..torchvision_compat import ensure_torchvision_importable
 
 INSTALL_HINT = "install it with `pip install --no-deps -r requirements-lerobot.txt` (see docs/lerobot.md)"
 

@@ -19,6 +19,7 @@ out of it for the guide's gradients (see :mod:`dynaguide.adapters.lerobot`).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 from collections import Counter
 from pathlib import Path
@@ -41,14 +42,23 @@ class LeRobotEnvView(gym.Wrapper):
         success_value: the outcome that counts as success (LeRobot's ``is_success``); None: never.
     """
 
-    def __init__(self, env: gym.Env, image_obs: str = "image", state_obs: str | None = "agent_pos",
-                 max_steps: int = 100, outcome_key: str | None = None, success_value: str | None = None) -> None:
+    def __init__(
+        self,
+        env: gym.Env,
+        image_obs: str = "image",
+        state_obs: str | None = "agent_pos",
+        max_steps: int = 100,
+        outcome_key: str | None = None,
+        success_value: str | None = None,
+    ) -> None:
         super().__init__(env)
         spaces = env.observation_space.spaces if isinstance(env.observation_space, gym.spaces.Dict) else {}
         missing = [k for k in (image_obs, state_obs) if k is not None and k not in spaces]
         if missing:
-            raise ValueError(f"the env has no observation {missing}; its observations are {sorted(spaces)} "
-                             "(choose them with --image-obs / --state-obs).")
+            raise ValueError(
+                f"the env has no observation {missing}; its observations are {sorted(spaces)} "
+                "(choose them with --image-obs / --state-obs)."
+            )
         view = {"pixels": spaces[image_obs]}
         if state_obs is not None:
             view["agent_pos"] = spaces[state_obs]
@@ -88,7 +98,9 @@ def make_vector_env(env_id: str, n_envs: int, make_kwargs: dict[str, Any], **vie
     def make_one() -> gym.Env:
         return LeRobotEnvView(gym.make(env_id, disable_env_checker=True, **make_kwargs), **view)
 
-    return gym.vector.SyncVectorEnv([make_one for _ in range(n_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP)
+    return gym.vector.SyncVectorEnv(
+        [make_one for _ in range(n_envs)], autoreset_mode=gym.vector.AutoresetMode.SAME_STEP
+    )
 
 
 def check_env_id(env_id: str) -> None:
@@ -128,8 +140,9 @@ def load_lerobot_policy(directory: str | Path, device: str = "cpu") -> tuple[Any
         config = PreTrainedConfig.from_pretrained(str(path))
         config.device = device
         policy = get_policy_class(config.type).from_pretrained(str(path), config=config).eval()
-        pre, post = make_pre_post_processors(config, pretrained_path=str(path),
-                                             preprocessor_overrides={"device_processor": {"device": device}})
+        pre, post = make_pre_post_processors(
+            config, pretrained_path=str(path), preprocessor_overrides={"device_processor": {"device": device}}
+        )
     return policy, pre, post
 
 
@@ -140,20 +153,41 @@ def load_goal_images(directory: str | Path) -> np.ndarray:
     path = Path(directory)
     files = sorted(p for p in path.iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg")) if path.is_dir() else []
     if not files:
-        raise FileNotFoundError(f"--goals '{path}' holds no .png/.jpg goal images: pass a directory of images of the outcome to seek.")
+        raise FileNotFoundError(
+            f"--goals '{path}' holds no .png/.jpg goal images: pass a directory of images of the outcome to seek."
+        )
     return np.stack([np.asarray(Image.open(p).convert("RGB")) for p in files])
 
 
-def evaluate(policy_dir: str | Path, env_id: str, episodes: int, *, batch_size: int = 1, seed: int = 0,
-             env_config: dict[str, Any] | None = None, env_kwargs: dict[str, Any] | None = None,
-             image_obs: str = "image", state_obs: str | None = "agent_pos", max_steps: int | None = None,
-             outcome_key: str | None = None, success_value: str | None = None, dynamics: str | None = None,
-             goals: str | None = None, scale: float = 1.0, sigma: float = 30.0, repeats: int = 1,
-             device: str = "cpu", return_actions: bool = False) -> dict[str, Any]:
-    """Run LeRobot's ``eval_policy``; returns its info dict plus ``outcomes`` (and ``steering`` when steered)."""
+def evaluate(
+    policy_dir: str | Path,
+    env_id: str,
+    episodes: int,
+    *,
+    batch_size: int = 1,
+    seed: int = 0,
+    env_config: dict[str, Any] | None = None,
+    env_kwargs: dict[str, Any] | None = None,
+    image_obs: str = "image",
+    state_obs: str | None = "agent_pos",
+    max_steps: int | None = None,
+    outcome_key: str | None = None,
+    success_value: str | None = None,
+    dynamics: str | None = None,
+    goals: str | None = None,
+    scale: float | None = None,
+    sigma: float | None = None,
+    repeats: int | None = None,
+    device: str = "cpu",
+    return_actions: bool = False,
+) -> dict[str, Any]:
+    """Run LeRobot's ``eval_policy``; returns its info dict plus ``outcomes`` (and ``steering`` when steered).
+
+    ``scale`` / ``sigma`` / ``repeats``: DynaGuide's s, σ and M; None takes ``GuidanceConfig``'s default
+    (σ: the goal set's)."""
     import torch
 
-    from ..guidance import GoalSet, SamplerConfig
+    from ..guidance import GoalSet, GuidanceConfig
     from . import lerobot as steering
 
     with lerobot_importing():
@@ -168,8 +202,16 @@ def evaluate(policy_dir: str | Path, env_id: str, episodes: int, *, batch_size: 
     if not limit:
         raise ValueError(f"--max-steps is needed for '{env_id}' (its episode limit is unknown).")
     policy, pre, post = load_lerobot_policy(policy_dir, device)
-    env = make_vector_env(env_id, batch_size, make_kwargs, image_obs=image_obs, state_obs=state_obs,
-                          max_steps=limit, outcome_key=outcome_key, success_value=success_value)
+    env = make_vector_env(
+        env_id,
+        batch_size,
+        make_kwargs,
+        image_obs=image_obs,
+        state_obs=state_obs,
+        max_steps=limit,
+        outcome_key=outcome_key,
+        success_value=success_value,
+    )
     handle = None
     try:
         if dynamics is not None:
@@ -179,20 +221,36 @@ def evaluate(policy_dir: str | Path, env_id: str, episodes: int, *, batch_size: 
             from ..encoders.images import to_model_images
 
             model = EncodedDynamics.from_pretrained(dynamics)
-            goal_set = GoalSet(positives=model.embed_goals(to_model_images(load_goal_images(goals))), sigma=sigma)
-            factory = steering.make_dynamics_guide(policy, model, goal_set, scale)
-            config = SamplerConfig(num_inference_steps=int(policy.diffusion.num_inference_steps), repeats=repeats)
-            handle = steering.attach(policy, factory, config, preprocessor=pre)
+            goal_set = GoalSet(positives=model.embed_goals(to_model_images(load_goal_images(goals))))
+            dynaguide = steering.make_dynamics_guide(
+                policy, model, goal_set, GuidanceConfig.from_options(scale=scale, sigma=sigma, repeats=repeats)
+            )
+            handle = steering.attach(policy, dynaguide, preprocessor=pre)  # K from the policy, M from the config
         identity = PolicyProcessorPipeline(steps=[]), PolicyProcessorPipeline(steps=[])
         set_seed(seed)  # as lerobot-eval does: the policy's noise comes from the global RNGs
-        info = eval_policy(env, policy, identity[0], identity[1], pre, post, n_episodes=episodes,
-                           start_seed=seed, return_episode_data=return_actions)
+        info = eval_policy(
+            env,
+            policy,
+            identity[0],
+            identity[1],
+            pre,
+            post,
+            n_episodes=episodes,
+            start_seed=seed,
+            return_episode_data=return_actions,
+        )
         outcomes = [o for sub in env.envs for o in sub.outcomes]
-        info["outcomes"] = {"per_episode": _per_episode_outcomes(env, episodes),
-                            "counts": dict(Counter(str(o) for o in outcomes[:episodes]))}
+        info["outcomes"] = {
+            "per_episode": _per_episode_outcomes(env, episodes),
+            "counts": dict(Counter(str(o) for o in outcomes[:episodes])),
+        }
         if handle is not None:
-            info["steering"] = {"dynamics": str(dynamics), "goals": str(goals), "scale": scale, "sigma": sigma,
-                                "repeats": repeats, "chunks_steered": handle.chunks_sampled}
+            info["steering"] = {
+                "dynamics": str(dynamics),
+                "goals": str(goals),
+                **dataclasses.asdict(dynaguide.config),
+                "chunks_steered": handle.chunks_sampled,
+            }
         if return_actions:
             info["actions"] = torch.as_tensor(info.pop("episodes")["action"]).numpy()
         return info
@@ -229,8 +287,12 @@ def add_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--episodes", type=positive_int, default=10)
     p.add_argument("--batch-size", type=positive_int, default=1, help="envs run together")
     p.add_argument("--seed", type=nonneg_int, default=0, help="seed of the first episode (then +1 each)")
-    p.add_argument("--env-config", type=json.loads, default=None,
-                   help='JSON fields of a dynaguide env config, e.g. \'{"max_steps": 40}\'')
+    p.add_argument(
+        "--env-config",
+        type=json.loads,
+        default=None,
+        help="JSON fields of a dynaguide env config, e.g. '{\"max_steps\": 40}'",
+    )
     p.add_argument("--env-kwargs", type=json.loads, default=None, help="JSON kwargs for gymnasium.make (other envs)")
     p.add_argument("--image-obs", default="image", help="the env's camera observation key (default: image)")
     p.add_argument("--state-obs", default="agent_pos", help="the env's state observation key, or 'none'")
@@ -239,9 +301,11 @@ def add_command(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--success", default=None, help="the outcome that counts as success, e.g. red")
     p.add_argument("--dynamics", default=None, help="dynamics model (train-dynamics --out, or a Hub repo id)")
     p.add_argument("--goals", default=None, help="directory of goal images (.png/.jpg)")
-    p.add_argument("--scale", type=nonneg_float, default=1.0)
-    p.add_argument("--sigma", type=positive_float, default=30.0)
-    p.add_argument("--repeats", type=positive_int, default=1, help="M, guided repeats per step")
+    p.add_argument("--scale", type=nonneg_float, help="DynaGuide's s (default: GuidanceConfig's)")
+    p.add_argument(
+        "--sigma", type=positive_float, help="σ of Eq. 2; scale it with sqrt(latent size), e.g. 30 for DINOv2"
+    )
+    p.add_argument("--repeats", type=positive_int, help="M, guided repeats per step (default: GuidanceConfig's)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--out", required=True, help="output directory (refused if it holds files, unless --overwrite)")
     p.add_argument("--overwrite", action="store_true", help="replace eval_info.json in --out")
@@ -253,14 +317,31 @@ def cmd_lerobot_eval(args: argparse.Namespace) -> int:
     from ..outdir import check_out_dir
 
     out = check_out_dir(args.out, overwrite=args.overwrite)
-    info = evaluate(args.policy, args.env, args.episodes, batch_size=args.batch_size, seed=args.seed,
-                    env_config=args.env_config, env_kwargs=args.env_kwargs, image_obs=args.image_obs,
-                    state_obs=None if args.state_obs.lower() == "none" else args.state_obs, max_steps=args.max_steps,
-                    outcome_key=args.outcome_key, success_value=args.success, dynamics=args.dynamics,
-                    goals=args.goals, scale=args.scale, sigma=args.sigma, repeats=args.repeats, device=args.device)
+    info = evaluate(
+        args.policy,
+        args.env,
+        args.episodes,
+        batch_size=args.batch_size,
+        seed=args.seed,
+        env_config=args.env_config,
+        env_kwargs=args.env_kwargs,
+        image_obs=args.image_obs,
+        state_obs=None if args.state_obs.lower() == "none" else args.state_obs,
+        max_steps=args.max_steps,
+        outcome_key=args.outcome_key,
+        success_value=args.success,
+        dynamics=args.dynamics,
+        goals=args.goals,
+        scale=args.scale,
+        sigma=args.sigma,
+        repeats=args.repeats,
+        device=args.device,
+    )
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "eval_info.json", info)
     agg = info["aggregated"]
-    print(f"lerobot-eval: {args.episodes} episodes of {args.env}: success {agg['pc_success']:.1f}% "
-          f"({args.success or 'no success outcome given'}); outcomes {info['outcomes']['counts']}; {out / 'eval_info.json'}")
+    print(
+        f"lerobot-eval: {args.episodes} episodes of {args.env}: success {agg['pc_success']:.1f}% "
+        f"({args.success or 'no success outcome given'}); outcomes {info['outcomes']['counts']}; {out / 'eval_info.json'}"
+    )
     return 0

@@ -18,7 +18,12 @@ import torch
 from ..guidance.guide import Guide
 from ..guidance.sampler import SamplerConfig, Trace
 from ..guidance.parameterization import PREDICTION_TYPES
-from .errors import ActionShapeMismatchError, AlreadySteeredError, FlowMatchingPolicyError, UnsupportedPredictionTypeError
+from .errors import (
+    ActionShapeMismatchError,
+    AlreadySteeredError,
+    FlowMatchingPolicyError,
+    UnsupportedPredictionTypeError,
+)
 
 _MISSING = object()
 
@@ -102,8 +107,20 @@ def as_guide_factory(guide_factory: Any) -> Callable[[Any], Any]:
         fixed_guide = guide_factory
         return lambda observation: fixed_guide
     if not callable(guide_factory):
-        raise TypeError(f"guide_factory must be callable (observation -> Guide | None); got {type(guide_factory).__name__}.")
+        raise TypeError(
+            f"guide_factory must be callable (observation -> Guide | None); got {type(guide_factory).__name__}."
+        )
     return guide_factory
+
+
+def default_sampler_config(guide_factory: Any, num_inference_steps: int) -> SamplerConfig:
+    """The sampler settings when ``attach`` is given none: a DynaGuide's own (K, M, mode of its
+    GuidanceConfig), else the policy's K with one repeat (plain guided DDIM/DDPM)."""
+    from ..guidance.dynaguide import DynaGuide
+
+    if isinstance(guide_factory, DynaGuide):
+        return guide_factory.sampler_config(num_inference_steps)
+    return SamplerConfig(num_inference_steps=int(num_inference_steps))
 
 
 def recording_method(original: Callable[..., Any], handle: Any, attribute: str) -> Callable[..., Any]:
@@ -190,13 +207,13 @@ class CheckedGuide:
         try:
             with torch.no_grad():
                 return tuple(transform(x_t).shape)
-        except Exception as err:  # noqa: BLE001 - only for the message
+        except Exception as err:
             return f"<action_transform failed: {err}>"
 
     def _check_declared_shape(self, x_t: torch.Tensor) -> None:
         holders = (self.guide, getattr(self.guide, "objective", None))
-        action_dim = next((getattr(h, "action_dim") for h in holders if getattr(h, "action_dim", None)), None)
-        horizon = next((getattr(h, "horizon") for h in holders if getattr(h, "horizon", None)), None)
+        action_dim = next((h.action_dim for h in holders if getattr(h, "action_dim", None)), None)
+        horizon = next((h.horizon for h in holders if getattr(h, "horizon", None)), None)
         if action_dim is None and horizon is None:
             return
         seen = self._seen_shape(x_t)

@@ -39,12 +39,16 @@ def policy_nets(algo: Any, use_ema: bool = True) -> Any:
     return nets
 
 
-def encode_observations(algo: Any, obs_dict: Mapping[str, torch.Tensor], goal_dict: Mapping[str, torch.Tensor] | None = None,
-                        use_ema: bool = True) -> torch.Tensor:
+def encode_observations(
+    algo: Any,
+    obs_dict: Mapping[str, torch.Tensor],
+    goal_dict: Mapping[str, torch.Tensor] | None = None,
+    use_ema: bool = True,
+) -> torch.Tensor:
     """``obs_dict[k]``: (B, To, ...) -> global conditioning (B, To·D), as robomimic's time_distributed does."""
     encoder = policy_nets(algo, use_ema)["policy"]["obs_encoder"]
     batch, steps = next(iter(obs_dict.values())).shape[:2]
-    flat = lambda d: {k: v.reshape(batch * steps, *v.shape[2:]) for k, v in d.items()}  # noqa: E731
+    flat = lambda d: {k: v.reshape(batch * steps, *v.shape[2:]) for k, v in d.items()}
     inputs = {"obs": flat(obs_dict)}
     if goal_dict is not None:
         inputs["goal"] = flat(goal_dict)
@@ -76,8 +80,12 @@ def sample_actions(
     if sampler_config is None:
         sampler_config = SamplerConfig(num_inference_steps=inference_steps(algo))
     if noise is None:
-        noise = torch.randn((global_cond.shape[0], horizon, action_dim), generator=generator,
-                            device=global_cond.device, dtype=global_cond.dtype)
+        noise = torch.randn(
+            (global_cond.shape[0], horizon, action_dim),
+            generator=generator,
+            device=global_cond.device,
+            dtype=global_cond.dtype,
+        )
 
     def denoiser(x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         return noise_pred_net(sample=x, timestep=t, global_cond=cond)

@@ -6,12 +6,13 @@
     cfg        ε_∅ + w (ε_g − ε_∅) on a goal-conditioned policy               needs: policy (goal-conditioned, goal dropout), goals
     gc         the goal-conditioned policy, one goal per rollout (final frames) needs: policy (goal-conditioned), goals (positives)
     gc-her     the same, the policy trained on hindsight goals                needs: policy (trained with mode="hindsight"), goals
-    dynaguide  the method: Eq. 3 guidance by ∇ Eq. 2 through the dynamics     needs: policy, dynamics, goals, scale
+    dynaguide  the method: Eq. 3 guidance by ∇ Eq. 2 through the dynamics     needs: policy, dynaguide (a DynaGuide)
 
 Every builder also takes the PolicyRunner knobs ``sampler_config``, ``obs_transform``,
 ``to_env_actions``, ``n_action_steps`` and ``seed``. ``goals`` is a GoalSet (or
-``goals(obs_history) -> GoalSet``): latents of the dynamics model's encoder for rank and dynaguide,
-the goal features the policy was trained on for cfg / gc. ``build_method("rank", policy=...,
+``goals(obs_history) -> GoalSet``): latents of the dynamics model's encoder for rank, the goal
+features the policy was trained on for cfg / gc; DynaGuide takes its ``DynaGuide`` object (which
+owns the dynamics model, the goal set and the GuidanceConfig). ``build_method("rank", policy=...,
 dynamics=..., goals=..., num_samples=8)`` returns the ChunkPolicy; ``METHODS[name].needs`` lists
 what a method requires. See docs/baselines.md.
 """
@@ -22,71 +23,146 @@ import inspect
 from dataclasses import dataclass
 from typing import Any, Callable
 
-import numpy as np
-
-from ..guidance import GoalSet, ObjectiveGuide, SamplerConfig, dynamics_objective
+from ..guidance import DynaGuide, SamplerConfig
 from ..policy import PolicyRunner
 from .cfg import CFGConfig, CFGDenoiser, CFGRunner, branch_weights, stack_branches
-from .gc import GOAL_MODES, GOAL_POLICIES, GCRunner, GoalWindows, GoalWindowsConfig, encode_frame_goals, goal_conditioned_config
+from .gc import (
+    GOAL_MODES,
+    GOAL_POLICIES,
+    GCRunner,
+    GoalWindows,
+    GoalWindowsConfig,
+    encode_frame_goals,
+    goal_conditioned_config,
+)
 from .position import PositionConfig, end_position, position_guide_factory, position_objective
-from .ranking import (ComputeCost, RankingConfig, RankingRunner, compute_cost, dynamics_score_factory,
-                      matched_num_samples, observation_context)
-
-
-def dynaguide_guide_factory(dynamics: Any, goals: GoalSet | Callable, scale: float, image_key: str = "image",
-                            proprio_key: str | None = "agent_pos") -> Callable:
-    """DynaGuide's guide per chunk: the observation context once, then Eq. 2 through h at every guided call."""
-
-    def factory(obs_history: dict[str, np.ndarray]) -> ObjectiveGuide:
-        context = observation_context(dynamics, obs_history, image_key, proprio_key)
-        chunk_goals = goals(obs_history) if callable(goals) else goals
-        return ObjectiveGuide(dynamics_objective(dynamics, context, chunk_goals), scale)
-
-    return factory
+from .ranking import (
+    ComputeCost,
+    RankingConfig,
+    RankingRunner,
+    compute_cost,
+    dynamics_score_factory,
+    matched_num_samples,
+)
 
 
 # ---------------------------------------------------------------- builders
-def build_base(policy, sampler_config: SamplerConfig | None = None, obs_transform=None, to_env_actions=None,
-               n_action_steps: int | None = None, seed: int = 0) -> PolicyRunner:
-    return PolicyRunner(policy, None, sampler_config, obs_transform, to_env_actions, None, n_action_steps, seed)
+def build_base(
+    policy,
+    sampler_config: SamplerConfig | None = None,
+    obs_transform=None,
+    to_env_actions=None,
+    outcome_image=None,
+    n_action_steps: int | None = None,
+    seed: int = 0,
+) -> PolicyRunner:
+    return PolicyRunner(
+        policy, None, sampler_config, obs_transform, to_env_actions, outcome_image, n_action_steps, seed
+    )
 
 
-def build_rank(policy, dynamics, goals, num_samples: int = 4, image_key: str = "image",
-               proprio_key: str | None = "agent_pos", sampler_config: SamplerConfig | None = None, obs_transform=None,
-               to_env_actions=None, n_action_steps: int | None = None, seed: int = 0) -> RankingRunner:
-    return RankingRunner(policy, dynamics_score_factory(dynamics, goals, image_key, proprio_key),
-                         RankingConfig(num_samples), sampler_config, obs_transform, to_env_actions, n_action_steps, seed)
+def build_rank(
+    policy,
+    dynamics,
+    goals,
+    num_samples: int = 4,
+    image_key: str = "image",
+    proprio_key: str | None = "agent_pos",
+    sampler_config: SamplerConfig | None = None,
+    obs_transform=None,
+    to_env_actions=None,
+    n_action_steps: int | None = None,
+    seed: int = 0,
+) -> RankingRunner:
+    return RankingRunner(
+        policy,
+        dynamics_score_factory(dynamics, goals, image_key, proprio_key),
+        RankingConfig(num_samples),
+        sampler_config,
+        obs_transform,
+        to_env_actions,
+        n_action_steps,
+        seed,
+    )
 
 
-def build_itps(policy, start_fn, target_fn, position: PositionConfig, scale: float = 1.0,
-               sampler_config: SamplerConfig | None = None, obs_transform=None, to_env_actions=None,
-               n_action_steps: int | None = None, seed: int = 0) -> PolicyRunner:
+def build_itps(
+    policy,
+    start_fn,
+    target_fn,
+    position: PositionConfig,
+    scale: float = 1.0,
+    sampler_config: SamplerConfig | None = None,
+    obs_transform=None,
+    to_env_actions=None,
+    n_action_steps: int | None = None,
+    seed: int = 0,
+) -> PolicyRunner:
     if not isinstance(position, PositionConfig):
-        raise TypeError(f"position must be a PositionConfig (e.g. PositionConfig.playtable(action_scale)), "
-                        f"got {type(position).__name__}.")
+        raise TypeError(
+            f"position must be a PositionConfig (e.g. PositionConfig.playtable(action_scale)), "
+            f"got {type(position).__name__}."
+        )
     factory = position_guide_factory(policy, start_fn, target_fn, position, scale)
     return PolicyRunner(policy, factory, sampler_config, obs_transform, to_env_actions, None, n_action_steps, seed)
 
 
-def build_cfg(policy, goals, scale: float = 1.0, negative_scale: float | None = None,
-              sampler_config: SamplerConfig | None = None, obs_transform=None, to_env_actions=None,
-              n_action_steps: int | None = None, seed: int = 0) -> CFGRunner:
-    return CFGRunner(policy, goals, CFGConfig(scale, negative_scale), sampler_config, obs_transform, to_env_actions,
-                     n_action_steps, seed)
+def build_cfg(
+    policy,
+    goals,
+    scale: float = 1.0,
+    negative_scale: float | None = None,
+    sampler_config: SamplerConfig | None = None,
+    obs_transform=None,
+    to_env_actions=None,
+    n_action_steps: int | None = None,
+    seed: int = 0,
+) -> CFGRunner:
+    return CFGRunner(
+        policy,
+        goals,
+        CFGConfig(scale, negative_scale),
+        sampler_config,
+        obs_transform,
+        to_env_actions,
+        n_action_steps,
+        seed,
+    )
 
 
-def build_gc(policy, goals, sampler_config: SamplerConfig | None = None, obs_transform=None, to_env_actions=None,
-             n_action_steps: int | None = None, seed: int = 0) -> GCRunner:
+def build_gc(
+    policy,
+    goals,
+    sampler_config: SamplerConfig | None = None,
+    obs_transform=None,
+    to_env_actions=None,
+    n_action_steps: int | None = None,
+    seed: int = 0,
+) -> GCRunner:
     """The conditional policy (w = 1, no ε_∅ branch) on one goal per rollout, drawn at its start."""
     return GCRunner(policy, goals, sampler_config, obs_transform, to_env_actions, n_action_steps, seed)
 
 
-def build_dynaguide(policy, dynamics, goals, scale: float, image_key: str = "image",
-                    proprio_key: str | None = "agent_pos", sampler_config: SamplerConfig | None = None,
-                    obs_transform=None, to_env_actions=None, n_action_steps: int | None = None,
-                    seed: int = 0) -> PolicyRunner:
-    factory = dynaguide_guide_factory(dynamics, goals, scale, image_key, proprio_key)
-    return PolicyRunner(policy, factory, sampler_config, obs_transform, to_env_actions, None, n_action_steps, seed)
+def build_dynaguide(
+    policy,
+    dynaguide: DynaGuide,
+    sampler_config: SamplerConfig | None = None,
+    obs_transform=None,
+    to_env_actions=None,
+    outcome_image=None,
+    n_action_steps: int | None = None,
+    seed: int = 0,
+) -> PolicyRunner:
+    """The policy steered by ``dynaguide`` (K, M and the mode from its config unless ``sampler_config``)."""
+    if not isinstance(dynaguide, DynaGuide):
+        raise TypeError(
+            f"dynaguide must be a DynaGuide (dynaguide.guidance.DynaGuide(dynamics, goals, config)), "
+            f"got {type(dynaguide).__name__}."
+        )
+    sampler_config = sampler_config or dynaguide.sampler_config(policy.config.num_inference_steps)
+    return PolicyRunner(
+        policy, dynaguide, sampler_config, obs_transform, to_env_actions, outcome_image, n_action_steps, seed
+    )
 
 
 @dataclass(frozen=True)
@@ -99,20 +175,43 @@ class Method:
     build: Callable[..., Any]
 
 
-METHODS: dict[str, Method] = {m.name: m for m in (
-    Method("base", "the frozen base policy, unguided", ("policy",), build_base),
-    Method("rank", "N unguided samples per env, the best by Eq. 2 through the dynamics model",
-           ("policy", "dynamics", "goals"), build_rank),
-    Method("itps", "guidance towards a target end-effector position (no learned model)",
-           ("policy", "start_fn", "target_fn", "position"), build_itps),
-    Method("cfg", "classifier-free guidance on a goal-conditioned policy trained with goal dropout",
-           ("policy", "goals"), build_cfg),
-    Method("gc", "the goal-conditioned policy (goal = segment's final frame)", ("policy", "goals"), build_gc),
-    Method("gc-her", "the goal-conditioned policy trained on hindsight goals (a later frame)",
-           ("policy", "goals"), build_gc),
-    Method("dynaguide", "DynaGuide: Eq. 3 guidance by the gradient of Eq. 2 through the dynamics model",
-           ("policy", "dynamics", "goals", "scale"), build_dynaguide),
-)}
+METHODS: dict[str, Method] = {
+    m.name: m
+    for m in (
+        Method("base", "the frozen base policy, unguided", ("policy",), build_base),
+        Method(
+            "rank",
+            "N unguided samples per env, the best by Eq. 2 through the dynamics model",
+            ("policy", "dynamics", "goals"),
+            build_rank,
+        ),
+        Method(
+            "itps",
+            "guidance towards a target end-effector position (no learned model)",
+            ("policy", "start_fn", "target_fn", "position"),
+            build_itps,
+        ),
+        Method(
+            "cfg",
+            "classifier-free guidance on a goal-conditioned policy trained with goal dropout",
+            ("policy", "goals"),
+            build_cfg,
+        ),
+        Method("gc", "the goal-conditioned policy (goal = segment's final frame)", ("policy", "goals"), build_gc),
+        Method(
+            "gc-her",
+            "the goal-conditioned policy trained on hindsight goals (a later frame)",
+            ("policy", "goals"),
+            build_gc,
+        ),
+        Method(
+            "dynaguide",
+            "DynaGuide: Eq. 3 guidance by the gradient of Eq. 2 through the dynamics model",
+            ("policy", "dynaguide"),
+            build_dynaguide,
+        ),
+    )
+}
 
 
 SINGLE_TARGET = ("itps", "gc", "gc-her")  # methods that seek one outcome and cannot avoid
@@ -150,16 +249,46 @@ def build_method(name: str, **kwargs: Any):
     if unknown:
         raise TypeError(f"method {name!r} does not take {unknown}; it accepts {sorted(accepted)}.")
     if name in GOAL_POLICIES and getattr(kwargs["policy"].config, "goal_key", None) is None:
-        raise ValueError(f"method {name!r} needs a goal-conditioned policy (PolicyConfig.goal_key set); train one on "
-                         "GoalWindows (dynaguide.baselines.gc).")
+        raise ValueError(
+            f"method {name!r} needs a goal-conditioned policy (PolicyConfig.goal_key set); train one on "
+            "GoalWindows (dynaguide.baselines.gc)."
+        )
     return method.build(**kwargs)
 
 
 __all__ = [
-    "METHODS", "Method", "build_method", "SINGLE_TARGET", "check_run_knobs", "run_settings", "build_base", "build_rank", "build_itps", "build_cfg", "build_gc",
-    "build_dynaguide", "dynaguide_guide_factory",
-    "RankingConfig", "RankingRunner", "dynamics_score_factory", "matched_num_samples", "compute_cost", "ComputeCost",
-    "PositionConfig", "end_position", "position_objective", "position_guide_factory",
-    "CFGConfig", "CFGDenoiser", "CFGRunner", "branch_weights", "stack_branches",
-    "GOAL_MODES", "GOAL_POLICIES", "GCRunner", "GoalWindows", "GoalWindowsConfig", "encode_frame_goals", "goal_conditioned_config",
+    "METHODS",
+    "Method",
+    "build_method",
+    "SINGLE_TARGET",
+    "check_run_knobs",
+    "run_settings",
+    "build_base",
+    "build_rank",
+    "build_itps",
+    "build_cfg",
+    "build_gc",
+    "build_dynaguide",
+    "RankingConfig",
+    "RankingRunner",
+    "dynamics_score_factory",
+    "matched_num_samples",
+    "compute_cost",
+    "ComputeCost",
+    "PositionConfig",
+    "end_position",
+    "position_objective",
+    "position_guide_factory",
+    "CFGConfig",
+    "CFGDenoiser",
+    "CFGRunner",
+    "branch_weights",
+    "stack_branches",
+    "GOAL_MODES",
+    "GOAL_POLICIES",
+    "GCRunner",
+    "GoalWindows",
+    "GoalWindowsConfig",
+    "encode_frame_goals",
+    "goal_conditioned_config",
 ]

@@ -36,8 +36,8 @@ GoalSource = GoalSet | Callable[[dict[str, np.ndarray]], GoalSet]
 @dataclass
 class CFGConfig:
     """Args:
-        scale: w for the positive goals (0: unconditional, 1: conditional, > 1: extrapolated).
-        negative_scale: w⁻ for the negative goals (None: the same as ``scale``).
+    scale: w for the positive goals (0: unconditional, 1: conditional, > 1: extrapolated).
+    negative_scale: w⁻ for the negative goals (None: the same as ``scale``).
     """
 
     scale: float = 1.0
@@ -49,7 +49,9 @@ class CFGConfig:
             if value is None and name == "negative_scale":
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"CFGConfig.{name} must be a finite number (w of classifier-free guidance), got {value!r}.")
+                raise ValueError(
+                    f"CFGConfig.{name} must be a finite number (w of classifier-free guidance), got {value!r}."
+                )
 
 
 def branch_weights(num_positives: int, num_negatives: int, config: CFGConfig) -> tuple[float, list[float]]:
@@ -80,8 +82,10 @@ class CFGDenoiser:
     def __call__(self, x: torch.Tensor, t: torch.Tensor, cond: torch.Tensor) -> torch.Tensor:
         n, b = len(self.coefficients), x.shape[0]
         if cond.shape[0] != n * b:
-            raise ValueError(f"CFG conditioning has {cond.shape[0]} rows for {n} branches of {b} chunks; "
-                             "stack it with stack_branches.")
+            raise ValueError(
+                f"CFG conditioning has {cond.shape[0]} rows for {n} branches of {b} chunks; "
+                "stack it with stack_branches."
+            )
         if n == 1 and self.coefficients[0] == 1.0:
             return self.denoiser(x, t, cond)  # a single branch: exactly the plain model
         out = self.denoiser(x.repeat(n, 1, 1), t.repeat(n), cond).view(n, b, *x.shape[1:])
@@ -89,13 +93,17 @@ class CFGDenoiser:
         return (c * out).sum(0)
 
 
-def stack_branches(policy: DiffusionPolicy, features: dict, goals: GoalSet, config: CFGConfig) -> tuple[torch.Tensor, list[float]]:
+def stack_branches(
+    policy: DiffusionPolicy, features: dict, goals: GoalSet, config: CFGConfig
+) -> tuple[torch.Tensor, list[float]]:
     """The conditioning of every non-zero branch, ``(n · B, cond_dim)``, and its coefficients.
 
     The observation part is computed once; each branch appends the null embedding or a goal's.
     """
     if policy.config.goal_key is None:
-        raise ValueError("CFG needs a goal-conditioned policy (PolicyConfig.goal_key set, trained with goal_dropout > 0).")
+        raise ValueError(
+            "CFG needs a goal-conditioned policy (PolicyConfig.goal_key set, trained with goal_dropout > 0)."
+        )
     obs_cond = policy.observation_cond(features)
     b = obs_cond.shape[0]
     goal_rows = _goal_rows(goals, b, policy.config.goal_dim)
@@ -123,8 +131,10 @@ def _goal_rows(goals: GoalSet, batch: int, goal_dim: int) -> list[torch.Tensor]:
             continue
         flat = bank.flatten(2) if goals.per_sample else bank.flatten(1)  # (B, K, D) or (K, D)
         if flat.shape[-1] != goal_dim:
-            raise ValueError(f"goal features have {flat.shape[-1]} values but the policy was trained on goal_dim="
-                             f"{goal_dim}: embed the goals as its training goals were (GoalWindows' frame features).")
+            raise ValueError(
+                f"goal features have {flat.shape[-1]} values but the policy was trained on goal_dim="
+                f"{goal_dim}: embed the goals as its training goals were (GoalWindows' frame features)."
+            )
         if goals.per_sample:
             if flat.shape[0] != batch:
                 raise ValueError(f"per-sample goals cover {flat.shape[0]} envs, the observation batch {batch}.")
@@ -142,14 +152,26 @@ class CFGRunner(PolicyRunner):
     ``goals(obs_history) -> GoalSet`` evaluated once per chunk. Other arguments as PolicyRunner's.
     """
 
-    def __init__(self, policy: DiffusionPolicy, goals: GoalSource, config: CFGConfig | None = None,
-                 sampler_config: SamplerConfig | None = None, obs_transform: ObsTransform | None = None,
-                 to_env_actions: ToEnvActions | None = None, n_action_steps: int | None = None, seed: int = 0) -> None:
+    def __init__(
+        self,
+        policy: DiffusionPolicy,
+        goals: GoalSource,
+        config: CFGConfig | None = None,
+        sampler_config: SamplerConfig | None = None,
+        obs_transform: ObsTransform | None = None,
+        to_env_actions: ToEnvActions | None = None,
+        n_action_steps: int | None = None,
+        seed: int = 0,
+    ) -> None:
         if policy.config.goal_key is None:
-            raise ValueError("CFGRunner needs a goal-conditioned policy: train one with PolicyConfig.goal_key set "
-                             "(dynaguide.baselines.gc.goal_conditioned_config).")
+            raise ValueError(
+                "CFGRunner needs a goal-conditioned policy: train one with PolicyConfig.goal_key set "
+                "(dynaguide.baselines.gc.goal_conditioned_config)."
+            )
         if not (isinstance(goals, GoalSet) or callable(goals)):
-            raise TypeError(f"goals must be a GoalSet or a callable obs_history -> GoalSet, got {type(goals).__name__}.")
+            raise TypeError(
+                f"goals must be a GoalSet or a callable obs_history -> GoalSet, got {type(goals).__name__}."
+            )
         config = config or CFGConfig()
         if not isinstance(config, CFGConfig):
             raise TypeError(f"config must be a CFGConfig, got {type(config).__name__}.")
@@ -167,7 +189,14 @@ class CFGRunner(PolicyRunner):
             b = cond.shape[0] // len(coefficients)
             # drawn exactly as DiffusionPolicy.sample draws it: same seed, same noise as the base runner
             noise = torch.randn((b, c.horizon, c.action_dim), generator=self.generator).to(cond)
-            chunk = guided_sample(CFGDenoiser(self.policy.denoiser, coefficients), self.scheduler, noise, cond, None,
-                                  self.sampler_config, self.generator)
+            chunk = guided_sample(
+                CFGDenoiser(self.policy.denoiser, coefficients),
+                self.scheduler,
+                noise,
+                cond,
+                None,
+                self.sampler_config,
+                self.generator,
+            )
         actions = self.policy.unnormalize_actions(chunk).cpu().numpy()
         return self.to_env_actions(actions, obs_history) if self.to_env_actions else actions

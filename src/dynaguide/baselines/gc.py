@@ -40,9 +40,9 @@ WindowTransform = Callable[[dict[str, Any]], dict[str, Any]]
 @dataclass
 class GoalWindowsConfig:
     """Args:
-        goal_key: batch key of the goal (the policy's ``PolicyConfig.goal_key``): ``obs/<goal_key>``.
-        mode: ``"segment_end"`` (the final frame) or ``"hindsight"`` (a uniformly drawn later frame).
-        seed: seeds the hindsight draw.
+    goal_key: batch key of the goal (the policy's ``PolicyConfig.goal_key``): ``obs/<goal_key>``.
+    mode: ``"segment_end"`` (the final frame) or ``"hindsight"`` (a uniformly drawn later frame).
+    seed: seeds the hindsight draw.
     """
 
     goal_key: str = "goal"
@@ -67,12 +67,19 @@ class GoalWindows:
         base_transform: applied first (e.g. the toy's ``window_features``).
     """
 
-    def __init__(self, windows, frame_goals: np.ndarray | torch.Tensor, config: GoalWindowsConfig | None = None,
-                 base_transform: WindowTransform | None = None) -> None:
+    def __init__(
+        self,
+        windows,
+        frame_goals: np.ndarray | torch.Tensor,
+        config: GoalWindowsConfig | None = None,
+        base_transform: WindowTransform | None = None,
+    ) -> None:
         frame_goals = np.asarray(frame_goals, dtype=np.float32)
         if frame_goals.ndim != 2 or frame_goals.shape[0] != len(windows):
-            raise ValueError(f"frame_goals must be (num_frames={len(windows)}, goal_dim), one row per stored frame; "
-                             f"got {frame_goals.shape}. Build it with encode_frame_goals(windows, encode).")
+            raise ValueError(
+                f"frame_goals must be (num_frames={len(windows)}, goal_dim), one row per stored frame; "
+                f"got {frame_goals.shape}. Build it with encode_frame_goals(windows, encode)."
+            )
         if not np.isfinite(frame_goals).all():
             raise ValueError("frame_goals contain NaN or inf: re-encode the frames.")
         self.windows, self.frame_goals = windows, frame_goals
@@ -105,8 +112,9 @@ class GoalWindows:
         return out
 
 
-def encode_frame_goals(windows, encode: Callable[[np.ndarray], Any], key: str | None = None,
-                       batch_size: int = 512) -> np.ndarray:
+def encode_frame_goals(
+    windows, encode: Callable[[np.ndarray], Any], key: str | None = None, batch_size: int = 512
+) -> np.ndarray:
     """``encode`` every stored frame of ``windows`` (obs ``key``, default its target key) -> (num_frames, goal_dim).
 
     ``encode`` maps a batch of frames (n, H, W, 3) uint8 to features (n, ...) (flattened here), e.g. the
@@ -117,17 +125,27 @@ def encode_frame_goals(windows, encode: Callable[[np.ndarray], Any], key: str | 
     out = []
     with torch.no_grad():
         for i in range(0, len(frames), batch_size):
-            z = encode(frames[i:i + batch_size])
+            z = encode(frames[i : i + batch_size])
             z = z.detach().cpu().numpy() if isinstance(z, torch.Tensor) else np.asarray(z)
             out.append(z.reshape(z.shape[0], -1).astype(np.float32))
     return np.concatenate(out)
 
 
-def goal_conditioned_config(base: PolicyConfig, goal_dim: int, goal_key: str = "goal", goal_dropout: float = 0.1,
-                            goal_embed_dim: int | None = None) -> PolicyConfig:
+def goal_conditioned_config(
+    base: PolicyConfig,
+    goal_dim: int,
+    goal_key: str = "goal",
+    goal_dropout: float = 0.1,
+    goal_embed_dim: int | None = None,
+) -> PolicyConfig:
     """``base`` with goal conditioning on (everything else unchanged). ``goal_dropout`` 0.1–0.2 for CFG, 0 for GC only."""
-    return dataclasses.replace(base, goal_key=goal_key, goal_dim=int(goal_dim), goal_dropout=goal_dropout,
-                               goal_embed_dim=goal_embed_dim or base.goal_embed_dim)
+    return dataclasses.replace(
+        base,
+        goal_key=goal_key,
+        goal_dim=int(goal_dim),
+        goal_dropout=goal_dropout,
+        goal_embed_dim=goal_embed_dim or base.goal_embed_dim,
+    )
 
 
 class GCRunner:
@@ -141,16 +159,25 @@ class GCRunner:
     seeded with ``seed``, so the sampling noise is exactly the conditional policy's.
     """
 
-    def __init__(self, policy, goals, sampler_config=None, obs_transform=None, to_env_actions=None,
-                 n_action_steps: int | None = None, seed: int = 0) -> None:
+    def __init__(
+        self,
+        policy,
+        goals,
+        sampler_config=None,
+        obs_transform=None,
+        to_env_actions=None,
+        n_action_steps: int | None = None,
+        seed: int = 0,
+    ) -> None:
         from ..guidance import GoalSet
         from .cfg import CFGConfig, CFGRunner
 
         if isinstance(goals, GoalSet) and goals.negatives is not None:
             raise ValueError("the GC baseline can only seek goals; to avoid outcomes use method 'cfg' with negatives.")
         self.source = goals
-        self.runner = CFGRunner(policy, self._chosen, CFGConfig(1.0), sampler_config, obs_transform, to_env_actions,
-                                n_action_steps, seed)
+        self.runner = CFGRunner(
+            policy, self._chosen, CFGConfig(1.0), sampler_config, obs_transform, to_env_actions, n_action_steps, seed
+        )
         self.seed, self.choice = seed, None
         self.draws = torch.Generator().manual_seed(seed + 1)
         self.n_obs_steps, self.n_action_steps = self.runner.n_obs_steps, self.runner.n_action_steps

@@ -64,15 +64,28 @@ class PositionConfig:
     def __post_init__(self) -> None:
         if self.integrator not in ("delta", "target"):
             raise ValueError(f"PositionConfig.integrator must be 'delta' or 'target', got {self.integrator!r}.")
-        if isinstance(self.scale, bool) or not isinstance(self.scale, (int, float)) or not math.isfinite(self.scale) \
-                or self.scale <= 0:
-            raise ValueError(f"PositionConfig.scale must be a positive finite number (position units per action "
-                             f"unit, e.g. PlayTableConfig.action_scale), got {self.scale!r}.")
+        if (
+            isinstance(self.scale, bool)
+            or not isinstance(self.scale, (int, float))
+            or not math.isfinite(self.scale)
+            or self.scale <= 0
+        ):
+            raise ValueError(
+                f"PositionConfig.scale must be a positive finite number (position units per action "
+                f"unit, e.g. PlayTableConfig.action_scale), got {self.scale!r}."
+            )
         self.dims = tuple(self.dims)
-        if not self.dims or not all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in self.dims) \
-                or len(set(self.dims)) != len(self.dims):
-            raise ValueError(f"PositionConfig.dims must be distinct action indices >= 0, e.g. (0, 1, 2); got {self.dims!r}.")
-        if self.steps is not None and (isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 1):
+        if (
+            not self.dims
+            or not all(isinstance(d, int) and not isinstance(d, bool) and d >= 0 for d in self.dims)
+            or len(set(self.dims)) != len(self.dims)
+        ):
+            raise ValueError(
+                f"PositionConfig.dims must be distinct action indices >= 0, e.g. (0, 1, 2); got {self.dims!r}."
+            )
+        if self.steps is not None and (
+            isinstance(self.steps, bool) or not isinstance(self.steps, int) or self.steps < 1
+        ):
             raise ValueError(f"PositionConfig.steps must be None (whole chunk) or an integer >= 1, got {self.steps!r}.")
         if self.clip is not None and not (isinstance(self.clip, (int, float)) and self.clip > 0):
             raise ValueError(f"PositionConfig.clip must be None or a positive number, got {self.clip!r}.")
@@ -93,11 +106,15 @@ def end_position(actions: torch.Tensor, start: torch.Tensor, config: PositionCon
     if actions.ndim != 3:
         raise ValueError(f"actions must be chunks (B, horizon, action_dim), got shape {tuple(actions.shape)}.")
     if max(config.dims) >= actions.shape[-1]:
-        raise ValueError(f"PositionConfig.dims {config.dims} index actions of dimension {actions.shape[-1]}; "
-                         "pick the components that move the end effector.")
+        raise ValueError(
+            f"PositionConfig.dims {config.dims} index actions of dimension {actions.shape[-1]}; "
+            "pick the components that move the end effector."
+        )
     if tuple(start.shape) != (actions.shape[0], len(config.dims)):
-        raise ValueError(f"start positions must be (B={actions.shape[0]}, {len(config.dims)}) — one per chunk, one value "
-                         f"per moved dimension {config.dims}; got {tuple(start.shape)}.")
+        raise ValueError(
+            f"start positions must be (B={actions.shape[0]}, {len(config.dims)}) — one per chunk, one value "
+            f"per moved dimension {config.dims}; got {tuple(start.shape)}."
+        )
     steps = actions.shape[1] if config.steps is None else config.steps
     if steps > actions.shape[1]:
         raise ValueError(f"PositionConfig.steps={steps} is longer than the chunk ({actions.shape[1]} actions).")
@@ -114,8 +131,10 @@ def position_objective(start: torch.Tensor, target: torch.Tensor, config: Positi
     start = torch.as_tensor(start, dtype=torch.float32)
     target = torch.as_tensor(target, dtype=torch.float32)
     if target.shape != start.shape:
-        raise ValueError(f"target positions {tuple(target.shape)} and start positions {tuple(start.shape)} must "
-                         "have the same shape (B, D).")
+        raise ValueError(
+            f"target positions {tuple(target.shape)} and start positions {tuple(start.shape)} must "
+            "have the same shape (B, D)."
+        )
     if not (torch.isfinite(start).all() and torch.isfinite(target).all()):
         raise ValueError("start or target positions contain NaN or inf; check the observation and the target source.")
 
@@ -127,8 +146,9 @@ def position_objective(start: torch.Tensor, target: torch.Tensor, config: Positi
     return objective
 
 
-def position_guide_factory(policy, start_fn: PositionFn, target_fn: PositionFn, config: PositionConfig,
-                           scale: float) -> Callable:
+def position_guide_factory(
+    policy, start_fn: PositionFn, target_fn: PositionFn, config: PositionConfig, scale: float
+) -> Callable:
     """Per chunk: ``ObjectiveGuide(−‖p(unnormalize(x)) − p*‖, scale)`` for the PolicyRunner's ``guide_factory``.
 
     ``start_fn(obs_history)`` gives p_0 (B, D) — e.g. ``lambda o: o["agent_pos"][:, -1, :3]`` — and
@@ -141,7 +161,8 @@ def position_guide_factory(policy, start_fn: PositionFn, target_fn: PositionFn, 
     def factory(obs_history: dict[str, np.ndarray]) -> ObjectiveGuide:
         start = torch.as_tensor(np.asarray(start_fn(obs_history)), dtype=torch.float32)
         target = torch.as_tensor(np.asarray(target_fn(obs_history)), dtype=torch.float32)
-        return ObjectiveGuide(position_objective(start, target, config), scale,
-                              action_transform=policy.unnormalize_actions)
+        return ObjectiveGuide(
+            position_objective(start, target, config), scale, action_transform=policy.unnormalize_actions
+        )
 
     return factory

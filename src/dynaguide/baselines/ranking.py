@@ -33,7 +33,7 @@ from ..guidance import GoalSet, SamplerConfig, guided_sample
 from ..policy import DiffusionPolicy, PolicyRunner
 from ..policy.runner import ObsTransform, ToEnvActions
 
-Scorer = Callable[[torch.Tensor], torch.Tensor]            # normalised chunks (B·N, H, A) -> scores (B·N,)
+Scorer = Callable[[torch.Tensor], torch.Tensor]  # normalised chunks (B·N, H, A) -> scores (B·N,)
 ScoreFactory = Callable[[dict[str, np.ndarray], int], Scorer]  # (raw obs history, N) -> scorer for this chunk
 GoalSource = GoalSet | Callable[[dict[str, np.ndarray]], GoalSet]  # fixed goals, or goals per observation batch
 
@@ -41,8 +41,8 @@ GoalSource = GoalSet | Callable[[dict[str, np.ndarray]], GoalSet]  # fixed goals
 @dataclass
 class RankingConfig:
     """Args:
-        num_samples: N, unguided chunks drawn per env; the best by Eq. 2 is executed. N = 1 is the
-            base policy (bit for bit, for the same seed).
+    num_samples: N, unguided chunks drawn per env; the best by Eq. 2 is executed. N = 1 is the
+        base policy (bit for bit, for the same seed).
     """
 
     num_samples: int = 4
@@ -62,12 +62,22 @@ class RankingRunner(PolicyRunner):
     ``last_choice`` (B,) the index of the executed sample.
     """
 
-    def __init__(self, policy: DiffusionPolicy, score_factory: ScoreFactory, config: RankingConfig | None = None,
-                 sampler_config: SamplerConfig | None = None, obs_transform: ObsTransform | None = None,
-                 to_env_actions: ToEnvActions | None = None, n_action_steps: int | None = None, seed: int = 0) -> None:
+    def __init__(
+        self,
+        policy: DiffusionPolicy,
+        score_factory: ScoreFactory,
+        config: RankingConfig | None = None,
+        sampler_config: SamplerConfig | None = None,
+        obs_transform: ObsTransform | None = None,
+        to_env_actions: ToEnvActions | None = None,
+        n_action_steps: int | None = None,
+        seed: int = 0,
+    ) -> None:
         if not callable(score_factory):
-            raise TypeError("score_factory must be callable (obs_history, num_samples) -> scorer; "
-                            "build one with dynamics_score_factory(dynamics, goals).")
+            raise TypeError(
+                "score_factory must be callable (obs_history, num_samples) -> scorer; "
+                "build one with dynamics_score_factory(dynamics, goals)."
+            )
         config = config or RankingConfig()
         if not isinstance(config, RankingConfig):
             raise TypeError(f"config must be a RankingConfig, got {type(config).__name__}.")
@@ -88,11 +98,14 @@ class RankingRunner(PolicyRunner):
             cond = cond.repeat_interleave(n, dim=0)  # rows b·N … b·N + N − 1 belong to env b
             # drawn exactly as DiffusionPolicy.sample draws it, so N = 1 reproduces the base runner
             noise = torch.randn((b * n, c.horizon, c.action_dim), generator=self.generator).to(cond)
-            chunks = guided_sample(self.policy.denoiser, self.scheduler, noise, cond, None, self.sampler_config,
-                                   self.generator)
+            chunks = guided_sample(
+                self.policy.denoiser, self.scheduler, noise, cond, None, self.sampler_config, self.generator
+            )
             scores = scorer(chunks)
         if tuple(scores.shape) != (b * n,):
-            raise ValueError(f"the scorer must return one score per chunk, shape ({b * n},); got {tuple(scores.shape)}.")
+            raise ValueError(
+                f"the scorer must return one score per chunk, shape ({b * n},); got {tuple(scores.shape)}."
+            )
         scores = scores.detach().float().view(b, n)
         chosen = _best(scores)
         chunk = chunks.view(b, n, c.horizon, c.action_dim)[torch.arange(b), chosen]
@@ -105,12 +118,13 @@ def _best(scores: torch.Tensor) -> torch.Tensor:
     """argmax over samples; a NaN score never wins (all-NaN rows fall back to sample 0, with a warning)."""
     finite = torch.nan_to_num(scores, nan=-torch.inf)
     if (~torch.isfinite(scores).any(1) & torch.isnan(scores).any(1)).any():
-        warnings.warn("every sample of some env scored NaN; executing its first sample.")
+        warnings.warn("every sample of some env scored NaN; executing its first sample.", stacklevel=2)
     return finite.argmax(dim=1)
 
 
-def dynamics_score_factory(dynamics: Any, goals: GoalSource, image_key: str = "image",
-                           proprio_key: str | None = "agent_pos") -> ScoreFactory:
+def dynamics_score_factory(
+    dynamics: Any, goals: GoalSource, image_key: str = "image", proprio_key: str | None = "agent_pos"
+) -> ScoreFactory:
     """Eq. 2 through the dynamics model, as DynaGuide computes it, for ranking.
 
     ``dynamics`` is an :class:`~dynaguide.dynamics.EncodedDynamics` (``encode_context(images, proprio)``,
@@ -136,13 +150,16 @@ def dynamics_score_factory(dynamics: Any, goals: GoalSource, image_key: str = "i
     return factory
 
 
-def observation_context(dynamics: Any, obs_history: dict[str, np.ndarray], image_key: str = "image",
-                        proprio_key: str | None = "agent_pos") -> Any:
+def observation_context(
+    dynamics: Any, obs_history: dict[str, np.ndarray], image_key: str = "image", proprio_key: str | None = "agent_pos"
+) -> Any:
     """``dynamics.encode_context`` of the latest frame of every env (what DynaGuide's guide factories compute)."""
     for key in (image_key, proprio_key):
         if key is not None and key not in obs_history:
-            raise KeyError(f"the dynamics context needs observation {key!r}; the history has {sorted(obs_history)} "
-                           "(pass image_key= / proprio_key= naming your keys, proprio_key=None for none).")
+            raise KeyError(
+                f"the dynamics context needs observation {key!r}; the history has {sorted(obs_history)} "
+                "(pass image_key= / proprio_key= naming your keys, proprio_key=None for none)."
+            )
     proprio = obs_history[proprio_key][:, -1] if proprio_key is not None else None
     return dynamics.encode_context(obs_history[image_key][:, -1], proprio)
 
@@ -154,20 +171,32 @@ def repeat_batch(value: Any, n: int) -> Any:
     if isinstance(value, torch.Tensor):
         return value.repeat_interleave(n, dim=0)
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        changes = {f.name: repeat_batch(getattr(value, f.name), n) for f in dataclasses.fields(value)
-                   if isinstance(getattr(value, f.name), torch.Tensor)}
+        changes = {
+            f.name: repeat_batch(getattr(value, f.name), n)
+            for f in dataclasses.fields(value)
+            if isinstance(getattr(value, f.name), torch.Tensor)
+        }
         return dataclasses.replace(value, **changes)
-    raise TypeError(f"cannot repeat a dynamics context of type {type(value).__name__} per sample; "
-                    "return a tensor or a dataclass of tensors from encode_context.")
+    raise TypeError(
+        f"cannot repeat a dynamics context of type {type(value).__name__} per sample; "
+        "return a tensor or a dataclass of tensors from encode_context."
+    )
 
 
 def repeat_goals(goals: GoalSet, n: int) -> GoalSet:
     """A GoalSet for B·N chunks: shared banks serve any batch; per-sample banks are repeated per env."""
     if n == 1 or not goals.per_sample:
         return goals
-    rep = lambda t: None if t is None else t.repeat_interleave(n, dim=0)  # noqa: E731
-    return GoalSet(rep(goals.positives), rep(goals.negatives), goals.sigma, goals.distance,
-                   goals.positive_weights, goals.negative_weights, per_sample=True)
+    rep = lambda t: None if t is None else t.repeat_interleave(n, dim=0)
+    return GoalSet(
+        rep(goals.positives),
+        rep(goals.negatives),
+        goals.sigma,
+        goals.distance,
+        goals.positive_weights,
+        goals.negative_weights,
+        per_sample=True,
+    )
 
 
 # ---------------------------------------------------------------- compute matching
@@ -202,6 +231,8 @@ def matched_num_samples(dynaguide: SamplerConfig, ranking: SamplerConfig | None 
     budget = dynaguide.num_inference_steps * dynaguide.repeats
     per_sample = ranking.num_inference_steps * ranking.repeats
     if per_sample > budget:
-        raise ValueError(f"one ranking sample costs {per_sample} denoiser calls, more than DynaGuide's whole budget "
-                         f"({budget}); use fewer num_inference_steps for ranking.")
+        raise ValueError(
+            f"one ranking sample costs {per_sample} denoiser calls, more than DynaGuide's whole budget "
+            f"({budget}); use fewer num_inference_steps for ranking."
+        )
     return budget // per_sample

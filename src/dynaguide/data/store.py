@@ -240,9 +240,7 @@ class EpisodeWriter:
             raise ValueError("actions must be finite numbers (found NaN/inf or a non-numeric dtype)")
         T, action_dim = actions.shape
         if self._action_dim is not None and action_dim != self._action_dim:
-            raise ValueError(
-                f"action dim {action_dim} differs from the file's earlier episodes ({self._action_dim})"
-            )
+            raise ValueError(f"action dim {action_dim} differs from the file's earlier episodes ({self._action_dim})")
         if not isinstance(obs, Mapping) or not obs:
             raise ValueError("obs must be a non-empty dict of key -> (T, ...) arrays")
         obs_arrays = {}

@@ -33,7 +33,7 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p = subparsers.add_parser(
         "train-dynamics",
         help="train a latent dynamics model on a dataset (LeRobot, robomimic .hdf5, Diffusion Policy .zarr), "
-             "in the policy's normalised action space",
+        "in the policy's normalised action space",
         description=(
             "Train the latent dynamics model that steers a policy (DynaGuide) from a dataset of demonstrations. "
             "--dataset is a LeRobotDataset (v3) directory or a repo id already in the local LeRobot cache "
@@ -46,28 +46,54 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
             "training state is kept beside it."
         ),
     )
-    p.add_argument("--dataset", required=True,
-                   help="LeRobotDataset directory or cached repo id, robomimic .hdf5 file, or Diffusion Policy .zarr")
+    p.add_argument(
+        "--dataset",
+        required=True,
+        help="LeRobotDataset directory or cached repo id, robomimic .hdf5 file, or Diffusion Policy .zarr",
+    )
     p.add_argument("--policy", default=None, help="LeRobot policy directory (config.json + policy_preprocessor.json)")
-    p.add_argument("--chunk", type=positive_int, default=None,
-                   help="without --policy: the executed chunk length H (the policy's n_action_steps)")
+    p.add_argument(
+        "--chunk",
+        type=positive_int,
+        default=None,
+        help="without --policy: the executed chunk length H (the policy's n_action_steps)",
+    )
     p.add_argument("--filter-key", default=None, help="robomimic: read only the demos of mask/<key> (e.g. train)")
     p.add_argument("--action-key", default="action", help="Diffusion Policy zarr: the action array (default: action)")
-    p.add_argument("--encoder", required=True,
-                   help="frozen encoder directory: `dynaguide train-encoder` output, encoder.save(dir), or a DINOv2 directory")
-    p.add_argument("--out", required=True, help="output directory (refused if it holds files, unless --resume/--overwrite)")
-    p.add_argument("--image-key", default=None,
-                   help="camera feature / obs key (default: the policy's first camera, else the dataset's only one)")
-    p.add_argument("--state-key", default=None,
-                   help="proprio feature / obs key (default: the LeRobot policy's state feature; none otherwise); "
-                        "'none' for no proprio")
-    p.add_argument("--val-episodes", type=nonneg_int, default=None,
-                   help="episodes held out for the diagnostics (default: 10%% of them, at least 1 when there are 2+)")
+    p.add_argument(
+        "--encoder",
+        required=True,
+        help="frozen encoder directory: `dynaguide train-encoder` output, encoder.save(dir), or a DINOv2 directory",
+    )
+    p.add_argument(
+        "--out", required=True, help="output directory (refused if it holds files, unless --resume/--overwrite)"
+    )
+    p.add_argument(
+        "--image-key",
+        default=None,
+        help="camera feature / obs key (default: the policy's first camera, else the dataset's only one)",
+    )
+    p.add_argument(
+        "--state-key",
+        default=None,
+        help="proprio feature / obs key (default: the LeRobot policy's state feature; none otherwise); "
+        "'none' for no proprio",
+    )
+    p.add_argument(
+        "--val-episodes",
+        type=nonneg_int,
+        default=None,
+        help="episodes held out for the diagnostics (default: 10%% of them, at least 1 when there are 2+)",
+    )
     p.add_argument("--steps", type=nonneg_int, default=2000, help="optimiser steps (default: 2000)")
     p.add_argument("--batch-size", type=positive_int, default=64)
     p.add_argument("--lr", type=positive_float, default=3e-4)
-    p.add_argument("--warmup-steps", type=nonneg_int, default=100,
-                   help="linear learning-rate warm-up (default: 100; not tied to --steps, so --resume can extend a run)")
+    p.add_argument(
+        "--warmup-steps",
+        type=nonneg_int,
+        default=100,
+        help="linear learning-rate warm-up (default: 100; not tied to --steps, so --resume can extend a run)",
+    )
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument("--architecture", choices=("cached", "full"), default="cached")
     p.add_argument("--d-model", type=positive_int, default=128)
@@ -76,7 +102,9 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--checkpoint-every", type=positive_int, default=500)
     p.add_argument("--encode-batch", type=positive_int, default=32, help="frames encoded at a time (default: 32)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
-    p.add_argument("--overwrite", action="store_true", help="replace the files this command writes in --out (nothing else)")
+    p.add_argument(
+        "--overwrite", action="store_true", help="replace the files this command writes in --out (nothing else)"
+    )
     p.add_argument("--threads", type=threads, default=None, help="torch CPU threads (default: torch's choice)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_train_dynamics)
@@ -110,8 +138,10 @@ def cmd_train_dynamics(args: argparse.Namespace) -> int:
 
     kind = dataset_kind(args.dataset)
     if args.policy is None and args.chunk is None:
-        raise ValueError("pass --policy <LeRobot policy directory> (its n_action_steps and action statistics), "
-                         "or --chunk <H> to train without one.")
+        raise ValueError(
+            "pass --policy <LeRobot policy directory> (its n_action_steps and action statistics), "
+            "or --chunk <H> to train without one."
+        )
     if args.policy is not None and args.chunk is not None:
         raise ValueError("--chunk comes from --policy (its n_action_steps): pass one of them.")
     if args.filter_key is not None and kind != "robomimic":
@@ -122,8 +152,12 @@ def cmd_train_dynamics(args: argparse.Namespace) -> int:
     spec = read_lerobot_policy(args.policy) if args.policy is not None else None
     encoder = load_encoder(args.encoder)
     default_state = spec.state_key if (spec is not None and kind == "lerobot") else None
-    state_key = default_state if args.state_key is None else (None if args.state_key.lower() == "none" else args.state_key)
-    image_key = args.image_key or (spec.image_keys[0] if spec is not None and spec.image_keys and kind == "lerobot" else None)
+    state_key = (
+        default_state if args.state_key is None else (None if args.state_key.lower() == "none" else args.state_key)
+    )
+    image_key = args.image_key or (
+        spec.image_keys[0] if spec is not None and spec.image_keys and kind == "lerobot" else None
+    )
     chunk = spec.n_action_steps if spec is not None else args.chunk
     tokens: list[torch.Tensor] = []
 
@@ -140,70 +174,151 @@ def cmd_train_dynamics(args: argparse.Namespace) -> int:
     episodes = np.unique(windows.episode)
     train_mask, split = _split(windows.episode, args.val_episodes)
     if spec is not None:
-        normalizer, normalization, scheduler = spec.normalizer(), {"mode": spec.mode, "eps": spec.eps,
-                                                                   "stats": spec.stats, "from": "policy"}, spec.noise_scheduler()
+        normalizer, normalization, scheduler = (
+            spec.normalizer(),
+            {"mode": spec.mode, "eps": spec.eps, "stats": spec.stats, "from": "policy"},
+            spec.noise_scheduler(),
+        )
     else:
         normalizer, normalization, scheduler = _dataset_min_max(windows.actions[train_mask][:, 0])
     actions = normalizer(torch.from_numpy(windows.actions))  # the policy's normalised action space
     proprio = None if windows.proprio is None else torch.from_numpy(windows.proprio)
-    data = DynamicsData(torch.cat(tokens), torch.from_numpy(windows.obs_frame), torch.from_numpy(windows.target_frame),
-                        actions, proprio, torch.from_numpy(windows.progress), torch.from_numpy(windows.episode))
+    data = DynamicsData(
+        torch.cat(tokens),
+        torch.from_numpy(windows.obs_frame),
+        torch.from_numpy(windows.target_frame),
+        actions,
+        proprio,
+        torch.from_numpy(windows.progress),
+        torch.from_numpy(windows.episode),
+    )
     mask = torch.from_numpy(train_mask)
     train_data, val_data = data.subset(mask), data.subset(~mask)
     num_tokens, token_dim = (int(n) for n in encoder.latent_shape)
-    config = DynamicsConfig(architecture=args.architecture, num_tokens=num_tokens, token_dim=token_dim,
-                            proprio_dim=0 if proprio is None else int(proprio.shape[1]), action_dim=action_dim,
-                            horizon=chunk, d_model=args.d_model, num_heads=args.heads, num_layers=args.layers,
-                            target=chunk)
-    train_config = TrainConfig(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
-                               checkpoint_every=args.checkpoint_every, warmup_steps=args.warmup_steps,
-                               # a loss is logged at every checkpoint (the artifact records the last one)
-                               log_every=math.gcd(50, args.checkpoint_every))
-    fingerprint = fingerprint_arrays(windows.frames_sha256, windows.actions, windows.obs_frame, windows.target_frame,
-                                     *(() if windows.proprio is None else (windows.proprio,)))
+    config = DynamicsConfig(
+        architecture=args.architecture,
+        num_tokens=num_tokens,
+        token_dim=token_dim,
+        proprio_dim=0 if proprio is None else int(proprio.shape[1]),
+        action_dim=action_dim,
+        horizon=chunk,
+        d_model=args.d_model,
+        num_heads=args.heads,
+        num_layers=args.layers,
+        target=chunk,
+    )
+    train_config = TrainConfig(
+        steps=args.steps,
+        batch_size=args.batch_size,
+        lr=args.lr,
+        seed=args.seed,
+        checkpoint_every=args.checkpoint_every,
+        warmup_steps=args.warmup_steps,
+        # a loss is logged at every checkpoint (the artifact records the last one)
+        log_every=math.gcd(50, args.checkpoint_every),
+    )
+    fingerprint = fingerprint_arrays(
+        windows.frames_sha256,
+        windows.actions,
+        windows.obs_frame,
+        windows.target_frame,
+        *(() if windows.proprio is None else (windows.proprio,)),
+    )
     info: dict[str, Any] = {
-        "action_space": "normalized", "window": "executed", "action_normalization": normalization,
-        "policy": spec.describe() if spec is not None else None, "dataset": windows.source,
-        "encoder": {"path": str(args.encoder), "kind": getattr(encoder, "name", type(encoder).__name__),
-                    "latent_shape": [num_tokens, token_dim]},
-        "training": {"steps": args.steps, "batch_size": args.batch_size, "lr": args.lr, "seed": args.seed,
-                     "windows": len(train_data), "episodes": int(len(episodes)), "split": split},
+        "action_space": "normalized",
+        "window": "executed",
+        "action_normalization": normalization,
+        "policy": spec.describe() if spec is not None else None,
+        "dataset": windows.source,
+        "encoder": {
+            "path": str(args.encoder),
+            "kind": getattr(encoder, "name", type(encoder).__name__),
+            "latent_shape": [num_tokens, token_dim],
+        },
+        "training": {
+            "steps": args.steps,
+            "batch_size": args.batch_size,
+            "lr": args.lr,
+            "seed": args.seed,
+            "windows": len(train_data),
+            "episodes": int(len(episodes)),
+            "split": split,
+        },
     }
-    print(f"train-dynamics: {windows.num_frames} frames of '{windows.source['image_key']}' "
-          f"({windows.source['image_storage']}), {len(train_data)} training windows of {chunk} normalised "
-          f"({normalization['mode']}, {normalization['from']} statistics) actions -> {out}")
-    model = train_dynamics(config, train_data, scheduler, train_config, out, extra=info,
-                           data_fingerprint=fingerprint, resume=args.resume, progress=not args.quiet)
+    print(
+        f"train-dynamics: {windows.num_frames} frames of '{windows.source['image_key']}' "
+        f"({windows.source['image_storage']}), {len(train_data)} training windows of {chunk} normalised "
+        f"({normalization['mode']}, {normalization['from']} statistics) actions -> {out}"
+    )
+    model = train_dynamics(
+        config,
+        train_data,
+        scheduler,
+        train_config,
+        out,
+        extra=info,
+        data_fingerprint=fingerprint,
+        resume=args.resume,
+        progress=not args.quiet,
+    )
     from ..artifact import read_meta
 
     saved = read_meta(Path(out) / "model", "dynamics").get("extra", {})  # what the trainer recorded last
     info.update(step=saved.get("step"), final_loss=saved.get("final_loss"))
-    info["diagnostics"] = _diagnostics(model, val_data if len(val_data) else train_data,
-                                       "held-out" if len(val_data) else "training")
+    info["diagnostics"] = _diagnostics(
+        model, val_data if len(val_data) else train_data, "held-out" if len(val_data) else "training"
+    )
     trained = EncodedDynamics(encoder, model, info, fingerprint)
     trained.save_pretrained(out)
     sens = info["diagnostics"]["action_sensitivity"]
-    print(f"done: final loss {info['final_loss']}; action sensitivity ratio {sens['ratio']:.3f} on "
-          f"{info['diagnostics']['split']} windows; model card {Path(out) / 'README.md'}")
+    print(
+        f"done: final loss {info['final_loss']}; action sensitivity ratio {sens['ratio']:.3f} on "
+        f"{info['diagnostics']['split']} windows; model card {Path(out) / 'README.md'}"
+    )
     return 0
 
 
-def _read(kind: str, args: argparse.Namespace, encode: Any, chunk: int, image_key: str | None,
-          state_key: str | None) -> Any:
+def _read(
+    kind: str, args: argparse.Namespace, encode: Any, chunk: int, image_key: str | None, state_key: str | None
+) -> Any:
     if kind == "robomimic":
         from .robomimic import read_robomimic
 
-        return read_robomimic(args.dataset, encode, chunk=chunk, target_offset=chunk, image_key=image_key,
-                              state_key=state_key, filter_key=args.filter_key, batch_size=args.encode_batch)
+        return read_robomimic(
+            args.dataset,
+            encode,
+            chunk=chunk,
+            target_offset=chunk,
+            image_key=image_key,
+            state_key=state_key,
+            filter_key=args.filter_key,
+            batch_size=args.encode_batch,
+        )
     if kind == "zarr":
         from .replay_buffer import read_replay_buffer
 
-        return read_replay_buffer(args.dataset, encode, chunk=chunk, target_offset=chunk, image_key=image_key,
-                                  state_key=state_key, action_key=args.action_key, batch_size=args.encode_batch)
+        return read_replay_buffer(
+            args.dataset,
+            encode,
+            chunk=chunk,
+            target_offset=chunk,
+            image_key=image_key,
+            state_key=state_key,
+            action_key=args.action_key,
+            batch_size=args.encode_batch,
+        )
     from .lerobot import read_lerobot
 
-    return read_lerobot(args.dataset, encode, chunk=chunk, target_offset=chunk, image_key=image_key,
-                        state_key=state_key, batch_size=args.encode_batch, progress=not args.quiet)
+    return read_lerobot(
+        args.dataset,
+        encode,
+        chunk=chunk,
+        target_offset=chunk,
+        image_key=image_key,
+        state_key=state_key,
+        batch_size=args.encode_batch,
+        progress=not args.quiet,
+    )
 
 
 def _dataset_min_max(per_frame_actions: np.ndarray) -> tuple[Any, dict[str, Any], Any]:
@@ -213,12 +328,17 @@ def _dataset_min_max(per_frame_actions: np.ndarray) -> tuple[Any, dict[str, Any]
 
     from ..adapters.lerobot import action_normalizer
 
-    stats = {"min": per_frame_actions.min(0).astype(np.float64).tolist(),
-             "max": per_frame_actions.max(0).astype(np.float64).tolist()}
+    stats = {
+        "min": per_frame_actions.min(0).astype(np.float64).tolist(),
+        "max": per_frame_actions.max(0).astype(np.float64).tolist(),
+    }
     normalizer = action_normalizer({k: np.asarray(v, dtype=np.float32) for k, v in stats.items()}, "MIN_MAX")
     schedule = {"num_train_timesteps": 100, "beta_schedule": "squaredcos_cap_v2"}
-    return normalizer, {"mode": "MIN_MAX", "eps": 1e-8, "stats": stats, "from": "dataset",
-                        "noise_schedule": schedule}, DDPMScheduler(**schedule)
+    return (
+        normalizer,
+        {"mode": "MIN_MAX", "eps": 1e-8, "stats": stats, "from": "dataset", "noise_schedule": schedule},
+        DDPMScheduler(**schedule),
+    )
 
 
 def _split(episode: np.ndarray, val_episodes: int | None) -> tuple[np.ndarray, dict[str, Any]]:
@@ -227,7 +347,7 @@ def _split(episode: np.ndarray, val_episodes: int | None) -> tuple[np.ndarray, d
     n_val = max(1, len(episodes) // 10) if val_episodes is None and len(episodes) >= 2 else (val_episodes or 0)
     if n_val >= len(episodes):
         raise ValueError(f"--val-episodes {n_val} leaves no training episode (the dataset has {len(episodes)}).")
-    held_out = episodes[len(episodes) - n_val:]
+    held_out = episodes[len(episodes) - n_val :]
     return ~np.isin(episode, held_out), {"val_episodes": [int(e) for e in held_out]}
 
 
@@ -237,5 +357,9 @@ def _diagnostics(model: Any, data: Any, split: str) -> dict[str, Any]:
     rows = error_by_progress(model, data, n=min(2048, len(data)))
     for row in rows:  # an empty progress bin has no error: null in JSON, not NaN
         row["error"] = None if row["error"] != row["error"] else row["error"]
-    return {"split": split, "windows": len(data), "action_sensitivity": action_sensitivity(model, data, n=min(512, len(data))),
-            "error_by_progress": rows}
+    return {
+        "split": split,
+        "windows": len(data),
+        "action_sensitivity": action_sensitivity(model, data, n=min(512, len(data))),
+        "error_by_progress": rows,
+    }

@@ -67,9 +67,18 @@ def lerobot_backend_decodes_video() -> bool:
     return hasattr(torchvision.io, "VideoReader")
 
 
-def read_lerobot(spec: str, sink: FrameSink, *, chunk: int, target_offset: int, image_key: str | None = None,
-                 state_key: str | None = "observation.state", episodes: list[int] | None = None,
-                 batch_size: int = 32, progress: bool = True) -> Windows:
+def read_lerobot(
+    spec: str,
+    sink: FrameSink,
+    *,
+    chunk: int,
+    target_offset: int,
+    image_key: str | None = None,
+    state_key: str | None = "observation.state",
+    episodes: list[int] | None = None,
+    batch_size: int = 32,
+    progress: bool = True,
+) -> Windows:
     """Stream the frames of ``image_key`` to ``sink`` and return one window per frame.
 
     Args:
@@ -98,8 +107,10 @@ def read_lerobot(spec: str, sink: FrameSink, *, chunk: int, target_offset: int, 
     if image_key not in cameras:
         raise ValueError(f"--image-key '{image_key}' is not a camera of '{spec}'; its cameras are {cameras}.")
     if state_key is not None and state_key not in meta.features:
-        raise ValueError(f"--state-key '{state_key}' is not a feature of '{spec}'; features: {sorted(meta.features)} "
-                         "(pass --state-key none for a model without proprio).")
+        raise ValueError(
+            f"--state-key '{state_key}' is not a feature of '{spec}'; features: {sorted(meta.features)} "
+            "(pass --state-key none for a model without proprio)."
+        )
     if "action" not in meta.features:
         raise ValueError(f"--dataset '{spec}' has no 'action' feature.")
     fps = int(meta.fps)
@@ -107,8 +118,9 @@ def read_lerobot(spec: str, sink: FrameSink, *, chunk: int, target_offset: int, 
     video = image_key in meta.video_keys
     dataset_cls = LeRobotDataset if not video or lerobot_backend_decodes_video() else _PyAVLeRobotDataset
     with lerobot_importing():
-        dataset = dataset_cls(repo_id, root=root, episodes=episodes, delta_timestamps=delta_timestamps,
-                              download_videos=False)
+        dataset = dataset_cls(
+            repo_id, root=root, episodes=episodes, delta_timestamps=delta_timestamps, download_videos=False
+        )
     positions: dict[int, int] = {}
     rows: dict[str, list[Any]] = {k: [] for k in ("action", "index", "frame_index", "episode_index", "state")}
     hashing = HashingSink(sink)
@@ -146,16 +158,26 @@ def read_lerobot(spec: str, sink: FrameSink, *, chunk: int, target_offset: int, 
         progress=(frame_index / np.maximum(length - 1, 1)).astype(np.float32),
         episode=episode,
         num_frames=hashing.count,
-        source={"format": "lerobot", "repo_id": repo_id, "root": root.name if repo_id.startswith("local/") else None,
-                "fps": fps, "episodes": int(len(np.unique(episode))), "frames": hashing.count,
-                "image_key": image_key, "image_storage": "video" if video else "image", "state_key": state_key,
-                "video_decoder": None if not video else ("lerobot" if dataset_cls is LeRobotDataset else "pyav (fallback)"),
-                "codebase_version": str(meta.info.get("codebase_version", ""))},
+        source={
+            "format": "lerobot",
+            "repo_id": repo_id,
+            "root": root.name if repo_id.startswith("local/") else None,
+            "fps": fps,
+            "episodes": int(len(np.unique(episode))),
+            "frames": hashing.count,
+            "image_key": image_key,
+            "image_storage": "video" if video else "image",
+            "state_key": state_key,
+            "video_decoder": None if not video else ("lerobot" if dataset_cls is LeRobotDataset else "pyav (fallback)"),
+            "codebase_version": str(meta.info.get("codebase_version", "")),
+        },
         frames_sha256=hashing.hexdigest,
     )
 
 
-def decode_video_frames_pyav(video_path: str | os.PathLike, timestamps: list[float], tolerance_s: float) -> torch.Tensor:
+def decode_video_frames_pyav(
+    video_path: str | os.PathLike, timestamps: list[float], tolerance_s: float
+) -> torch.Tensor:
     """LeRobot's pyav decoding algorithm on PyAV directly: float32 ``(N, 3, H, W)`` in [0, 1]."""
     import av
 

@@ -60,7 +60,9 @@ class LeRobotPolicySpec:
         """raw actions -> the policy's normalised actions (LeRobot's ``NormalizerProcessorStep``)."""
         from ..adapters.lerobot import action_normalizer
 
-        return action_normalizer({k: np.asarray(v, dtype=np.float32) for k, v in self.stats.items()}, self.mode, self.eps)
+        return action_normalizer(
+            {k: np.asarray(v, dtype=np.float32) for k, v in self.stats.items()}, self.mode, self.eps
+        )
 
     def noise_scheduler(self) -> Any:
         """A diffusers DDPM scheduler with the policy's βs (noise augmentation needs only ᾱ_t)."""
@@ -69,8 +71,14 @@ class LeRobotPolicySpec:
         return DDPMScheduler(**self.scheduler)
 
     def describe(self) -> dict[str, Any]:
-        return {"path": self.path, "type": self.policy_type, "n_obs_steps": self.n_obs_steps, "horizon": self.horizon,
-                "n_action_steps": self.n_action_steps, "action_normalization": self.mode}
+        return {
+            "path": self.path,
+            "type": self.policy_type,
+            "n_obs_steps": self.n_obs_steps,
+            "horizon": self.horizon,
+            "n_action_steps": self.n_action_steps,
+            "action_normalization": self.mode,
+        }
 
 
 def read_lerobot_policy(directory: str | os.PathLike) -> LeRobotPolicySpec:
@@ -98,8 +106,10 @@ def read_lerobot_policy(directory: str | os.PathLike) -> LeRobotPolicySpec:
     action_feature = getattr(config, "action_feature", None)
     if action_feature is None:
         raise ValueError(f"--policy '{path}': its config has no action feature ({type(config).__name__}).")
-    step = next((s for s in pipeline.steps if getattr(s, "stats", None) and "action" in s.stats
-                 and hasattr(s, "norm_map")), None)
+    step = next(
+        (s for s in pipeline.steps if getattr(s, "stats", None) and "action" in s.stats and hasattr(s, "norm_map")),
+        None,
+    )
     mode = str(getattr(config, "normalization_mapping", {}).get("ACTION", "IDENTITY"))
     mode = mode.split(".")[-1].upper()
     stats: dict[str, list[float]] = {}
@@ -108,21 +118,36 @@ def read_lerobot_policy(directory: str | os.PathLike) -> LeRobotPolicySpec:
         step_mode = next((m for k, m in step.norm_map.items() if str(getattr(k, "value", k)) == "ACTION"), None)
         if step_mode is not None:
             mode = str(getattr(step_mode, "value", step_mode)).upper()
-        stats = {k: np.asarray(v, dtype=np.float64).reshape(-1).tolist() for k, v in step.stats["action"].items()
-                 if np.asarray(v).size == action_feature.shape[0]}
+        stats = {
+            k: np.asarray(v, dtype=np.float64).reshape(-1).tolist()
+            for k, v in step.stats["action"].items()
+            if np.asarray(v).size == action_feature.shape[0]
+        }
         eps = float(getattr(step, "eps", eps))
     elif mode != "IDENTITY":
-        raise ValueError(f"--policy '{path}': its preprocessor has no normaliser holding action statistics, "
-                         f"but the config normalises actions with {mode}.")
-    scheduler = {"num_train_timesteps": int(getattr(config, "num_train_timesteps", 100)),
-                 "beta_schedule": str(getattr(config, "beta_schedule", "squaredcos_cap_v2")),
-                 "beta_start": float(getattr(config, "beta_start", 1e-4)),
-                 "beta_end": float(getattr(config, "beta_end", 0.02))}
+        raise ValueError(
+            f"--policy '{path}': its preprocessor has no normaliser holding action statistics, "
+            f"but the config normalises actions with {mode}."
+        )
+    scheduler = {
+        "num_train_timesteps": int(getattr(config, "num_train_timesteps", 100)),
+        "beta_schedule": str(getattr(config, "beta_schedule", "squaredcos_cap_v2")),
+        "beta_start": float(getattr(config, "beta_start", 1e-4)),
+        "beta_end": float(getattr(config, "beta_end", 0.02)),
+    }
     image_keys = tuple(getattr(config, "image_features", {}) or {})
     state = getattr(config, "robot_state_feature", None)
     return LeRobotPolicySpec(
-        path=str(path), policy_type=str(getattr(config, "type", type(config).__name__)),
-        n_obs_steps=int(config.n_obs_steps), horizon=int(getattr(config, "horizon", config.n_action_steps)),
-        n_action_steps=int(config.n_action_steps), action_dim=int(action_feature.shape[0]), mode=mode, stats=stats,
-        eps=eps, image_keys=image_keys, state_key="observation.state" if state is not None else None,
-        scheduler=scheduler)
+        path=str(path),
+        policy_type=str(getattr(config, "type", type(config).__name__)),
+        n_obs_steps=int(config.n_obs_steps),
+        horizon=int(getattr(config, "horizon", config.n_action_steps)),
+        n_action_steps=int(config.n_action_steps),
+        action_dim=int(action_feature.shape[0]),
+        mode=mode,
+        stats=stats,
+        eps=eps,
+        image_keys=image_keys,
+        state_key="observation.state" if state is not None else None,
+        scheduler=scheduler,
+    )

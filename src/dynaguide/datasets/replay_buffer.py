@@ -20,7 +20,9 @@ def open_replay_buffer(path: str | os.PathLike):
     try:
         import zarr
     except ImportError as error:
-        raise ImportError("reading a Diffusion Policy .zarr replay buffer needs zarr: pip install 'dynaguide[zarr]'.") from error
+        raise ImportError(
+            "reading a Diffusion Policy .zarr replay buffer needs zarr: pip install 'dynaguide[zarr]'."
+        ) from error
     path = Path(path)
     if not path.exists():
         raise FileNotFoundError(f"--dataset '{path}' does not exist.")
@@ -29,13 +31,23 @@ def open_replay_buffer(path: str | os.PathLike):
     except Exception as error:  # zarr raises several types for a store that is not a group
         raise ValueError(f"--dataset '{path}' cannot be opened as a zarr group ({error}).") from error
     if "data" not in root or "meta" not in root or "episode_ends" not in root["meta"]:
-        raise ValueError(f"--dataset '{path}' is not a Diffusion Policy replay buffer (expected data/ and meta/episode_ends).")
+        raise ValueError(
+            f"--dataset '{path}' is not a Diffusion Policy replay buffer (expected data/ and meta/episode_ends)."
+        )
     return root
 
 
-def read_replay_buffer(path: str | os.PathLike, sink: FrameSink, *, chunk: int, target_offset: int,
-                       image_key: str | None = None, state_key: str | None = None, action_key: str = "action",
-                       batch_size: int = 64) -> Windows:
+def read_replay_buffer(
+    path: str | os.PathLike,
+    sink: FrameSink,
+    *,
+    chunk: int,
+    target_offset: int,
+    image_key: str | None = None,
+    state_key: str | None = None,
+    action_key: str = "action",
+    batch_size: int = 64,
+) -> Windows:
     """Stream ``data/<image_key>`` to ``sink`` and return one window per step."""
     root = open_replay_buffer(path)
     data = root["data"]
@@ -56,16 +68,28 @@ def read_replay_buffer(path: str | os.PathLike, sink: FrameSink, *, chunk: int, 
         raise ValueError(f"data/{image_key} of {path} is {frames.dtype}; expected uint8 (N, H, W, 3) images.")
     hashing = HashingSink(sink)
     for start in range(0, int(ends[-1]), batch_size):
-        hashing(np.asarray(frames[start:min(start + batch_size, int(ends[-1]))]))
+        hashing(np.asarray(frames[start : min(start + batch_size, int(ends[-1]))]))
     per_frame = np.asarray(data[action_key][: ends[-1]], dtype=np.float32)
     w = clamped_windows(np.diff(np.concatenate([[0], ends])), chunk, target_offset)
     proprio = None
     if state_key is not None:
         proprio = np.asarray(data[state_key][: ends[-1]], dtype=np.float32).reshape(int(ends[-1]), -1)[w["obs_frame"]]
     return Windows(
-        obs_frame=w["obs_frame"], target_frame=w["target_frame"], actions=per_frame[w["action_index"]], proprio=proprio,
-        progress=w["progress"], episode=w["episode"], num_frames=hashing.count,
-        source={"format": "diffusion_policy_zarr", "path": Path(path).name, "episodes": int(len(ends)),
-                "frames": hashing.count, "image_key": image_key, "image_storage": "zarr", "state_key": state_key},
+        obs_frame=w["obs_frame"],
+        target_frame=w["target_frame"],
+        actions=per_frame[w["action_index"]],
+        proprio=proprio,
+        progress=w["progress"],
+        episode=w["episode"],
+        num_frames=hashing.count,
+        source={
+            "format": "diffusion_policy_zarr",
+            "path": Path(path).name,
+            "episodes": int(len(ends)),
+            "frames": hashing.count,
+            "image_key": image_key,
+            "image_storage": "zarr",
+            "state_key": state_key,
+        },
         frames_sha256=hashing.hexdigest,
     )

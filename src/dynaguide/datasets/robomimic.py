@@ -25,8 +25,10 @@ def demo_names(data: Any, mask: Any, filter_key: str | None, path: Path) -> list
         return sorted(data.keys(), key=lambda n: int(re.sub(r"\D", "", n) or 0))
     if mask is None or filter_key not in mask:
         available = [] if mask is None else sorted(mask.keys())
-        raise ValueError(f"--filter-key '{filter_key}' is not a filter key of {path} (mask/ holds {available}); "
-                         "robomimic writes them with its split_train_val script.")
+        raise ValueError(
+            f"--filter-key '{filter_key}' is not a filter key of {path} (mask/ holds {available}); "
+            "robomimic writes them with its split_train_val script."
+        )
     names = [n.decode() if isinstance(n, bytes) else str(n) for n in mask[filter_key][()]]
     missing = [n for n in names if n not in data]
     if missing:
@@ -34,9 +36,17 @@ def demo_names(data: Any, mask: Any, filter_key: str | None, path: Path) -> list
     return names
 
 
-def read_robomimic(path: str | os.PathLike, sink: FrameSink, *, chunk: int, target_offset: int,
-                   image_key: str | None = None, state_key: str | None = None, filter_key: str | None = None,
-                   batch_size: int = 32) -> Windows:
+def read_robomimic(
+    path: str | os.PathLike,
+    sink: FrameSink,
+    *,
+    chunk: int,
+    target_offset: int,
+    image_key: str | None = None,
+    state_key: str | None = None,
+    filter_key: str | None = None,
+    batch_size: int = 32,
+) -> Windows:
     """Stream ``obs/<image_key>`` frames to ``sink`` and return one window per frame of the selected demos."""
     import h5py
 
@@ -55,7 +65,9 @@ def read_robomimic(path: str | os.PathLike, sink: FrameSink, *, chunk: int, targ
         if not names:
             raise ValueError(f"--dataset '{path}' selects no demo (filter key {filter_key!r}).")
         obs_keys = sorted(data[names[0]]["obs"].keys())
-        cameras = [k for k in obs_keys if data[names[0]]["obs"][k].ndim == 4 and data[names[0]]["obs"][k].shape[-1] == 3]
+        cameras = [
+            k for k in obs_keys if data[names[0]]["obs"][k].ndim == 4 and data[names[0]]["obs"][k].shape[-1] == 3
+        ]
         if image_key is None:
             if len(cameras) != 1:
                 raise ValueError(f"pass --image-key: {path} has the cameras {cameras} (obs keys {obs_keys}).")
@@ -71,7 +83,7 @@ def read_robomimic(path: str | os.PathLike, sink: FrameSink, *, chunk: int, targ
             if frames.dtype != np.uint8:
                 raise ValueError(f"obs '{image_key}' of {path} is {frames.dtype}; expected uint8 (T, H, W, 3) images.")
             for start in range(0, len(frames), batch_size):
-                hashing(np.asarray(frames[start:start + batch_size]))
+                hashing(np.asarray(frames[start : start + batch_size]))
             actions.append(np.asarray(demo["actions"][()], dtype=np.float32))
             if state_key is not None:
                 states.append(np.asarray(demo["obs"][state_key][()], dtype=np.float32).reshape(len(frames), -1))
@@ -80,12 +92,24 @@ def read_robomimic(path: str | os.PathLike, sink: FrameSink, *, chunk: int, targ
     per_frame = np.concatenate(actions)
     w = clamped_windows(np.asarray(lengths), chunk, target_offset)
     return Windows(
-        obs_frame=w["obs_frame"], target_frame=w["target_frame"], actions=per_frame[w["action_index"]],
+        obs_frame=w["obs_frame"],
+        target_frame=w["target_frame"],
+        actions=per_frame[w["action_index"]],
         proprio=np.concatenate(states)[w["obs_frame"]] if state_key is not None else None,
-        progress=w["progress"], episode=w["episode"], num_frames=hashing.count,
-        source={"format": "robomimic", "path": path.name, "filter_key": filter_key, "episodes": len(names),
-                "frames": hashing.count, "image_key": image_key, "image_storage": "hdf5", "state_key": state_key,
-                "env_name": env_args.get("env_name")},
+        progress=w["progress"],
+        episode=w["episode"],
+        num_frames=hashing.count,
+        source={
+            "format": "robomimic",
+            "path": path.name,
+            "filter_key": filter_key,
+            "episodes": len(names),
+            "frames": hashing.count,
+            "image_key": image_key,
+            "image_storage": "hdf5",
+            "state_key": state_key,
+            "env_name": env_args.get("env_name"),
+        },
         frames_sha256=hashing.hexdigest,
     )
 

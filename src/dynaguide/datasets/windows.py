@@ -85,5 +85,10 @@ def clamped_windows(lengths: np.ndarray, chunk: int, target_offset: int) -> dict
     action_idx = np.minimum(obs[:, None] + np.arange(chunk)[None], last[:, None])
     target = np.minimum(obs + target_offset, last)
     progress = t / np.maximum(lengths[episode] - 1, 1)
-    return {"obs_frame": obs, "action_index": action_idx, "target_frame": target,
-            "progress": progress.astype(np.float32), "episode": episode}
+    return {
+        "obs_frame": obs,
+        "action_index": action_idx,
+        "target_frame": target,
+        "progress": progress.astype(np.float32),
+        "episode": episode,
+    }

@@ -6,6 +6,16 @@ from .encoded import EncodedDynamics, load_dynamics, load_dynamics_model
 from .modeling_dynamics import DynamicsContext, LatentDynamicsModel
 from .training import DynamicsData, noise_augment, train_dynamics
 
-__all__ = ["DynamicsConfig", "DynamicsContext", "LatentDynamicsModel", "EncodedDynamics", "load_dynamics",
-           "load_dynamics_model", "DynamicsData", "noise_augment", "train_dynamics", "action_sensitivity",
-           "error_by_progress"]
+__all__ = [
+    "DynamicsConfig",
+    "DynamicsContext",
+    "LatentDynamicsModel",
+    "EncodedDynamics",
+    "load_dynamics",
+    "load_dynamics_model",
+    "DynamicsData",
+    "noise_augment",
+    "train_dynamics",
+    "action_sensitivity",
+    "error_by_progress",
+]

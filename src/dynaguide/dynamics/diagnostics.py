@@ -31,8 +31,9 @@ def action_sensitivity(model: LatentDynamicsModel, data: DynamicsData, n: int = 
     return {"real_error": real, "shuffled_error": shuffled, "ratio": shuffled / max(real, 1e-12)}
 
 
-def error_by_progress(model: LatentDynamicsModel, data: DynamicsData, bins: int = 5, n: int = 2048,
-                      seed: int = 0) -> list[dict[str, float]]:
+def error_by_progress(
+    model: LatentDynamicsModel, data: DynamicsData, bins: int = 5, n: int = 2048, seed: int = 0
+) -> list[dict[str, float]]:
     g = torch.Generator().manual_seed(seed)
     idx = torch.randint(len(data), (min(n, len(data)),), generator=g)
     err = _errors(model, data, idx, data.actions[idx])
@@ -41,14 +42,26 @@ def error_by_progress(model: LatentDynamicsModel, data: DynamicsData, bins: int 
     for i in range(bins):
         lo, hi = i / bins, (i + 1) / bins
         m = (prog >= lo) & ((prog < hi) if i < bins - 1 else (prog <= hi))
-        rows.append({"progress_from": lo, "progress_to": hi, "n": int(m.sum()),
-                     "error": err[m].mean().item() if m.any() else float("nan")})
+        rows.append(
+            {
+                "progress_from": lo,
+                "progress_to": hi,
+                "n": int(m.sum()),
+                "error": err[m].mean().item() if m.any() else float("nan"),
+            }
+        )
     return rows
 
 
 @torch.no_grad()
-def goal_retrieval(predicted: torch.Tensor, labels: list[str], goal_sets: dict[str, torch.Tensor], sigma: float,
-                   current: torch.Tensor | None = None, distance: str = "euclidean") -> dict:
+def goal_retrieval(
+    predicted: torch.Tensor,
+    labels: list[str],
+    goal_sets: dict[str, torch.Tensor],
+    sigma: float,
+    current: torch.Tensor | None = None,
+    distance: str = "euclidean",
+) -> dict:
     """Does each predicted outcome lie nearest (Eq. 2 soft-min) to its own behaviour's goal set?
 
     Args:
@@ -82,5 +95,9 @@ def goal_retrieval(predicted: torch.Tensor, labels: list[str], goal_sets: dict[s
     for true, got in zip(labels, retrieved):
         confusion[names.index(true)][got] += 1
     accuracy = {b: (confusion[i][i] / max(sum(confusion[i]), 1)) for i, b in enumerate(names)}
-    return {"behaviours": names, "confusion": confusion, "accuracy": accuracy,
-            "mean_accuracy": sum(accuracy.values()) / len(accuracy)}
+    return {
+        "behaviours": names,
+        "confusion": confusion,
+        "accuracy": accuracy,
+        "mean_accuracy": sum(accuracy.values()) / len(accuracy),
+    }

@@ -28,14 +28,19 @@ from .modeling_dynamics import DynamicsContext, LatentDynamicsModel
 
 class EncodedDynamics(nn.Module, ModelHubMixin, library_name="dynaguide", tags=list(hub.CARD_TAGS)):
     """Args:
-        encoder: the frozen encoder the model was trained on (its latent shape must match).
-        model: the latent dynamics model.
-        info: what training recorded (the artifact's ``extra``: dataset, action space, diagnostics).
-        data_fingerprint: the training data's fingerprint, kept when the model is saved again.
+    encoder: the frozen encoder the model was trained on (its latent shape must match).
+    model: the latent dynamics model.
+    info: what training recorded (the artifact's ``extra``: dataset, action space, diagnostics).
+    data_fingerprint: the training data's fingerprint, kept when the model is saved again.
     """
 
-    def __init__(self, encoder: nn.Module, model: LatentDynamicsModel, info: dict[str, Any] | None = None,
-                 data_fingerprint: str | None = None) -> None:
+    def __init__(
+        self,
+        encoder: nn.Module,
+        model: LatentDynamicsModel,
+        info: dict[str, Any] | None = None,
+        data_fingerprint: str | None = None,
+    ) -> None:
         super().__init__()
         if tuple(encoder.latent_shape) != (model.config.num_tokens, model.config.token_dim):
             raise ValueError(
@@ -66,8 +71,9 @@ class EncodedDynamics(nn.Module, ModelHubMixin, library_name="dynaguide", tags=l
     def save(self, directory: str | os.PathLike, data_fingerprint: str | None = None) -> Path:
         directory = Path(directory)
         fingerprint = data_fingerprint if data_fingerprint is not None else self.data_fingerprint
-        save_artifact(directory / "model", "dynamics", self.model.config, self.model.state_dict(), fingerprint,
-                      self.info or None)
+        save_artifact(
+            directory / "model", "dynamics", self.model.config, self.model.state_dict(), fingerprint, self.info or None
+        )
         self.encoder.save(directory / "encoder")
         return directory
 
@@ -78,31 +84,61 @@ class EncodedDynamics(nn.Module, ModelHubMixin, library_name="dynaguide", tags=l
         save_directory = Path(save_directory)
         self.save(save_directory)
         hub.write_descriptor(save_directory)
-        hub.write_card(save_directory, {**self.info, "data_fingerprint": self.data_fingerprint},
-                       _config_dict(self.model.config), _encoder_summary(self.encoder))
+        hub.write_card(
+            save_directory,
+            {**self.info, "data_fingerprint": self.data_fingerprint},
+            _config_dict(self.model.config),
+            _encoder_summary(self.encoder),
+        )
 
     @classmethod
-    def _from_pretrained(cls, *, model_id: str, revision: str | None, cache_dir: str | Path | None,
-                         force_download: bool, local_files_only: bool, token: str | bool | None,
-                         **model_kwargs: Any) -> "EncodedDynamics":
-        directory = hub.resolve_pretrained(model_id, revision=revision, cache_dir=cache_dir,
-                                           local_files_only=local_files_only or None, token=token,
-                                           force_download=force_download)
+    def _from_pretrained(
+        cls,
+        *,
+        model_id: str,
+        revision: str | None,
+        cache_dir: str | Path | None,
+        force_download: bool,
+        local_files_only: bool,
+        token: str | bool | None,
+        **model_kwargs: Any,
+    ) -> "EncodedDynamics":
+        directory = hub.resolve_pretrained(
+            model_id,
+            revision=revision,
+            cache_dir=cache_dir,
+            local_files_only=local_files_only or None,
+            token=token,
+            force_download=force_download,
+        )
         return load_dynamics(directory, encoder=model_kwargs.get("encoder"))
 
     @classmethod
-    def from_pretrained(cls, pretrained_model_name_or_path: str | Path, *, force_download: bool = False,
-                        token: str | bool | None = None, cache_dir: str | Path | None = None,
-                        local_files_only: bool = False, revision: str | None = None,
-                        **model_kwargs: Any) -> "EncodedDynamics":
+    def from_pretrained(
+        cls,
+        pretrained_model_name_or_path: str | Path,
+        *,
+        force_download: bool = False,
+        token: str | bool | None = None,
+        cache_dir: str | Path | None = None,
+        local_files_only: bool = False,
+        revision: str | None = None,
+        **model_kwargs: Any,
+    ) -> "EncodedDynamics":
         """A directory (save_pretrained / train-dynamics output) or a Hub repo id, the local cache first.
 
         Unlike the mixin's default, the root config.json is not fetched separately (it holds no
         constructor arguments): the whole snapshot is resolved once, then loaded.
         """
-        return cls._from_pretrained(model_id=str(pretrained_model_name_or_path), revision=revision,
-                                    cache_dir=cache_dir, force_download=force_download,
-                                    local_files_only=local_files_only, token=token, **model_kwargs)
+        return cls._from_pretrained(
+            model_id=str(pretrained_model_name_or_path),
+            revision=revision,
+            cache_dir=cache_dir,
+            force_download=force_download,
+            local_files_only=local_files_only,
+            token=token,
+            **model_kwargs,
+        )
 
 
 def load_dynamics_model(directory: str | os.PathLike) -> LatentDynamicsModel:
@@ -127,8 +163,12 @@ def load_dynamics(directory: str | os.PathLike, encoder: nn.Module | None = None
     directory = hub.resolve_pretrained(directory)
     descriptor = hub.read_descriptor(directory)
     model, meta = _load_model(directory / descriptor.get("model", "model"))
-    return EncodedDynamics(encoder if encoder is not None else load_encoder(directory / descriptor.get("encoder", "encoder")),
-                           model, meta.get("extra") or {}, meta.get("data_fingerprint"))
+    return EncodedDynamics(
+        encoder if encoder is not None else load_encoder(directory / descriptor.get("encoder", "encoder")),
+        model,
+        meta.get("extra") or {},
+        meta.get("data_fingerprint"),
+    )
 
 
 def _config_dict(config: DynamicsConfig) -> dict[str, Any]:
@@ -138,5 +178,7 @@ def _config_dict(config: DynamicsConfig) -> dict[str, Any]:
 
 
 def _encoder_summary(encoder: nn.Module) -> dict[str, Any]:
-    return {"kind": getattr(encoder, "name", None) or type(encoder).__name__,
-            "latent_shape": list(getattr(encoder, "latent_shape", ()))}
+    return {
+        "kind": getattr(encoder, "name", None) or type(encoder).__name__,
+        "latent_shape": list(getattr(encoder, "latent_shape", ())),
+    }

@@ -30,9 +30,15 @@ FORMAT = {"dynaguide": "encoded-dynamics", "format": 1, "model": "model", "encod
 CARD_TAGS = ["dynaguide", "robotics", "diffusion-policy-guidance", "latent-dynamics"]
 
 
-def resolve_pretrained(name_or_path: str | os.PathLike, *, revision: str | None = None,
-                       cache_dir: str | os.PathLike | None = None, local_files_only: bool | None = None,
-                       token: str | bool | None = None, force_download: bool = False) -> Path:
+def resolve_pretrained(
+    name_or_path: str | os.PathLike,
+    *,
+    revision: str | None = None,
+    cache_dir: str | os.PathLike | None = None,
+    local_files_only: bool | None = None,
+    token: str | bool | None = None,
+    force_download: bool = False,
+) -> Path:
     """A local directory as is; otherwise the snapshot directory of the Hub repo ``name_or_path``."""
     path = Path(name_or_path).expanduser()
     if path.is_dir():
@@ -49,8 +55,16 @@ def resolve_pretrained(name_or_path: str | os.PathLike, *, revision: str | None 
     if local_files_only is None:
         local_files_only = bool(constants.HF_HUB_OFFLINE)
     try:
-        return Path(snapshot_download(name, revision=revision, cache_dir=cache_dir, local_files_only=local_files_only,
-                                      token=token, force_download=force_download))
+        return Path(
+            snapshot_download(
+                name,
+                revision=revision,
+                cache_dir=cache_dir,
+                local_files_only=local_files_only,
+                token=token,
+                force_download=force_download,
+            )
+        )
     except (LocalEntryNotFoundError, HfHubHTTPError, HFValidationError) as error:
         raise FileNotFoundError(
             f"'{name}' is neither a directory nor a Hub repo in the local cache"
@@ -70,7 +84,7 @@ def read_descriptor(directory: Path) -> dict[str, Any]:
         raise ValueError(f"'{path}' is not valid JSON ({error}); re-save the model with save_pretrained.") from error
     if not isinstance(descriptor, dict) or descriptor.get("dynaguide") != FORMAT["dynaguide"]:
         raise ValueError(
-            f"'{path}' does not describe a dynaguide dynamics model (expected \"dynaguide\": \"encoded-dynamics\"); "
+            f'\'{path}\' does not describe a dynaguide dynamics model (expected "dynaguide": "encoded-dynamics"); '
             "pass a directory written by save_pretrained or train-dynamics."
         )
     return descriptor
@@ -95,15 +109,31 @@ def render_card(info: dict[str, Any], config: dict[str, Any], encoder: dict[str,
 
     dataset = info.get("dataset") or {}
     repo = dataset.get("repo_id")
-    data = ModelCardData(library_name="dynaguide", tags=list(CARD_TAGS),
-                         datasets=[repo] if repo and not str(repo).startswith("local/") else None)
-    lines = ["---", data.to_yaml(), "---", CARD_MARKER, "", "# DynaGuide latent dynamics model", "",
-             "A latent dynamics model h(φ(o_t), proprio_t, a_{t:t+H}) → φ(o_{t+H}) for steering a diffusion "
-             "policy with DynaGuide (Du & Song 2025), saved by the `dynaguide` library in safetensors + JSON "
-             "(nothing pickled).", "",
-             "```python", "from dynaguide.dynamics import EncodedDynamics",
-             'model = EncodedDynamics.from_pretrained("<this repo id, or the directory holding this card>")', "```", "",
-             "## Training data", ""]
+    data = ModelCardData(
+        library_name="dynaguide",
+        tags=list(CARD_TAGS),
+        datasets=[repo] if repo and not str(repo).startswith("local/") else None,
+    )
+    lines = [
+        "---",
+        data.to_yaml(),
+        "---",
+        CARD_MARKER,
+        "",
+        "# DynaGuide latent dynamics model",
+        "",
+        "A latent dynamics model h(φ(o_t), proprio_t, a_{t:t+H}) → φ(o_{t+H}) for steering a diffusion "
+        "policy with DynaGuide (Du & Song 2025), saved by the `dynaguide` library in safetensors + JSON "
+        "(nothing pickled).",
+        "",
+        "```python",
+        "from dynaguide.dynamics import EncodedDynamics",
+        'model = EncodedDynamics.from_pretrained("<this repo id, or the directory holding this card>")',
+        "```",
+        "",
+        "## Training data",
+        "",
+    ]
     if dataset:
         lines += [f"- {k.replace('_', ' ')}: `{v}`" for k, v in dataset.items() if v is not None]
     else:
@@ -114,36 +144,55 @@ def render_card(info: dict[str, Any], config: dict[str, Any], encoder: dict[str,
     space = info.get("action_space")
     if space:
         normalization = info.get("action_normalization") or {}
-        lines += [f"- chunks are in the policy's **{space}** action space"
-                  + (f" ({normalization.get('mode')} with the policy's statistics)" if normalization else ""),
-                  f"- chunk: {config.get('horizon')} steps × {config.get('action_dim')} action dims "
-                  f"({info.get('window', 'executed')} window); target: {config.get('target')} steps ahead"]
+        lines += [
+            f"- chunks are in the policy's **{space}** action space"
+            + (f" ({normalization.get('mode')} with the policy's statistics)" if normalization else ""),
+            f"- chunk: {config.get('horizon')} steps × {config.get('action_dim')} action dims "
+            f"({info.get('window', 'executed')} window); target: {config.get('target')} steps ahead",
+        ]
         policy = info.get("policy") or {}
         if policy:
-            lines += [f"- policy: `{policy.get('path')}` ({policy.get('type')}, n_obs_steps {policy.get('n_obs_steps')}, "
-                      f"horizon {policy.get('horizon')}, n_action_steps {policy.get('n_action_steps')})"]
+            lines += [
+                f"- policy: `{policy.get('path')}` ({policy.get('type')}, n_obs_steps {policy.get('n_obs_steps')}, "
+                f"horizon {policy.get('horizon')}, n_action_steps {policy.get('n_action_steps')})"
+            ]
     else:
         lines += ["- not recorded"]
-    lines += ["", "## Encoder", "", f"- kind: `{encoder.get('kind')}`, latent {encoder.get('latent_shape')} "
-              "(tokens × dim)", "", "## Model", "",
-              f"- architecture `{config.get('architecture')}`, d_model {config.get('d_model')}, "
-              f"{config.get('num_layers')} layers, {config.get('num_heads')} heads, proprio {config.get('proprio_dim')} dims",
-              ]
+    lines += [
+        "",
+        "## Encoder",
+        "",
+        f"- kind: `{encoder.get('kind')}`, latent {encoder.get('latent_shape')} (tokens × dim)",
+        "",
+        "## Model",
+        "",
+        f"- architecture `{config.get('architecture')}`, d_model {config.get('d_model')}, "
+        f"{config.get('num_layers')} layers, {config.get('num_heads')} heads, proprio {config.get('proprio_dim')} dims",
+    ]
     train = info.get("training") or {}
     if train:
-        lines += [f"- trained {train.get('steps')} steps, batch {train.get('batch_size')}, lr {train.get('lr')}; "
-                  f"final loss {_fmt(info.get('final_loss'))}"]
+        lines += [
+            f"- trained {train.get('steps')} steps, batch {train.get('batch_size')}, lr {train.get('lr')}; "
+            f"final loss {_fmt(info.get('final_loss'))}"
+        ]
     lines += ["", "## Diagnostics", ""]
     diag = info.get("diagnostics") or {}
     if diag:
         sens = diag.get("action_sensitivity") or {}
-        lines += [f"Measured on {diag.get('split', '?')} windows ({diag.get('windows', '?')}).", "",
-                  f"- action sensitivity: error with the real chunk {_fmt(sens.get('real_error'))}, with another "
-                  f"window's chunk {_fmt(sens.get('shuffled_error'))}, ratio **{_fmt(sens.get('ratio'))}** "
-                  "(≈ 1: the model ignores actions and cannot steer)", "",
-                  "| progress | windows | error |", "|---|---|---|"]
-        lines += [f"| {r['progress_from']:.1f}–{r['progress_to']:.1f} | {r['n']} | {_fmt(r['error'])} |"
-                  for r in diag.get("error_by_progress", [])]
+        lines += [
+            f"Measured on {diag.get('split', '?')} windows ({diag.get('windows', '?')}).",
+            "",
+            f"- action sensitivity: error with the real chunk {_fmt(sens.get('real_error'))}, with another "
+            f"window's chunk {_fmt(sens.get('shuffled_error'))}, ratio **{_fmt(sens.get('ratio'))}** "
+            "(≈ 1: the model ignores actions and cannot steer)",
+            "",
+            "| progress | windows | error |",
+            "|---|---|---|",
+        ]
+        lines += [
+            f"| {r['progress_from']:.1f}–{r['progress_to']:.1f} | {r['n']} | {_fmt(r['error'])} |"
+            for r in diag.get("error_by_progress", [])
+        ]
     else:
         lines += ["- none recorded"]
     return "\n".join(lines) + "\n"

@@ -23,8 +23,8 @@ from .configuration_dynamics import DynamicsConfig
 class DynamicsContext:
     """The observation-only part of the computation, reused by every gradient call of a chunk."""
 
-    tokens: torch.Tensor   # (B, N, D_enc) encoder tokens of o_t (for the residual prediction)
-    hidden: torch.Tensor   # (B, N + P, d) embedded ("full") or encoded ("cached") observation tokens
+    tokens: torch.Tensor  # (B, N, D_enc) encoder tokens of o_t (for the residual prediction)
+    hidden: torch.Tensor  # (B, N + P, d) embedded ("full") or encoded ("cached") observation tokens
 
 
 class LatentDynamicsModel(nn.Module):
@@ -35,17 +35,26 @@ class LatentDynamicsModel(nn.Module):
         n_obs = c.num_tokens + (1 if c.proprio_dim else 0)
         self.obs_pos = nn.Parameter(torch.zeros(1, n_obs, c.d_model))
         self.proprio_in = nn.Linear(c.proprio_dim, c.d_model) if c.proprio_dim else None
-        layer = lambda: nn.TransformerEncoderLayer(  # noqa: E731
-            c.d_model, c.num_heads, c.mlp_ratio * c.d_model, c.dropout, activation="gelu",
-            batch_first=True, norm_first=True)
+        layer = lambda: nn.TransformerEncoderLayer(
+            c.d_model,
+            c.num_heads,
+            c.mlp_ratio * c.d_model,
+            c.dropout,
+            activation="gelu",
+            batch_first=True,
+            norm_first=True,
+        )
         self.blocks = nn.TransformerEncoder(layer(), c.num_layers, enable_nested_tensor=False)
         if c.architecture == "full":
             # paper: each action step embedded, concatenated into ONE action token
-            self.action_in = nn.Sequential(nn.Linear(c.horizon * c.action_dim, c.d_model), nn.GELU(),
-                                           nn.Linear(c.d_model, c.d_model))
+            self.action_in = nn.Sequential(
+                nn.Linear(c.horizon * c.action_dim, c.d_model), nn.GELU(), nn.Linear(c.d_model, c.d_model)
+            )
             self.action_pos = nn.Parameter(torch.zeros(1, 1, c.d_model))
         else:
-            self.action_in = nn.Sequential(nn.Linear(c.action_dim, c.d_model), nn.GELU(), nn.Linear(c.d_model, c.d_model))
+            self.action_in = nn.Sequential(
+                nn.Linear(c.action_dim, c.d_model), nn.GELU(), nn.Linear(c.d_model, c.d_model)
+            )
             self.action_pos = nn.Parameter(torch.zeros(1, c.horizon, c.d_model))
             self.decoder = nn.ModuleList(CrossBlock(c) for _ in range(c.num_decoder_layers))
         self.norm_out = nn.LayerNorm(c.d_model)
@@ -68,11 +77,15 @@ class LatentDynamicsModel(nn.Module):
         h = self.token_in(tokens)  # (B, N, d)
         if self.proprio_in is not None:
             if proprio is None or proprio.shape[-1] != c.proprio_dim:
-                raise ValueError(f"this dynamics model needs a proprio vector of size {c.proprio_dim}; got "
-                                 f"{None if proprio is None else tuple(proprio.shape)}.")
+                raise ValueError(
+                    f"this dynamics model needs a proprio vector of size {c.proprio_dim}; got "
+                    f"{None if proprio is None else tuple(proprio.shape)}."
+                )
             if proprio.ndim != 2 or proprio.shape[0] != tokens.shape[0]:
-                raise ValueError(f"proprio must be (B, {c.proprio_dim}) for {tokens.shape[0]} observations; "
-                                 f"got {tuple(proprio.shape)}.")
+                raise ValueError(
+                    f"proprio must be (B, {c.proprio_dim}) for {tokens.shape[0]} observations; "
+                    f"got {tuple(proprio.shape)}."
+                )
             if not bool(torch.isfinite(proprio).all()):
                 raise ValueError("proprio contains NaN or inf; the context would be NaN: fix the state producer.")
             h = torch.cat([h, self.proprio_in(proprio)[:, None]], dim=1)  # (B, N+1, d)
@@ -138,7 +151,11 @@ class CrossBlock(nn.Module):
 
     def __init__(self, c: DynamicsConfig) -> None:
         super().__init__()
-        self.norm_q, self.norm_kv, self.norm_mlp = nn.LayerNorm(c.d_model), nn.LayerNorm(c.d_model), nn.LayerNorm(c.d_model)
+        self.norm_q, self.norm_kv, self.norm_mlp = (
+            nn.LayerNorm(c.d_model),
+            nn.LayerNorm(c.d_model),
+            nn.LayerNorm(c.d_model),
+        )
         self.attn = CrossAttention(c.d_model, c.num_heads, c.dropout)
         width = c.decoder_mlp_ratio * c.d_model
         self.mlp = nn.Sequential(nn.Linear(c.d_model, width), nn.GELU(), nn.Linear(width, c.d_model))

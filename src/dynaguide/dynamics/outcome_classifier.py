@@ -20,10 +20,10 @@ import torch.nn.functional as F
 @dataclass
 class OutcomeClassifierConfig:
     """Args:
-        feature_dim: size of the observation feature vector.
-        action_dim / horizon: the chunk (policy's normalised action space).
-        classes: outcome labels, in logit order.
-        hidden / depth: MLP width and number of hidden layers.
+    feature_dim: size of the observation feature vector.
+    action_dim / horizon: the chunk (policy's normalised action space).
+    classes: outcome labels, in logit order.
+    hidden / depth: MLP width and number of hidden layers.
     """
 
     feature_dim: int = 12

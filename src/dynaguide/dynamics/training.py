@@ -51,9 +51,15 @@ class DynamicsData:
         return out
 
     def subset(self, mask: torch.Tensor) -> "DynamicsData":
-        return DynamicsData(self.frame_tokens, self.obs_frame[mask], self.target_frame[mask], self.actions[mask],
-                            None if self.proprio is None else self.proprio[mask], self.progress[mask],
-                            self.episode[mask])
+        return DynamicsData(
+            self.frame_tokens,
+            self.obs_frame[mask],
+            self.target_frame[mask],
+            self.actions[mask],
+            None if self.proprio is None else self.proprio[mask],
+            self.progress[mask],
+            self.episode[mask],
+        )
 
 
 def sample_noise_levels(n: int, generator: torch.Generator, p: float = 0.05, max_k: int = 99) -> torch.Tensor:
@@ -63,8 +69,9 @@ def sample_noise_levels(n: int, generator: torch.Generator, p: float = 0.05, max
     return k.clamp(0, max_k).long()
 
 
-def noise_augment(actions: torch.Tensor, noise_scheduler, generator: torch.Generator,
-                  fraction: float = 0.5, p: float = 0.05) -> torch.Tensor:
+def noise_augment(
+    actions: torch.Tensor, noise_scheduler, generator: torch.Generator, fraction: float = 0.5, p: float = 0.05
+) -> torch.Tensor:
     """Noise a random ``fraction`` of the chunks with the policy's own forward process at k ~ Geom(p)."""
     b = actions.shape[0]
     max_k = noise_scheduler.config.num_train_timesteps - 1
@@ -81,8 +88,15 @@ def dynamics_loss(model: LatentDynamicsModel, batch: dict[str, torch.Tensor]) ->
 
 
 def train_dynamics(
-    config: DynamicsConfig, data: DynamicsData, noise_scheduler, train_config: TrainConfig, out_dir,
-    extra: dict | None = None, data_fingerprint: str | None = None, resume: bool = True, progress: bool = True,
+    config: DynamicsConfig,
+    data: DynamicsData,
+    noise_scheduler,
+    train_config: TrainConfig,
+    out_dir,
+    extra: dict | None = None,
+    data_fingerprint: str | None = None,
+    resume: bool = True,
+    progress: bool = True,
     noise_fraction: float = 0.5,
 ) -> LatentDynamicsModel:
     """Train a dynamics model on ``data``; writes the artifact ``<out_dir>/model`` and returns the EMA model."""
@@ -98,8 +112,14 @@ def train_dynamics(
         return batch
 
     def save(m, info):
-        save_artifact(Path(out_dir) / "model", "dynamics", config, m.state_dict(), data_fingerprint,
-                      {**(extra or {}), "step": info["step"], "final_loss": info["history"]["loss"][-1]})
+        save_artifact(
+            Path(out_dir) / "model",
+            "dynamics",
+            config,
+            m.state_dict(),
+            data_fingerprint,
+            {**(extra or {}), "step": info["step"], "final_loss": info["history"]["loss"][-1]},
+        )
 
     history = train(model, dynamics_loss, sample, train_config, out_dir, save, resume, progress, desc="dynamics")
     from ..artifact import load_artifact

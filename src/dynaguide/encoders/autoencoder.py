@@ -174,7 +174,9 @@ class AutoencoderEncoder(FrozenEncoder):
         """Encode and decode: float ``(B, 3, S, S)``."""
         return self.decode(self(images))
 
-    def save(self, directory: str | os.PathLike, data_fingerprint: str | None = None, extra: dict | None = None) -> Path:
+    def save(
+        self, directory: str | os.PathLike, data_fingerprint: str | None = None, extra: dict | None = None
+    ) -> Path:
         return save_artifact(
             directory, artifact_kind(self.name), self.config, self.autoencoder.state_dict(), data_fingerprint, extra
         )
@@ -309,17 +311,33 @@ def train_autoencoder(
 
     # Adam at a constant rate (weight decay 0, no EMA, no clipping): a resumed or extended run is
     # step-for-step the run it continues.
-    train_config = TrainConfig(steps=steps, batch_size=batch_size, lr=lr, schedule="constant", weight_decay=0.0,
-                               warmup_steps=0, grad_clip=0.0, ema_decay=None, checkpoint_every=checkpoint_every,
-                               log_every=1, seed=seed)
+    train_config = TrainConfig(
+        steps=steps,
+        batch_size=batch_size,
+        lr=lr,
+        schedule="constant",
+        weight_decay=0.0,
+        warmup_steps=0,
+        grad_clip=0.0,
+        ema_decay=None,
+        checkpoint_every=checkpoint_every,
+        log_every=1,
+        seed=seed,
+    )
     try:
-        history = train(model, loss_fn, sample, train_config, state_dir, save, resume, progress, desc="train autoencoder")
+        history = train(
+            model, loss_fn, sample, train_config, state_dir, save, resume, progress, desc="train autoencoder"
+        )
     finally:
         if out_dir is None:  # our own temporary directory: nothing of the caller's is in it
             shutil.rmtree(out_path, ignore_errors=True)
             shutil.rmtree(state_dir, ignore_errors=True)
     # Back to the default layout: a reloaded artifact then computes bit-identical tokens.
     model = model.to(memory_format=torch.contiguous_format).eval()
-    return AutoencoderTrainResult(encoder=AutoencoderEncoder(model), start_step=history["start_step"],
-                                  step=max(history["start_step"], steps), losses=list(history["loss"]),
-                                  path=Path(out_dir) if out_dir is not None else None)
+    return AutoencoderTrainResult(
+        encoder=AutoencoderEncoder(model),
+        start_step=history["start_step"],
+        step=max(history["start_step"], steps),
+        losses=list(history["loss"]),
+        path=Path(out_dir) if out_dir is not None else None,
+    )

@@ -1,4 +1,4 @@
-"""The frozen-encoder interface φ (method.md §1) and the factory that builds encoders by name.
+"""The frozen-encoder interface φ (docs/method.md) and the factory that builds encoders by name.
 
 A frozen encoder maps an observation to a grid of latent tokens ``(B, N, D)``. The dynamics model
 predicts such a grid and the guidance metric (Eq. 2) compares grids, so every encoder, whether

@@ -25,16 +25,29 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--data", required=True, help="episode file (.hdf5, robomimic layout)")
     p.add_argument("--obs-key", default="image", help="image observation key, uint8 (T, H, W, 3) (default: image)")
-    p.add_argument("--out", required=True, help="output artifact directory (refused if it holds files, unless --resume/--overwrite)")
-    p.add_argument("--steps", type=nonneg_int, default=800, help="total optimiser steps (default: 800, ~2-3 min on 2 cores)")
+    p.add_argument(
+        "--out",
+        required=True,
+        help="output artifact directory (refused if it holds files, unless --resume/--overwrite)",
+    )
+    p.add_argument(
+        "--steps", type=nonneg_int, default=800, help="total optimiser steps (default: 800, ~2-3 min on 2 cores)"
+    )
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint of --out if there is one")
-    p.add_argument("--overwrite", action="store_true",
-                   help="start over, replacing the encoder files in --out (other files there are kept)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start over, replacing the encoder files in --out (other files there are kept)",
+    )
     p.add_argument("--batch-size", type=positive_int, default=16)
     p.add_argument("--lr", type=positive_float, default=2e-3)
     p.add_argument("--seed", type=nonneg_int, default=0)
-    p.add_argument("--image-size", type=positive_int, default=None, help="training side in px (default: the frames' height)")
-    p.add_argument("--downsample", type=positive_int, default=8, help="latent grid = image size / downsample (default: 8)")
+    p.add_argument(
+        "--image-size", type=positive_int, default=None, help="training side in px (default: the frames' height)"
+    )
+    p.add_argument(
+        "--downsample", type=positive_int, default=8, help="latent grid = image size / downsample (default: 8)"
+    )
     p.add_argument("--base-channels", type=positive_int, default=16)
     p.add_argument("--latent-channels", type=positive_int, default=8, help="token dimension (default: 8)")
     p.add_argument("--latent-l2", type=nonneg_float, default=0.0, help="weight of the mean(z^2) penalty (default: 0)")
@@ -42,7 +55,9 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--max-images", type=positive_int, default=None, help="cap on the number of training frames")
     p.add_argument("--checkpoint-every", type=positive_int, default=100)
     p.add_argument(
-        "--threads", type=threads, default=None,
+        "--threads",
+        type=threads,
+        default=None,
         help="torch CPU threads (default: torch's choice; 1 is often faster on a busy shared machine)",
     )
     p.set_defaults(func=cmd_train_encoder)
@@ -62,7 +77,9 @@ def load_frames(path: str, obs_key: str, every: int = 1, max_images: int | None 
         if isinstance(error, FileNotFoundError):
             raise
         # h5py's message for a truncated or damaged file is an OSError with its C-library text
-        raise ValueError(f"--data {path} cannot be read as an HDF5 episode file ({error}); it is truncated or damaged.") from error
+        raise ValueError(
+            f"--data {path} cannot be read as an HDF5 episode file ({error}); it is truncated or damaged."
+        ) from error
     with reader:
         if len(reader) == 0:
             raise ValueError(f"{path} holds no episodes.")

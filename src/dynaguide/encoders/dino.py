@@ -1,4 +1,4 @@
-"""DINOv2 patch tokens as the frozen encoder φ (method.md §1), through transformers, never torch.hub.
+"""DINOv2 patch tokens as the frozen encoder φ (docs/method.md), through transformers, never torch.hub.
 
 The paper uses DINOv2 ViT-S/14 at 224 px: 16×16 = 256 patch tokens × 384, the *layer-normed* patch
 tokens (hub ``x_norm_patchtokens``), not CLS. transformers' ``Dinov2Model`` applies the final
@@ -38,8 +38,8 @@ SIDECAR = "dynaguide_encoder.json"
 
 def _transformers():
     # transformers imports torchvision whenever it is installed; a wheel whose compiled ops do not load
-    # beside this torch would fail that import (see dynaguide.adapters.torchvision_compat)
-    from dynaguide.adapters.torchvision_compat import ensure_torchvision_importable
+    # beside this torch would fail that import (see dynaguide.torchvision_compat)
+    from dynaguide.torchvision_compat import ensure_torchvision_importable
 
     ensure_torchvision_importable()
     try:
@@ -81,9 +81,7 @@ def _backbone_classes(model_type: str):
         return tf.Dinov2Config, tf.Dinov2Model
     if model_type == "dinov2_with_registers":
         return tf.Dinov2WithRegistersConfig, tf.Dinov2WithRegistersModel
-    raise ValueError(
-        f"Unsupported backbone model_type '{model_type}': expected 'dinov2' or 'dinov2_with_registers'."
-    )
+    raise ValueError(f"Unsupported backbone model_type '{model_type}': expected 'dinov2' or 'dinov2_with_registers'.")
 
 
 class DinoEncoder(FrozenEncoder):

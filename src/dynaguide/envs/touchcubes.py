@@ -182,7 +182,7 @@ def render_states(states: np.ndarray, config: TouchCubesConfig | None = None) ->
         raise ValueError(f"states must have shape (12,) or (B, 12) (see module docstring), got {states.shape}")
     states = states[None] if single else states
     S = cfg.image_size
-    coords = ((np.arange(S, dtype=np.float32) + 0.5) * (2.0 / S) - 1.0)  # (S,) pixel-centre x of each column
+    coords = (np.arange(S, dtype=np.float32) + 0.5) * (2.0 / S) - 1.0  # (S,) pixel-centre x of each column
     xs, ys = coords, -coords  # row i has y = -coords[i]
     pos = states[:, 0:2]
     centres = states[:, 4:12].reshape(-1, 4, 2)
@@ -460,8 +460,8 @@ def _bezier(control: np.ndarray, n: int) -> np.ndarray:
 def resample_arc_length(path: np.ndarray, spacing: float) -> np.ndarray:
     """Points at arc lengths spacing, 2*spacing, ... along a dense polyline, ending at its end.
 
-    Constant spacing = constant target speed, which is what made the toy demos learnable
-    (docs/toy-feasibility.md). The start point itself is not included.
+    Constant spacing = constant target speed along the path, so demos of every colour move alike.
+    The start point itself is not included.
     """
     seg = np.linalg.norm(np.diff(path, axis=0), axis=1)
     arc = np.concatenate([[0.0], np.cumsum(seg)])  # (n,)
@@ -694,9 +694,7 @@ def collect_demos(
             actions = np.empty((B, T_max, ACTION_DIM), dtype=np.float32)
             lengths = np.zeros(B, dtype=np.int64)
             for t in range(env_config.max_steps):
-                act = np.stack(
-                    [expert.act(plans[b], t, env._centres[b, target_of[i]]) for b, i in enumerate(pending)]
-                )
+                act = np.stack([expert.act(plans[b], t, env._centres[b, target_of[i]]) for b, i in enumerate(pending)])
                 running = ~env.done
                 images[running, t] = obs["image"][running]
                 states[running, t] = obs["state"][running]

@@ -48,9 +48,7 @@ def target_labels(row: Mapping[str, Any]) -> list[str]:
     return [row["target"]] if row["target"] in row["distribution"] else []
 
 
-def markdown_table(
-    rows: Rows, labels: Sequence[str] | None = None, digits: int = 2
-) -> str:
+def markdown_table(rows: Rows, labels: Sequence[str] | None = None, digits: int = 2) -> str:
     """One line per run, one column per label, cells ``"0.82 ± 0.03"``; success cells in bold."""
     rows = _as_rows(rows)
     labels = list(labels) if labels is not None else all_labels(rows)
@@ -93,7 +91,7 @@ def bar_plot(
     bar_width = group_width / n_labels
     fig_width = min(max(4.5, 1.0 + n_runs * (0.26 * n_labels + 0.45)), 40.0)
     fig, ax = plt.subplots(figsize=(fig_width, 4.2), dpi=110)
-    for g, (run, row) in enumerate(rows.items()):
+    for g, (_run, row) in enumerate(rows.items()):
         success = set(target_labels(row))
         for j, label in enumerate(labels):
             p = row["distribution"].get(label)
@@ -102,10 +100,16 @@ def bar_plot(
             x = g - group_width / 2 + (j + 0.5) * bar_width
             is_target = label in success
             ax.bar(
-                x, p, width=bar_width * 0.92, color=colours[label],
+                x,
+                p,
+                width=bar_width * 0.92,
+                color=colours[label],
                 alpha=1.0 if is_target or not success else 0.45,
-                edgecolor="black" if is_target else "none", linewidth=1.6 if is_target else 0.0,
-                yerr=row["stderr"][label], capsize=2, error_kw={"elinewidth": 0.9, "ecolor": "0.2"},
+                edgecolor="black" if is_target else "none",
+                linewidth=1.6 if is_target else 0.0,
+                yerr=row["stderr"][label],
+                capsize=2,
+                error_kw={"elinewidth": 0.9, "ecolor": "0.2"},
             )
             if is_target:
                 ax.text(x, min(p + row["stderr"][label], 1.0) + 0.02, f"{p:.2f}", ha="center", va="bottom", fontsize=7)
@@ -120,8 +124,14 @@ def bar_plot(
         ax.spines[side].set_visible(False)
     handles = [Patch(color=colours[label], label=label) for label in labels]
     handles.append(Patch(facecolor="white", edgecolor="black", linewidth=1.6, label="target"))
-    ax.legend(handles=handles, fontsize=7, ncol=min(len(handles), 6), loc="upper center",
-              bbox_to_anchor=(0.5, -0.2), frameon=False)
+    ax.legend(
+        handles=handles,
+        fontsize=7,
+        ncol=min(len(handles), 6),
+        loc="upper center",
+        bbox_to_anchor=(0.5, -0.2),
+        frameon=False,
+    )
     ax.set_title(title or "first-behaviour distribution (± standard error)", fontsize=10)
     fig.tight_layout()
     path = Path(path)
@@ -149,8 +159,10 @@ def pivot(rows: Rows, column_of) -> tuple[list[str], list[str], dict[tuple[str, 
     for run, row in rows.items():
         t, c = str(row["target"]), column_of(row)
         if (t, c) in cells:
-            raise ValueError(f"runs {cells[(t, c)].get('_run')!r} and {run!r} both fall in cell ({t!r}, {c!r}); "
-                             "give column_of a way to tell them apart.")
+            raise ValueError(
+                f"runs {cells[(t, c)].get('_run')!r} and {run!r} both fall in cell ({t!r}, {c!r}); "
+                "give column_of a way to tell them apart."
+            )
         cells[(t, c)] = {**row, "_run": run}
         targets += [t] if t not in targets else []
         columns += [c] if c not in columns else []
@@ -174,8 +186,10 @@ def pivot_table(rows: Rows, column_of, digits: int = 2) -> str:
             out.append(f"**{cell}**" if float(r["success"]) == best else cell)
         lines.append(f"| {t} | " + " | ".join(out) + " |")
     n = sorted({int(r["n_rollouts"]) for r in cells.values()})
-    return "\n".join(lines) + f"\n\nn = {', '.join(map(str, n))} rollouts per cell; success = the first behaviour is a " \
+    return (
+        "\n".join(lines) + f"\n\nn = {', '.join(map(str, n))} rollouts per cell; success = the first behaviour is a "
         "target (rows without a target label show –). Bold: the best in the row.\n"
+    )
 
 
 def pivot_plot(rows: Rows, column_of, path: str | os.PathLike, title: str | None = None) -> Path:
@@ -185,8 +199,14 @@ def pivot_plot(rows: Rows, column_of, path: str | os.PathLike, title: str | None
     return grouped_bars(targets, columns, values, path, title)
 
 
-def grouped_bars(groups: Sequence[str], bars: Sequence[str], values: Mapping[tuple[str, str], tuple[float, float]],
-                 path: str | os.PathLike, title: str | None = None, ylabel: str = "success") -> Path:
+def grouped_bars(
+    groups: Sequence[str],
+    bars: Sequence[str],
+    values: Mapping[tuple[str, str], tuple[float, float]],
+    path: str | os.PathLike,
+    title: str | None = None,
+    ylabel: str = "success",
+) -> Path:
     """One group per ``groups`` entry, one bar per ``bars`` entry: ``values[(group, bar)] = (value, error)``."""
     import matplotlib
 
@@ -200,9 +220,16 @@ def grouped_bars(groups: Sequence[str], bars: Sequence[str], values: Mapping[tup
         cells = [(i, values[(g, b)]) for i, g in enumerate(groups) if (g, b) in values]
         if not cells:
             continue
-        ax.bar([i - 0.4 + (j + 0.5) * width for i, _ in cells], [v for _, (v, _) in cells], width=width * 0.92,
-               color=cmap(j % cmap.N), label=b, yerr=[e for _, (_, e) in cells], capsize=2,
-               error_kw={"elinewidth": 0.9, "ecolor": "0.2"})
+        ax.bar(
+            [i - 0.4 + (j + 0.5) * width for i, _ in cells],
+            [v for _, (v, _) in cells],
+            width=width * 0.92,
+            color=cmap(j % cmap.N),
+            label=b,
+            yerr=[e for _, (_, e) in cells],
+            capsize=2,
+            error_kw={"elinewidth": 0.9, "ecolor": "0.2"},
+        )
     ax.set_xticks(range(len(groups)), groups, fontsize=8)
     ax.set_ylim(0, 1.05)
     ax.set_ylabel(ylabel)
@@ -280,4 +307,3 @@ def cmd_eval_report(args: argparse.Namespace) -> int:
     if args.plot is not None:
         print(f"plot: {bar_plot(rows, args.plot, title=args.title)}")
     return 0
-

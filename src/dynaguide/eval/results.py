@@ -107,7 +107,9 @@ class ResultsFile:
         try:
             data = json.loads(self.path.read_bytes())
         except (json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise ValueError(f"'{self.path}' is not valid JSON ({e}); move it away to start a fresh results file.") from e
+            raise ValueError(
+                f"'{self.path}' is not valid JSON ({e}); move it away to start a fresh results file."
+            ) from e
         if not isinstance(data, dict) or data.get("format") != FORMAT or not isinstance(data.get("runs"), dict):
             raise ValueError(
                 f"'{self.path}' is not a dynaguide results file (expected {{'format': '{FORMAT}', 'runs': {{...}}}}); "
@@ -175,8 +177,15 @@ def validate_row(row: Mapping[str, Any], run: str = "?") -> None:
         raise ValueError(f"results row {run!r}: distribution and stderr must be dicts over the same labels.")
     for label, p in dist.items():
         s = se[label]
-        if not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0 or not isinstance(s, (int, float)) or not math.isfinite(s):
-            raise ValueError(f"results row {run!r}: fraction of {label!r} must be in [0, 1] with a finite stderr, got {p}.")
+        if (
+            not isinstance(p, (int, float))
+            or not 0.0 <= p <= 1.0
+            or not isinstance(s, (int, float))
+            or not math.isfinite(s)
+        ):
+            raise ValueError(
+                f"results row {run!r}: fraction of {label!r} must be in [0, 1] with a finite stderr, got {p}."
+            )
     if row.get("provenance") is not None and not isinstance(row["provenance"], Mapping):
         raise ValueError(f"results row {run!r}: provenance must be an object (or null), got {row['provenance']!r:.60}.")
     if isinstance(row["n_rollouts"], bool) or not isinstance(row["n_rollouts"], int) or row["n_rollouts"] < 1:

@@ -2,7 +2,7 @@
 
 The harness talks to environments and policies only through the ``VecEnv`` and ``ChunkPolicy``
 protocols of ``docs/interfaces.md``. One rollout follows the CALVIN protocol of the paper
-(method.md, section 5): it runs until the environment reports ``done`` (the first behaviour, in the
+(the paper's protocol, docs/results.md): it runs until the environment reports ``done`` (the first behaviour, in the
 environments we ship) or until ``env.max_steps``; its label is the first behaviour the detector
 reported, or ``"none"``. An environment may also report ``"invalid"`` (its state broke; the play
 table does): that rollout is labelled ``"invalid"`` whatever it did before, and an environment
@@ -177,8 +177,17 @@ def rollout(
             padded = [batch[i % n_real] for i in range(num_envs)]
             record = [first + i < record_video for i in range(n_real)]
             out = _run_batch(
-                env, policy, padded, n_real, record, max_steps, behaviours,
-                n_obs_steps, n_action_steps, timing, bar,
+                env,
+                policy,
+                padded,
+                n_real,
+                record,
+                max_steps,
+                behaviours,
+                n_obs_steps,
+                n_action_steps,
+                timing,
+                bar,
             )
             batch_labels, batch_steps, batch_videos = out
             labels[first : first + n_real] = batch_labels
@@ -374,7 +383,9 @@ def _check_outcome(image: Any, num_envs: int) -> np.ndarray | None:
 
 def _check_obs(obs: Any, num_envs: int, where: str) -> dict[str, np.ndarray]:
     if not isinstance(obs, dict) or not obs:
-        raise TypeError(f"{where} must return a non-empty dict of arrays with a leading env axis, got {type(obs).__name__}.")
+        raise TypeError(
+            f"{where} must return a non-empty dict of arrays with a leading env axis, got {type(obs).__name__}."
+        )
     for key, value in obs.items():
         if not isinstance(value, np.ndarray) or value.ndim < 1 or value.shape[0] != num_envs:
             raise ValueError(
@@ -387,7 +398,9 @@ def _check_obs(obs: Any, num_envs: int, where: str) -> dict[str, np.ndarray]:
 def _check_done(done: Any, num_envs: int) -> np.ndarray:
     done = np.asarray(done)
     if done.shape != (num_envs,) or done.dtype != np.bool_:
-        raise ValueError(f"env.step(...)[1] (done) must be a bool array of shape ({num_envs},), got {done.dtype} {done.shape}.")
+        raise ValueError(
+            f"env.step(...)[1] (done) must be a bool array of shape ({num_envs},), got {done.dtype} {done.shape}."
+        )
     return done
 
 

@@ -1,4 +1,4 @@
-"""Behaviour distributions with standard errors, as the paper reports them (method.md, section 5).
+"""Behaviour distributions with standard errors, as the paper reports them (docs/results.md).
 
 For label ``l`` and seed group ``s`` (e.g. one independently trained base policy) with ``n_s``
 rollouts, the per-seed fraction is ``p_s(l) = #{rollouts of s labelled l} / n_s``. Then::

@@ -154,8 +154,12 @@ def write_gif(frames: np.ndarray, path: str | os.PathLike, fps: float = 10.0, ho
 
 
 def save_rollout_gif(
-    result: RolloutResult, path: str | os.PathLike, fps: float = 10.0, target: str | None = None,
-    max_rollouts: int = 4, scale: int = 1,
+    result: RolloutResult,
+    path: str | os.PathLike,
+    fps: float = 10.0,
+    target: str | None = None,
+    max_rollouts: int = 4,
+    scale: int = 1,
 ) -> Path:
     """Tile the first ``max_rollouts`` recorded rollouts of ``result`` and write them as a GIF."""
     if not result.videos:

@@ -24,8 +24,15 @@ def demo_runs(target: str, settings: dict):
 
     return [
         ToyRun("base", "base"),
-        ToyRun(f"dynaguide-scene-{target}", "dynaguide", (target,), scale=settings["latent_scale"], repeats=4,
-               sigma=settings["sigma"], goals="scene"),
+        ToyRun(
+            f"dynaguide-scene-{target}",
+            "dynaguide",
+            (target,),
+            scale=settings["latent_scale"],
+            repeats=4,
+            sigma=settings["sigma"],
+            goals="scene",
+        ),
         ToyRun(f"classifier-{target}", "classifier", (target,), scale=settings["classifier_scale"], repeats=4),
     ]
 
@@ -42,18 +49,29 @@ def cmd_demo(args) -> int:
         raise ValueError(f"--target must be one of {list(BEHAVIOURS)}, got {args.target!r}.")
     out = check_out_dir(args.out, args.resume, args.overwrite)
     root = Path(args.models)
-    missing = [a for a in ARTIFACTS if not (root / a / "config.json").exists()] + \
-        [f for f in (GOALS, "settings.json") if not (root / f).exists()]
+    missing = [a for a in ARTIFACTS if not (root / a / "config.json").exists()] + [
+        f for f in (GOALS, "settings.json") if not (root / f).exists()
+    ]
     if missing:
-        raise FileNotFoundError(f"demo models missing under {root}: {missing}. Regenerate them with "
-                                "`dynaguide touchcubes-train` then `dynaguide touchcubes-export --dest DIR`.")
+        raise FileNotFoundError(
+            f"demo models missing under {root}: {missing}. Regenerate them with "
+            "`dynaguide touchcubes-train` then `dynaguide touchcubes-export --dest DIR`."
+        )
     settings = read_settings(root / "settings.json")
     if args.threads:
         torch.set_num_threads(args.threads)
     t0 = time.time()
     models = ToyModels.load(root)
-    evaluate(models, demo_runs(args.target, settings), out, n_rollouts=args.rollouts, seed_base=args.seed_base,
-             num_envs=args.rollouts, command="dynaguide " + " ".join(sys.argv[1:]), recompute=args.overwrite)
+    evaluate(
+        models,
+        demo_runs(args.target, settings),
+        out,
+        n_rollouts=args.rollouts,
+        seed_base=args.seed_base,
+        num_envs=args.rollouts,
+        command="dynaguide " + " ".join(sys.argv[1:]),
+        recompute=args.overwrite,
+    )
     print((out / "results.md").read_text())
     print(f"demo finished in {time.time() - t0:.0f} s: {out}/results.json, {out}/distribution.png, {out}/videos/*.gif")
     return 0
@@ -75,10 +93,16 @@ def read_settings(path: Path) -> dict:
         raise ValueError(f"'{path}' must be a JSON object with {list(SETTINGS)}; re-export the models.")
     for key in SETTINGS:
         value = settings.get(key)
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or \
-                (key == "sigma" and value <= 0):
-            raise ValueError(f"'{path}': {key!r} must be a finite number{' > 0' if key == 'sigma' else ''}, "
-                             f"got {value!r}; re-export the models.")
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+            or (key == "sigma" and value <= 0)
+        ):
+            raise ValueError(
+                f"'{path}': {key!r} must be a finite number{' > 0' if key == 'sigma' else ''}, "
+                f"got {value!r}; re-export the models."
+            )
     return settings
 
 
@@ -100,18 +124,29 @@ def cmd_export(args) -> int:
     check_out_dir(dst, overwrite=args.overwrite, option="--dest")
     ToyModels.load(src)  # every model loads and fits its config (raises naming what is wrong)
     if not (src / GOALS).is_file():
-        raise FileNotFoundError(f"no goal bank at '{src / GOALS}'; run `dynaguide touchcubes-train --root {src}` first.")
+        raise FileNotFoundError(
+            f"no goal bank at '{src / GOALS}'; run `dynaguide touchcubes-train --root {src}` first."
+        )
     goals = load_goal_bank(src / GOALS)
     copies = []
     for a in ARTIFACTS:
         if not (src / a / "config.json").is_file():
-            raise FileNotFoundError(f"no trained model at '{src / a}'; run `dynaguide touchcubes-train --root {src}` first.")
+            raise FileNotFoundError(
+                f"no trained model at '{src / a}'; run `dynaguide touchcubes-train --root {src}` first."
+            )
         copies.append((a, *read_artifact(src / a)))
     for a, meta, state in copies:  # all checked: now write
         save_artifact(dst / a, meta["kind"], meta["config"], state, meta.get("data_fingerprint"), meta.get("extra"))
     save_goal_bank(dst / GOALS, goals)
-    atomic_write_json(dst / "settings.json", {"latent_scale": args.latent_scale, "sigma": args.sigma,
-                                              "classifier_scale": args.classifier_scale, "source": str(src)})
+    atomic_write_json(
+        dst / "settings.json",
+        {
+            "latent_scale": args.latent_scale,
+            "sigma": args.sigma,
+            "classifier_scale": args.classifier_scale,
+            "source": str(src),
+        },
+    )
     print(f"exported {src} -> {dst}")
     return 0
 
@@ -120,20 +155,26 @@ def add_commands(subparsers) -> None:
     from ..argtypes import finite_float, nonneg_int, positive_float, positive_int, threads
 
     p = subparsers.add_parser("demo", help="run the touch-cubes toy end to end on the shipped models")
-    p.add_argument("--out", default="out/demo", help="output directory (refused if it holds files, unless --resume/--overwrite)")
+    p.add_argument(
+        "--out", default="out/demo", help="output directory (refused if it holds files, unless --resume/--overwrite)"
+    )
     p.add_argument("--target", default="blue", help="colour to steer toward: blue, red, green or yellow")
     p.add_argument("--rollouts", type=positive_int, default=100, help="rollouts per method (same scenes for each)")
     p.add_argument("--seed-base", type=nonneg_int, default=500_000)
     p.add_argument("--models", default=str(ASSETS), help="directory of the toy artifacts")
     p.add_argument("--threads", type=threads, default=0)
     p.add_argument("--resume", action="store_true", help="keep finished runs already in --out")
-    p.add_argument("--overwrite", action="store_true",
-                   help="recompute every run and replace the demo's own files in --out (other files are kept)")
+    p.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="recompute every run and replace the demo's own files in --out (other files are kept)",
+    )
     p.set_defaults(func=cmd_demo)
-    p = subparsers.add_parser("touchcubes-export", help="copy trained toy models to a directory (e.g. the package assets)")
+    p = subparsers.add_parser(
+        "touchcubes-export", help="copy trained toy models to a directory (e.g. the package assets)"
+    )
     p.add_argument("--root", default="runs/touchcubes", help="the toy's training directory")
-    p.add_argument("--dest", required=True,
-                   help=f"destination directory (the demo's shipped models are {ASSETS})")
+    p.add_argument("--dest", required=True, help=f"destination directory (the demo's shipped models are {ASSETS})")
     p.add_argument("--overwrite", action="store_true", help="replace the exported files in a non-empty --dest")
     p.add_argument("--latent-scale", type=finite_float, required=True)
     p.add_argument("--sigma", type=positive_float, required=True)

@@ -35,8 +35,15 @@ from ..dynamics.encoded import EncodedDynamics, load_dynamics_model
 from ..dynamics.modeling_dynamics import LatentDynamicsModel
 from ..dynamics.outcome_classifier import OutcomeClassifier, OutcomeClassifierConfig
 from ..dynamics.training import DynamicsData, noise_augment, train_dynamics
-from ..envs.touchcubes import BEHAVIOURS, TouchCubesConfig, TouchCubesVecEnv, absolute_to_relative, collect_demos, relative_to_absolute
-from ..guidance import GoalSet, ObjectiveGuide, SamplerConfig, classifier_objective, dynamics_objective
+from ..envs.touchcubes import (
+    BEHAVIOURS,
+    TouchCubesConfig,
+    TouchCubesVecEnv,
+    absolute_to_relative,
+    collect_demos,
+    relative_to_absolute,
+)
+from ..guidance import DynaGuide, GoalSet, GuidanceConfig, ObjectiveGuide, SamplerConfig, classifier_objective
 from ..guidance.goal_bank import FILE as GOALS_FILE, LEGACY_FILE as LEGACY_GOALS_FILE, load_goal_bank, save_goal_bank
 from ..policy import DiffusionPolicy, PolicyConfig, PolicyRunner, load_policy, train_policy
 from ..train_state import STATE_FILE, check_no_legacy, read_train_info
@@ -61,19 +68,36 @@ class ToyConfig:
     horizon: int = 16
     n_action_steps: int = 8
     down_dims: tuple[int, ...] = (32, 64, 128)
-    policy: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=32000, batch_size=64, lr=1e-3, warmup_steps=200, checkpoint_every=500))
-    classifier: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=6000, batch_size=256, lr=1e-3, ema_decay=None, checkpoint_every=2000))
+    policy: TrainConfig = dataclasses.field(
+        default_factory=lambda: TrainConfig(steps=32000, batch_size=64, lr=1e-3, warmup_steps=200, checkpoint_every=500)
+    )
+    classifier: TrainConfig = dataclasses.field(
+        default_factory=lambda: TrainConfig(steps=6000, batch_size=256, lr=1e-3, ema_decay=None, checkpoint_every=2000)
+    )
     encoder_steps: int = 1500
-    dynamics: TrainConfig = dataclasses.field(default_factory=lambda: TrainConfig(steps=3000, batch_size=64, lr=1e-3, checkpoint_every=500))
+    dynamics: TrainConfig = dataclasses.field(
+        default_factory=lambda: TrainConfig(steps=3000, batch_size=64, lr=1e-3, checkpoint_every=500)
+    )
     dynamics_d_model: int = 128
     goals_per_target: int = 20
 
     @classmethod
     def tiny(cls, root: str) -> "ToyConfig":
-        small = lambda steps, bs: TrainConfig(steps=steps, batch_size=bs, lr=2e-3, warmup_steps=5, checkpoint_every=steps, log_every=5)  # noqa: E731
-        return cls(root=root, train_episodes=48, heldout_episodes=24, down_dims=(16, 32), policy=small(30, 16),
-                   classifier=small(30, 32), encoder_steps=20, dynamics=small(20, 16), dynamics_d_model=32,
-                   goals_per_target=4)
+        small = lambda steps, bs: TrainConfig(
+            steps=steps, batch_size=bs, lr=2e-3, warmup_steps=5, checkpoint_every=steps, log_every=5
+        )
+        return cls(
+            root=root,
+            train_episodes=48,
+            heldout_episodes=24,
+            down_dims=(16, 32),
+            policy=small(30, 16),
+            classifier=small(30, 32),
+            encoder_steps=20,
+            dynamics=small(20, 16),
+            dynamics_d_model=32,
+            goals_per_target=4,
+        )
 
     def path(self, name: str) -> Path:
         return Path(self.root) / name
@@ -113,34 +137,65 @@ def classifier_features(agent_pos: np.ndarray, state: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------- pipeline steps
 def collect(cfg: ToyConfig, progress: bool = True) -> None:
     env_config = TouchCubesConfig(image_size=cfg.image_size)
-    for name, n, seed in (("train.hdf5", cfg.train_episodes, cfg.seed), ("heldout.hdf5", cfg.heldout_episodes, cfg.seed + 1)):
+    for name, n, seed in (
+        ("train.hdf5", cfg.train_episodes, cfg.seed),
+        ("heldout.hdf5", cfg.heldout_episodes, cfg.seed + 1),
+    ):
         path = cfg.path(name)
         if path.exists():
             continue
-        with EpisodeWriter(path, "touchcubes", {**env_config.to_dict(), "collection": {"seed": seed}}, resume=True) as w:
+        with EpisodeWriter(
+            path, "touchcubes", {**env_config.to_dict(), "collection": {"seed": seed}}, resume=True
+        ) as w:
             from tqdm.auto import tqdm
 
-            for demo in tqdm(collect_demos(n, seed, env_config, start=len(w)), total=n, initial=len(w),
-                             desc=f"collect {name}", disable=not progress):
+            for demo in tqdm(
+                collect_demos(n, seed, env_config, start=len(w)),
+                total=n,
+                initial=len(w),
+                desc=f"collect {name}",
+                disable=not progress,
+            ):
                 # the privileged state is stored as an observation too, so windows can serve it as features
-                w.add_episode(demo.actions, {**demo.obs, "state": demo.states}, demo.states, demo.commanded, demo.detected)
+                w.add_episode(
+                    demo.actions, {**demo.obs, "state": demo.states}, demo.states, demo.commanded, demo.detected
+                )
 
 
 def policy_config(cfg: ToyConfig) -> PolicyConfig:
-    return PolicyConfig(action_dim=2, horizon=cfg.horizon, n_obs_steps=2, n_action_steps=cfg.n_action_steps,
-                        image_keys=(), lowdim_keys=("agent_pos", "rel_state"), lowdim_dims=(2, 10),
-                        down_dims=cfg.down_dims)
+    return PolicyConfig(
+        action_dim=2,
+        horizon=cfg.horizon,
+        n_obs_steps=2,
+        n_action_steps=cfg.n_action_steps,
+        image_keys=(),
+        lowdim_keys=("agent_pos", "rel_state"),
+        lowdim_dims=(2, 10),
+        down_dims=cfg.down_dims,
+    )
 
 
 def windows(cfg: ToyConfig, name: str = "train.hdf5", horizon: int | None = None) -> WindowIndex:
-    return WindowIndex(EpisodeReader(cfg.path(name)), ["image", "agent_pos", "state"], n_obs_steps=2,
-                       horizon=horizon or cfg.horizon, target="segment_end", target_key="image")
+    return WindowIndex(
+        EpisodeReader(cfg.path(name)),
+        ["image", "agent_pos", "state"],
+        n_obs_steps=2,
+        horizon=horizon or cfg.horizon,
+        target="segment_end",
+        target_key="image",
+    )
 
 
 def train_toy_policy(cfg: ToyConfig, progress: bool = True) -> DiffusionPolicy:
-    return train_policy(policy_config(cfg), windows(cfg), cfg.policy, cfg.path("policy"),
-                        window_transform=window_features, data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
-                        progress=progress)
+    return train_policy(
+        policy_config(cfg),
+        windows(cfg),
+        cfg.policy,
+        cfg.path("policy"),
+        window_transform=window_features,
+        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
+        progress=progress,
+    )
 
 
 GOAL_KEY = "goal"  # the goal-conditioned baselines' goal: φ(goal frame) flattened, the same φ as the goal banks
@@ -153,12 +208,20 @@ def train_goal_policy(cfg: ToyConfig, encoder, step: str = "gc", progress: bool 
 
     w = windows(cfg)
     frame_goals = encode_frame_goals(w, encoder)
-    goals = GoalWindows(w, frame_goals, GoalWindowsConfig(GOAL_KEY, GOAL_MODES[step], seed=cfg.seed),
-                        base_transform=window_features)
+    goals = GoalWindows(
+        w, frame_goals, GoalWindowsConfig(GOAL_KEY, GOAL_MODES[step], seed=cfg.seed), base_transform=window_features
+    )
     config = goal_conditioned_config(policy_config(cfg), goals.goal_dim, GOAL_KEY, goal_dropout=GOAL_DROPOUT)
-    return train_policy(config, w, cfg.policy, cfg.path(step), window_transform=goals,
-                        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress,
-                        extra={"goal_mode": GOAL_MODES[step]})
+    return train_policy(
+        config,
+        w,
+        cfg.policy,
+        cfg.path(step),
+        window_transform=goals,
+        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
+        progress=progress,
+        extra={"goal_mode": GOAL_MODES[step]},
+    )
 
 
 def _normalised_chunks(policy: DiffusionPolicy, batch: dict[str, Any]) -> torch.Tensor:
@@ -180,14 +243,32 @@ def train_classifier(cfg: ToyConfig, policy: DiffusionPolicy, progress: bool = T
         b = w.get(idx)
         a = noise_augment(_normalised_chunks(policy, b), scheduler, g)
         feats = classifier_features(b["obs/agent_pos"][:, -1], b["obs/state"][:, -1])
-        return {"features": torch.as_tensor(feats), "actions": a, "label": torch.as_tensor(labels[w.window_episode[idx]])}
+        return {
+            "features": torch.as_tensor(feats),
+            "actions": a,
+            "label": torch.as_tensor(labels[w.window_episode[idx]]),
+        }
 
     def save(m, info):
-        save_artifact(cfg.path("classifier") / "model", "outcome_classifier", config, m.state_dict(),
-                      dataset_fingerprint(cfg.path("train.hdf5")), {"step": info["step"]})
+        save_artifact(
+            cfg.path("classifier") / "model",
+            "outcome_classifier",
+            config,
+            m.state_dict(),
+            dataset_fingerprint(cfg.path("train.hdf5")),
+            {"step": info["step"]},
+        )
 
-    train(model, lambda m, b: m.loss(b), sample, cfg.classifier, cfg.path("classifier"), save, progress=progress,
-          desc="classifier")
+    train(
+        model,
+        lambda m, b: m.loss(b),
+        sample,
+        cfg.classifier,
+        cfg.path("classifier"),
+        save,
+        progress=progress,
+        desc="classifier",
+    )
     return load_classifier(cfg.path("classifier") / "model")
 
 
@@ -202,9 +283,16 @@ def train_encoder(cfg: ToyConfig, progress: bool = True):
     from ..encoders.autoencoder import AutoencoderConfig, train_autoencoder
 
     frames = windows(cfg).load()["image"]
-    train_autoencoder(frames, AutoencoderConfig(image_size=cfg.image_size), cfg.encoder_steps, batch_size=32,
-                      out_dir=cfg.path("encoder"), seed=cfg.seed, data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
-                      progress=progress)
+    train_autoencoder(
+        frames,
+        AutoencoderConfig(image_size=cfg.image_size),
+        cfg.encoder_steps,
+        batch_size=32,
+        out_dir=cfg.path("encoder"),
+        seed=cfg.seed,
+        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
+        progress=progress,
+    )
     return load_toy_encoder(cfg)
 
 
@@ -227,24 +315,49 @@ def dynamics_data(cfg: ToyConfig, policy: DiffusionPolicy, encoder, name: str = 
     start, last = w.starts[ep], w.starts[ep] + w.lengths[ep] - 1
     b = w.get(np.arange(len(w)))
     return DynamicsData(
-        frame_tokens=tokens, obs_frame=torch.as_tensor(start + t), target_frame=torch.as_tensor(last),
-        actions=_normalised_chunks(policy, b), proprio=torch.as_tensor(cache["agent_pos"][start + t]),
-        progress=torch.as_tensor(b["progress"]), episode=torch.as_tensor(ep))
+        frame_tokens=tokens,
+        obs_frame=torch.as_tensor(start + t),
+        target_frame=torch.as_tensor(last),
+        actions=_normalised_chunks(policy, b),
+        proprio=torch.as_tensor(cache["agent_pos"][start + t]),
+        progress=torch.as_tensor(b["progress"]),
+        episode=torch.as_tensor(ep),
+    )
 
 
 def dynamics_config(cfg: ToyConfig, encoder, architecture: str = "cached") -> DynamicsConfig:
     n, d = encoder.latent_shape
-    return DynamicsConfig(architecture=architecture, num_tokens=n, token_dim=d, proprio_dim=2, action_dim=2,
-                          horizon=cfg.horizon, d_model=cfg.dynamics_d_model, num_heads=4, num_layers=2, num_decoder_layers=2,
-                          decoder_mlp_ratio=4)
+    return DynamicsConfig(
+        architecture=architecture,
+        num_tokens=n,
+        token_dim=d,
+        proprio_dim=2,
+        action_dim=2,
+        horizon=cfg.horizon,
+        d_model=cfg.dynamics_d_model,
+        num_heads=4,
+        num_layers=2,
+        num_decoder_layers=2,
+        decoder_mlp_ratio=4,
+    )
 
 
 def train_toy_dynamics(cfg: ToyConfig, policy: DiffusionPolicy, encoder, progress: bool = True) -> LatentDynamicsModel:
     data = dynamics_data(cfg, policy, encoder)
-    model = train_dynamics(dynamics_config(cfg, encoder), data, policy.make_scheduler(), cfg.dynamics, cfg.path("dynamics"),
-                           data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress)
+    model = train_dynamics(
+        dynamics_config(cfg, encoder),
+        data,
+        policy.make_scheduler(),
+        cfg.dynamics,
+        cfg.path("dynamics"),
+        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
+        progress=progress,
+    )
     held = dynamics_data(cfg, policy, encoder, "heldout.hdf5")
-    report = {"action_sensitivity": action_sensitivity(model, held), "error_by_progress": error_by_progress(model, held)}
+    report = {
+        "action_sensitivity": action_sensitivity(model, held),
+        "error_by_progress": error_by_progress(model, held),
+    }
     from accelerate import PartialState
 
     from ..atomic import atomic_write_json
@@ -278,7 +391,7 @@ def classifier_guide_factory(classifier: OutcomeClassifier, weights, scale: floa
     return factory
 
 
-def scene_goal_source(embed_goals: Callable, seek=(), avoid=(), sigma: float = 1.0) -> Callable:
+def scene_goal_source(embed_goals: Callable, seek=(), avoid=(), sigma: float = GoalSet.sigma) -> Callable:
     """``obs_history -> GoalSet``: per-scene goal renders of the sought / avoided colours (see
     :func:`scene_goal_images`), embedded with ``embed_goals`` (frames -> latents), ``(B, 4·colours, …)`` per sample."""
 
@@ -308,24 +421,10 @@ def scene_goal_source(embed_goals: Callable, seek=(), avoid=(), sigma: float = 1
     return goals
 
 
-def latent_guide_factory(model: EncodedDynamics, goals: GoalSet | None, scale: float, seek=(), avoid=(),
-                         sigma: float = 1.0) -> Callable:
-    """Guides from a fixed goal set (held-out demo finals) or, with ``goals=None``, from per-scene goal
-    renders of the sought / avoided colours (:func:`scene_goal_source`)."""
-    scene_goals = scene_goal_source(model.embed_goals, seek, avoid, sigma)
-
-    def factory(obs_history):
-        ctx = model.encode_context(obs_history["image"][:, -1], obs_history["agent_pos"][:, -1])
-        chunk_goals = goals if goals is not None else scene_goals(obs_history)
-        return ObjectiveGuide(dynamics_objective(model, ctx, chunk_goals), scale)
-
-    return factory
-
-
 def square_centre(colour: str) -> Callable:
     """``obs_history -> (B, 2)``: the centre of ``colour``'s square in the latest frame (ITPS's target point)."""
     c = BEHAVIOURS.index(colour)
-    return lambda obs_history: obs_history["state"][:, -1, 4 + 2 * c: 6 + 2 * c]
+    return lambda obs_history: obs_history["state"][:, -1, 4 + 2 * c : 6 + 2 * c]
 
 
 def class_weights(seek: tuple[str, ...] = (), avoid: tuple[str, ...] = ()) -> list[float]:
@@ -360,7 +459,7 @@ def scene_goal_images(states: np.ndarray, colour: str, config: TouchCubesConfig 
     return images.reshape(states.shape[0], len(SIDES), *images.shape[1:])
 
 
-def latent_goal_set(latents: dict[str, torch.Tensor], seek=(), avoid=(), sigma: float = 1.0) -> GoalSet:
+def latent_goal_set(latents: dict[str, torch.Tensor], seek=(), avoid=(), sigma: float = GoalSet.sigma) -> GoalSet:
     pos = torch.cat([latents[c] for c in seek]) if seek else None
     neg = torch.cat([latents[c] for c in avoid]) if avoid else None
     return GoalSet(pos, neg, sigma=sigma)
@@ -388,7 +487,7 @@ class ToyRun:
     scale: float = 0.0
     repeats: int = 1
     mode: str = "renoise"
-    sigma: float = 1.0
+    sigma: float = GoalSet.sigma
     goals: str = "heldout"  # goal images: "heldout" demo finals, or "scene" renders of the current layout
     num_samples: int = 4  # rank only
 
@@ -438,7 +537,7 @@ class ToyRun:
         return []
 
 
-def default_runs(classifier_scale: float = 2.0, latent_scale: float = 2.0, sigma: float = 1.0) -> list[ToyRun]:
+def default_runs(classifier_scale: float, latent_scale: float, sigma: float) -> list[ToyRun]:
     runs = [ToyRun("base", "base")]
     for c in BEHAVIOURS:
         runs.append(ToyRun(f"classifier-{c}", "classifier", (c,), scale=classifier_scale, repeats=4))
@@ -450,26 +549,42 @@ def default_runs(classifier_scale: float = 2.0, latent_scale: float = 2.0, sigma
     ]
     for goals, prefix in (("heldout", "dynaguide"), ("scene", "dynaguide-scene")):
         for c in BEHAVIOURS:
-            runs.append(ToyRun(f"{prefix}-{c}", "dynaguide", (c,), scale=latent_scale, repeats=4, sigma=sigma, goals=goals))
+            runs.append(
+                ToyRun(f"{prefix}-{c}", "dynaguide", (c,), scale=latent_scale, repeats=4, sigma=sigma, goals=goals)
+            )
         runs += [
-            ToyRun(f"{prefix}-blue-not-red", "dynaguide", ("blue",), ("red",), latent_scale, 4, sigma=sigma, goals=goals),
+            ToyRun(
+                f"{prefix}-blue-not-red", "dynaguide", ("blue",), ("red",), latent_scale, 4, sigma=sigma, goals=goals
+            ),
             ToyRun(f"{prefix}-not-red", "dynaguide", (), ("red",), latent_scale, 4, sigma=sigma, goals=goals),
-            ToyRun(f"{prefix}-blue-repeat", "dynaguide", ("blue",), scale=latent_scale, repeats=4, mode="repeat",
-                   sigma=sigma, goals=goals),
+            ToyRun(
+                f"{prefix}-blue-repeat",
+                "dynaguide",
+                ("blue",),
+                scale=latent_scale,
+                repeats=4,
+                mode="repeat",
+                sigma=sigma,
+                goals=goals,
+            ),
         ]
     return runs
 
 
-def baseline_runs(rank_samples: tuple[int, ...] = (4, 16), itps_scale: float = 1.0, cfg_scale: float = 1.0,
-                  goals: str = "scene") -> list[ToyRun]:
+def baseline_runs(
+    rank_samples: tuple[int, ...] = (4, 16), itps_scale: float = 1.0, cfg_scale: float = 1.0, goals: str = "scene"
+) -> list[ToyRun]:
     """The baselines on every colour and on the two multi-objective targets, with the goals DynaGuide's
     ``dynaguide-scene-*`` runs use. ``rank_samples``: N = 4 matches DynaGuide's M = 4 denoiser calls."""
     runs = []
     for c in BEHAVIOURS:
         runs += [ToyRun(f"rank{n}-{c}", "rank", (c,), num_samples=n, goals=goals) for n in rank_samples]
-        runs += [ToyRun(f"itps-{c}", "itps", (c,), scale=itps_scale, repeats=GUIDED_REPEATS),
-                 ToyRun(f"gc-{c}", "gc", (c,), goals=goals), ToyRun(f"gc-her-{c}", "gc-her", (c,), goals=goals),
-                 ToyRun(f"cfg-{c}", "cfg", (c,), scale=cfg_scale, goals=goals)]
+        runs += [
+            ToyRun(f"itps-{c}", "itps", (c,), scale=itps_scale, repeats=GUIDED_REPEATS),
+            ToyRun(f"gc-{c}", "gc", (c,), goals=goals),
+            ToyRun(f"gc-her-{c}", "gc-her", (c,), goals=goals),
+            ToyRun(f"cfg-{c}", "cfg", (c,), scale=cfg_scale, goals=goals),
+        ]
     for seek, avoid, tag in ((("blue",), ("red",), "blue-not-red"),):
         runs += [ToyRun(f"rank{n}-{tag}", "rank", seek, avoid, num_samples=n, goals=goals) for n in rank_samples]
         runs.append(ToyRun(f"cfg-{tag}", "cfg", seek, avoid, scale=cfg_scale, goals=goals))
@@ -524,11 +639,19 @@ class ToyModels:
         goals = load_goal_bank(root / GOALS_FILE) if has_goals else None  # refuses a legacy pickle
         return cls(
             policy=load_policy(root / "policy" / "model"),
-            classifier=load_classifier(root / "classifier" / "model") if (root / "classifier" / "model").exists() else None,
+            classifier=load_classifier(root / "classifier" / "model")
+            if (root / "classifier" / "model").exists()
+            else None,
             encoder=encoder,
-            dynamics=load_dynamics_model(root / "dynamics" / "model") if (root / "dynamics" / "model").exists() else None,
+            dynamics=load_dynamics_model(root / "dynamics" / "model")
+            if (root / "dynamics" / "model").exists()
+            else None,
             goals=goals,
-            **{name: load_policy(root / name / "model") for name in ("gc", "gc_her") if (root / name / "model").exists()},
+            **{
+                name: load_policy(root / name / "model")
+                for name in ("gc", "gc_her")
+                if (root / name / "model").exists()
+            },
         )
 
 
@@ -544,13 +667,21 @@ def make_runner(models: ToyModels, run: ToyRun, seed: int = 0):
     if run.method == "base":
         return PolicyRunner(models.policy, None, sampler, obs_features, to_env_actions, seed=seed)
     if run.method == "itps":
-        return build_method("itps", policy=models.policy, start_fn=lambda o: o["agent_pos"][:, -1],
-                            target_fn=square_centre(run.seek[0]),
-                            # the executed part of the chunk: its last target is where the agent ends up heading
-                            position=PositionConfig.touchcubes(RELATIVE_SCALE, steps=models.policy.config.n_action_steps),
-                            scale=run.scale, sampler_config=sampler, **knobs)
+        return build_method(
+            "itps",
+            policy=models.policy,
+            start_fn=lambda o: o["agent_pos"][:, -1],
+            target_fn=square_centre(run.seek[0]),
+            # the executed part of the chunk: its last target is where the agent ends up heading
+            position=PositionConfig.touchcubes(RELATIVE_SCALE, steps=models.policy.config.n_action_steps),
+            scale=run.scale,
+            sampler_config=sampler,
+            **knobs,
+        )
     if models.encoder is None:
-        raise ValueError(f"run {run.name!r} needs the toy's encoder (goal images are embedded with it); train it first.")
+        raise ValueError(
+            f"run {run.name!r} needs the toy's encoder (goal images are embedded with it); train it first."
+        )
     if run.goals == "heldout":
         if models.goals is None:
             raise ValueError(f"run {run.name!r} needs the held-out goal bank ({GOALS_FILE}); train the toy first.")
@@ -560,37 +691,45 @@ def make_runner(models: ToyModels, run: ToyRun, seed: int = 0):
     if run.method in GOAL_POLICIES:
         policy = getattr(models, GOAL_POLICIES[run.method])
         if policy is None:
-            raise ValueError(f"run {run.name!r} needs the goal-conditioned policy {GOAL_POLICIES[run.method]!r}: "
-                             f"`dynaguide touchcubes-train --steps {GOAL_POLICIES[run.method]}`.")
+            raise ValueError(
+                f"run {run.name!r} needs the goal-conditioned policy {GOAL_POLICIES[run.method]!r}: "
+                f"`dynaguide touchcubes-train --steps {GOAL_POLICIES[run.method]}`."
+            )
         extra = {"scale": run.scale} if run.method == "cfg" else {}
         return build_method(run.method, policy=policy, goals=goals, sampler_config=sampler, **extra, **knobs)
     model = EncodedDynamics(models.encoder, models.dynamics)
     if run.method == "rank":
-        return build_method("rank", policy=models.policy, dynamics=model, goals=goals, num_samples=run.num_samples,
-                            sampler_config=sampler, **knobs)
+        return build_method(
+            "rank",
+            policy=models.policy,
+            dynamics=model,
+            goals=goals,
+            num_samples=run.num_samples,
+            sampler_config=sampler,
+            **knobs,
+        )
     # dynaguide
-    factory = latent_guide_factory(model, goals if run.goals == "heldout" else None, run.scale, run.seek, run.avoid,
-                                   run.sigma)
-    painter = _outcome_painter(models) if hasattr(models.encoder, "decode_uint8") else None
-    return PolicyRunner(models.policy, factory, sampler, obs_features, to_env_actions, painter, seed=seed)
+    dynaguide = DynaGuide(model, goals, GuidanceConfig(run.scale, run.sigma, repeats=run.repeats, mode=run.mode))
+    painter = None
+    if hasattr(models.encoder, "decode_uint8"):  # the predicted outcome, decoded, shown beside the rollouts
+        painter = lambda obs_history, chunk: models.encoder.decode_uint8(dynaguide.predict_outcome(obs_history, chunk))
+    return build_method("dynaguide", policy=models.policy, dynaguide=dynaguide, outcome_image=painter, **knobs)
 
 
-def _outcome_painter(models: ToyModels):
-    """Decode the dynamics model's predicted final frame for the sampled chunk (shown beside rollouts)."""
-    model = EncodedDynamics(models.encoder, models.dynamics)
-
-    def paint(obs_history, chunk):
-        with torch.no_grad():
-            ctx = model.encode_context(obs_history["image"][:, -1], obs_history["agent_pos"][:, -1])
-            return models.encoder.decode_uint8(model.predict(ctx, chunk))
-
-    return paint
-
-
-def evaluate(models: ToyModels, runs: list[ToyRun], out_dir: str | Path, n_rollouts: int = 200, seed_base: int = 100_000,
-             env_config: TouchCubesConfig | None = None, num_envs: int = 200, video_rollouts: int = 4,
-             video_runs: set[str] | None = None, command: str = "", progress: bool = True,
-             recompute: bool = False) -> Path:
+def evaluate(
+    models: ToyModels,
+    runs: list[ToyRun],
+    out_dir: str | Path,
+    n_rollouts: int = 200,
+    seed_base: int = 100_000,
+    env_config: TouchCubesConfig | None = None,
+    num_envs: int = 200,
+    video_rollouts: int = 4,
+    video_runs: set[str] | None = None,
+    command: str = "",
+    progress: bool = True,
+    recompute: bool = False,
+) -> Path:
     """Roll out every run on the same scenes (seeds ``seed_base + i``); resumable per run.
 
     A row already in ``results.json`` is reused only if its provenance (the run's settings, the
@@ -600,8 +739,12 @@ def evaluate(models: ToyModels, runs: list[ToyRun], out_dir: str | Path, n_rollo
     """
     from ..eval import ResultsFile, bar_plot, make_row, markdown_table, rollout, save_rollout_gif
 
-    for name, value, low in (("n_rollouts", n_rollouts, 1), ("num_envs", num_envs, 1), ("video_rollouts", video_rollouts, 0),
-                             ("seed_base", seed_base, 0)):
+    for name, value, low in (
+        ("n_rollouts", n_rollouts, 1),
+        ("num_envs", num_envs, 1),
+        ("video_rollouts", video_rollouts, 0),
+        ("seed_base", seed_base, 0),
+    ):
         if isinstance(value, bool) or not isinstance(value, int) or value < low:
             raise ValueError(f"{name} must be an integer >= {low}, got {value!r}.")
     names = [r.name for r in runs]
@@ -613,20 +756,37 @@ def evaluate(models: ToyModels, runs: list[ToyRun], out_dir: str | Path, n_rollo
     env_config = env_config or TouchCubesConfig()
     env = TouchCubesVecEnv(min(num_envs, n_rollouts), env_config)
     for run in runs:
-        provenance = {"settings": run.settings(), "seeds": [seeds[0], seeds[-1]], "n_rollouts": n_rollouts,
-                      "env": env_config.to_dict(), "models": models.fingerprints(run)}
+        provenance = {
+            "settings": run.settings(),
+            "seeds": [seeds[0], seeds[-1]],
+            "n_rollouts": n_rollouts,
+            "env": env_config.to_dict(),
+            "models": models.fingerprints(run),
+        }
         if not recompute and results.has(run.name, provenance):
             continue
         runner = make_runner(models, run)
         t0 = time.time()
         videos = video_rollouts if video_runs is None or run.name in video_runs else 0
         res = rollout(env, runner, seeds, record_video=videos, progress=progress)
-        row = make_row(run.method, run.target, [res.labels], BEHAVIOURS, target_labels=run.target_labels,
-                       provenance=provenance, config=dataclasses.asdict(run), seeds=[seeds[0], seeds[-1]],
-                       command=command, wall_s=time.time() - t0, **{"timings": res.timings()})
+        row = make_row(
+            run.method,
+            run.target,
+            [res.labels],
+            BEHAVIOURS,
+            target_labels=run.target_labels,
+            provenance=provenance,
+            config=dataclasses.asdict(run),
+            seeds=[seeds[0], seeds[-1]],
+            command=command,
+            wall_s=time.time() - t0,
+            **{"timings": res.timings()},
+        )
         results.put(run.name, row)
         if videos:
-            save_rollout_gif(res, out_dir / "videos" / f"{run.name}.gif", target=run.target_labels[0] if run.target_labels else None)
+            save_rollout_gif(
+                res, out_dir / "videos" / f"{run.name}.gif", target=run.target_labels[0] if run.target_labels else None
+            )
     rows = results.rows  # this request's rows are fresh now; the file may hold other runs on the same scenes
     own = {name: row for name, row in rows.items() if row["method"] in ("base", "classifier", "dynaguide")}
     bar_plot(own or rows, out_dir / "distribution.png", title="touch-cubes: first square touched")
@@ -656,9 +816,18 @@ def comparison(rows: dict, out_dir: Path) -> None:
     rows = {name: row for name, row in rows.items() if row.get("target_labels")}  # rows with a success to compare
     if base is not None:  # the base policy's share of each row's target labels, as the first column
         targets = {row["target"]: row["target_labels"] for row in rows.values()}
-        rows = {**{f"base-{t}": {**base, "target": t, "target_labels": labels,
-                                 "success": sum(base["distribution"][c] for c in labels)}
-                   for t, labels in targets.items()}, **rows}
+        rows = {
+            **{
+                f"base-{t}": {
+                    **base,
+                    "target": t,
+                    "target_labels": labels,
+                    "success": sum(base["distribution"][c] for c in labels),
+                }
+                for t, labels in targets.items()
+            },
+            **rows,
+        }
     (out_dir / "comparison.md").write_text(pivot_table(rows, method_column) + "\n")
     pivot_plot(rows, method_column, out_dir / "comparison.png", title="touch-cubes: success per target and method")
 
@@ -732,7 +901,14 @@ def _encoder_done(cfg: ToyConfig) -> bool:
 def cmd_evaluate(args) -> int:
     torch.set_num_threads(args.threads) if args.threads else None
     models = ToyModels.load(args.root)
-    own = default_runs(args.classifier_scale, args.latent_scale, args.sigma)
+    from .demo import ASSETS, read_settings
+
+    settings = read_settings(Path(args.settings) if args.settings else ASSETS / "settings.json")
+    chosen = {
+        k: settings[k] if getattr(args, k) is None else getattr(args, k)
+        for k in ("classifier_scale", "latent_scale", "sigma")
+    }
+    own = default_runs(**chosen)
     runs = own + baseline_runs(tuple(args.rank_samples), args.itps_scale, args.cfg_scale)
     if args.methods:
         runs = [r for r in runs if r.method in args.methods]
@@ -743,8 +919,16 @@ def cmd_evaluate(args) -> int:
         if unknown:
             raise ValueError(f"--runs: unknown run names {unknown}; known: {[r.name for r in runs]}.")
         runs = [r for r in runs if r.name in args.runs]
-    path = evaluate(models, runs, args.out, args.rollouts, args.seed_base, num_envs=args.num_envs,
-                    video_runs=set(args.video_runs), command="dynaguide " + " ".join(args.argv))
+    path = evaluate(
+        models,
+        runs,
+        args.out,
+        args.rollouts,
+        args.seed_base,
+        num_envs=args.num_envs,
+        video_runs=set(args.video_runs),
+        command="dynaguide " + " ".join(args.argv),
+    )
     print((Path(args.out) / "results.md").read_text())
     print(f"wrote {path}")
     return 0
@@ -756,31 +940,65 @@ def add_commands(subparsers) -> None:
     from ..argtypes import finite_float, nonneg_int, positive_float, positive_int, threads
 
     p = subparsers.add_parser("touchcubes-train", help="train the toy's policy, classifier, encoder and dynamics model")
-    p.add_argument("--root", default="runs/touchcubes", help="directory for data and artifacts (resumed if it has them)")
-    p.add_argument("--steps", nargs="+", default=list(DEFAULT_TRAIN_STEPS),
-                   help=f"which of {list(TRAIN_STEPS)} to train (default: {list(DEFAULT_TRAIN_STEPS)})")
+    p.add_argument(
+        "--root", default="runs/touchcubes", help="directory for data and artifacts (resumed if it has them)"
+    )
+    p.add_argument(
+        "--steps",
+        nargs="+",
+        default=list(DEFAULT_TRAIN_STEPS),
+        help=f"which of {list(TRAIN_STEPS)} to train (default: {list(DEFAULT_TRAIN_STEPS)})",
+    )
     p.add_argument("--threads", type=threads, default=0, help="torch threads (0: torch's default)")
     p.set_defaults(func=cmd_train)
     p = subparsers.add_parser("touchcubes-eval", help="evaluate base / classifier / DynaGuide steering on the toy")
     p.add_argument("--root", default="runs/touchcubes")
-    p.add_argument("--out", default="results/touchcubes",
-                   help="results directory; rows whose settings or models differ from this request are recomputed")
+    p.add_argument(
+        "--out",
+        default="results/touchcubes",
+        help="results directory; rows whose settings or models differ from this request are recomputed",
+    )
     p.add_argument("--rollouts", type=positive_int, default=200)
     p.add_argument("--num-envs", type=positive_int, default=200)
-    p.add_argument("--seed-base", type=nonneg_int, default=100_000,
-                   help="scene seeds are seed_base + i (validation: use another base)")
-    p.add_argument("--classifier-scale", type=finite_float, default=2.0)
-    p.add_argument("--latent-scale", type=finite_float, default=2.0)
-    p.add_argument("--sigma", type=positive_float, default=1.0)
-    p.add_argument("--methods", nargs="*", choices=TOY_METHODS,
-                   help="only runs of these methods (default: the toy's own runs — base, classifier, dynaguide — "
-                        "and, with --runs, any named run)")
-    p.add_argument("--rank-samples", nargs="+", type=positive_int, default=[4, 16],
-                   help="N of the rank baseline (one run per N; 4 = DynaGuide's M = 4 denoiser calls)")
+    p.add_argument(
+        "--seed-base",
+        type=nonneg_int,
+        default=100_000,
+        help="scene seeds are seed_base + i (validation: use another base)",
+    )
+    p.add_argument(
+        "--settings",
+        default=None,
+        help="guidance settings JSON (latent_scale, sigma, classifier_scale); default: the shipped models' "
+        "settings.json, chosen on validation scenes (scripts/touchcubes/validate.py)",
+    )
+    p.add_argument("--classifier-scale", type=finite_float, help="overrides --settings")
+    p.add_argument("--latent-scale", type=finite_float, help="DynaGuide's s; overrides --settings")
+    p.add_argument("--sigma", type=positive_float, help="σ of Eq. 2; overrides --settings")
+    p.add_argument(
+        "--methods",
+        nargs="*",
+        choices=TOY_METHODS,
+        help="only runs of these methods (default: the toy's own runs — base, classifier, dynaguide — "
+        "and, with --runs, any named run)",
+    )
+    p.add_argument(
+        "--rank-samples",
+        nargs="+",
+        type=positive_int,
+        default=[4, 16],
+        help="N of the rank baseline (one run per N; 4 = DynaGuide's M = 4 denoiser calls)",
+    )
     p.add_argument("--itps-scale", type=finite_float, default=ITPS_SCALE, help="λ of position guidance (validated)")
-    p.add_argument("--cfg-scale", type=finite_float, default=CFG_SCALE, help="w of classifier-free guidance (validated)")
+    p.add_argument(
+        "--cfg-scale", type=finite_float, default=CFG_SCALE, help="w of classifier-free guidance (validated)"
+    )
     p.add_argument("--runs", nargs="*", help="only these run names")
-    p.add_argument("--video-runs", nargs="*", default=["base", "classifier-blue", "dynaguide-blue", "dynaguide-scene-blue"],
-                   help="runs that get a GIF of their first rollouts")
+    p.add_argument(
+        "--video-runs",
+        nargs="*",
+        default=["base", "classifier-blue", "dynaguide-blue", "dynaguide-scene-blue"],
+        help="runs that get a GIF of their first rollouts",
+    )
     p.add_argument("--threads", type=threads, default=0)
     p.set_defaults(func=cmd_evaluate, argv=sys.argv[1:])

@@ -1,4 +1,5 @@
-"""The method: goal sets and the Eq. 2 metric, guides (scale·∇d), and the guided sampler (Eq. 3, Alg. 1).
+"""The method: goal sets and the Eq. 2 metric, guides (scale·∇d), the guided sampler (Eq. 3, Alg. 1), and
+``DynaGuide``, the object that puts them together for a dynamics model and a goal set.
 
 Depends on torch and diffusers schedulers only.
 """
@@ -7,8 +8,21 @@ from .goals import GoalSet, pairwise_distance
 from .guide import Guide, ObjectiveGuide, classifier_objective, dynamics_objective
 from .parameterization import from_epsilon, to_epsilon
 from .sampler import SamplerConfig, Trace, TraceStep, guided_sample
+from .dynaguide import DynaGuide, GuidanceConfig
 
 __all__ = [
-    "GoalSet", "pairwise_distance", "Guide", "ObjectiveGuide", "classifier_objective", "dynamics_objective",
-    "from_epsilon", "to_epsilon", "SamplerConfig", "Trace", "TraceStep", "guided_sample",
+    "DynaGuide",
+    "GuidanceConfig",
+    "GoalSet",
+    "pairwise_distance",
+    "Guide",
+    "ObjectiveGuide",
+    "classifier_objective",
+    "dynamics_objective",
+    "from_epsilon",
+    "to_epsilon",
+    "SamplerConfig",
+    "Trace",
+    "TraceStep",
+    "guided_sample",
 ]

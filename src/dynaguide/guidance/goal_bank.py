@@ -51,7 +51,9 @@ def load_goal_bank(path: str | os.PathLike) -> dict[str, torch.Tensor]:
             header = f.metadata() or {}
             tensors = {k: f.get_tensor(k) for k in f.keys()}
     except Exception as error:  # SafetensorError or OSError
-        raise ValueError(f"'{path}' is not a readable goal bank ({error}); it is truncated or corrupt: rebuild it.") from error
+        raise ValueError(
+            f"'{path}' is not a readable goal bank ({error}); it is truncated or corrupt: rebuild it."
+        ) from error
     try:
         info = json.loads(header[META_KEY])
         names = info["names"]
@@ -76,4 +78,6 @@ def _check(latents: dict[str, torch.Tensor], path: Path) -> None:
             raise ValueError(f"goal bank '{path}': entry {name!r} must hold finite floats (found NaN/inf or integers).")
         shapes.add(tuple(t.shape[1:]))
     if len(shapes) > 1:
-        raise ValueError(f"goal bank '{path}': entries have different latent shapes {sorted(shapes)}; embed them with one encoder.")
+        raise ValueError(
+            f"goal bank '{path}': entries have different latent shapes {sorted(shapes)}; embed them with one encoder."
+        )

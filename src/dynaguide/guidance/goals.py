@@ -69,12 +69,19 @@ class GoalSet:
     @property
     def latent_shape(self) -> tuple[int, ...]:
         bank = self.positives if self.positives is not None else self.negatives
-        return tuple(bank.shape[2 if self.per_sample else 1:])
+        return tuple(bank.shape[2 if self.per_sample else 1 :])
 
     def to(self, device: torch.device | str) -> "GoalSet":
-        move = lambda t: None if t is None else t.to(device)  # noqa: E731
-        return GoalSet(move(self.positives), move(self.negatives), self.sigma, self.distance,
-                       move(self.positive_weights), move(self.negative_weights), self.per_sample)
+        move = lambda t: None if t is None else t.to(device)
+        return GoalSet(
+            move(self.positives),
+            move(self.negatives),
+            self.sigma,
+            self.distance,
+            move(self.positive_weights),
+            move(self.negative_weights),
+            self.per_sample,
+        )
 
     def score(self, predicted: torch.Tensor) -> torch.Tensor:
         """Eq. 2 for a batch of predicted latents ``(B, *latent_shape)`` -> ``(B,)``."""

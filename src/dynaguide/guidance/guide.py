@@ -25,12 +25,17 @@ class Guide(Protocol):
 
 def check_scale(scale: Any) -> float:
     """A guidance scale as a float; NaN/inf would silently drop the guidance at every step, so they are refused."""
-    if isinstance(scale, bool) or not isinstance(scale, (int, float)) and not (
-            isinstance(scale, torch.Tensor) and scale.numel() == 1):
+    if (
+        isinstance(scale, bool)
+        or not isinstance(scale, (int, float))
+        and not (isinstance(scale, torch.Tensor) and scale.numel() == 1)
+    ):
         raise TypeError(f"the guidance scale must be a number, got {type(scale).__name__} {scale!r:.40}.")
     value = float(scale)
     if not math.isfinite(value):
-        raise ValueError(f"the guidance scale must be finite, got {value}; pass a number such as 1.0 (0 turns guidance off).")
+        raise ValueError(
+            f"the guidance scale must be finite, got {value}; pass a number such as 1.0 (0 turns guidance off)."
+        )
     return value
 
 
@@ -47,10 +52,16 @@ class ObjectiveGuide:
             the objective expects (e.g. un-normalisation, or slicing the executed window).
     """
 
-    def __init__(self, objective: Objective, scale: float = 1.0,
-                 action_transform: Callable[[torch.Tensor], torch.Tensor] | None = None) -> None:
+    def __init__(
+        self,
+        objective: Objective,
+        scale: float = 1.0,
+        action_transform: Callable[[torch.Tensor], torch.Tensor] | None = None,
+    ) -> None:
         if not callable(objective):
-            raise TypeError(f"objective must be callable (actions (B, H, A) -> scores (B,)), got {type(objective).__name__}.")
+            raise TypeError(
+                f"objective must be callable (actions (B, H, A) -> scores (B,)), got {type(objective).__name__}."
+            )
         self.objective = objective
         self.scale = check_scale(scale)
         self.action_transform = action_transform

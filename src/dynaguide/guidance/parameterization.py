@@ -16,8 +16,7 @@ PREDICTION_TYPES = ("epsilon", "sample", "v_prediction")
 def check_prediction_type(prediction_type: str) -> None:
     if prediction_type not in PREDICTION_TYPES:
         raise ValueError(
-            f"prediction_type {prediction_type!r} cannot be converted to ε for guidance; supported: "
-            f"{PREDICTION_TYPES}."
+            f"prediction_type {prediction_type!r} cannot be converted to ε for guidance; supported: {PREDICTION_TYPES}."
         )
 
 

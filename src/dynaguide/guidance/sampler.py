@@ -73,8 +73,9 @@ class SamplerConfig:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise TypeError(f"SamplerConfig.{name} must be an integer, got {value!r}.")
         if self.repeats < 1 or self.num_inference_steps < 1:
-            raise ValueError(f"num_inference_steps ({self.num_inference_steps}) and repeats ({self.repeats}) "
-                             "must be at least 1.")
+            raise ValueError(
+                f"num_inference_steps ({self.num_inference_steps}) and repeats ({self.repeats}) must be at least 1."
+            )
         for name in ("langevin_snr", "eta"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
@@ -124,7 +125,9 @@ def guided_sample(
     if guide is not None:
         check_scale(getattr(guide, "scale", None))  # a NaN scale would drop the guidance at every step
     if not isinstance(noise, torch.Tensor) or noise.ndim != 3:
-        raise ValueError(f"noise must be a tensor (B, horizon, action_dim), got {getattr(noise, 'shape', type(noise).__name__)}.")
+        raise ValueError(
+            f"noise must be a tensor (B, horizon, action_dim), got {getattr(noise, 'shape', type(noise).__name__)}."
+        )
     if not bool(torch.isfinite(noise).all()):
         raise ValueError("noise contains NaN or inf; draw it with torch.randn.")
     prediction_type = scheduler.config.prediction_type
@@ -148,8 +151,9 @@ def guided_sample(
         alpha_prev = float(alphas_cumprod[timesteps[i + 1]]) if i + 1 < len(timesteps) else final_alpha
         t_batch = torch.full((batch,), t, dtype=torch.long, device=x.device)
         for m in range(config.repeats):
-            model_output, eps, eps_hat, grad = _guided_output(denoiser, x, t, t_batch, cond, guide if active else None,
-                                                              alpha_t, prediction_type, config)
+            model_output, eps, eps_hat, grad = _guided_output(
+                denoiser, x, t, t_batch, cond, guide if active else None, alpha_t, prediction_type, config
+            )
             if trace is not None:
                 trace.steps.append(TraceStep(t, x.clone(), eps, eps_hat, grad, m))
             last = m == config.repeats - 1
@@ -191,7 +195,9 @@ def _guided_output(denoiser, x, t, t_batch, cond, guide, alpha_t, prediction_typ
                 f"non-finite guidance gradient at t={t} for samples {bad.nonzero().flatten().tolist()}: "
                 "lower the guidance scale or check the dynamics model and goal embeddings."
             )
-        warnings.warn(f"non-finite guidance at t={t} for {int(bad.sum())} sample(s); guidance dropped for them.")
+        warnings.warn(
+            f"non-finite guidance at t={t} for {int(bad.sum())} sample(s); guidance dropped for them.", stacklevel=2
+        )
         grad = torch.where(bad.view(-1, *[1] * (grad.ndim - 1)), torch.zeros_like(grad), grad)
     eps_hat = eps - math.sqrt(1 - alpha_t) * grad  # Eq. 3: ε̂ = ε − s·sqrt(1 − ᾱ_t)·∇d
     return from_epsilon(eps_hat, x, alpha_t, prediction_type), eps, eps_hat, grad

@@ -74,8 +74,10 @@ class PolicyConfig:
         if not self.image_keys and not self.lowdim_keys and not self.feature_keys:
             raise ValueError("the policy needs at least one observation key (image_keys, lowdim_keys or feature_keys).")
         if self.horizon % (2 ** (len(self.down_dims) - 1)):
-            raise ValueError(f"horizon={self.horizon} must be a multiple of {2 ** (len(self.down_dims) - 1)} "
-                             f"for a UNet with {len(self.down_dims)} levels.")
+            raise ValueError(
+                f"horizon={self.horizon} must be a multiple of {2 ** (len(self.down_dims) - 1)} "
+                f"for a UNet with {len(self.down_dims)} levels."
+            )
         if not 1 <= self.n_action_steps <= self.horizon:
             raise ValueError(f"n_action_steps must be in [1, horizon={self.horizon}], got {self.n_action_steps}.")
         if self.scheduler not in ("ddim", "ddpm"):
@@ -85,14 +87,17 @@ class PolicyConfig:
     def _check_goal(self) -> None:
         if self.goal_key is None:
             if self.goal_dim:
-                raise ValueError(f"goal_dim={self.goal_dim} was given without goal_key: set goal_key (the batch entry "
-                                 "holding the goal feature) to condition on goals, or leave goal_dim at 0.")
+                raise ValueError(
+                    f"goal_dim={self.goal_dim} was given without goal_key: set goal_key (the batch entry "
+                    "holding the goal feature) to condition on goals, or leave goal_dim at 0."
+                )
             return
         if not isinstance(self.goal_key, str) or not self.goal_key:
             raise ValueError(f"goal_key must be a non-empty string or None, got {self.goal_key!r}.")
         if self.goal_key in self.image_keys + self.lowdim_keys + self.feature_keys:
-            raise ValueError(f"goal_key {self.goal_key!r} is also an observation key; give the goal its own key "
-                             "(e.g. 'goal').")
+            raise ValueError(
+                f"goal_key {self.goal_key!r} is also an observation key; give the goal its own key (e.g. 'goal')."
+            )
         for name in ("goal_dim", "goal_embed_dim"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:

@@ -38,8 +38,14 @@ class ImageEncoder(nn.Module):
         super().__init__()
         layers, cin = [], 3
         for cout in channels:
-            layers += [nn.Conv2d(cin, cout, 3, 2, 1), nn.GroupNorm(min(groups, cout), cout), nn.Mish(),
-                       nn.Conv2d(cout, cout, 3, 1, 1), nn.GroupNorm(min(groups, cout), cout), nn.Mish()]
+            layers += [
+                nn.Conv2d(cin, cout, 3, 2, 1),
+                nn.GroupNorm(min(groups, cout), cout),
+                nn.Mish(),
+                nn.Conv2d(cout, cout, 3, 1, 1),
+                nn.GroupNorm(min(groups, cout), cout),
+                nn.Mish(),
+            ]
             cin = cout
         self.conv = nn.Sequential(*layers)
         self.pool = SpatialSoftmax()
@@ -54,13 +60,18 @@ class DiffusionPolicy(nn.Module):
         super().__init__()
         self.config = c = config
         self.image_encoders = nn.ModuleDict(
-            {k.replace(".", "_"): ImageEncoder(c.image_channels, c.image_feature_dim, c.n_groups) for k in c.image_keys})
+            {k.replace(".", "_"): ImageEncoder(c.image_channels, c.image_feature_dim, c.n_groups) for k in c.image_keys}
+        )
         # cached frozen-encoder features: standardise, then a learned per-frame projection
         self.feature_projections = nn.ModuleDict(
-            {k.replace(".", "_"): nn.Sequential(nn.Linear(d, c.image_feature_dim), nn.LayerNorm(c.image_feature_dim))
-             for k, d in zip(c.feature_keys, c.feature_dims)})
-        self.unet = ConditionalUnet1D(c.action_dim, c.cond_dim, c.down_dims, c.kernel_size, c.n_groups,
-                                      c.diffusion_step_embed_dim)
+            {
+                k.replace(".", "_"): nn.Sequential(nn.Linear(d, c.image_feature_dim), nn.LayerNorm(c.image_feature_dim))
+                for k, d in zip(c.feature_keys, c.feature_dims)
+            }
+        )
+        self.unet = ConditionalUnet1D(
+            c.action_dim, c.cond_dim, c.down_dims, c.kernel_size, c.n_groups, c.diffusion_step_embed_dim
+        )
         # min-max statistics; set from the training data by `set_normalization`
         self.register_buffer("action_min", -torch.ones(c.action_dim))
         self.register_buffer("action_max", torch.ones(c.action_dim))
@@ -73,15 +84,22 @@ class DiffusionPolicy(nn.Module):
             self.register_buffer("feature_std", torch.ones(sum(c.feature_dims)))
         if c.goal_key is not None:
             # opt-in (GC / CFG baselines): created only here, so a goal-free config keeps its exact state-dict keys
-            self.goal_projection = nn.Sequential(nn.Linear(c.goal_dim, c.goal_embed_dim), nn.LayerNorm(c.goal_embed_dim))
+            self.goal_projection = nn.Sequential(
+                nn.Linear(c.goal_dim, c.goal_embed_dim), nn.LayerNorm(c.goal_embed_dim)
+            )
             # the "no goal" token of classifier-free guidance; learned from the dropped-goal samples
             self.goal_null = nn.Parameter(torch.zeros(c.goal_embed_dim))
             self.register_buffer("goal_mean", torch.zeros(c.goal_dim))
             self.register_buffer("goal_std", torch.ones(c.goal_dim))
 
     # ---- normalisation: [min, max] <-> [−1, 1] (differentiable, so guides can map through it)
-    def set_normalization(self, actions: torch.Tensor, lowdim: torch.Tensor | None = None,
-                          features: torch.Tensor | None = None, goals: torch.Tensor | None = None) -> None:
+    def set_normalization(
+        self,
+        actions: torch.Tensor,
+        lowdim: torch.Tensor | None = None,
+        features: torch.Tensor | None = None,
+        goals: torch.Tensor | None = None,
+    ) -> None:
         self.action_min.copy_(actions.reshape(-1, self.config.action_dim).amin(0))
         self.action_max.copy_(actions.reshape(-1, self.config.action_dim).amax(0))
         if lowdim is not None and lowdim.numel():
@@ -89,11 +107,15 @@ class DiffusionPolicy(nn.Module):
             self.lowdim_max.copy_(lowdim.reshape(-1, lowdim.shape[-1]).amax(0))
         if features is not None and features.numel():
             if not self.config.feature_keys:
-                raise ValueError("feature statistics were given to a policy without feature_keys; set PolicyConfig.feature_keys.")
+                raise ValueError(
+                    "feature statistics were given to a policy without feature_keys; set PolicyConfig.feature_keys."
+                )
             _set_standardization(self.feature_mean, self.feature_std, features)
         if goals is not None and goals.numel():
             if self.config.goal_key is None:
-                raise ValueError("goal statistics were given to a policy without goal conditioning; set PolicyConfig.goal_key.")
+                raise ValueError(
+                    "goal statistics were given to a policy without goal conditioning; set PolicyConfig.goal_key."
+                )
             _set_standardization(self.goal_mean, self.goal_std, goals)
 
     def normalize_actions(self, a: torch.Tensor) -> torch.Tensor:
@@ -105,8 +127,12 @@ class DiffusionPolicy(nn.Module):
     def make_scheduler(self) -> DDIMScheduler | DDPMScheduler:
         c = self.config
         cls = DDIMScheduler if c.scheduler == "ddim" else DDPMScheduler
-        return cls(num_train_timesteps=c.num_train_timesteps, beta_schedule=c.beta_schedule,
-                   clip_sample=c.clip_sample, prediction_type=c.prediction_type)
+        return cls(
+            num_train_timesteps=c.num_train_timesteps,
+            beta_schedule=c.beta_schedule,
+            clip_sample=c.clip_sample,
+            prediction_type=c.prediction_type,
+        )
 
     # ---- conditioning
     def global_cond(self, obs: dict[str, Any], drop_goal: torch.Tensor | None = None) -> torch.Tensor:
@@ -120,22 +146,28 @@ class DiffusionPolicy(nn.Module):
         if key is None:
             return cond
         if key not in obs:
-            raise KeyError(f"this policy is goal-conditioned: the observation needs {key!r} (goal features "
-                           f"(B, {self.config.goal_dim})), or {key!r}: None for the unconditional policy; got {sorted(obs)}.")
+            raise KeyError(
+                f"this policy is goal-conditioned: the observation needs {key!r} (goal features "
+                f"(B, {self.config.goal_dim})), or {key!r}: None for the unconditional policy; got {sorted(obs)}."
+            )
         return torch.cat([cond, self.encode_goal(obs[key], cond.shape[0], drop_goal)], dim=-1)
 
     def encode_goal(self, goal: Any, batch: int, drop: torch.Tensor | None = None) -> torch.Tensor:
         """Goal features (B, goal_dim) -> embeddings (B, goal_embed_dim); ``None`` or dropped rows get the null embedding."""
         c = self.config
         if c.goal_key is None:
-            raise ValueError("this policy has no goal conditioning (PolicyConfig.goal_key is None); train one with goal_key set.")
+            raise ValueError(
+                "this policy has no goal conditioning (PolicyConfig.goal_key is None); train one with goal_key set."
+            )
         null = self.goal_null.expand(batch, -1)
         if goal is None:
             return null
         g = torch.as_tensor(goal, dtype=torch.float32, device=self.action_min.device)
         if g.shape != (batch, c.goal_dim):
-            raise ValueError(f"goal features must be (B={batch}, goal_dim={c.goal_dim}) (one vector per sample, no "
-                             f"history axis); got {tuple(g.shape)}.")
+            raise ValueError(
+                f"goal features must be (B={batch}, goal_dim={c.goal_dim}) (one vector per sample, no "
+                f"history axis); got {tuple(g.shape)}."
+            )
         if not bool(torch.isfinite(g).all()):
             raise ValueError("goal features contain NaN or inf: re-encode the goal frames.")
         embedded = self.goal_projection((g - self.goal_mean) / self.goal_std)
@@ -160,7 +192,9 @@ class DiffusionPolicy(nn.Module):
             for key, dim in zip(c.lowdim_keys, c.lowdim_dims):
                 v = torch.as_tensor(_require(obs, key, c.n_obs_steps), dtype=torch.float32, device=device)
                 if v.shape[-1] != dim:
-                    raise ValueError(f"observation {key!r} has {v.shape[-1]} values per step; the policy was built for {dim}.")
+                    raise ValueError(
+                        f"observation {key!r} has {v.shape[-1]} values per step; the policy was built for {dim}."
+                    )
                 parts.append(v)
             v = torch.cat(parts, dim=-1)  # (B, n_obs, D)
             v = 2 * (v - self.lowdim_min) / (self.lowdim_max - self.lowdim_min).clamp_min(1e-6) - 1
@@ -170,8 +204,10 @@ class DiffusionPolicy(nn.Module):
             v = torch.as_tensor(_require(obs, key, c.n_obs_steps), dtype=torch.float32, device=device)
             if v.shape[-1] != dim:
                 raise ValueError(f"feature {key!r} has {v.shape[-1]} values per step; the policy was built for {dim}.")
-            v = (v - self.feature_mean[offset:offset + dim]) / self.feature_std[offset:offset + dim]
-            feats.append(self.feature_projections[key.replace(".", "_")](v).flatten(1))  # (B, n_obs · image_feature_dim)
+            v = (v - self.feature_mean[offset : offset + dim]) / self.feature_std[offset : offset + dim]
+            feats.append(
+                self.feature_projections[key.replace(".", "_")](v).flatten(1)
+            )  # (B, n_obs · image_feature_dim)
             offset += dim
         return torch.cat(feats, dim=-1)
 
@@ -180,17 +216,25 @@ class DiffusionPolicy(nn.Module):
 
     # ---- sampling and training
     @torch.no_grad()
-    def sample(self, obs: dict[str, Any], guide=None, sampler_config: SamplerConfig | None = None,
-               generator: torch.Generator | None = None, noise: torch.Tensor | None = None, trace=None,
-               scheduler=None) -> torch.Tensor:
+    def sample(
+        self,
+        obs: dict[str, Any],
+        guide=None,
+        sampler_config: SamplerConfig | None = None,
+        generator: torch.Generator | None = None,
+        noise: torch.Tensor | None = None,
+        trace=None,
+        scheduler=None,
+    ) -> torch.Tensor:
         """A batch of normalised chunks (B, H, A); un-normalise with :meth:`unnormalize_actions`."""
         c = self.config
         cond = self.global_cond(obs)
         if noise is None:
             noise = torch.randn((cond.shape[0], c.horizon, c.action_dim), generator=generator).to(cond)
         sampler_config = sampler_config or SamplerConfig(num_inference_steps=c.num_inference_steps)
-        return guided_sample(self.denoiser, scheduler or self.make_scheduler(), noise, cond, guide,
-                             sampler_config, generator, trace)
+        return guided_sample(
+            self.denoiser, scheduler or self.make_scheduler(), noise, cond, guide, sampler_config, generator, trace
+        )
 
     def loss(self, batch: dict[str, Any], scheduler, generator: torch.Generator | None = None) -> torch.Tensor:
         """ε-prediction (or x₀ / v) MSE on normalised action chunks."""
@@ -204,8 +248,10 @@ class DiffusionPolicy(nn.Module):
             # goal dropout: the same network learns p(a | o) on the dropped rows, which CFG needs
             key = self.config.goal_key
             if obs.get(key) is None:
-                raise KeyError(f"goal-conditioned training needs batch['obs/{key}'] (B, {self.config.goal_dim}); "
-                               "attach goals with dynaguide.baselines.gc.GoalWindows.")
+                raise KeyError(
+                    f"goal-conditioned training needs batch['obs/{key}'] (B, {self.config.goal_dim}); "
+                    "attach goals with dynaguide.baselines.gc.GoalWindows."
+                )
             drop = torch.rand(b, generator=generator).to(a0.device) < self.config.goal_dropout
             cond = torch.cat([cond, self.encode_goal(obs[key], b, drop)], dim=-1)
         x_t = scheduler.add_noise(a0, noise, t)
@@ -231,6 +277,8 @@ def _require(obs: dict[str, Any], key: str, n_obs: int):
         raise KeyError(f"observation key {key!r} is missing; the batch has {sorted(obs)}.")
     x = obs[key]
     if x.shape[1] != n_obs:
-        raise ValueError(f"observation {key!r} has a history of {x.shape[1]} frames; the policy needs n_obs_steps={n_obs} "
-                         "(shape (B, n_obs_steps, ...)).")
+        raise ValueError(
+            f"observation {key!r} has a history of {x.shape[1]} frames; the policy needs n_obs_steps={n_obs} "
+            "(shape (B, n_obs_steps, ...))."
+        )
     return x

@@ -34,10 +34,17 @@ class PolicyRunner:
         seed: seeds the sampling noise (reset by ``reset``), so runs are reproducible.
     """
 
-    def __init__(self, policy: DiffusionPolicy, guide_factory: GuideFactory | None = None,
-                 sampler_config: SamplerConfig | None = None, obs_transform: ObsTransform | None = None,
-                 to_env_actions: ToEnvActions | None = None, outcome_image: Callable | None = None,
-                 n_action_steps: int | None = None, seed: int = 0) -> None:
+    def __init__(
+        self,
+        policy: DiffusionPolicy,
+        guide_factory: GuideFactory | None = None,
+        sampler_config: SamplerConfig | None = None,
+        obs_transform: ObsTransform | None = None,
+        to_env_actions: ToEnvActions | None = None,
+        outcome_image: Callable | None = None,
+        n_action_steps: int | None = None,
+        seed: int = 0,
+    ) -> None:
         self.policy = policy.eval()
         self.guide_factory = guide_factory
         self.sampler_config = sampler_config or SamplerConfig(policy.config.num_inference_steps)

@@ -43,25 +43,42 @@ class FiLMResBlock(nn.Module):
 
 
 class ConditionalUnet1D(nn.Module):
-    def __init__(self, action_dim: int, cond_dim: int, down_dims=(64, 128, 256), kernel_size: int = 5,
-                 n_groups: int = 8, step_embed_dim: int = 128) -> None:
+    def __init__(
+        self,
+        action_dim: int,
+        cond_dim: int,
+        down_dims=(64, 128, 256),
+        kernel_size: int = 5,
+        n_groups: int = 8,
+        step_embed_dim: int = 128,
+    ) -> None:
         super().__init__()
-        self.step_embed = nn.Sequential(SinusoidalEmbedding(step_embed_dim), nn.Linear(step_embed_dim, 4 * step_embed_dim),
-                                        nn.Mish(), nn.Linear(4 * step_embed_dim, step_embed_dim))
+        self.step_embed = nn.Sequential(
+            SinusoidalEmbedding(step_embed_dim),
+            nn.Linear(step_embed_dim, 4 * step_embed_dim),
+            nn.Mish(),
+            nn.Linear(4 * step_embed_dim, step_embed_dim),
+        )
         c = step_embed_dim + cond_dim
         dims = [action_dim, *down_dims]
-        block = lambda i, o: FiLMResBlock(i, o, c, kernel_size, n_groups)  # noqa: E731
+        block = lambda i, o: FiLMResBlock(i, o, c, kernel_size, n_groups)
         self.down = nn.ModuleList()
         for i, (cin, cout) in enumerate(zip(dims[:-1], dims[1:])):
             last = i == len(down_dims) - 1
-            self.down.append(nn.ModuleList([block(cin, cout), block(cout, cout),
-                                            nn.Identity() if last else nn.Conv1d(cout, cout, 3, 2, 1)]))
+            self.down.append(
+                nn.ModuleList(
+                    [block(cin, cout), block(cout, cout), nn.Identity() if last else nn.Conv1d(cout, cout, 3, 2, 1)]
+                )
+            )
         self.mid = nn.ModuleList([block(down_dims[-1], down_dims[-1]), block(down_dims[-1], down_dims[-1])])
         self.up = nn.ModuleList()
         for cout, cin in zip(reversed(down_dims[:-1]), reversed(down_dims[1:])):
-            self.up.append(nn.ModuleList([block(2 * cin, cout), block(cout, cout), nn.ConvTranspose1d(cout, cout, 4, 2, 1)]))
-        self.final = nn.Sequential(Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups),
-                                   nn.Conv1d(down_dims[0], action_dim, 1))
+            self.up.append(
+                nn.ModuleList([block(2 * cin, cout), block(cout, cout), nn.ConvTranspose1d(cout, cout, 4, 2, 1)])
+            )
+        self.final = nn.Sequential(
+            Conv1dBlock(down_dims[0], down_dims[0], kernel_size, n_groups), nn.Conv1d(down_dims[0], action_dim, 1)
+        )
 
     def forward(self, sample: torch.Tensor, timestep: torch.Tensor, global_cond: torch.Tensor) -> torch.Tensor:
         """sample (B, H, A), timestep (B,), global_cond (B, cond_dim) -> ε or x₀ prediction (B, H, A)."""

@@ -27,7 +27,9 @@ def _steps_per_second(env: PlayTableEnv, steps: int, seed: int = 0) -> float:
     return steps / (time.perf_counter() - t0)
 
 
-def run_bench(image_size: int = 96, steps: int = 500, demos: int = 40, num_envs: int = 8, one_core: bool = True) -> dict:
+def run_bench(
+    image_size: int = 96, steps: int = 500, demos: int = 40, num_envs: int = 8, one_core: bool = True
+) -> dict:
     """Measure; returns a dict of figures (steps/s, demo rates, bytes per stored episode)."""
     if one_core and hasattr(os, "sched_setaffinity"):
         # Pin the process (and llvmpipe's render threads) to one core: the "one core" figure.

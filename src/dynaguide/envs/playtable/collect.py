@@ -34,7 +34,7 @@ def episode_seed(seed: int, index: int) -> int:
 
 
 def parse_underrepresent(spec: str | None) -> dict[str, float]:
-    """"switch_on=10" -> {"switch_on": 10.0} (percent of the share every other behaviour gets)."""
+    """ "switch_on=10" -> {"switch_on": 10.0} (percent of the share every other behaviour gets)."""
     if not spec:
         return {}
     result = {}
@@ -123,7 +123,13 @@ def collect_episodes(
             writer.add_episode(demo["actions"], demo["obs"], demo["states"], schedule[i], demo["detected"])
     env.close()
     counts = {b: schedule.count(b) for b in BEHAVIOURS}
-    return {"path": str(out), "episodes": num_episodes, "written_now": num_episodes - start, "matched_now": matched, "commanded_counts": counts}
+    return {
+        "path": str(out),
+        "episodes": num_episodes,
+        "written_now": num_episodes - start,
+        "matched_now": matched,
+        "commanded_counts": counts,
+    }
 
 
 def collect_streams(
@@ -145,9 +151,12 @@ def collect_streams(
     env = PlayTableEnv(config)
     extra = {"kind": "streams", "seed": seed, "behaviours_per_stream": behaviours_per_stream}
     summary = {"streams": str(out), "segments": str(seg_path), "num_segments_now": 0, "segment_labels_now": {}}
-    with EpisodeWriter(out, ENV_NAME, _env_config_dict(config, extra), resume=resume) as streams, EpisodeWriter(
-        seg_path, ENV_NAME, _env_config_dict(config, {**extra, "kind": "segments"}), resume=resume
-    ) as segments:
+    with (
+        EpisodeWriter(out, ENV_NAME, _env_config_dict(config, extra), resume=resume) as streams,
+        EpisodeWriter(
+            seg_path, ENV_NAME, _env_config_dict(config, {**extra, "kind": "segments"}), resume=resume
+        ) as segments,
+    ):
         start = len(streams)
         iterator = range(start, num_streams)
         if progress:

@@ -53,7 +53,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     for k, v in results.items():
         print(f"{k:45s} {v:.3f}" if isinstance(v, float) else f"{k:45s} {v}")
     if args.json:
-        from dynaguide.artifact import atomic_write_json  # lazy: the artifact module imports torch
+        from dynaguide.atomic import atomic_write_json
 
         atomic_write_json(args.json, results)
     return 0
@@ -90,12 +90,18 @@ def cmd_goals(args: argparse.Namespace) -> int:
 
 
 def add_commands(subparsers) -> None:
-    p = subparsers.add_parser("playtable-collect", help="scripted play data (episodes and/or streams) into an episode store")
+    p = subparsers.add_parser(
+        "playtable-collect", help="scripted play data (episodes and/or streams) into an episode store"
+    )
     p.add_argument("--out", required=True, help="episode store path (.hdf5); streams go to <stem>_streams.hdf5")
     p.add_argument("--episodes", type=nonneg_int, default=1000, help="single-behaviour episodes (balanced)")
     p.add_argument("--seed", type=nonneg_int, default=0)
-    p.add_argument("--underrepresent", default=None, help="BEHAVIOUR=PCT[,...]: keep only PCT%% of that behaviour's share")
-    p.add_argument("--streams", type=nonneg_int, default=0, help="continuous multi-behaviour streams (segmented automatically)")
+    p.add_argument(
+        "--underrepresent", default=None, help="BEHAVIOUR=PCT[,...]: keep only PCT%% of that behaviour's share"
+    )
+    p.add_argument(
+        "--streams", type=nonneg_int, default=0, help="continuous multi-behaviour streams (segmented automatically)"
+    )
     p.add_argument("--stream-behaviours", type=positive_int, default=6, help="behaviours per stream")
     p.add_argument("--resume", action="store_true", help="continue an interrupted or shorter collection")
     p.add_argument("--no-progress", action="store_true", help="no tqdm bar")
@@ -117,7 +123,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.set_defaults(func=cmd_pictures)
 
-    p = subparsers.add_parser("playtable-goals", help="guidance-condition image sets (demo finals, underspecified) to .npz")
+    p = subparsers.add_parser(
+        "playtable-goals", help="guidance-condition image sets (demo finals, underspecified) to .npz"
+    )
     p.add_argument("--out", required=True, help=".npz with keys <kind>/<behaviour> -> (K, H, W, 3) uint8")
     p.add_argument("--per-behaviour", type=positive_int, default=20)
     p.add_argument("--seed", type=nonneg_int, default=0)

@@ -311,7 +311,9 @@ class PlayTableEnv(gym.Env):
         }
         parts.update(_required_part_value(target))
         blocks = sample_block_layout(rng)
-        tcp = np.array([rng.uniform(*self.config.start_x), rng.uniform(*self.config.start_y), rng.uniform(*self.config.start_z)])
+        tcp = np.array(
+            [rng.uniform(*self.config.start_x), rng.uniform(*self.config.start_y), rng.uniform(*self.config.start_z)]
+        )
         self.set_layout(parts, blocks, tcp, gripper_open=True)
         self.target = target
         return self._observation(), self._info(None)
@@ -386,7 +388,13 @@ class PlayTableEnv(gym.Env):
             self._terminated = self.first_behaviour == INVALID or (
                 self.config.stop_at_first_behaviour and self.first_behaviour is not None
             )
-        return self._observation(), reward, self.done and self._terminated, self.done and not self._terminated, self._info(behaviour)
+        return (
+            self._observation(),
+            reward,
+            self.done and self._terminated,
+            self.done and not self._terminated,
+            self._info(behaviour),
+        )
 
     def apply_action(self, action: np.ndarray) -> None:
         """Physics only (no observation): move the target, set the fingers, run the substeps."""
@@ -501,7 +509,9 @@ def check_action(action: np.ndarray, batch: int | None = None) -> np.ndarray:
     return arr
 
 
-def sample_block_layout(rng: np.random.Generator, max_tries: int = 1000) -> dict[str, tuple[float, float, float, float]]:
+def sample_block_layout(
+    rng: np.random.Generator, max_tries: int = 1000
+) -> dict[str, tuple[float, float, float, float]]:
     """Random non-overlapping block poses inside the reachable block region (x, y, z, yaw)."""
     placed: list[np.ndarray] = []
     blocks = {}

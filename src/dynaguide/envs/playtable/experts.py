@@ -81,7 +81,11 @@ class ScriptedExpert:
 
     @property
     def finished(self) -> bool:
-        return self.waypoints is not None and self._index >= len(self.waypoints) and self._idle >= self.config.retreat_steps
+        return (
+            self.waypoints is not None
+            and self._index >= len(self.waypoints)
+            and self._idle >= self.config.retreat_steps
+        )
 
     # ------------------------------------------------------------------ scripts
     def _plan(self, env: PlayTableEnv) -> list[Waypoint]:
@@ -140,7 +144,9 @@ class ScriptedExpert:
     def _lift_plan(self, env: PlayTableEnv, colour: str) -> list[Waypoint]:
         rng = self.rng
         block = env.block_position(colour)
-        grasp = block + np.array([rng.uniform(-0.003, 0.003), rng.uniform(-0.004, 0.004), -0.012 + rng.uniform(-0.003, 0.003)])
+        grasp = block + np.array(
+            [rng.uniform(-0.003, 0.003), rng.uniform(-0.004, 0.004), -0.012 + rng.uniform(-0.003, 0.003)]
+        )
         hover = grasp + np.array([0, 0, rng.uniform(0.08, 0.12)])
         lifted = grasp + np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(0.08, 0.12)])
         legs = [

@@ -35,7 +35,9 @@ GOAL_VALUE = {
 }
 
 
-def demo_final_frames(env: PlayTableEnv, behaviour: str, count: int, seed: int = 0, max_tries: int | None = None) -> np.ndarray:
+def demo_final_frames(
+    env: PlayTableEnv, behaviour: str, count: int, seed: int = 0, max_tries: int | None = None
+) -> np.ndarray:
     """(count, H, W, 3) final frames of successful held-out demos of ``behaviour``."""
     frames = []
     tries = 0
@@ -93,7 +95,9 @@ def _hand_touches_something(env: PlayTableEnv) -> bool:
     return False
 
 
-def underspecified_frame(env: PlayTableEnv, behaviour: str, rng: np.random.Generator, max_tries: int = 200) -> np.ndarray:
+def underspecified_frame(
+    env: PlayTableEnv, behaviour: str, rng: np.random.Generator, max_tries: int = 200
+) -> np.ndarray:
     """One picture with ``behaviour``'s outcome and everything else random; the gripper touches
     nothing (but a lifted block it holds) and lies wholly inside the picture."""
     env.reset(seed=int(rng.integers(2**62)))

@@ -78,7 +78,9 @@ BLOCK_RGBA = {"red": "0.85 0.1 0.1 1", "blue": "0.1 0.25 0.9 1", "pink": "1.0 0.
 
 def _post(name: str, pos: str, rgba: str = "0.15 0.15 0.15 1") -> str:
     """A vertical handle post (the thing the fingers straddle)."""
-    return f'<geom name="{name}" type="box" size="0.01 0.01 0.025" pos="{pos}" rgba="{rgba}" friction="1.5 0.01 0.001"/>'
+    return (
+        f'<geom name="{name}" type="box" size="0.01 0.01 0.025" pos="{pos}" rgba="{rgba}" friction="1.5 0.01 0.001"/>'
+    )
 
 
 def _rim() -> str:
@@ -149,9 +151,9 @@ def build_scene_xml(config: PlayTableConfig) -> str:
       <geom name="cabinet" type="box" size="0.22 0.06 0.12" pos="0 0 0.12" rgba="0.55 0.42 0.3 1"/>
       <geom name="cabinet_slot" type="box" size="0.2 0.002 0.1" pos="0 -0.0605 0.12" rgba="0.12 0.1 0.08 1"
             contype="0" conaffinity="0"/>
-      <geom name="green_light" type="box" size="0.05 0.035 0.012" pos="-0.14 0 0.252" rgba="{' '.join(map(str, LIGHT_OFF_RGBA))}"/>
+      <geom name="green_light" type="box" size="0.05 0.035 0.012" pos="-0.14 0 0.252" rgba="{" ".join(map(str, LIGHT_OFF_RGBA))}"/>
       <geom name="bulb_stand" type="cylinder" size="0.01 0.015" pos="0.11 0 0.255" rgba="0.3 0.3 0.3 1" contype="0" conaffinity="0"/>
-      <geom name="bulb" type="sphere" size="0.035" pos="0.11 0 0.29" rgba="{' '.join(map(str, BULB_OFF_RGBA))}"/>
+      <geom name="bulb" type="sphere" size="0.035" pos="0.11 0 0.29" rgba="{" ".join(map(str, BULB_OFF_RGBA))}"/>
     </body>
     <body childclass="part" name="door" pos="{DOOR_HANDLE_X0} 0.19 0.12">
       <joint name="door" type="slide" class="limit" axis="1 0 0" range="0 {DOOR_RANGE}" damping="8" frictionloss="0.3" armature="0.05"/>

@@ -89,7 +89,9 @@ def feasible_behaviours(env: PlayTableEnv) -> list[str]:
     return feasible
 
 
-def run_stream(env: PlayTableEnv, rng: np.random.Generator, num_behaviours: int, max_steps_per_behaviour: int = 200) -> dict:
+def run_stream(
+    env: PlayTableEnv, rng: np.random.Generator, num_behaviours: int, max_steps_per_behaviour: int = 200
+) -> dict:
     """Record ``num_behaviours`` scripted behaviours back to back from the env's current state.
 
     Returns ``actions`` (T, 4), ``obs`` (dict of (T, ...)), ``states`` (T, S) and ``commanded``
@@ -105,7 +107,13 @@ def run_stream(env: PlayTableEnv, rng: np.random.Generator, num_behaviours: int,
         choices = [b for b in feasible_behaviours(env) if b != previous]
         behaviour = str(rng.choice(choices))
         result = run_expert(
-            env, behaviour, rng, max_steps=max_steps_per_behaviour, record=True, place_after_lift=True, stop_at_outcome=False
+            env,
+            behaviour,
+            rng,
+            max_steps=max_steps_per_behaviour,
+            record=True,
+            place_after_lift=True,
+            stop_at_outcome=False,
         )
         commanded.append((t, behaviour))
         t += result["steps"]

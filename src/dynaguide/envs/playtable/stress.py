@@ -34,7 +34,9 @@ class StressReport:
     episodes: int = 0
     steps: int = 0
     invalid_episodes: int = 0
-    far_events: list[tuple[int, int, str, float]] = dataclasses.field(default_factory=list)  # (episode, t, behaviour, distance)
+    far_events: list[tuple[int, int, str, float]] = dataclasses.field(
+        default_factory=list
+    )  # (episode, t, behaviour, distance)
     events: int = 0
     max_values: dict[str, float] = dataclasses.field(default_factory=dict)
     min_values: dict[str, float] = dataclasses.field(default_factory=dict)
@@ -66,7 +68,9 @@ def _waypoint(env: PlayTableEnv, rng: np.random.Generator) -> np.ndarray:
         return rng.uniform(low, high)
     things = ["button", "switch", "drawer", "door", *[f"block_{c}" for c in BLOCK_COLOURS]]
     thing = things[rng.integers(len(things))]
-    centre = env.block_position(thing.removeprefix("block_")) if thing.startswith("block_") else env.handle_position(thing)
+    centre = (
+        env.block_position(thing.removeprefix("block_")) if thing.startswith("block_") else env.handle_position(thing)
+    )
     return np.clip(centre + rng.normal(0.0, 0.05, 3), low, high)
 
 

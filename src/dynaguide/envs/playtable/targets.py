@@ -35,8 +35,9 @@ class InteractionPoints:
     def __call__(self, states: np.ndarray, behaviour: str) -> np.ndarray:
         states = np.asarray(states, dtype=np.float64)
         if states.ndim != 2 or states.shape[1] != STATE_DIM:
-            raise ValueError(f"states must be (B, {STATE_DIM}) scene states (obs['state'] of the latest frame), "
-                             f"got {states.shape}.")
+            raise ValueError(
+                f"states must be (B, {STATE_DIM}) scene states (obs['state'] of the latest frame), got {states.shape}."
+            )
         if behaviour not in BEHAVIOURS:
             raise ValueError(f"unknown behaviour {behaviour!r}; expected one of {BEHAVIOURS}.")
         if behaviour.startswith("lift_"):

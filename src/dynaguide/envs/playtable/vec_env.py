@@ -72,7 +72,9 @@ class PlayTableVecEnv:
             raise ValueError(f"reset needs one seed per env ({self.num_envs}), got {len(seeds)}")
         if targets is not None:
             self.set_targets(targets)
-        self._last_obs = [env.reset(seed=int(s), options={"target": t})[0] for env, s, t in zip(self.envs, seeds, self.targets)]
+        self._last_obs = [
+            env.reset(seed=int(s), options={"target": t})[0] for env, s, t in zip(self.envs, seeds, self.targets)
+        ]
         return _stack(self._last_obs)
 
     def step(self, actions: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, list[str | None]]:

@@ -32,10 +32,14 @@ def cmd_train(args) -> int:
         saved = PlayTablePipelineConfig.load(root)
         saved.root = str(root)
         if saved.to_dict() != cfg.to_dict():
-            raise ValueError(f"{root} was built with other pipeline settings (pipeline.json); pass another --root "
-                             "or the same settings (--tiny or not) to resume.")
+            raise ValueError(
+                f"{root} was built with other pipeline settings (pipeline.json); pass another --root "
+                "or the same settings (--tiny or not) to resume."
+            )
     elif root.exists() and any(root.iterdir()):
-        raise FileExistsError(f"--root {root} exists and was not written by playtable-train; pass an empty or new directory.")
+        raise FileExistsError(
+            f"--root {root} exists and was not written by playtable-train; pass an empty or new directory."
+        )
     t0 = time.time()
     seconds = run_pipeline(cfg, progress=not args.quiet, stages=tuple(args.stages))
     seconds["total"] = time.time() - t0
@@ -60,15 +64,36 @@ def _runs(args):
             if m == "base":
                 runs.append(PlayTableRun(f"base-{b}", reset_target=b))
             elif m == "dynaguide":
-                runs.append(PlayTableRun(f"dynaguide-{b}", "dynaguide", (b,), scale=args.scale, sigma=args.sigma,
-                                         repeats=args.repeats, mode=args.mode, reset_target=b))
+                runs.append(
+                    PlayTableRun(
+                        f"dynaguide-{b}",
+                        "dynaguide",
+                        (b,),
+                        scale=args.scale,
+                        sigma=args.sigma,
+                        repeats=args.repeats,
+                        mode=args.mode,
+                        reset_target=b,
+                    )
+                )
             elif m == "rank":
-                runs.append(PlayTableRun(f"rank{args.num_samples}-{b}", "rank", (b,), sigma=args.sigma,
-                                         num_samples=args.num_samples, reset_target=b))
+                runs.append(
+                    PlayTableRun(
+                        f"rank{args.num_samples}-{b}",
+                        "rank",
+                        (b,),
+                        sigma=args.sigma,
+                        num_samples=args.num_samples,
+                        reset_target=b,
+                    )
+                )
             else:
                 scale = {"itps": args.itps_scale, "cfg": args.cfg_scale}.get(m, 0.0)
-                runs.append(PlayTableRun(f"{m}-{b}", m, (b,), scale=scale, reset_target=b,
-                                         repeats=args.repeats if m == "itps" else 1))
+                runs.append(
+                    PlayTableRun(
+                        f"{m}-{b}", m, (b,), scale=scale, reset_target=b, repeats=args.repeats if m == "itps" else 1
+                    )
+                )
     return runs
 
 
@@ -86,8 +111,16 @@ def cmd_eval(args) -> int:
     if args.scale is None and "dynaguide" in args.methods and args.seek:
         raise ValueError("DynaGuide runs need a scale: pass --settings <validation settings.json> or --scale.")
     models = PlayTableModels.load(args.root)
-    path = evaluate(models, _runs(args), args.out, args.rollouts, args.seed_base, args.num_envs,
-                    video_runs=set(args.video_runs), command="dynaguide " + " ".join(sys.argv[1:]))
+    path = evaluate(
+        models,
+        _runs(args),
+        args.out,
+        args.rollouts,
+        args.seed_base,
+        args.num_envs,
+        video_runs=set(args.video_runs),
+        command="dynaguide " + " ".join(sys.argv[1:]),
+    )
     print((Path(args.out) / "results.md").read_text())
     print(f"wrote {path}")
     return 0
@@ -124,10 +157,26 @@ def cmd_demo(args) -> int:
     runs = []
     for b in settings["demo_targets"]:  # the same resets (the target's part where it is possible) with and without
         runs.append(PlayTableRun(f"base-{b}", reset_target=b))
-        runs.append(PlayTableRun(f"dynaguide-{b}", "dynaguide", (b,), scale=settings["scale"], sigma=settings["sigma"],
-                                 repeats=settings["repeats"], reset_target=b))
-    evaluate(models, runs, out, args.rollouts, num_envs=args.rollouts, video_runs={r.name for r in runs},
-             command="dynaguide " + " ".join(sys.argv[1:]))
+        runs.append(
+            PlayTableRun(
+                f"dynaguide-{b}",
+                "dynaguide",
+                (b,),
+                scale=settings["scale"],
+                sigma=settings["sigma"],
+                repeats=settings["repeats"],
+                reset_target=b,
+            )
+        )
+    evaluate(
+        models,
+        runs,
+        out,
+        args.rollouts,
+        num_envs=args.rollouts,
+        video_runs={r.name for r in runs},
+        command="dynaguide " + " ".join(sys.argv[1:]),
+    )
     print((out / "results.md").read_text())
     print(f"wrote {out}/results.json, distribution.png and videos/")
     return 0
@@ -143,18 +192,40 @@ def cmd_validate(args) -> int:
     _threads(args.threads)
     out = check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)
     models = PlayTableModels.load(args.root)
-    runs = [PlayTableRun(f"dynaguide-{b}-s{s:g}", "dynaguide", (b,), scale=s, sigma=args.sigma, repeats=args.repeats,
-                         reset_target=b) for b in args.targets for s in args.scales]
-    evaluate(models, runs, out, args.rollouts, VALIDATION_SEEDS, args.num_envs, video_runs=set(),
-             command="dynaguide " + " ".join(sys.argv[1:]))
+    runs = [
+        PlayTableRun(
+            f"dynaguide-{b}-s{s:g}", "dynaguide", (b,), scale=s, sigma=args.sigma, repeats=args.repeats, reset_target=b
+        )
+        for b in args.targets
+        for s in args.scales
+    ]
+    evaluate(
+        models,
+        runs,
+        out,
+        args.rollouts,
+        VALIDATION_SEEDS,
+        args.num_envs,
+        video_runs=set(),
+        command="dynaguide " + " ".join(sys.argv[1:]),
+    )
     from ...eval import ResultsFile
 
     rows = ResultsFile(out / "results.json").rows
-    mean = {s: sum(rows[f"dynaguide-{b}-s{s:g}"]["success"] for b in args.targets) / len(args.targets) for s in args.scales}
+    mean = {
+        s: sum(rows[f"dynaguide-{b}-s{s:g}"]["success"] for b in args.targets) / len(args.targets) for s in args.scales
+    }
     best = max(args.scales, key=lambda s: (mean[s], -s))  # ties: the gentler scale
-    settings = {"scale": best, "sigma": args.sigma, "repeats": args.repeats, "demo_targets": list(args.targets),
-                "mean_success_by_scale": {f"{s:g}": m for s, m in mean.items()}, "validation_seeds": VALIDATION_SEEDS,
-                "rollouts": args.rollouts, "source": "dynaguide " + " ".join(sys.argv[1:])}
+    settings = {
+        "scale": best,
+        "sigma": args.sigma,
+        "repeats": args.repeats,
+        "demo_targets": list(args.targets),
+        "mean_success_by_scale": {f"{s:g}": m for s, m in mean.items()},
+        "validation_seeds": VALIDATION_SEEDS,
+        "rollouts": args.rollouts,
+        "source": "dynaguide " + " ".join(sys.argv[1:]),
+    }
     atomic_write_json(out / "settings.json", settings)
     print((out / "results.md").read_text())
     print(json.dumps(settings, indent=1))
@@ -192,7 +263,9 @@ def cmd_export(args) -> int:
     check_out_dir(dst, overwrite=args.overwrite, option="--dest")
     models = PlayTableModels.load(src)  # every model loads and fits its config
     if models.dynamics is None or not models.goal_images:
-        raise FileNotFoundError(f"'{src}' has no dynamics model or goals.npz yet; finish `dynaguide playtable-train` first.")
+        raise FileNotFoundError(
+            f"'{src}' has no dynamics model or goals.npz yet; finish `dynaguide playtable-train` first."
+        )
     settings = read_settings(Path(args.settings))
     copies = [(a, *read_artifact(src / a)) for a in ("encoder", "policy/model", "dynamics/model")]
     for a, meta, state in copies:  # all checked: now write
@@ -201,7 +274,9 @@ def cmd_export(args) -> int:
     config = models.config.to_dict()
     config["root"] = "."
     atomic_write_json(dst / "pipeline.json", config)
-    atomic_write_json(dst / "settings.json", {k: settings[k] for k in SETTINGS} | {"source": settings.get("source", "")})
+    atomic_write_json(
+        dst / "settings.json", {k: settings[k] for k in SETTINGS} | {"source": settings.get("source", "")}
+    )
     print(f"exported {src} -> {dst}")
     return 0
 
@@ -215,14 +290,22 @@ def _output_options(p, threads) -> None:
 
 def add_commands(subparsers) -> None:
     from ...argtypes import finite_float, nonneg_int, positive_float, positive_int, threads
+    from ...guidance import GoalSet
 
-    p = subparsers.add_parser("playtable-train", help="collect play data; train the encoder, base policy and dynamics model")
+    p = subparsers.add_parser(
+        "playtable-train", help="collect play data; train the encoder, base policy and dynamics model"
+    )
     p.add_argument("--root", default="runs/playtable", help="directory for data and artifacts (resumed if it exists)")
     p.add_argument("--tiny", action="store_true", help="test-size pipeline (seconds)")
-    p.add_argument("--stages", nargs="+", choices=STAGES, default=list(DEFAULT_STAGES),
-                   help="stages to run (finished ones are skipped). The dynamics stage needs only the policy's "
-                        "first checkpoint (its action normalisation), so it can run beside the policy in a second "
-                        "process: `--stages dynamics` once policy/model exists")
+    p.add_argument(
+        "--stages",
+        nargs="+",
+        choices=STAGES,
+        default=list(DEFAULT_STAGES),
+        help="stages to run (finished ones are skipped). The dynamics stage needs only the policy's "
+        "first checkpoint (its action normalisation), so it can run beside the policy in a second "
+        "process: `--stages dynamics` once policy/model exists",
+    )
     p.add_argument("--threads", type=threads, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_train)
@@ -230,17 +313,29 @@ def add_commands(subparsers) -> None:
     p = subparsers.add_parser("playtable-eval", help="base policy and DynaGuide on seeded play-table resets")
     p.add_argument("--root", default="runs/playtable")
     p.add_argument("--out", required=True, help="results directory (resumed per run)")
-    p.add_argument("--seek", nargs="*", default=[], choices=BEHAVIOURS,
-                   help="targets: per target, base and DynaGuide on resets where it is possible (none: the base policy alone)")
-    p.add_argument("--methods", nargs="+", default=["base", "dynaguide"], choices=list(RUN_METHODS),
-                   help="base, dynaguide, or baselines: rank (N samples, best by Eq. 2), itps (position guidance), "
-                        "gc / gc-her / cfg (goal-conditioned policies: `playtable-train --stages gc gc_her`)")
-    p.add_argument("--num-samples", type=positive_int, default=4, help="N of rank (4: DynaGuide's M = 4 denoiser calls)")
+    p.add_argument(
+        "--seek",
+        nargs="*",
+        default=[],
+        choices=BEHAVIOURS,
+        help="targets: per target, base and DynaGuide on resets where it is possible (none: the base policy alone)",
+    )
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        default=["base", "dynaguide"],
+        choices=list(RUN_METHODS),
+        help="base, dynaguide, or baselines: rank (N samples, best by Eq. 2), itps (position guidance), "
+        "gc / gc-her / cfg (goal-conditioned policies: `playtable-train --stages gc gc_her`)",
+    )
+    p.add_argument(
+        "--num-samples", type=positive_int, default=4, help="N of rank (4: DynaGuide's M = 4 denoiser calls)"
+    )
     p.add_argument("--itps-scale", type=finite_float, default=0.0, help="λ of itps (choose it on validation resets)")
     p.add_argument("--cfg-scale", type=finite_float, default=1.0, help="w of cfg (choose it on validation resets)")
     p.add_argument("--scale", type=finite_float, default=None, help="guidance scale s (Eq. 3); default: --settings")
     p.add_argument("--settings", default=None, help="a playtable-validate settings.json (scale, sigma, repeats)")
-    p.add_argument("--sigma", type=positive_float, default=1.0, help="soft-min temperature σ (Eq. 2)")
+    p.add_argument("--sigma", type=positive_float, default=GoalSet.sigma, help="soft-min temperature σ (Eq. 2)")
     p.add_argument("--repeats", type=positive_int, default=4, help="M of Algorithm 1")
     p.add_argument("--mode", default="renoise", choices=["renoise", "repeat", "langevin"])
     p.add_argument("--rollouts", type=positive_int, default=200)
@@ -255,7 +350,7 @@ def add_commands(subparsers) -> None:
     p.add_argument("--out", required=True, help="e.g. results/playtable/validation")
     p.add_argument("--targets", nargs="+", choices=BEHAVIOURS, required=True)
     p.add_argument("--scales", nargs="+", type=finite_float, required=True)
-    p.add_argument("--sigma", type=positive_float, default=1.0)
+    p.add_argument("--sigma", type=positive_float, default=GoalSet.sigma)
     p.add_argument("--repeats", type=positive_int, default=4)
     p.add_argument("--rollouts", type=positive_int, default=40)
     p.add_argument("--num-envs", type=positive_int, default=40)
@@ -264,7 +359,7 @@ def add_commands(subparsers) -> None:
 
     p = subparsers.add_parser("playtable-diagnose", help="dynamics diagnostics per behaviour and goal retrieval")
     p.add_argument("--root", default="runs/playtable")
-    p.add_argument("--sigma", type=positive_float, default=1.0)
+    p.add_argument("--sigma", type=positive_float, default=GoalSet.sigma)
     p.add_argument("--distance", choices=["euclidean", "squared"], default="euclidean")
     p.add_argument("--grid-sigmas", nargs="*", type=positive_float, default=[], help="also measure these σ ...")
     p.add_argument("--grid-goals", nargs="*", type=positive_int, default=[20], help="... with these goal-set sizes")
@@ -272,16 +367,24 @@ def add_commands(subparsers) -> None:
     p.add_argument("--threads", type=threads, default=0)
     p.set_defaults(func=cmd_diagnose)
 
-    p = subparsers.add_parser("playtable-demo", help="steer the shipped play-table policy toward two behaviours (minutes)")
+    p = subparsers.add_parser(
+        "playtable-demo", help="steer the shipped play-table policy toward two behaviours (minutes)"
+    )
     p.add_argument("--out", default="out/playtable-demo")
-    p.add_argument("--models", default=str(SHIPPED), help="directory of the play-table models (default: the shipped ones)")
+    p.add_argument(
+        "--models", default=str(SHIPPED), help="directory of the play-table models (default: the shipped ones)"
+    )
     p.add_argument("--rollouts", type=positive_int, default=50)
     _output_options(p, threads)
     p.set_defaults(func=cmd_demo)
 
     p = subparsers.add_parser("playtable-export", help="copy trained play-table models and settings to a directory")
     p.add_argument("--root", default="runs/playtable")
-    p.add_argument("--dest", required=True, help="e.g. src/dynaguide/assets/playtable (refused if non-empty, unless --overwrite)")
-    p.add_argument("--settings", required=True, help="JSON with scale, sigma, repeats, demo_targets (the validation output)")
+    p.add_argument(
+        "--dest", required=True, help="e.g. src/dynaguide/assets/playtable (refused if non-empty, unless --overwrite)"
+    )
+    p.add_argument(
+        "--settings", required=True, help="JSON with scale, sigma, repeats, demo_targets (the validation output)"
+    )
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=cmd_export)

@@ -13,7 +13,16 @@ from pathlib import Path
 
 from ...training import TrainConfig
 
-STAGES = ("collect", "goals", "encoder", "features", "policy", "dynamics", "gc", "gc_her")  # the order playtable-train runs them
+STAGES = (
+    "collect",
+    "goals",
+    "encoder",
+    "features",
+    "policy",
+    "dynamics",
+    "gc",
+    "gc_her",
+)  # the order playtable-train runs them
 METHODS = ("base", "dynaguide", "rank", "itps", "gc", "gc-her", "cfg")  # what a play-table run can evaluate
 DEFAULT_STAGES = STAGES[:6]  # the DynaGuide stack; "gc" / "gc_her": the goal-conditioned baselines
 
@@ -51,12 +60,18 @@ class PlayTablePipelineConfig:
     encoder: EncoderSettings = field(default_factory=EncoderSettings)
     policy_down_dims: tuple[int, ...] = (64, 128, 256)
     policy_feature_dim: int = 128  # the learned per-frame projection of the cached image features
-    policy: TrainConfig = field(default_factory=lambda: TrainConfig(
-        steps=8000, batch_size=128, lr=1e-3, warmup_steps=300, checkpoint_every=500, log_every=100))
+    policy: TrainConfig = field(
+        default_factory=lambda: TrainConfig(
+            steps=8000, batch_size=128, lr=1e-3, warmup_steps=300, checkpoint_every=500, log_every=100
+        )
+    )
     dynamics_d_model: int = 128
     dynamics_layers: int = 2
-    dynamics: TrainConfig = field(default_factory=lambda: TrainConfig(
-        steps=4000, batch_size=64, lr=1e-3, warmup_steps=200, checkpoint_every=500, log_every=100))
+    dynamics: TrainConfig = field(
+        default_factory=lambda: TrainConfig(
+            steps=4000, batch_size=64, lr=1e-3, warmup_steps=200, checkpoint_every=500, log_every=100
+        )
+    )
     goals_per_behaviour: int = 20
     gc_goal_dropout: float = 0.1  # the goal-conditioned baselines: p of the null goal (so "gc" also serves CFG)
     max_steps: int = 300  # evaluation horizon in env steps
@@ -64,12 +79,28 @@ class PlayTablePipelineConfig:
     @classmethod
     def tiny(cls, root: str) -> "PlayTablePipelineConfig":
         """The whole pipeline at test size (seconds): two rounds of demos, a few optimiser steps."""
-        small = lambda steps, bs: TrainConfig(steps=steps, batch_size=bs, lr=2e-3, warmup_steps=2,  # noqa: E731
-                                              checkpoint_every=steps, log_every=5)
-        return cls(root=root, train_episodes=22, heldout_episodes=22, image_size=64,
-                   encoder=EncoderSettings(steps=10, batch_size=8, base_channels=8, image_size=64),
-                   policy_down_dims=(16, 32), policy=small(12, 16), dynamics_d_model=32, dynamics_layers=1,
-                   dynamics=small(12, 16), goals_per_behaviour=1, max_steps=24)
+        small = lambda steps, bs: TrainConfig(
+            steps=steps,
+            batch_size=bs,
+            lr=2e-3,
+            warmup_steps=2,
+            checkpoint_every=steps,
+            log_every=5,
+        )
+        return cls(
+            root=root,
+            train_episodes=22,
+            heldout_episodes=22,
+            image_size=64,
+            encoder=EncoderSettings(steps=10, batch_size=8, base_channels=8, image_size=64),
+            policy_down_dims=(16, 32),
+            policy=small(12, 16),
+            dynamics_d_model=32,
+            dynamics_layers=1,
+            dynamics=small(12, 16),
+            goals_per_behaviour=1,
+            max_steps=24,
+        )
 
     def path(self, name: str) -> Path:
         return Path(self.root) / name

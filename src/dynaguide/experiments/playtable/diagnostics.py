@@ -19,9 +19,14 @@ from .pipeline import PlayTableModels, dynamics_data, frame_tokens, split_heldou
 
 
 @torch.no_grad()
-def dynamics_report(models: PlayTableModels, sigma: float, progress_points: tuple[float, ...] = (0.0, 0.5),
-                    progress: bool = False, distance: str = "euclidean",
-                    grid: tuple[tuple[str, float, int], ...] = ()) -> dict:
+def dynamics_report(
+    models: PlayTableModels,
+    sigma: float,
+    progress_points: tuple[float, ...] = (0.0, 0.5),
+    progress: bool = False,
+    distance: str = "euclidean",
+    grid: tuple[tuple[str, float, int], ...] = (),
+) -> dict:
     """Per-behaviour checks and retrieval at ``sigma``; ``grid`` adds the mean gain-retrieval accuracy at
     progress 0 for each (distance, σ, goals per behaviour) — the measurement behind the metric's settings."""
     cfg: PlayTablePipelineConfig = models.config
@@ -36,8 +41,11 @@ def dynamics_report(models: PlayTableModels, sigma: float, progress_points: tupl
     report: dict = {"sigma": sigma, "distance": distance, "per_behaviour": {}, "retrieval": {}, "grid": []}
     for b, eps in diagnostic.items():
         sub = data.subset(torch.isin(data.episode, torch.as_tensor(eps)))
-        report["per_behaviour"][b] = {"episodes": len(eps), "action_sensitivity": action_sensitivity(models.dynamics, sub),
-                                      "error_by_progress": error_by_progress(models.dynamics, sub)}
+        report["per_behaviour"][b] = {
+            "episodes": len(eps),
+            "action_sensitivity": action_sensitivity(models.dynamics, sub),
+            "error_by_progress": error_by_progress(models.dynamics, sub),
+        }
     for p in progress_points:
         idx, labels = [], []
         for b, eps in diagnostic.items():
@@ -61,17 +69,23 @@ def dynamics_report(models: PlayTableModels, sigma: float, progress_points: tupl
             for dist, s, k in grid:
                 small = {b: g[:k] for b, g in goal_sets.items()}
                 r = goal_retrieval(predicted, labels, small, s, current=batch["tokens"], distance=dist)
-                report["grid"].append({"distance": dist, "sigma": s, "goals": k, "mean_accuracy": r["mean_accuracy"],
-                                       "min_articulated": min(r["accuracy"][b] for b in BEHAVIOURS[:8]),
-                                       "accuracy": r["accuracy"]})
+                report["grid"].append(
+                    {
+                        "distance": dist,
+                        "sigma": s,
+                        "goals": k,
+                        "mean_accuracy": r["mean_accuracy"],
+                        "min_articulated": min(r["accuracy"][b] for b in BEHAVIOURS[:8]),
+                        "accuracy": r["accuracy"],
+                    }
+                )
     return report
 
 
 def confusion_markdown(retrieval: dict) -> str:
     names = retrieval["behaviours"]
     short = [n.replace("button_", "btn_").replace("drawer_", "drw_").replace("switch_", "sw_") for n in names]
-    lines = ["| true \\ retrieved | " + " | ".join(short) + " | accuracy |",
-             "|---|" + "--:|" * (len(names) + 1)]
+    lines = ["| true \\ retrieved | " + " | ".join(short) + " | accuracy |", "|---|" + "--:|" * (len(names) + 1)]
     for i, n in enumerate(names):
         row = retrieval["confusion"][i]
         cells = [f"**{c}**" if j == i else str(c) for j, c in enumerate(row)]
@@ -81,21 +95,29 @@ def confusion_markdown(retrieval: dict) -> str:
 
 def report_markdown(report: dict) -> str:
     out = [f"# Play-table dynamics diagnostics ({report['distance']} distance, σ = {report['sigma']})\n"]
-    out.append("| behaviour | demos | error (own chunk) | error (other chunk) | sensitivity ratio | error at start → end |")
+    out.append(
+        "| behaviour | demos | error (own chunk) | error (other chunk) | sensitivity ratio | error at start → end |"
+    )
     out.append("|---|--:|--:|--:|--:|---|")
     for b, r in report["per_behaviour"].items():
         s = r["action_sensitivity"]
         prog = " → ".join(f"{row['error']:.2f}" for row in r["error_by_progress"] if not np.isnan(row["error"]))
-        out.append(f"| {b} | {r['episodes']} | {s['real_error']:.2f} | {s['shuffled_error']:.2f} | {s['ratio']:.2f} | {prog} |")
+        out.append(
+            f"| {b} | {r['episodes']} | {s['real_error']:.2f} | {s['shuffled_error']:.2f} | {s['ratio']:.2f} | {prog} |"
+        )
     if report["grid"]:
         out.append("\n## Gain retrieval at progress 0 by metric setting\n")
         out.append("| distance | σ | goals per behaviour | mean accuracy | worst articulated |")
         out.append("|---|--:|--:|--:|--:|")
         for g in report["grid"]:
-            out.append(f"| {g['distance']} | {g['sigma']:g} | {g['goals']} | {g['mean_accuracy']:.2f} | {g['min_articulated']:.2f} |")
+            out.append(
+                f"| {g['distance']} | {g['sigma']:g} | {g['goals']} | {g['mean_accuracy']:.2f} | {g['min_articulated']:.2f} |"
+            )
     for key, r in report["retrieval"].items():
         for kind in ("gain", "score", "true_outcome_gain", "true_outcome"):
-            out.append(f"\n## Goal retrieval at {key.replace('_', ' ')}, {kind} "
-                       f"(mean accuracy {r[kind]['mean_accuracy']:.2f})\n")
+            out.append(
+                f"\n## Goal retrieval at {key.replace('_', ' ')}, {kind} "
+                f"(mean accuracy {r[kind]['mean_accuracy']:.2f})\n"
+            )
             out.append(confusion_markdown(r[kind]))
     return "\n".join(out) + "\n"

@@ -29,6 +29,7 @@ from ...envs.playtable.config import BEHAVIOURS
 from .runs import EVALUATION_SEEDS, VALIDATION_SEEDS, PlayTableRun
 
 ARTICULATED = BEHAVIOURS[:8]
+LIFTS = tuple(b for b in BEHAVIOURS if b.startswith("lift_"))
 
 
 @dataclass(frozen=True)
@@ -84,8 +85,18 @@ class Experiment:
         elif column.method == "dynaguide":
             scale = settings["scale"]
         name = self.cell_name(column, target) + (f"-s{scale:g}" if seeds == "validation" else "")
-        return PlayTableRun(name, column.method, target.seek, target.avoid, scale=scale, sigma=sigma, repeats=repeats,
-                            mode=column.mode, reset_target=target.reset_target, num_samples=column.num_samples)
+        return PlayTableRun(
+            name,
+            column.method,
+            target.seek,
+            target.avoid,
+            scale=scale,
+            sigma=sigma,
+            repeats=repeats,
+            mode=column.mode,
+            reset_target=target.reset_target,
+            num_samples=column.num_samples,
+        )
 
 
 BASE = Column("base", "base", "base")
@@ -95,12 +106,20 @@ RANK = Column("rank4", "sampling + ranking (N=4)", "rank", num_samples=4)
 GC = Column("gc", "GC", "gc")
 ITPS = Column("itps", "position guidance (ITPS)", "itps", tuned="scale")
 CFG = Column("cfg", "CFG", "cfg", tuned="scale")
-DYNAGUIDE_TUNED = Column("dynaguide", "DynaGuide", "dynaguide", tuned="scale")  # s chosen on this experiment's validation
+DYNAGUIDE_TUNED = Column(
+    "dynaguide", "DynaGuide", "dynaguide", tuned="scale"
+)  # s chosen on this experiment's validation
 
-_exp1_paper = {("button_on", "dynaguide"): "0.70", ("button_off", "dynaguide"): "0.70",
-               ("switch_on", "dynaguide"): "0.74", ("switch_off", "dynaguide"): "0.76",
-               ("drawer_open", "dynaguide"): "0.60", ("drawer_close", "dynaguide"): "0.66",
-               ("door_left", "dynaguide"): "0.74", ("door_right", "dynaguide"): "0.68"}
+_exp1_paper = {
+    ("button_on", "dynaguide"): "0.70",
+    ("button_off", "dynaguide"): "0.70",
+    ("switch_on", "dynaguide"): "0.74",
+    ("switch_off", "dynaguide"): "0.76",
+    ("drawer_open", "dynaguide"): "0.60",
+    ("drawer_close", "dynaguide"): "0.66",
+    ("door_left", "dynaguide"): "0.74",
+    ("door_right", "dynaguide"): "0.68",
+}
 _exp1_paper.update({(b, "gc"): "≈0.95" for b in ARTICULATED})
 _exp1_paper.update({(b, "base"): "≈0.08" for b in ARTICULATED})
 
@@ -111,7 +130,8 @@ def _part(name: str) -> tuple[str, ...]:
 
 EXPERIMENTS: dict[str, Experiment] = {
     "exp1": Experiment(
-        "exp1", "Exp 1 — articulated targets (goal set: 20 held-out demo finals of the target)",
+        "exp1",
+        "Exp 1 — articulated targets (goal set: 20 held-out demo finals of the target)",
         [Target(b, (b,), reset_target=b) for b in ARTICULATED],
         [BASE, DYNAGUIDE, REPEAT, RANK, GC, ITPS],
         [Target(b, (b,), reset_target=b) for b in ("drawer_open", "button_on")],  # DynaGuide's validation targets
@@ -119,20 +139,37 @@ EXPERIMENTS: dict[str, Experiment] = {
         paper=_exp1_paper,
         videos=("dynaguide-switch_on", "itps-switch_on", "rank4-switch_on"),
     ),
+    "exp2": Experiment(
+        "exp2",
+        "Exp 2 — movable objects: lift a block (goal set: 20 held-out demo finals of the lift)",
+        [Target(b, (b,), reset_target=b) for b in LIFTS],
+        [BASE, DYNAGUIDE, REPEAT, RANK, GC, ITPS],
+        [Target("lift_red", ("lift_red",), reset_target="lift_red")],  # ITPS's λ: its own grid, on lifts
+        grids={"itps": (10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0)},
+        videos=("dynaguide-lift_red", "rank4-lift_red"),
+    ),
     "exp4": Experiment(
-        "exp4", "Exp 4 — several objectives (seek any of; avoid), unconstrained resets",
-        [Target("button-or-switch", _part("button") + _part("switch")),
-         Target("button-or-door", _part("button") + _part("door")),
-         Target("switch-or-button-or-door", _part("switch") + _part("button") + _part("door")),
-         Target("no-drawer", avoid=_part("drawer")),
-         Target("no-door", avoid=_part("door")),
-         Target("no-drawer-no-door", avoid=_part("drawer") + _part("door"))],
+        "exp4",
+        "Exp 4 — several objectives (seek any of; avoid), unconstrained resets",
+        [
+            Target("button-or-switch", _part("button") + _part("switch")),
+            Target("button-or-door", _part("button") + _part("door")),
+            Target("switch-or-button-or-door", _part("switch") + _part("button") + _part("door")),
+            Target("no-drawer", avoid=_part("drawer")),
+            Target("no-door", avoid=_part("door")),
+            Target("no-drawer-no-door", avoid=_part("drawer") + _part("door")),
+        ],
         [BASE, DYNAGUIDE_TUNED, RANK, CFG],
         [Target("button-or-switch", _part("button") + _part("switch"))],
         grids={"dynaguide": (16.0, 32.0, 64.0, 128.0), "cfg": (1.0, 2.0, 4.0)},
-        paper={("button-or-switch", "dynaguide"): "≈0.80", ("button-or-door", "dynaguide"): "≈0.80",
-               ("switch-or-button-or-door", "dynaguide"): "≈0.80", ("button-or-switch", "cfg"): "0.55",
-               ("button-or-door", "cfg"): "0.65", ("switch-or-button-or-door", "cfg"): "0.69"},
+        paper={
+            ("button-or-switch", "dynaguide"): "≈0.80",
+            ("button-or-door", "dynaguide"): "≈0.80",
+            ("switch-or-button-or-door", "dynaguide"): "≈0.80",
+            ("button-or-switch", "cfg"): "0.55",
+            ("button-or-door", "cfg"): "0.65",
+            ("switch-or-button-or-door", "cfg"): "0.69",
+        },
         videos=("dynaguide-button-or-switch", "dynaguide-no-drawer"),
     ),
 }
@@ -164,8 +201,17 @@ def _stderr(p: float, n: int) -> float:
     return (p * (1 - p) / max(n, 1)) ** 0.5
 
 
-def validate(exp: Experiment, models, out: Path, settings: dict, rollouts: int, num_envs: int, command: str,
-             progress: bool = True, reuse: list[Path] = ()) -> dict:
+def validate(
+    exp: Experiment,
+    models,
+    out: Path,
+    settings: dict,
+    rollouts: int,
+    num_envs: int,
+    command: str,
+    progress: bool = True,
+    reuse: list[Path] = (),
+) -> dict:
     """Grid of each tuned column on the validation targets and resets; returns settings + the choices."""
     from ...atomic import atomic_write_json
     from ...eval import ResultsFile
@@ -179,23 +225,56 @@ def validate(exp: Experiment, models, out: Path, settings: dict, rollouts: int, 
         if not column.tuned:
             continue
         grid = exp.grids[column.key]
-        runs = {v: [exp.run(column, t, {**settings, column.key: v}, "validation") for t in exp.validation_targets]
-                for v in grid}
-        evaluate(models, [r for rs in runs.values() for r in rs], out / "validation", rollouts, VALIDATION_SEEDS,
-                 num_envs, video_runs=set(), command=command, progress=progress, reuse=list(reuse))
+        runs = {
+            v: [exp.run(column, t, {**settings, column.key: v}, "validation") for t in exp.validation_targets]
+            for v in grid
+        }
+        evaluate(
+            models,
+            [r for rs in runs.values() for r in rs],
+            out / "validation",
+            rollouts,
+            VALIDATION_SEEDS,
+            num_envs,
+            video_runs=set(),
+            command=command,
+            progress=progress,
+            reuse=list(reuse),
+        )
         rows = ResultsFile(out / "validation" / "results.json").rows
-        mean = {v: sum(success(rows[r.name], t) for r, t in zip(rs, exp.validation_targets)) / len(rs)
-                for v, rs in runs.items()}
+        mean = {
+            v: sum(success(rows[r.name], t) for r, t in zip(rs, exp.validation_targets)) / len(rs)
+            for v, rs in runs.items()
+        }
         chosen[column.key] = max(grid, key=lambda v: (mean[v], -v))
         report[column.key] = {"chosen": chosen[column.key], "mean_success": {f"{v:g}": m for v, m in mean.items()}}
-    atomic_write_json(path, {"settings": chosen, "grids": report, "validation_seeds": VALIDATION_SEEDS,
-                       "rollouts": rollouts, "targets": [t.name for t in exp.validation_targets]})
+    atomic_write_json(
+        path,
+        {
+            "settings": chosen,
+            "grids": report,
+            "validation_seeds": VALIDATION_SEEDS,
+            "rollouts": rollouts,
+            "targets": [t.name for t in exp.validation_targets],
+        },
+    )
     return chosen
 
 
-def run_experiment(exp: Experiment, models, out: Path, settings: dict, rollouts: int = 100,
-                   validation_rollouts: int = 40, num_envs: int = 100, reuse: list[Path] = (), command: str = "",
-                   progress: bool = True, columns: list[str] | None = None, targets: list[str] | None = None) -> Path:
+def run_experiment(
+    exp: Experiment,
+    models,
+    out: Path,
+    settings: dict,
+    rollouts: int = 100,
+    validation_rollouts: int = 40,
+    num_envs: int = 100,
+    reuse: list[Path] = (),
+    command: str = "",
+    progress: bool = True,
+    columns: list[str] | None = None,
+    targets: list[str] | None = None,
+) -> Path:
     """Validation, evaluation and report of ``exp`` under ``out``; resumable at every cell.
 
     ``columns`` / ``targets``: only these method columns / targets now (the report shows every finished
@@ -209,16 +288,35 @@ def run_experiment(exp: Experiment, models, out: Path, settings: dict, rollouts:
         if unknown:
             raise ValueError(f"unknown columns {unknown} for {exp.name}; choose from {[c.key for c in exp.columns]}.")
     todo = [c for c in exp.columns if columns is None or c.key in columns]
-    chosen = validate(dataclasses.replace(exp, columns=todo), models, out, settings, validation_rollouts,
-                      min(num_envs, validation_rollouts), command, progress, reuse)
+    chosen = validate(
+        dataclasses.replace(exp, columns=todo),
+        models,
+        out,
+        settings,
+        validation_rollouts,
+        min(num_envs, validation_rollouts),
+        command,
+        progress,
+        reuse,
+    )
     if targets is not None:
         unknown = sorted(set(targets) - {t.name for t in exp.targets})
         if unknown:
             raise ValueError(f"unknown targets {unknown} for {exp.name}; choose from {[t.name for t in exp.targets]}.")
     cells = [t for t in exp.targets if targets is None or t.name in targets]
     runs = [exp.run(c, t, chosen) for c in todo for t in cells]  # method by method: each column finishes early
-    evaluate(models, runs, out, rollouts, EVALUATION_SEEDS, num_envs, video_runs=set(exp.videos), command=command,
-             progress=progress, reuse=list(reuse))
+    evaluate(
+        models,
+        runs,
+        out,
+        rollouts,
+        EVALUATION_SEEDS,
+        num_envs,
+        video_runs=set(exp.videos),
+        command=command,
+        progress=progress,
+        reuse=list(reuse),
+    )
     write_report(exp, out, chosen)
     return out / "results.json"
 
@@ -229,10 +327,15 @@ def write_report(exp: Experiment, out: Path, settings: dict) -> None:
     from ...eval import ResultsFile, grouped_bars
 
     rows = ResultsFile(out / "results.json").rows
-    lines = [f"# {exp.title}", "", "Success ± standard error (the paper's CALVIN number in brackets where it "
-             "reports one); bold: the best in the row.", "",
-             "| target | " + " | ".join(c.label for c in exp.columns) + " | DynaGuide / strongest baseline |",
-             "|---|" + "|".join("--:" for _ in exp.columns) + "|--:|"]
+    lines = [
+        f"# {exp.title}",
+        "",
+        "Success ± standard error (the paper's CALVIN number in brackets where it "
+        "reports one); bold: the best in the row.",
+        "",
+        "| target | " + " | ".join(c.label for c in exp.columns) + " | DynaGuide / strongest baseline |",
+        "|---|" + "|".join("--:" for _ in exp.columns) + "|--:|",
+    ]
     means: dict[str, list[float]] = {c.key: [] for c in exp.columns}
     values: dict[tuple[str, str], tuple[float, float]] = {}
     for t in exp.targets:
@@ -253,18 +356,30 @@ def write_report(exp: Experiment, out: Path, settings: dict) -> None:
             line.append(cell + (f" [{paper}]" if paper else ""))
         lines.append(f"| {t.name} | " + " | ".join(line) + f" | {_ratio(scores, exp.columns)} |")
     mean = {k: sum(v) / len(v) for k, v in means.items() if len(v) == len(exp.targets)}  # complete columns only
-    partial = {k: f"{sum(v) / len(v):.2f} ({len(v)} of {len(exp.targets)})" for k, v in means.items()
-               if 0 < len(v) < len(exp.targets)}
-    lines.append("| **mean** | " + " | ".join(f"{mean[c.key]:.2f}" if c.key in mean else partial.get(c.key, "–")
-                                            for c in exp.columns) + f" | {_ratio(mean, exp.columns)} |")
+    partial = {
+        k: f"{sum(v) / len(v):.2f} ({len(v)} of {len(exp.targets)})"
+        for k, v in means.items()
+        if 0 < len(v) < len(exp.targets)
+    }
+    lines.append(
+        "| **mean** | "
+        + " | ".join(f"{mean[c.key]:.2f}" if c.key in mean else partial.get(c.key, "–") for c in exp.columns)
+        + f" | {_ratio(mean, exp.columns)} |"
+    )
     n = sorted({r["n_rollouts"] for r in rows.values()})
     invalid = sum(round(r["distribution"].get("invalid", 0.0) * r["n_rollouts"]) for r in rows.values())
-    lines += ["", f"{', '.join(map(str, n))} rollouts per cell at the evaluation resets ({EVALUATION_SEEDS}+); "
-              f"invalid rollouts in the whole table: {invalid} (never counted as success). Avoid-only targets: success "
-              "= a behaviour other than the avoided ones came first (doing nothing is a failure).",
-              "", "Settings: " + json.dumps({k: v for k, v in settings.items() if k != "demo_targets"}) +
-              " (baselines' knobs chosen on validation resets: validation/settings.json).",
-              "", "Full distributions per cell: results.json (`dynaguide eval-report results.json`)."]
+    lines += [
+        "",
+        f"{', '.join(map(str, n))} rollouts per cell at the evaluation resets ({EVALUATION_SEEDS}+); "
+        f"invalid rollouts in the whole table: {invalid} (never counted as success). Avoid-only targets: success "
+        "= a behaviour other than the avoided ones came first (doing nothing is a failure).",
+        "",
+        "Settings: "
+        + json.dumps({k: v for k, v in settings.items() if k != "demo_targets"})
+        + " (baselines' knobs chosen on validation resets: validation/settings.json).",
+        "",
+        "Full distributions per cell: results.json (`dynaguide eval-report results.json`).",
+    ]
     atomic_write_bytes(out / "results.md", ("\n".join(lines) + "\n").encode())
     grouped_bars([t.name for t in exp.targets], [c.label for c in exp.columns], values, out / "plot.png", exp.title)
 
@@ -285,9 +400,19 @@ def cmd_experiment(args) -> int:
     for path in args.reuse:
         if not Path(path).is_file():
             raise FileNotFoundError(f"--reuse {path}: no such results file.")
-    run_experiment(exp, models, out, settings, args.rollouts, args.validation_rollouts, args.num_envs,
-                   [Path(p) for p in args.reuse], command="dynaguide " + " ".join(sys.argv[1:]), columns=args.columns,
-                   targets=args.targets)
+    run_experiment(
+        exp,
+        models,
+        out,
+        settings,
+        args.rollouts,
+        args.validation_rollouts,
+        args.num_envs,
+        [Path(p) for p in args.reuse],
+        command="dynaguide " + " ".join(sys.argv[1:]),
+        columns=args.columns,
+        targets=args.targets,
+    )
     print((out / "results.md").read_text())
     return 0
 
@@ -295,18 +420,31 @@ def cmd_experiment(args) -> int:
 def add_commands(subparsers) -> None:
     from ...argtypes import positive_int, threads
 
-    p = subparsers.add_parser("experiment", help="one of the paper's experiments on the play table (validated, resumable)")
-    p.add_argument("name", choices=sorted(EXPERIMENTS), help="; ".join(f"{k}: {e.title}" for k, e in EXPERIMENTS.items()))
+    p = subparsers.add_parser(
+        "experiment", help="one of the paper's experiments on the play table (validated, resumable)"
+    )
+    p.add_argument(
+        "name", choices=sorted(EXPERIMENTS), help="; ".join(f"{k}: {e.title}" for k, e in EXPERIMENTS.items())
+    )
     p.add_argument("--root", default="runs/playtable", help="trained play-table stack (with `--stages gc` for GC/CFG)")
     p.add_argument("--out", default=None, help="results directory (default: results/playtable/<name>)")
     p.add_argument("--settings", default=None, help="DynaGuide's validated settings.json (default: the shipped one)")
     p.add_argument("--rollouts", type=positive_int, default=100, help="rollouts per cell (evaluation resets)")
     p.add_argument("--validation-rollouts", type=positive_int, default=40, help="rollouts per validation cell")
     p.add_argument("--num-envs", type=positive_int, default=100)
-    p.add_argument("--reuse", nargs="*", default=[], help="results.json files whose rows may be reused when their "
-                   "provenance (settings, resets, models) equals the request's")
-    p.add_argument("--columns", nargs="*", default=None,
-                   help="only these method columns now (e.g. base dynaguide rank4); the report shows all finished cells")
+    p.add_argument(
+        "--reuse",
+        nargs="*",
+        default=[],
+        help="results.json files whose rows may be reused when their "
+        "provenance (settings, resets, models) equals the request's",
+    )
+    p.add_argument(
+        "--columns",
+        nargs="*",
+        default=None,
+        help="only these method columns now (e.g. base dynaguide rank4); the report shows all finished cells",
+    )
     p.add_argument("--targets", nargs="*", default=None, help="only these targets now (e.g. switch_on)")
     p.add_argument("--threads", type=threads, default=0)
     p.add_argument("--resume", action="store_true", help="keep finished cells already in --out")

@@ -49,21 +49,31 @@ def collect(cfg: PlayTablePipelineConfig, progress: bool = True) -> None:
     """Scripted episodes for training (``cfg.seed``) and held out (goal sets, diagnostics)."""
     from ...envs.playtable.collect import collect_episodes
 
-    for name, n, seed, under in (("train.hdf5", cfg.train_episodes, cfg.seed, cfg.underrepresent),
-                                 ("heldout.hdf5", cfg.heldout_episodes, cfg.seed + HELDOUT_SEED_OFFSET, {})):
+    for name, n, seed, under in (
+        ("train.hdf5", cfg.train_episodes, cfg.seed, cfg.underrepresent),
+        ("heldout.hdf5", cfg.heldout_episodes, cfg.seed + HELDOUT_SEED_OFFSET, {}),
+    ):
         path = cfg.path(name)
         if path.exists() and len(EpisodeReader(path)) >= n:
             continue
         path.parent.mkdir(parents=True, exist_ok=True)
-        collect_episodes(path, n, seed=seed, config=env_config(cfg), underrepresent=under, resume=path.exists(),
-                         progress=progress)
+        collect_episodes(
+            path, n, seed=seed, config=env_config(cfg), underrepresent=under, resume=path.exists(), progress=progress
+        )
 
 
-def windows(cfg: PlayTablePipelineConfig, name: str = "train.hdf5", keys: tuple[str, ...] = ("image", "agent_pos")
-            ) -> WindowIndex:
+def windows(
+    cfg: PlayTablePipelineConfig, name: str = "train.hdf5", keys: tuple[str, ...] = ("image", "agent_pos")
+) -> WindowIndex:
     """Training windows of ``name``; pass ``keys=("agent_pos",)`` where no frame is needed (nothing else is loaded)."""
-    return WindowIndex(EpisodeReader(cfg.path(name)), list(keys), n_obs_steps=cfg.n_obs_steps,
-                       horizon=cfg.horizon, target="segment_end", target_key=keys[0])
+    return WindowIndex(
+        EpisodeReader(cfg.path(name)),
+        list(keys),
+        n_obs_steps=cfg.n_obs_steps,
+        horizon=cfg.horizon,
+        target="segment_end",
+        target_key=keys[0],
+    )
 
 
 # ---------------------------------------------------------------- encoder and feature cache
@@ -71,12 +81,25 @@ def train_encoder(cfg: PlayTablePipelineConfig, progress: bool = True):
     from ...encoders.autoencoder import AutoencoderConfig, train_autoencoder
 
     e = cfg.encoder
-    config = AutoencoderConfig(image_size=e.image_size, downsample=e.downsample, base_channels=e.base_channels,
-                               latent_channels=e.latent_channels)
+    config = AutoencoderConfig(
+        image_size=e.image_size,
+        downsample=e.downsample,
+        base_channels=e.base_channels,
+        latent_channels=e.latent_channels,
+    )
     frames = windows(cfg).load()["image"]
-    train_autoencoder(frames, config, e.steps, batch_size=e.batch_size, out_dir=cfg.path("encoder"), seed=cfg.seed,
-                      lr=e.lr, checkpoint_every=max(1, min(500, e.steps)),
-                      data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress)
+    train_autoencoder(
+        frames,
+        config,
+        e.steps,
+        batch_size=e.batch_size,
+        out_dir=cfg.path("encoder"),
+        seed=cfg.seed,
+        lr=e.lr,
+        checkpoint_every=max(1, min(500, e.steps)),
+        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
+        progress=progress,
+    )
     return load_encoder(cfg)
 
 
@@ -86,9 +109,9 @@ def load_encoder(cfg: PlayTablePipelineConfig):
     return load(cfg.path("encoder"))
 
 
-
-
-def frame_tokens(cfg: PlayTablePipelineConfig, encoder, name: str = "train.hdf5", progress: bool = True) -> torch.Tensor:
+def frame_tokens(
+    cfg: PlayTablePipelineConfig, encoder, name: str = "train.hdf5", progress: bool = True
+) -> torch.Tensor:
     """φ of every frame of ``name`` in WindowIndex order, (F, N, D); cached on disk per encoder + data."""
     from safetensors import safe_open
     from safetensors.torch import load_file, save
@@ -121,9 +144,19 @@ def image_features(tokens: torch.Tensor | np.ndarray) -> np.ndarray:
 
 # ---------------------------------------------------------------- base policy
 def policy_config(cfg: PlayTablePipelineConfig, feature_dim: int) -> PolicyConfig:
-    return PolicyConfig(action_dim=4, horizon=cfg.horizon, n_obs_steps=cfg.n_obs_steps, n_action_steps=cfg.n_action_steps,
-                        image_keys=(), lowdim_keys=("agent_pos",), lowdim_dims=(4,), feature_keys=(FEATURE_KEY,),
-                        feature_dims=(feature_dim,), image_feature_dim=cfg.policy_feature_dim, down_dims=cfg.policy_down_dims)
+    return PolicyConfig(
+        action_dim=4,
+        horizon=cfg.horizon,
+        n_obs_steps=cfg.n_obs_steps,
+        n_action_steps=cfg.n_action_steps,
+        image_keys=(),
+        lowdim_keys=("agent_pos",),
+        lowdim_dims=(4,),
+        feature_keys=(FEATURE_KEY,),
+        feature_dims=(feature_dim,),
+        image_feature_dim=cfg.policy_feature_dim,
+        down_dims=cfg.policy_down_dims,
+    )
 
 
 def feature_windows(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, name: str = "train.hdf5") -> WindowIndex:
@@ -135,9 +168,16 @@ def feature_windows(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, name: st
 def train_base_policy(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, progress: bool = True) -> DiffusionPolicy:
     w = feature_windows(cfg, tokens)
     config = policy_config(cfg, tokens.shape[1] * tokens.shape[2])
-    return train_policy(config, w, cfg.policy, cfg.path("policy"), window_transform=drop_pixels,
-                        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress,
-                        extra={"encoder": encoder_fingerprint(cfg)})
+    return train_policy(
+        config,
+        w,
+        cfg.policy,
+        cfg.path("policy"),
+        window_transform=drop_pixels,
+        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
+        progress=progress,
+        extra={"encoder": encoder_fingerprint(cfg)},
+    )
 
 
 def drop_pixels(batch: dict) -> dict:
@@ -149,8 +189,9 @@ def drop_pixels(batch: dict) -> dict:
 GOAL_KEY = "goal"  # the goal-conditioned policies' goal: image_features(φ(goal frame)), as for the base policy's view
 
 
-def train_goal_policy(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, stage: str = "gc",
-                      progress: bool = True) -> DiffusionPolicy:
+def train_goal_policy(
+    cfg: PlayTablePipelineConfig, tokens: torch.Tensor, stage: str = "gc", progress: bool = True
+) -> DiffusionPolicy:
     """The base policy's network and budget (``cfg.policy``) with a goal appended to its conditioning.
 
     ``gc``: goal = the episode's final frame (the outcome-frame convention the goal sets use);
@@ -161,13 +202,22 @@ def train_goal_policy(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, stage:
 
     w = feature_windows(cfg, tokens)
     frame_goals = image_features(tokens)
-    goals = GoalWindows(w, frame_goals, GoalWindowsConfig(GOAL_KEY, GOAL_MODES[stage], seed=cfg.seed),
-                        base_transform=drop_pixels)
-    config = goal_conditioned_config(policy_config(cfg, frame_goals.shape[1]), goals.goal_dim, GOAL_KEY,
-                                     goal_dropout=cfg.gc_goal_dropout)
-    return train_policy(config, w, cfg.policy, cfg.path(stage), window_transform=goals,
-                        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress,
-                        extra={"encoder": encoder_fingerprint(cfg), "goal_mode": GOAL_MODES[stage]})
+    goals = GoalWindows(
+        w, frame_goals, GoalWindowsConfig(GOAL_KEY, GOAL_MODES[stage], seed=cfg.seed), base_transform=drop_pixels
+    )
+    config = goal_conditioned_config(
+        policy_config(cfg, frame_goals.shape[1]), goals.goal_dim, GOAL_KEY, goal_dropout=cfg.gc_goal_dropout
+    )
+    return train_policy(
+        config,
+        w,
+        cfg.policy,
+        cfg.path(stage),
+        window_transform=goals,
+        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
+        progress=progress,
+        extra={"encoder": encoder_fingerprint(cfg), "goal_mode": GOAL_MODES[stage]},
+    )
 
 
 def stage_done(cfg: PlayTablePipelineConfig, name: str) -> bool:
@@ -182,13 +232,24 @@ def stage_done(cfg: PlayTablePipelineConfig, name: str) -> bool:
 # ---------------------------------------------------------------- dynamics model
 def dynamics_config(cfg: PlayTablePipelineConfig, encoder, architecture: str = "cached") -> DynamicsConfig:
     n, d = encoder.latent_shape
-    return DynamicsConfig(architecture=architecture, num_tokens=n, token_dim=d, proprio_dim=4, action_dim=4,
-                          horizon=cfg.horizon, d_model=cfg.dynamics_d_model, num_heads=4, num_layers=cfg.dynamics_layers,
-                          num_decoder_layers=2, decoder_mlp_ratio=4)
+    return DynamicsConfig(
+        architecture=architecture,
+        num_tokens=n,
+        token_dim=d,
+        proprio_dim=4,
+        action_dim=4,
+        horizon=cfg.horizon,
+        d_model=cfg.dynamics_d_model,
+        num_heads=4,
+        num_layers=cfg.dynamics_layers,
+        num_decoder_layers=2,
+        decoder_mlp_ratio=4,
+    )
 
 
-def dynamics_data(cfg: PlayTablePipelineConfig, policy: DiffusionPolicy, tokens: torch.Tensor,
-                  name: str = "train.hdf5") -> DynamicsData:
+def dynamics_data(
+    cfg: PlayTablePipelineConfig, policy: DiffusionPolicy, tokens: torch.Tensor, name: str = "train.hdf5"
+) -> DynamicsData:
     """Every window of ``name``: (φ(o_t), agent_pos_t, normalised chunk) -> φ(final frame of its episode)."""
     w = windows(cfg, name, keys=("agent_pos",))  # the frames are already ``tokens``: load no image
     cache = w.load()
@@ -196,18 +257,30 @@ def dynamics_data(cfg: PlayTablePipelineConfig, policy: DiffusionPolicy, tokens:
     start, last = w.starts[ep], w.starts[ep] + w.lengths[ep] - 1
     b = w.get(np.arange(len(w)))
     return DynamicsData(
-        frame_tokens=tokens, obs_frame=torch.as_tensor(start + t), target_frame=torch.as_tensor(last),
+        frame_tokens=tokens,
+        obs_frame=torch.as_tensor(start + t),
+        target_frame=torch.as_tensor(last),
         actions=policy.normalize_actions(torch.as_tensor(b["actions"])),
-        proprio=torch.as_tensor(cache["agent_pos"][start + t]), progress=torch.as_tensor(b["progress"]),
-        episode=torch.as_tensor(ep))
+        proprio=torch.as_tensor(cache["agent_pos"][start + t]),
+        progress=torch.as_tensor(b["progress"]),
+        episode=torch.as_tensor(ep),
+    )
 
 
-def train_dynamics_model(cfg: PlayTablePipelineConfig, policy: DiffusionPolicy, encoder, tokens: torch.Tensor,
-                         progress: bool = True) -> LatentDynamicsModel:
+def train_dynamics_model(
+    cfg: PlayTablePipelineConfig, policy: DiffusionPolicy, encoder, tokens: torch.Tensor, progress: bool = True
+) -> LatentDynamicsModel:
     data = dynamics_data(cfg, policy, tokens)
-    return train_dynamics(dynamics_config(cfg, encoder), data, policy.make_scheduler(), cfg.dynamics, cfg.path("dynamics"),
-                          extra={"encoder": encoder_fingerprint(cfg)},
-                          data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")), progress=progress)
+    return train_dynamics(
+        dynamics_config(cfg, encoder),
+        data,
+        policy.make_scheduler(),
+        cfg.dynamics,
+        cfg.path("dynamics"),
+        extra={"encoder": encoder_fingerprint(cfg)},
+        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
+        progress=progress,
+    )
 
 
 # ---------------------------------------------------------------- goal sets
@@ -219,9 +292,11 @@ def split_heldout(cfg: PlayTablePipelineConfig) -> dict[str, dict[str, list[int]
     for b in BEHAVIOURS:
         eps = [i for i in range(len(reader)) if reader.commanded[i] == b and reader.detected[i] == b]
         if len(eps) < cfg.goals_per_behaviour + 1:
-            raise ValueError(f"only {len(eps)} successful held-out demos of {b!r}; need goals_per_behaviour + 1 = "
-                             f"{cfg.goals_per_behaviour + 1}: raise heldout_episodes.")
-        out[b] = {"goals": eps[: cfg.goals_per_behaviour], "diagnostic": eps[cfg.goals_per_behaviour:]}
+            raise ValueError(
+                f"only {len(eps)} successful held-out demos of {b!r}; need goals_per_behaviour + 1 = "
+                f"{cfg.goals_per_behaviour + 1}: raise heldout_episodes."
+            )
+        out[b] = {"goals": eps[: cfg.goals_per_behaviour], "diagnostic": eps[cfg.goals_per_behaviour :]}
     return out
 
 
@@ -267,9 +342,14 @@ class PlayTableModels:
         goal_policy = GOAL_POLICIES.get(method)
         policy = self.policy if goal_policy is None else getattr(self, goal_policy)
         if policy is None:
-            raise FileNotFoundError(f"method {method!r} needs the {goal_policy!r} policy: `dynaguide playtable-train "
-                                    f"--stages {goal_policy}`.")
-        out = {"policy": fingerprint_state(policy.state_dict()), "encoder": fingerprint_state(self.encoder.state_dict())}
+            raise FileNotFoundError(
+                f"method {method!r} needs the {goal_policy!r} policy: `dynaguide playtable-train "
+                f"--stages {goal_policy}`."
+            )
+        out = {
+            "policy": fingerprint_state(policy.state_dict()),
+            "encoder": fingerprint_state(self.encoder.state_dict()),
+        }
         if method in ("dynaguide", "rank"):
             out["dynamics"] = fingerprint_state(self.dynamics.state_dict())
         if method not in ("base", "itps"):
@@ -281,11 +361,17 @@ class PlayTableModels:
         cfg = PlayTablePipelineConfig.load(root)
         cfg.root = str(root)
         dyn = cfg.path("dynamics") / "model"
-        goal_policies = {name: load_policy(cfg.path(name) / "model") for name in GOAL_MODES
-                         if stage_done(cfg, name)}  # only finished ones: a half-trained baseline is never evaluated
-        return cls(cfg, load_encoder(cfg), load_policy(cfg.path("policy") / "model"),
-                   load_dynamics_model(dyn) if (dyn / "config.json").exists() else None,
-                   load_goal_images(cfg.path("goals.npz")) if cfg.path("goals.npz").exists() else {}, **goal_policies)
+        goal_policies = {
+            name: load_policy(cfg.path(name) / "model") for name in GOAL_MODES if stage_done(cfg, name)
+        }  # only finished ones: a half-trained baseline is never evaluated
+        return cls(
+            cfg,
+            load_encoder(cfg),
+            load_policy(cfg.path("policy") / "model"),
+            load_dynamics_model(dyn) if (dyn / "config.json").exists() else None,
+            load_goal_images(cfg.path("goals.npz")) if cfg.path("goals.npz").exists() else {},
+            **goal_policies,
+        )
 
 
 def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tuple[str, ...] = DEFAULT_STAGES) -> dict:
@@ -324,9 +410,11 @@ def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tu
         timed("policy", train_base_policy, cfg, tokens, progress)
     if "dynamics" in stages and not stage_done(cfg, "dynamics"):
         if not (cfg.path("policy") / "model" / "config.json").exists():
-            raise FileNotFoundError(f"no policy checkpoint under {cfg.path('policy')}: the dynamics model is trained "
-                                    "on chunks normalised with the policy's statistics; run the policy stage first "
-                                    "(its first checkpoint suffices).")
+            raise FileNotFoundError(
+                f"no policy checkpoint under {cfg.path('policy')}: the dynamics model is trained "
+                "on chunks normalised with the policy's statistics; run the policy stage first "
+                "(its first checkpoint suffices)."
+            )
         policy = load_policy(cfg.path("policy") / "model")
         timed("dynamics", train_dynamics_model, cfg, policy, encoder, tokens, progress)
     for stage in GOAL_MODES:

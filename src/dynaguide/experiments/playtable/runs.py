@@ -20,8 +20,7 @@ import torch
 
 from ...dynamics.encoded import EncodedDynamics
 from ...envs.playtable.config import BEHAVIOURS
-from ...guidance import GoalSet, ObjectiveGuide, SamplerConfig, dynamics_objective
-from ...policy import PolicyRunner
+from ...guidance import DynaGuide, GoalSet, GuidanceConfig, SamplerConfig
 from ...baselines.gc import GOAL_POLICIES
 from .config import METHODS
 from .pipeline import FEATURE_KEY, PlayTableModels, env_config, image_features
@@ -40,7 +39,7 @@ class PlayTableRun:
     seek: tuple[str, ...] = ()
     avoid: tuple[str, ...] = ()
     scale: float = 0.0
-    sigma: float = 1.0
+    sigma: float = GoalSet.sigma
     repeats: int = 1
     mode: str = "renoise"
     reset_target: str | None = None  # CALVIN protocol: this behaviour's part starts where it is possible
@@ -59,7 +58,9 @@ class PlayTableRun:
         if self.method != "base" and not (self.seek or self.avoid):
             raise ValueError(f"run {self.name!r}: {self.method} needs behaviours to seek and/or avoid.")
         if self.reset_target is not None and self.reset_target not in BEHAVIOURS:
-            raise ValueError(f"run {self.name!r}: unknown reset_target {self.reset_target!r}; expected one of {BEHAVIOURS}.")
+            raise ValueError(
+                f"run {self.name!r}: unknown reset_target {self.reset_target!r}; expected one of {BEHAVIOURS}."
+            )
 
     def settings(self) -> dict:
         """The fields recorded in a row's provenance (``baselines.run_settings``), with CFG's goal cap."""
@@ -81,7 +82,9 @@ class PlayTableRun:
             return self.seek[0]
         if not self.seek and not self.avoid and self.reset_target:
             return self.reset_target
-        parts = ([f"seek {'+'.join(self.seek)}"] if self.seek else []) + ([f"avoid {'+'.join(self.avoid)}"] if self.avoid else [])
+        parts = ([f"seek {'+'.join(self.seek)}"] if self.seek else []) + (
+            [f"avoid {'+'.join(self.avoid)}"] if self.avoid else []
+        )
         return ", ".join(parts) or "none"
 
 
@@ -98,16 +101,21 @@ def obs_transform(models: PlayTableModels):
     return transform
 
 
-def goal_set(models: PlayTableModels, seek=(), avoid=(), sigma: float = 1.0, per_behaviour: int | None = None) -> GoalSet:
+def goal_set(
+    models: PlayTableModels, seek=(), avoid=(), sigma: float = GoalSet.sigma, per_behaviour: int | None = None
+) -> GoalSet:
     """Eq. 2 conditions: φ of the held-out demo finals of the sought / avoided behaviours
     (the first ``per_behaviour`` of each; None: all)."""
+
     def bank(names):
         if not names:
             return None
         missing = [b for b in names if b not in models.goal_images]
         if missing:
-            raise FileNotFoundError(f"no goal images for {missing} under {models.config.root} (goals.npz): finish "
-                                    "`dynaguide playtable-train` first.")
+            raise FileNotFoundError(
+                f"no goal images for {missing} under {models.config.root} (goals.npz): finish "
+                "`dynaguide playtable-train` first."
+            )
         return torch.cat([models.encoder(models.goal_images[b][:per_behaviour]) for b in names])
 
     with torch.no_grad():
@@ -122,18 +130,8 @@ CFG_GOALS_PER_BEHAVIOUR = 4
 def goal_features(models: PlayTableModels, seek=(), avoid=(), per_behaviour: int | None = None) -> GoalSet:
     """The goal-conditioned policies' view of the same goal images: image_features(φ(frame)) per image."""
     latents = goal_set(models, seek, avoid, per_behaviour=per_behaviour)
-    flat = lambda bank: None if bank is None else bank.flatten(1)  # noqa: E731
+    flat = lambda bank: None if bank is None else bank.flatten(1)
     return GoalSet(flat(latents.positives), flat(latents.negatives))
-
-
-def dynaguide_factory(dynamics: EncodedDynamics, goals: GoalSet, scale: float):
-    """Per chunk: the observation context once, then Eq. 2 through h for every guided call."""
-
-    def factory(obs_history):
-        ctx = dynamics.encode_context(obs_history["image"][:, -1], obs_history["agent_pos"][:, -1])
-        return ObjectiveGuide(dynamics_objective(dynamics, ctx, goals), scale)
-
-    return factory
 
 
 def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint_outcome: bool = False):
@@ -145,39 +143,60 @@ def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint
     if run.method in ("dynaguide", "rank") and dynamics is None:
         raise FileNotFoundError(f"{run.method} needs the dynamics model: run `dynaguide playtable-train` first.")
     if paint_outcome and dynamics is not None:
+
         def painter(obs_history, chunk):
             with torch.no_grad():
                 ctx = dynamics.encode_context(obs_history["image"][:, -1], obs_history["agent_pos"][:, -1])
                 return models.encoder.decode_uint8(dynamics.predict(ctx, chunk))
+
     sampler = SamplerConfig(models.policy.config.num_inference_steps, run.repeats, run.mode)
     transform = obs_transform(models)
     knobs = dict(sampler_config=sampler, obs_transform=transform, seed=seed)
     if run.method in GOAL_POLICIES:
         policy = getattr(models, GOAL_POLICIES[run.method])
         if policy is None:
-            raise FileNotFoundError(f"{run.method} needs the goal-conditioned policy: `dynaguide playtable-train "
-                                    f"--stages {GOAL_POLICIES[run.method]}`.")
+            raise FileNotFoundError(
+                f"{run.method} needs the goal-conditioned policy: `dynaguide playtable-train "
+                f"--stages {GOAL_POLICIES[run.method]}`."
+            )
         extra = {"scale": run.scale} if run.method == "cfg" else {}
         cap = CFG_GOALS_PER_BEHAVIOUR if run.method == "cfg" else None  # gc draws one goal: no cost to cap
-        return build_method(run.method, policy=policy, goals=goal_features(models, run.seek, run.avoid, cap), **extra,
-                            **knobs)
+        return build_method(
+            run.method, policy=policy, goals=goal_features(models, run.seek, run.avoid, cap), **extra, **knobs
+        )
     if run.method == "rank":
-        return build_method("rank", policy=models.policy, dynamics=dynamics,
-                            goals=goal_set(models, run.seek, run.avoid, run.sigma), num_samples=run.num_samples, **knobs)
+        return build_method(
+            "rank",
+            policy=models.policy,
+            dynamics=dynamics,
+            goals=goal_set(models, run.seek, run.avoid, run.sigma),
+            num_samples=run.num_samples,
+            **knobs,
+        )
     if run.method == "itps":
         from ...envs.playtable.targets import InteractionPoints
 
         points, target = InteractionPoints(env_config(models.config)), run.seek[0]
-        return build_method("itps", policy=models.policy, start_fn=lambda o: o["agent_pos"][:, -1, :3],
-                            target_fn=lambda o: points(o["state"][:, -1], target),
-                            # the executed part of the chunk: where the hand is when the next chunk is planned
-                            position=PositionConfig.playtable(env_config(models.config).action_scale,
-                                                              steps=models.policy.config.n_action_steps),
-                            scale=run.scale, **knobs)
-    factory = None
+        return build_method(
+            "itps",
+            policy=models.policy,
+            start_fn=lambda o: o["agent_pos"][:, -1, :3],
+            target_fn=lambda o: points(o["state"][:, -1], target),
+            # the executed part of the chunk: where the hand is when the next chunk is planned
+            position=PositionConfig.playtable(
+                env_config(models.config).action_scale, steps=models.policy.config.n_action_steps
+            ),
+            scale=run.scale,
+            **knobs,
+        )
     if run.method == "dynaguide":
-        factory = dynaguide_factory(dynamics, goal_set(models, run.seek, run.avoid, run.sigma), run.scale)
-    return PolicyRunner(models.policy, factory, sampler, transform, None, painter, seed=seed)
+        dynaguide = DynaGuide(
+            dynamics,
+            goal_set(models, run.seek, run.avoid, run.sigma),
+            GuidanceConfig(run.scale, run.sigma, repeats=run.repeats, mode=run.mode),
+        )
+        return build_method("dynaguide", policy=models.policy, dynaguide=dynaguide, outcome_image=painter, **knobs)
+    return build_method("base", policy=models.policy, outcome_image=painter, **knobs)
 
 
 def _unnamed(provenance: dict | None) -> str | None:
@@ -191,9 +210,19 @@ def _unnamed(provenance: dict | None) -> str | None:
     return json.dumps(p, sort_keys=True)
 
 
-def evaluate(models: PlayTableModels, runs: list[PlayTableRun], out_dir: str | Path, n_rollouts: int = 200,
-             seed_base: int = EVALUATION_SEEDS, num_envs: int = 50, video_runs: set[str] | None = None,
-             video_rollouts: int = 4, command: str = "", progress: bool = True, reuse: list[Path] = ()) -> Path:
+def evaluate(
+    models: PlayTableModels,
+    runs: list[PlayTableRun],
+    out_dir: str | Path,
+    n_rollouts: int = 200,
+    seed_base: int = EVALUATION_SEEDS,
+    num_envs: int = 50,
+    video_runs: set[str] | None = None,
+    video_rollouts: int = 4,
+    command: str = "",
+    progress: bool = True,
+    reuse: list[Path] = (),
+) -> Path:
     """Roll out every run on resets ``seed_base + i``; resumable per run; writes table, plot, GIFs.
 
     Runs of the same name are rolled out once. ``reuse``: results files whose rows are taken as they
@@ -210,29 +239,48 @@ def evaluate(models: PlayTableModels, runs: list[PlayTableRun], out_dir: str | P
     env = PlayTableVecEnv(min(num_envs, n_rollouts), env_config(models.config))
     try:
         for run in runs:
-            provenance = {"settings": run.settings(), "seeds": [seeds[0], seeds[-1], len(seeds)],
-                          "max_steps": models.config.max_steps, "models": models.fingerprints(run.method)}
+            provenance = {
+                "settings": run.settings(),
+                "seeds": [seeds[0], seeds[-1], len(seeds)],
+                "max_steps": models.config.max_steps,
+                "models": models.fingerprints(run.method),
+            }
             if results.has(run.name, provenance):
                 continue
             same = [row for row in earlier if _unnamed(row.get("provenance")) == _unnamed(provenance)]
             if same:
                 # the same computation under another name: keep its numbers, record it under this one
-                results.put(run.name, {**same[0], "config": dataclasses.asdict(run), "provenance": provenance,
-                                       "reused_from": same[0]["config"]["name"]})
+                results.put(
+                    run.name,
+                    {
+                        **same[0],
+                        "config": dataclasses.asdict(run),
+                        "provenance": provenance,
+                        "reused_from": same[0]["config"]["name"],
+                    },
+                )
                 continue
             videos = video_rollouts if video_runs is None or run.name in video_runs else 0
             runner = make_runner(models, run, paint_outcome=videos > 0)
             env.set_targets(run.reset_target)  # the harness's resets then make this run's target possible
             t0 = time.time()
             res = rollout(env, runner, seeds, record_video=videos, progress=progress)
-            row = make_row(run.method, run.target, [res.labels], BEHAVIOURS, target_labels=run.target_labels,
-                           config=dataclasses.asdict(run), provenance=provenance,
-                           seeds=[seeds[0], seeds[-1]], command=command, wall_s=time.time() - t0,
-                           timings=res.timings())
+            row = make_row(
+                run.method,
+                run.target,
+                [res.labels],
+                BEHAVIOURS,
+                target_labels=run.target_labels,
+                config=dataclasses.asdict(run),
+                provenance=provenance,
+                seeds=[seeds[0], seeds[-1]],
+                command=command,
+                wall_s=time.time() - t0,
+                timings=res.timings(),
+            )
             results.put(run.name, row)
             if videos:
-                save_rollout_gif(res, out_dir / "videos" / f"{run.name}.gif",
-                                 target=run.seek[0] if run.seek else None)
+                save_rollout_gif(res, out_dir / "videos" / f"{run.name}.gif", target=run.seek[0] if run.seek else None)
     finally:
         env.close()
     rows = {r.name: results.get(r.name) for r in runs if results.has(r.name)}

@@ -1,0 +1,106 @@
+"""DynaGuide, the method's object: context once per chunk, Eq. 2 through h, the config's knobs in one place."""
+
+import numpy as np
+import pytest
+import torch
+
+from dynaguide.guidance import DynaGuide, GoalSet, GuidanceConfig, ObjectiveGuide, dynamics_objective
+
+
+class LinearDynamics:
+    """ẑ = proprio + Σ_t a_t (latent (1, 2)); counts encode_context calls; embed_goals = identity."""
+
+    def __init__(self):
+        self.contexts = 0
+
+    def encode_context(self, images, proprio):
+        self.contexts += 1
+        return torch.as_tensor(proprio, dtype=torch.float32)[:, None]
+
+    def predict(self, context, actions):
+        return context + actions.sum(1, keepdim=True)
+
+    def embed_goals(self, images):
+        return torch.as_tensor(images, dtype=torch.float32)
+
+
+def history(proprio):
+    """A harness-style observation: (B, T=2, ...) arrays, the latest step last."""
+    p = np.asarray(proprio, dtype=np.float32)
+    return {"image": np.zeros((len(p), 2, 4, 4, 3), np.uint8), "agent_pos": np.stack([p * 0 - 9, p], axis=1)}
+
+
+def test_the_guide_is_scale_times_the_gradient_of_eq2_at_the_latest_observation():
+    dyn = LinearDynamics()
+    goals = GoalSet(torch.tensor([[[1.0, 0.0]]]), sigma=0.5)
+    dynaguide = DynaGuide(dyn, goals, GuidanceConfig(scale=3.0))
+    obs = history([[0.0, 0.0], [2.0, 2.0]])
+    x = torch.randn(2, 4, 2)
+    grad = dynaguide(obs)(x, t=10)
+    # the same objective written by hand, on the latest step (not the older -9 one)
+    reference = ObjectiveGuide(dynamics_objective(dyn, torch.tensor([[[0.0, 0.0]], [[2.0, 2.0]]]), goals), 3.0)(x, 10)
+    assert torch.allclose(grad, reference)
+    assert not torch.allclose(grad, torch.zeros_like(grad))
+
+
+def test_the_context_is_encoded_once_per_chunk_not_per_gradient_call():
+    dyn = LinearDynamics()
+    guide = DynaGuide(dyn, GoalSet(torch.zeros(1, 1, 2)))(history([[0.0, 0.0]]))
+    for t in range(8):
+        guide(torch.randn(1, 4, 2), t)
+    assert dyn.contexts == 1
+
+
+def test_config_sigma_and_distance_replace_the_goal_sets_and_none_keeps_them():
+    goals = GoalSet(torch.zeros(1, 1, 2), sigma=7.0)
+    assert DynaGuide(LinearDynamics(), goals).goal_set({}).sigma == 7.0
+    steered = DynaGuide(LinearDynamics(), goals, GuidanceConfig(sigma=2.0, distance="squared"))
+    assert (steered.goal_set({}).sigma, steered.goal_set({}).distance) == (2.0, "squared")
+    per_obs = DynaGuide(LinearDynamics(), lambda obs: goals, GuidanceConfig(sigma=2.0))
+    assert per_obs.goal_set({}).sigma == 2.0  # a goal source's sets get the config's σ too
+
+
+def test_sampler_settings_come_from_the_config():
+    config = GuidanceConfig(repeats=2, mode="langevin")
+    sampler = DynaGuide(LinearDynamics(), GoalSet(torch.zeros(1, 1, 2)), config).sampler_config(10)
+    assert (sampler.num_inference_steps, sampler.repeats, sampler.mode) == (10, 2, "langevin")
+    assert GuidanceConfig(num_inference_steps=5).sampler_config(10).num_inference_steps == 5
+    assert GuidanceConfig().repeats == 4  # the paper's M
+    assert GuidanceConfig(scale=0.0).sampler_config(10).repeats == 1  # guidance off: the plain sampler
+
+
+def test_from_images_embeds_seek_and_avoid_with_the_dynamics_encoder():
+    dyn = LinearDynamics()
+    dynaguide = DynaGuide.from_images(dyn, [[[1.0, 1.0]]], [[[-1.0, -1.0]]], GuidanceConfig(sigma=0.3))
+    goals = dynaguide.goal_set({})
+    assert torch.equal(goals.positives, torch.tensor([[[1.0, 1.0]]])) and goals.sigma == 0.3
+    assert torch.equal(goals.negatives, torch.tensor([[[-1.0, -1.0]]]))
+
+
+def test_one_step_observations_and_action_transforms():
+    dyn = LinearDynamics()
+    window = lambda a: a[:, 1:3]
+    dynaguide = DynaGuide(
+        dyn, GoalSet(torch.ones(1, 1, 2)), image_key="cam", proprio_key="state", history=False, action_transform=window
+    )
+    obs = {"cam": torch.zeros(1, 3, 4, 4), "state": torch.zeros(1, 2)}
+    grad = dynaguide(obs)(torch.zeros(1, 4, 2), 0)
+    assert torch.equal(grad[:, [0, 3]], torch.zeros(1, 2, 2)) and (grad[:, 1:3] > 0).all()  # only the window moves
+    assert torch.allclose(dynaguide.predict_outcome(obs, torch.ones(1, 4, 2)), torch.full((1, 1, 2), 2.0))
+
+
+def test_bad_inputs_name_the_fix():
+    goals = GoalSet(torch.zeros(1, 1, 2))
+    with pytest.raises(TypeError, match="encode_context"):
+        DynaGuide(object(), goals)
+    with pytest.raises(TypeError, match="GoalSet or a callable"):
+        DynaGuide(LinearDynamics(), torch.zeros(1, 2))
+    with pytest.raises(ValueError, match="'image'.*image_key="):
+        DynaGuide(LinearDynamics(), goals)({"rgb": np.zeros(1)})
+    with pytest.raises(ValueError, match="finite"):
+        GuidanceConfig(scale=float("nan"))
+    with pytest.raises(ValueError, match="mode"):
+        GuidanceConfig(mode="twice")
+    with pytest.raises(ValueError, match="sigma"):
+        GuidanceConfig(sigma=-1.0)
+    assert GuidanceConfig.from_options(scale=2.0, sigma=None) == GuidanceConfig(scale=2.0)
