@@ -112,7 +112,7 @@ def make_policy(dataset_root: Path, out: Path | None = None, seed: int = 0, **ov
 
 def make_encoder(out: Path) -> Path:
     """An (untrained, seeded) convolutional autoencoder encoder artifact: 16 tokens × 8 for 32 px images."""
-    from dynaguide.encoders.base import build_encoder
+    from dynaguide.encoders import build_encoder
 
     build_encoder("autoencoder", image_size=SIZE, downsample=8).save(out)
     return out

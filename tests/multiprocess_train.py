@@ -52,7 +52,7 @@ def train_all(out: Path, steps: int) -> None:
     from diffusers import DDIMScheduler
 
     from dynaguide.dynamics.configuration_dynamics import DynamicsConfig
-    from dynaguide.dynamics.outcome_classifier import OutcomeClassifier, OutcomeClassifierConfig
+    from dynaguide.baselines.classifier import OutcomeClassifier, OutcomeClassifierConfig
     from dynaguide.dynamics.training import DynamicsData, noise_augment, train_dynamics
     from dynaguide.policy import PolicyConfig, train_policy
     from dynaguide.training import train

@@ -16,7 +16,7 @@ LAYERS = [  # bottom first
     {"artifact", "train_state", "training", "torchvision_compat", "guidance"},
     {"encoders"},
     {"dynamics", "policy"},
-    {"adapters", "datasets", "baselines", "bench"},
+    {"adapters", "datasets", "baselines", "bench", "models"},
     {"experiments"},
     {"cli", "__init__"},
 ]

@@ -32,7 +32,7 @@ from dynaguide.dynamics.configuration_dynamics import DynamicsConfig
 from dynaguide.dynamics.encoded import load_dynamics_model
 from dynaguide.dynamics.modeling_dynamics import LatentDynamicsModel
 from dynaguide.encoders.autoencoder import AutoencoderConfig, AutoencoderEncoder, train_autoencoder
-from dynaguide.encoders.base import load_encoder
+from dynaguide.encoders import load_encoder
 from dynaguide.eval.results import ResultsFile, make_row
 from dynaguide.experiments import touchcubes as tc
 from dynaguide.guidance import GoalSet, ObjectiveGuide, SamplerConfig, guided_sample

@@ -18,7 +18,7 @@ from dynaguide.data.store import EpisodeWriter
 from dynaguide.datasets.robomimic import read_robomimic
 from dynaguide.datasets.windows import clamped_windows
 from dynaguide.dynamics import EncodedDynamics
-from dynaguide.encoders.base import build_encoder
+from dynaguide.encoders import build_encoder
 
 LENGTHS = (5, 7, 6, 4)
 ROBOMIMIC_ENV_TYPES = {1, 2, 3}  # robomimic.envs.env_base.EnvType: ROBOSUITE, GYM, IG_MOMART

@@ -25,7 +25,7 @@ from dynaguide.adapters.lerobot_compat import lerobot_importing
 from dynaguide.adapters.lerobot_eval import evaluate
 from dynaguide.cli import main
 from dynaguide.dynamics import DynamicsConfig, EncodedDynamics, LatentDynamicsModel
-from dynaguide.encoders.base import build_encoder
+from dynaguide.encoders import build_encoder
 from dynaguide.guidance import GoalSet, ObjectiveGuide
 
 SIZE, ENV = 32, "dynaguide/TouchCubes-v0"

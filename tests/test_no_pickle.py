@@ -15,7 +15,7 @@ import torch
 
 from dynaguide.artifact import CONFIG, WEIGHTS, load_artifact, read_meta, save_artifact
 from dynaguide.cli import main
-from dynaguide.encoders.base import load_encoder
+from dynaguide.encoders import load_encoder
 from dynaguide.eval.results import ResultsFile
 from dynaguide.guidance.goal_bank import load_goal_bank
 from dynaguide.policy import PolicyConfig, load_policy

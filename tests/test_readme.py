@@ -8,7 +8,7 @@ import torch
 from diffusers import DDIMScheduler
 
 from dynaguide.dynamics import DynamicsConfig, EncodedDynamics, LatentDynamicsModel
-from dynaguide.encoders.base import build_encoder
+from dynaguide.encoders import build_encoder
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 

@@ -173,6 +173,16 @@ def load_artifact(
     return config, state, meta
 
 
+def load_module(directory: str | os.PathLike, kind: str, module_cls: type, config_cls: type) -> tuple[Any, dict]:
+    """``module_cls(config)`` with the artifact's weights, in eval mode, and the artifact's meta.
+
+    The one way every model of the project is read back (config checked, weights checked, no pickle)."""
+    config, state, meta = load_artifact(directory, kind, config_cls)
+    module = module_cls(config)
+    load_weights(module, state, directory)
+    return module.eval(), meta
+
+
 def read_artifact(
     directory: str | os.PathLike, kind: str | None = None
 ) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:

@@ -38,7 +38,7 @@ def _median_time(fn, repeats: int) -> float:
 
 
 def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoencoder", seed: int = 0) -> dict:
-    from .encoders.base import build_encoder
+    from .encoders import build_encoder
 
     torch.manual_seed(seed)
     policy = DiffusionPolicy(PolicyConfig(lowdim_keys=("agent_pos",), lowdim_dims=(2,))).eval()
@@ -132,7 +132,7 @@ def bench_methods(methods=BENCH_METHODS, batch_sizes=(1, 32), repeats: int = 5, 
     import numpy as np
 
     from .baselines import PositionConfig, build_method, goal_conditioned_config
-    from .encoders.base import build_encoder
+    from .encoders import build_encoder
 
     unknown = sorted(set(methods) - set(BENCH_METHODS))
     if unknown:

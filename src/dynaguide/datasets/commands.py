@@ -131,7 +131,7 @@ def cmd_train_dynamics(args: argparse.Namespace) -> int:
     from ..dynamics.configuration_dynamics import DynamicsConfig
     from ..dynamics.encoded import EncodedDynamics
     from ..dynamics.training import DynamicsData, train_dynamics
-    from ..encoders.base import load_encoder
+    from ..encoders import load_encoder
     from ..outdir import check_out_dir
     from ..training import TrainConfig
     from .lerobot_policy import read_lerobot_policy

@@ -20,7 +20,7 @@ import torch
 import torch.nn as nn
 from huggingface_hub import ModelHubMixin
 
-from ..artifact import load_artifact, load_weights, save_artifact
+from ..artifact import load_module, save_artifact
 from . import hub
 from .configuration_dynamics import DynamicsConfig
 from .modeling_dynamics import DynamicsContext, LatentDynamicsModel
@@ -146,10 +146,7 @@ def load_dynamics_model(directory: str | os.PathLike) -> LatentDynamicsModel:
 
 
 def _load_model(directory: str | os.PathLike) -> tuple[LatentDynamicsModel, dict[str, Any]]:
-    config, state, meta = load_artifact(directory, "dynamics", DynamicsConfig)
-    model = LatentDynamicsModel(config)
-    load_weights(model, state, directory)
-    return model.eval(), meta
+    return load_module(directory, "dynamics", LatentDynamicsModel, DynamicsConfig)
 
 
 def load_dynamics(directory: str | os.PathLike, encoder: nn.Module | None = None) -> EncodedDynamics:
@@ -158,7 +155,7 @@ def load_dynamics(directory: str | os.PathLike, encoder: nn.Module | None = None
     ``directory`` may also be a Hub repo id (``"user/repo"``): a repo in the local Hugging Face cache is
     used as is, otherwise it is downloaded (see :func:`dynaguide.dynamics.hub.resolve_pretrained`).
     """
-    from ..encoders.base import load_encoder
+    from ..encoders import load_encoder
 
     directory = hub.resolve_pretrained(directory)
     descriptor = hub.read_descriptor(directory)

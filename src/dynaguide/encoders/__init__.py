@@ -14,13 +14,15 @@ from dynaguide.encoders.autoencoder import (
     ConvAutoencoder,
     train_autoencoder,
 )
-from dynaguide.encoders.base import ENCODER_NAMES, FrozenEncoder, build_encoder, load_encoder
+from dynaguide.encoders.base import FrozenEncoder
+from dynaguide.encoders.registry import ENCODER_NAMES, ENCODERS, build_encoder, load_encoder
 from dynaguide.encoders.dino import DinoEncoder, DinoEncoderConfig
 from dynaguide.encoders.identity import IdentityEncoder
 from dynaguide.encoders.images import resize_images, to_model_images, to_uint8_images
 
 __all__ = [
     "ENCODER_NAMES",
+    "ENCODERS",
     "AutoencoderConfig",
     "AutoencoderEncoder",
     "AutoencoderTrainResult",

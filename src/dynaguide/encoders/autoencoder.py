@@ -31,7 +31,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dynaguide.artifact import config_from_dict, load_artifact, load_weights, read_meta, save_artifact
+from dynaguide.artifact import config_from_dict, load_module, read_meta, save_artifact
 from dynaguide.encoders.base import FrozenEncoder, artifact_kind
 from dynaguide.encoders.images import resize_images, to_model_images, to_uint8_images
 from dynaguide.train_state import LEGACY_STATE_FILE, STATE_FILE
@@ -183,10 +183,7 @@ class AutoencoderEncoder(FrozenEncoder):
 
     @classmethod
     def load(cls, directory: str | os.PathLike) -> "AutoencoderEncoder":
-        config, state, _ = load_artifact(directory, artifact_kind(cls.name), AutoencoderConfig)
-        model = ConvAutoencoder(config)
-        load_weights(model, state, directory)
-        return cls(model)
+        return cls(load_module(directory, artifact_kind(cls.name), ConvAutoencoder, AutoencoderConfig)[0])
 
 
 def check_resumable(out_dir: str | os.PathLike) -> bool:

@@ -1,4 +1,4 @@
-"""The frozen-encoder interface φ (docs/method.md) and the factory that builds encoders by name.
+"""The frozen-encoder interface φ (docs/method.md); the encoders by name are in ``registry.py``.
 
 A frozen encoder maps an observation to a grid of latent tokens ``(B, N, D)``. The dynamics model
 predicts such a grid and the guidance metric (Eq. 2) compares grids, so every encoder, whether
@@ -13,13 +13,12 @@ same four things:
 * ``encode_numpy(batch, batch_size)`` to precompute features of a whole dataset with a progress bar.
 
 Encoders are saved as artifacts (``dynaguide.artifact``) of kind ``"encoder/<name>"`` and loaded
-back with :func:`load_encoder`, which also accepts a HuggingFace DINOv2 directory.
+back with ``registry.load_encoder``, which also accepts a HuggingFace DINOv2 directory.
 """
 
 from __future__ import annotations
 
 import abc
-import json
 import os
 from pathlib import Path
 from typing import Any, ClassVar
@@ -30,8 +29,6 @@ from torch import nn
 from tqdm.auto import tqdm
 
 from dynaguide.encoders.images import to_model_images
-
-ENCODER_NAMES = ("dino", "autoencoder", "identity")
 
 
 def artifact_kind(name: str) -> str:
@@ -124,87 +121,3 @@ class FrozenEncoder(nn.Module, abc.ABC):
                 out[start : start + len(chunk)] = self(chunk).float().cpu().numpy()
                 bar.update(len(chunk))
         return out
-
-
-def build_encoder(name: str, **kwargs: Any) -> FrozenEncoder:
-    """Build an encoder by name.
-
-    * ``"dino"``: ``pretrained=<local dir or cached hub id>`` loads weights (offline); otherwise
-      ``config=<Dinov2Config or dict>`` builds random weights. Other kwargs: ``image_size``, ``pool``.
-    * ``"autoencoder"``: an untrained autoencoder from ``AutoencoderConfig`` fields (or ``config=``);
-      train one with ``train_autoencoder`` / ``dynaguide train-encoder``.
-    * ``"identity"``: ``dim=<state dimension>``.
-    """
-    if name == "dino":
-        from dynaguide.encoders.dino import DinoEncoder
-
-        pretrained = kwargs.pop("pretrained", None)
-        if pretrained is not None:
-            return DinoEncoder.from_pretrained(pretrained, **kwargs)
-        config = kwargs.pop("config", None)
-        if config is None:
-            raise ValueError(
-                "build_encoder('dino') needs pretrained=<local DINOv2 directory> for real weights, "
-                "or config=<Dinov2Config/dict> for random weights (tests)."
-            )
-        return DinoEncoder.from_config(config, **kwargs)
-    if name == "autoencoder":
-        from dynaguide.encoders.autoencoder import AutoencoderConfig, AutoencoderEncoder
-
-        config = kwargs.pop("config", None)
-        seed = kwargs.pop("seed", 0)
-        if config is None:
-            config = AutoencoderConfig(**kwargs)
-        elif kwargs:
-            raise ValueError(f"pass either config= or AutoencoderConfig fields, not both (got {sorted(kwargs)}).")
-        return AutoencoderEncoder.from_config(config, seed=seed)
-    if name == "identity":
-        from dynaguide.encoders.identity import IdentityEncoder
-
-        return IdentityEncoder(**kwargs)
-    raise ValueError(f"Unknown encoder '{name}'; choose one of {list(ENCODER_NAMES)}.")
-
-
-def load_encoder(path: str | os.PathLike) -> FrozenEncoder:
-    """Load an encoder saved with ``encoder.save(path)`` (any kind), or a HuggingFace DINOv2 directory."""
-    from dynaguide.artifact import WEIGHTS, read_meta
-
-    path = Path(path)
-    cfg_path = path / "config.json"
-    has_weights = (path / WEIGHTS).is_file()
-    if not cfg_path.is_file() and not has_weights:
-        raise FileNotFoundError(
-            f"No encoder at '{path}': expected a 'config.json' there. Pass a directory written by "
-            "`dynaguide train-encoder`, `encoder.save(dir)`, or a local DINOv2 checkpoint directory."
-        )
-    hf = None
-    if cfg_path.is_file():
-        try:
-            hf = json.loads(cfg_path.read_bytes())
-        except (json.JSONDecodeError, UnicodeDecodeError) as error:
-            if not has_weights:
-                raise ValueError(f"'{cfg_path}' is not valid JSON ({error}); pass an encoder directory.") from error
-    if isinstance(hf, dict) and hf.get("kind") is None and str(hf.get("model_type", "")).startswith("dinov2"):
-        from dynaguide.encoders.dino import DinoEncoder
-
-        return DinoEncoder.from_pretrained(path)
-    encoder_kinds = [artifact_kind(n) for n in ENCODER_NAMES]
-    kind = hf.get("kind") if isinstance(hf, dict) else None
-    if kind is None or kind in encoder_kinds:  # otherwise say "not an encoder" even if the weights are missing
-        kind = read_meta(path).get("kind")  # a dynaguide artifact (the weights' header is authoritative)
-    if kind == artifact_kind("dino"):
-        from dynaguide.encoders.dino import DinoEncoder
-
-        return DinoEncoder.load(path)
-    if kind == artifact_kind("autoencoder"):
-        from dynaguide.encoders.autoencoder import AutoencoderEncoder
-
-        return AutoencoderEncoder.load(path)
-    if kind == artifact_kind("identity"):
-        from dynaguide.encoders.identity import IdentityEncoder
-
-        return IdentityEncoder.load(path)
-    raise ValueError(
-        f"'{path}' holds a '{kind}' artifact, not an encoder (expected one of {encoder_kinds}): "
-        "pass an encoder directory."
-    )

@@ -26,14 +26,15 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from ..artifact import load_artifact, load_weights, save_artifact
+from ..artifact import save_artifact
 from ..baselines.gc import GOAL_MODES, GOAL_POLICIES  # training steps "gc" / "gc_her"; method -> network
 from ..data.store import EpisodeReader, EpisodeWriter, WindowIndex, dataset_fingerprint
 from ..dynamics.configuration_dynamics import DynamicsConfig
 from ..dynamics.diagnostics import action_sensitivity, error_by_progress
 from ..dynamics.encoded import EncodedDynamics, load_dynamics_model
 from ..dynamics.modeling_dynamics import LatentDynamicsModel
-from ..dynamics.outcome_classifier import OutcomeClassifier, OutcomeClassifierConfig
+from ..baselines.classifier import KIND as CLASSIFIER_KIND
+from ..baselines.classifier import OutcomeClassifier, OutcomeClassifierConfig, load_classifier
 from ..dynamics.training import DynamicsData, noise_augment, train_dynamics
 from ..envs.touchcubes import (
     BEHAVIOURS,
@@ -252,7 +253,7 @@ def train_classifier(cfg: ToyConfig, policy: DiffusionPolicy, progress: bool = T
     def save(m, info):
         save_artifact(
             cfg.path("classifier") / "model",
-            "outcome_classifier",
+            CLASSIFIER_KIND,
             config,
             m.state_dict(),
             dataset_fingerprint(cfg.path("train.hdf5")),
@@ -270,13 +271,6 @@ def train_classifier(cfg: ToyConfig, policy: DiffusionPolicy, progress: bool = T
         desc="classifier",
     )
     return load_classifier(cfg.path("classifier") / "model")
-
-
-def load_classifier(path) -> OutcomeClassifier:
-    config, state, _ = load_artifact(path, "outcome_classifier", OutcomeClassifierConfig)
-    model = OutcomeClassifier(config)
-    load_weights(model, state, path)
-    return model.eval()
 
 
 def train_encoder(cfg: ToyConfig, progress: bool = True):
@@ -297,7 +291,7 @@ def train_encoder(cfg: ToyConfig, progress: bool = True):
 
 
 def load_toy_encoder(cfg: ToyConfig):
-    from ..encoders.base import load_encoder
+    from ..encoders import load_encoder
 
     return load_encoder(cfg.path("encoder"))
 
@@ -632,7 +626,7 @@ class ToyModels:
         root = Path(root)
         encoder = None
         if (root / "encoder").exists():
-            from ..encoders.base import load_encoder
+            from ..encoders import load_encoder
 
             encoder = load_encoder(root / "encoder")
         has_goals = (root / GOALS_FILE).exists() or (root / LEGACY_GOALS_FILE).exists()

@@ -8,7 +8,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from ..artifact import load_artifact, load_weights, save_artifact
+from ..artifact import load_module, save_artifact
 from ..training import TrainConfig, train
 from .configuration_policy import PolicyConfig
 from .modeling_policy import DiffusionPolicy
@@ -95,7 +95,4 @@ def train_policy(
 
 
 def load_policy(directory) -> DiffusionPolicy:
-    config, state, _ = load_artifact(directory, KIND, PolicyConfig)
-    policy = DiffusionPolicy(config)
-    load_weights(policy, state, directory)
-    return policy.eval()
+    return load_module(directory, KIND, DiffusionPolicy, PolicyConfig)[0]

@@ -104,7 +104,7 @@ def train_encoder(cfg: PlayTablePipelineConfig, progress: bool = True):
 
 
 def load_encoder(cfg: PlayTablePipelineConfig):
-    from ...encoders.base import load_encoder as load
+    from ...encoders import load_encoder as load
 
     return load(cfg.path("encoder"))
 

@@ -16,6 +16,10 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
+from ..artifact import load_module
+
+KIND = "outcome_classifier"
+
 
 @dataclass
 class OutcomeClassifierConfig:
@@ -57,3 +61,7 @@ class OutcomeClassifier(nn.Module):
 
     def loss(self, batch: dict[str, torch.Tensor]) -> torch.Tensor:
         return F.cross_entropy(self(batch["features"], batch["actions"]), batch["label"])
+
+
+def load_classifier(directory) -> OutcomeClassifier:
+    return load_module(directory, KIND, OutcomeClassifier, OutcomeClassifierConfig)[0]
