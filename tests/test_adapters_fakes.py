@@ -20,7 +20,7 @@ from diffusers import DDIMScheduler, DDPMScheduler, FlowMatchEulerDiscreteSchedu
 from diffusers.utils import BaseOutput
 from torch import nn
 
-from dynaguide.adapters import diffusers as plain
+from dynaguide.adapters import plain_diffusers as plain
 from dynaguide.adapters import diffusion_policy as dp
 from dynaguide.adapters import lerobot as lr
 from dynaguide.adapters import robomimic as rm

@@ -38,7 +38,7 @@ from dynaguide.experiments import touchcubes as tc
 from dynaguide.guidance import GoalSet, ObjectiveGuide, SamplerConfig, guided_sample
 from dynaguide.guidance.goal_bank import load_goal_bank, save_goal_bank
 from dynaguide.outdir import check_out_dir
-from dynaguide.policy import DiffusionPolicy, PolicyConfig, load_policy
+from dynaguide.policy import ReferencePolicy, PolicyConfig, load_policy
 from dynaguide.train_state import STATE_FILE, load_train_state, read_train_info, save_train_state
 from dynaguide.training import TrainConfig, train
 
@@ -77,7 +77,7 @@ def ws(tmp_path_factory) -> pathlib.Path:
 
     root = tmp_path_factory.mktemp("ws")
     (root / "notes.txt").write_text("the user's notes")
-    save_artifact(root / "policy", "policy", POLICY, DiffusionPolicy(POLICY).state_dict())
+    save_artifact(root / "policy", "policy", POLICY, ReferencePolicy(POLICY).state_dict())
     torch.manual_seed(0)
     save_artifact(root / "dynamics", "dynamics", DYNAMICS, LatentDynamicsModel(DYNAMICS).state_dict())
     AutoencoderEncoder.from_config(AE).save(root / "encoder")

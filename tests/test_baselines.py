@@ -27,7 +27,7 @@ from dynaguide.baselines import (
 )
 from dynaguide.dynamics.modeling_dynamics import DynamicsContext
 from dynaguide.guidance import DynaGuide, GoalSet, GuidanceConfig, SamplerConfig
-from dynaguide.policy import DiffusionPolicy, PolicyConfig, PolicyRunner
+from dynaguide.policy import ReferencePolicy, PolicyConfig, PolicyRunner
 
 TINY = dict(
     action_dim=2,
@@ -43,9 +43,9 @@ TINY = dict(
 )
 
 
-def tiny_policy(seed=0, **kw) -> DiffusionPolicy:
+def tiny_policy(seed=0, **kw) -> ReferencePolicy:
     torch.manual_seed(seed)
-    policy = DiffusionPolicy(PolicyConfig(**{**TINY, **kw}))
+    policy = ReferencePolicy(PolicyConfig(**{**TINY, **kw}))
     policy.set_normalization(torch.tensor([[-2.0, 0.0], [2.0, 1.0]]), torch.tensor([[0.0, 0.0], [1.0, 1.0]]))
     return policy.eval()
 
@@ -220,7 +220,7 @@ def test_position_config_errors_name_the_argument():
 
 
 # ---------------------------------------------------------------- goal conditioning and CFG
-def gc_policy(seed=0, goal_dim=3, dropout=0.2, **kw) -> DiffusionPolicy:
+def gc_policy(seed=0, goal_dim=3, dropout=0.2, **kw) -> ReferencePolicy:
     policy = tiny_policy(seed, goal_key="goal", goal_dim=goal_dim, goal_embed_dim=8, goal_dropout=dropout, **kw)
     with torch.no_grad():
         policy.goal_null.normal_()  # a trained-looking null embedding, unlike the zero init
@@ -228,7 +228,7 @@ def gc_policy(seed=0, goal_dim=3, dropout=0.2, **kw) -> DiffusionPolicy:
 
 
 def test_goal_conditioning_is_opt_in():
-    plain, goal = DiffusionPolicy(PolicyConfig(**TINY)), gc_policy()
+    plain, goal = ReferencePolicy(PolicyConfig(**TINY)), gc_policy()
     assert not any("goal" in k for k in plain.state_dict())
     assert {k for k in goal.state_dict() if "goal" in k} == {
         "goal_null",
@@ -372,7 +372,7 @@ def test_gc_training_moves_actions_toward_the_goal():
         goal_embed_dim=8,
         goal_dropout=0.2,
     )
-    policy = DiffusionPolicy(config)
+    policy = ReferencePolicy(config)
     policy.set_normalization(
         torch.tensor([[-1.0], [1.0]]), torch.tensor([[0.0], [1.0]]), goals=torch.tensor([[-1.0], [1.0]])
     )

@@ -53,7 +53,7 @@ def test_steering_needs_only_the_core_dependencies(tmp_path):
         import torch
         from diffusers import DDIMScheduler
         import dynaguide
-        from dynaguide.adapters import diffusers as adapter
+        from dynaguide.adapters import plain_diffusers as adapter
         from dynaguide.dynamics import DynamicsConfig, EncodedDynamics, LatentDynamicsModel
         from dynaguide.encoders.identity import IdentityEncoder
         from dynaguide.guidance import GoalSet, ObjectiveGuide, SamplerConfig, dynamics_objective

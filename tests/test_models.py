@@ -7,7 +7,7 @@ from dynaguide.baselines.classifier import OutcomeClassifier
 from dynaguide.dynamics import EncodedDynamics, LatentDynamicsModel
 from dynaguide.encoders import AutoencoderEncoder
 from dynaguide.models import load_model
-from dynaguide.policy import DiffusionPolicy
+from dynaguide.policy import ReferencePolicy
 
 TOY = "src/dynaguide/assets/touchcubes"
 
@@ -15,7 +15,7 @@ TOY = "src/dynaguide/assets/touchcubes"
 @pytest.mark.parametrize(
     "path, cls",
     [
-        ("policy/model", DiffusionPolicy),
+        ("policy/model", ReferencePolicy),
         ("dynamics/model", LatentDynamicsModel),
         ("encoder", AutoencoderEncoder),
         ("classifier/model", OutcomeClassifier),

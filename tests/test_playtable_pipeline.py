@@ -10,7 +10,7 @@ from dynaguide.cli import main
 from dynaguide.dynamics.diagnostics import goal_retrieval
 from dynaguide.experiments.playtable import pipeline as P
 from dynaguide.experiments.playtable.config import PlayTablePipelineConfig
-from dynaguide.policy import DiffusionPolicy, PolicyConfig
+from dynaguide.policy import ReferencePolicy, PolicyConfig
 from dynaguide.training import TrainConfig
 
 
@@ -161,7 +161,7 @@ def test_policy_on_cached_features_standardises_and_projects():
         n_action_steps=4,
     )
     assert config.cond_dim == 2 * (6 + 4)
-    policy = DiffusionPolicy(config)
+    policy = ReferencePolicy(config)
     feats = torch.randn(50, 2, 10) * 7 + 3
     policy.set_normalization(torch.randn(50, 8, 4), torch.randn(50, 2, 4), feats)
     assert torch.allclose(policy.feature_mean, feats.reshape(-1, 10).mean(0))

@@ -6,7 +6,7 @@ import torch
 
 from dynaguide.artifact import save_artifact
 from dynaguide.guidance import ObjectiveGuide, SamplerConfig
-from dynaguide.policy import DiffusionPolicy, PolicyConfig, PolicyRunner, load_policy
+from dynaguide.policy import ReferencePolicy, PolicyConfig, PolicyRunner, load_policy
 
 TINY = dict(
     action_dim=2,
@@ -34,7 +34,7 @@ def obs(b=3, seed=0):
 
 
 def test_unguided_sampling_is_the_plain_diffusers_loop():
-    policy = DiffusionPolicy(PolicyConfig(**TINY)).eval()
+    policy = ReferencePolicy(PolicyConfig(**TINY)).eval()
     o, noise = obs(), torch.randn(3, 8, 2)
     got = policy.sample(o, noise=noise)
     sch = policy.make_scheduler()
@@ -47,7 +47,7 @@ def test_unguided_sampling_is_the_plain_diffusers_loop():
 
 
 def test_guidance_moves_the_chunk_toward_the_objective():
-    policy = DiffusionPolicy(PolicyConfig(**TINY)).eval()
+    policy = ReferencePolicy(PolicyConfig(**TINY)).eval()
     o, noise = obs(16), torch.randn(16, 8, 2, generator=torch.Generator().manual_seed(1))
     objective = lambda a: -(a - 0.8).pow(2).sum((1, 2))
     base = policy.sample(o, noise=noise)
@@ -62,7 +62,7 @@ def test_guidance_moves_the_chunk_toward_the_objective():
 
 
 def test_checkpoint_round_trip_and_runner(tmp_path):
-    policy = DiffusionPolicy(PolicyConfig(**TINY))
+    policy = ReferencePolicy(PolicyConfig(**TINY))
     policy.set_normalization(torch.tensor([[0.0, -2.0], [4.0, 2.0]]), torch.tensor([[0.0, 0.0], [1.0, 1.0]]))
     save_artifact(tmp_path / "p", "policy", policy.config, policy.state_dict())
     loaded = load_policy(tmp_path / "p")
@@ -79,7 +79,7 @@ def test_checkpoint_round_trip_and_runner(tmp_path):
 
 
 def test_bad_inputs_name_the_problem(tmp_path):
-    policy = DiffusionPolicy(PolicyConfig(**TINY)).eval()
+    policy = ReferencePolicy(PolicyConfig(**TINY)).eval()
     with pytest.raises(ValueError, match="uint8"):
         policy.sample({**obs(), "image": obs()["image"].permute(0, 1, 4, 2, 3).contiguous()})
     with pytest.raises(ValueError, match="n_obs_steps"):

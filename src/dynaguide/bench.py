@@ -24,7 +24,7 @@ from .dynamics.configuration_dynamics import DynamicsConfig
 from .dynamics.encoded import EncodedDynamics
 from .dynamics.modeling_dynamics import LatentDynamicsModel
 from .guidance import DynaGuide, GoalSet, GuidanceConfig, ObjectiveGuide, SamplerConfig
-from .policy import DiffusionPolicy, PolicyConfig
+from .policy import ReferencePolicy, PolicyConfig
 
 
 def _median_time(fn, repeats: int) -> float:
@@ -41,7 +41,7 @@ def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoen
     from .encoders import build_encoder
 
     torch.manual_seed(seed)
-    policy = DiffusionPolicy(PolicyConfig(lowdim_keys=("agent_pos",), lowdim_dims=(2,))).eval()
+    policy = ReferencePolicy(PolicyConfig(lowdim_keys=("agent_pos",), lowdim_dims=(2,))).eval()
     if encoder_name == "dino":  # ViT-S/14 shape (random weights; cost does not depend on them), 8×8 pooled grid
         vit_s = dict(
             hidden_size=384, num_hidden_layers=12, num_attention_heads=6, intermediate_size=1536, patch_size=14
@@ -139,10 +139,10 @@ def bench_methods(methods=BENCH_METHODS, batch_sizes=(1, 32), repeats: int = 5, 
         raise ValueError(f"unknown bench methods {unknown}; choose from {list(BENCH_METHODS)}.")
     torch.manual_seed(seed)
     base_config = PolicyConfig(lowdim_keys=("agent_pos",), lowdim_dims=(2,))
-    policy = DiffusionPolicy(base_config).eval()
+    policy = ReferencePolicy(base_config).eval()
     encoder = build_encoder("autoencoder")
     n, d = encoder.latent_shape
-    gc_policy = DiffusionPolicy(goal_conditioned_config(base_config, n * d)).eval()
+    gc_policy = ReferencePolicy(goal_conditioned_config(base_config, n * d)).eval()
     c = policy.config
     dyn = (
         LatentDynamicsModel(

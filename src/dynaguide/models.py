@@ -1,6 +1,6 @@
 """``load_model(dir)``: any model artifact this project writes, read back by the kind its header records.
 
-policy            -> DiffusionPolicy            (dynaguide.policy, the reference policy)
+policy            -> ReferencePolicy            (dynaguide.policy, the reference policy)
 dynamics          -> LatentDynamicsModel        (dynaguide.dynamics)
 encoder/<name>    -> the FrozenEncoder <name>   (dynaguide.encoders)
 outcome_classifier-> OutcomeClassifier          (dynaguide.baselines.classifier, the toy's)

@@ -5,12 +5,12 @@
 - :mod:`.diffusion_policy` — Diffusion Policy (Chi et al.): same API, swaps ``conditional_sample``
   (with inpainting masks) on the instance.
 - :mod:`.robomimic` — robomimic-style algos (DynaGuide authors' layout): ``sample_actions``.
-- :mod:`.diffusers` — any denoiser + diffusers scheduler: ``sample_chunk``.
+- :mod:`.plain_diffusers` — any denoiser + diffusers scheduler: ``sample_chunk``.
 
 None of them imports the framework it adapts (duck typing), so they are importable without it.
 """
 
-from . import diffusers, diffusion_policy, lerobot, robomimic
+from . import diffusion_policy, lerobot, plain_diffusers, robomimic
 from .errors import (
     ActionShapeMismatchError,
     AlreadySteeredError,
@@ -20,7 +20,7 @@ from .errors import (
 )
 
 __all__ = [
-    "diffusers",
+    "plain_diffusers",
     "diffusion_policy",
     "lerobot",
     "robomimic",

@@ -154,10 +154,10 @@ def check_diffusion_scheduler(scheduler: Any, owner: str) -> str:
             f"{owner} has {found}: that is a flow-matching (or other non-DDPM) sampler; guidance needs a "
             "diffusers DDPMScheduler/DDIMScheduler."
         )
-    return check_prediction_type(scheduler, f"{owner}'s {type(scheduler).__name__}")
+    return check_scheduler_prediction_type(scheduler, f"{owner}'s {type(scheduler).__name__}")
 
 
-def check_prediction_type(scheduler: Any, where: str) -> str:
+def check_scheduler_prediction_type(scheduler: Any, where: str) -> str:
     prediction_type = getattr(getattr(scheduler, "config", None), "prediction_type", None)
     if prediction_type not in PREDICTION_TYPES:
         raise UnsupportedPredictionTypeError(

@@ -20,7 +20,7 @@ import torch
 from ..guidance.guide import Guide
 from ..guidance.sampler import SamplerConfig, Trace, guided_sample
 from .errors import NotADiffusionPolicyError
-from .patching import CheckedGuide, check_prediction_type
+from .patching import CheckedGuide, check_scheduler_prediction_type
 
 
 def policy_nets(algo: Any, use_ema: bool = True) -> Any:
@@ -75,7 +75,7 @@ def sample_actions(
     nets = policy_nets(algo, use_ema)
     noise_pred_net = nets["policy"]["noise_pred_net"]
     scheduler = algo.noise_scheduler
-    check_prediction_type(scheduler, f"{type(algo).__name__}'s {type(scheduler).__name__}")
+    check_scheduler_prediction_type(scheduler, f"{type(algo).__name__}'s {type(scheduler).__name__}")
     horizon, action_dim = int(algo.algo_config.horizon.prediction_horizon), int(algo.ac_dim)
     if sampler_config is None:
         sampler_config = SamplerConfig(num_inference_steps=inference_steps(algo))

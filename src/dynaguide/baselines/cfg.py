@@ -27,7 +27,7 @@ import torch
 
 from ..guidance import GoalSet, SamplerConfig, guided_sample
 from ..guidance.sampler import Denoiser
-from ..policy import DiffusionPolicy, PolicyRunner
+from ..policy import ReferencePolicy, PolicyRunner
 from ..policy.runner import ObsTransform, ToEnvActions
 
 GoalSource = GoalSet | Callable[[dict[str, np.ndarray]], GoalSet]
@@ -94,7 +94,7 @@ class CFGDenoiser:
 
 
 def stack_branches(
-    policy: DiffusionPolicy, features: dict, goals: GoalSet, config: CFGConfig
+    policy: ReferencePolicy, features: dict, goals: GoalSet, config: CFGConfig
 ) -> tuple[torch.Tensor, list[float]]:
     """The conditioning of every non-zero branch, ``(n · B, cond_dim)``, and its coefficients.
 
@@ -154,7 +154,7 @@ class CFGRunner(PolicyRunner):
 
     def __init__(
         self,
-        policy: DiffusionPolicy,
+        policy: ReferencePolicy,
         goals: GoalSource,
         config: CFGConfig | None = None,
         sampler_config: SamplerConfig | None = None,
@@ -187,7 +187,7 @@ class CFGRunner(PolicyRunner):
         with torch.no_grad():
             cond, coefficients = stack_branches(self.policy, features, goals, self.config)
             b = cond.shape[0] // len(coefficients)
-            # drawn exactly as DiffusionPolicy.sample draws it: same seed, same noise as the base runner
+            # drawn exactly as ReferencePolicy.sample draws it: same seed, same noise as the base runner
             noise = torch.randn((b, c.horizon, c.action_dim), generator=self.generator).to(cond)
             chunk = guided_sample(
                 CFGDenoiser(self.policy.denoiser, coefficients),

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from ..guidance import GoalSet, SamplerConfig, guided_sample
-from ..policy import DiffusionPolicy, PolicyRunner
+from ..policy import ReferencePolicy, PolicyRunner
 from ..policy.runner import ObsTransform, ToEnvActions
 
 Scorer = Callable[[torch.Tensor], torch.Tensor]  # normalised chunks (B·N, H, A) -> scores (B·N,)
@@ -64,7 +64,7 @@ class RankingRunner(PolicyRunner):
 
     def __init__(
         self,
-        policy: DiffusionPolicy,
+        policy: ReferencePolicy,
         score_factory: ScoreFactory,
         config: RankingConfig | None = None,
         sampler_config: SamplerConfig | None = None,
@@ -96,7 +96,7 @@ class RankingRunner(PolicyRunner):
             cond = self.policy.global_cond(features)
             b = cond.shape[0]
             cond = cond.repeat_interleave(n, dim=0)  # rows b·N … b·N + N − 1 belong to env b
-            # drawn exactly as DiffusionPolicy.sample draws it, so N = 1 reproduces the base runner
+            # drawn exactly as ReferencePolicy.sample draws it, so N = 1 reproduces the base runner
             noise = torch.randn((b * n, c.horizon, c.action_dim), generator=self.generator).to(cond)
             chunks = guided_sample(
                 self.policy.denoiser, self.scheduler, noise, cond, None, self.sampler_config, self.generator

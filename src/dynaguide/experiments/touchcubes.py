@@ -46,7 +46,7 @@ from ..envs.touchcubes import (
 )
 from ..guidance import DynaGuide, GoalSet, GuidanceConfig, ObjectiveGuide, SamplerConfig, classifier_objective
 from ..guidance.goal_bank import FILE as GOALS_FILE, LEGACY_FILE as LEGACY_GOALS_FILE, load_goal_bank, save_goal_bank
-from ..policy import DiffusionPolicy, PolicyConfig, PolicyRunner, load_policy, train_policy
+from ..policy import ReferencePolicy, PolicyConfig, PolicyRunner, load_policy, train_policy
 from ..train_state import STATE_FILE, check_no_legacy, read_train_info
 from ..training import TrainConfig
 
@@ -187,7 +187,7 @@ def windows(cfg: ToyConfig, name: str = "train.hdf5", horizon: int | None = None
     )
 
 
-def train_toy_policy(cfg: ToyConfig, progress: bool = True) -> DiffusionPolicy:
+def train_toy_policy(cfg: ToyConfig, progress: bool = True) -> ReferencePolicy:
     return train_policy(
         policy_config(cfg),
         windows(cfg),
@@ -203,7 +203,7 @@ GOAL_KEY = "goal"  # the goal-conditioned baselines' goal: φ(goal frame) flatte
 GOAL_DROPOUT = 0.1  # both train with goal dropout, so "gc" is also the CFG baseline's network
 
 
-def train_goal_policy(cfg: ToyConfig, encoder, step: str = "gc", progress: bool = True) -> DiffusionPolicy:
+def train_goal_policy(cfg: ToyConfig, encoder, step: str = "gc", progress: bool = True) -> ReferencePolicy:
     """The base policy's network and budget (``cfg.policy``) conditioned on a goal frame (GC / GC + HER / CFG)."""
     from ..baselines.gc import GoalWindows, GoalWindowsConfig, encode_frame_goals, goal_conditioned_config
 
@@ -225,11 +225,11 @@ def train_goal_policy(cfg: ToyConfig, encoder, step: str = "gc", progress: bool 
     )
 
 
-def _normalised_chunks(policy: DiffusionPolicy, batch: dict[str, Any]) -> torch.Tensor:
+def _normalised_chunks(policy: ReferencePolicy, batch: dict[str, Any]) -> torch.Tensor:
     return policy.normalize_actions(torch.as_tensor(window_features(batch)["actions"]))
 
 
-def train_classifier(cfg: ToyConfig, policy: DiffusionPolicy, progress: bool = True) -> OutcomeClassifier:
+def train_classifier(cfg: ToyConfig, policy: ReferencePolicy, progress: bool = True) -> OutcomeClassifier:
     from ..training import train
 
     w = windows(cfg)
@@ -301,7 +301,7 @@ def encode_frames(encoder, frames: np.ndarray, batch: int = 512) -> torch.Tensor
         return torch.cat([encoder(frames[i : i + batch]) for i in range(0, len(frames), batch)])
 
 
-def dynamics_data(cfg: ToyConfig, policy: DiffusionPolicy, encoder, name: str = "train.hdf5") -> DynamicsData:
+def dynamics_data(cfg: ToyConfig, policy: ReferencePolicy, encoder, name: str = "train.hdf5") -> DynamicsData:
     w = windows(cfg, name)
     cache = w.load()
     tokens = encode_frames(encoder, cache["image"])
@@ -336,7 +336,7 @@ def dynamics_config(cfg: ToyConfig, encoder, architecture: str = "cached") -> Dy
     )
 
 
-def train_toy_dynamics(cfg: ToyConfig, policy: DiffusionPolicy, encoder, progress: bool = True) -> LatentDynamicsModel:
+def train_toy_dynamics(cfg: ToyConfig, policy: ReferencePolicy, encoder, progress: bool = True) -> LatentDynamicsModel:
     data = dynamics_data(cfg, policy, encoder)
     model = train_dynamics(
         dynamics_config(cfg, encoder),
@@ -587,13 +587,13 @@ def baseline_runs(
 
 @dataclass
 class ToyModels:
-    policy: DiffusionPolicy
+    policy: ReferencePolicy
     classifier: OutcomeClassifier | None = None
     encoder: Any = None
     dynamics: LatentDynamicsModel | None = None
     goals: dict[str, torch.Tensor] | None = None
-    gc: DiffusionPolicy | None = None  # goal-conditioned baselines (``touchcubes-train --steps gc gc_her``)
-    gc_her: DiffusionPolicy | None = None
+    gc: ReferencePolicy | None = None  # goal-conditioned baselines (``touchcubes-train --steps gc gc_her``)
+    gc_her: ReferencePolicy | None = None
 
     def fingerprints(self, run: "ToyRun") -> dict[str, str]:
         """Hashes of the weights (and goals) ``run`` uses: a results row is tied to exactly these models."""

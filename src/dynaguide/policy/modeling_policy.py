@@ -55,7 +55,7 @@ class ImageEncoder(nn.Module):
         return self.out(self.pool(self.conv(x)))
 
 
-class DiffusionPolicy(nn.Module):
+class ReferencePolicy(nn.Module):
     def __init__(self, config: PolicyConfig) -> None:
         super().__init__()
         self.config = c = config

@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from ..guidance import SamplerConfig
-from .modeling_policy import DiffusionPolicy
+from .modeling_policy import ReferencePolicy
 
 ObsTransform = Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]]
 GuideFactory = Callable[[dict[str, np.ndarray]], Any]  # raw obs history -> Guide (context computed once)
@@ -36,7 +36,7 @@ class PolicyRunner:
 
     def __init__(
         self,
-        policy: DiffusionPolicy,
+        policy: ReferencePolicy,
         guide_factory: GuideFactory | None = None,
         sampler_config: SamplerConfig | None = None,
         obs_transform: ObsTransform | None = None,

@@ -11,7 +11,7 @@ import torch
 from ..artifact import load_module, save_artifact
 from ..training import TrainConfig, train
 from .configuration_policy import PolicyConfig
-from .modeling_policy import DiffusionPolicy
+from .modeling_policy import ReferencePolicy
 
 KIND = "policy"
 WindowTransform = Callable[[dict[str, Any]], dict[str, Any]]
@@ -28,7 +28,7 @@ def train_policy(
     resume: bool = True,
     progress: bool = True,
     extra: dict | None = None,
-) -> DiffusionPolicy:
+) -> ReferencePolicy:
     """Train on a ``dynaguide.data.WindowIndex`` (optionally only the windows of ``episodes``).
 
     ``window_transform`` maps a numpy window batch to the policy's observation features and action
@@ -55,7 +55,7 @@ def train_policy(
             f"the dataset's actions have {probe['actions'].shape[-1]} dims; the config says {config.action_dim}."
         )
     torch.manual_seed(train_config.seed)
-    policy = DiffusionPolicy(config)
+    policy = ReferencePolicy(config)
     lowdim = [torch.as_tensor(probe[f"obs/{k}"]) for k in config.lowdim_keys]
     features = [torch.as_tensor(probe[f"obs/{k}"]) for k in config.feature_keys]
     goals = torch.as_tensor(probe[f"obs/{config.goal_key}"]) if goal_keys else None
@@ -94,5 +94,5 @@ def train_policy(
     return policy
 
 
-def load_policy(directory) -> DiffusionPolicy:
-    return load_module(directory, KIND, DiffusionPolicy, PolicyConfig)[0]
+def load_policy(directory) -> ReferencePolicy:
+    return load_module(directory, KIND, ReferencePolicy, PolicyConfig)[0]

@@ -32,7 +32,7 @@ from ...dynamics.encoded import load_dynamics_model
 from ...dynamics.modeling_dynamics import LatentDynamicsModel
 from ...dynamics.training import DynamicsData, train_dynamics
 from ...envs.playtable.config import BEHAVIOURS, PlayTableConfig
-from ...policy import DiffusionPolicy, PolicyConfig, load_policy, train_policy
+from ...policy import ReferencePolicy, PolicyConfig, load_policy, train_policy
 from ...baselines.gc import GOAL_MODES, GOAL_POLICIES  # stages "gc" / "gc_her"; method -> network
 from .config import DEFAULT_STAGES, STAGES, PlayTablePipelineConfig
 
@@ -165,7 +165,7 @@ def feature_windows(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, name: st
     return w
 
 
-def train_base_policy(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, progress: bool = True) -> DiffusionPolicy:
+def train_base_policy(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, progress: bool = True) -> ReferencePolicy:
     w = feature_windows(cfg, tokens)
     config = policy_config(cfg, tokens.shape[1] * tokens.shape[2])
     return train_policy(
@@ -191,7 +191,7 @@ GOAL_KEY = "goal"  # the goal-conditioned policies' goal: image_features(φ(goal
 
 def train_goal_policy(
     cfg: PlayTablePipelineConfig, tokens: torch.Tensor, stage: str = "gc", progress: bool = True
-) -> DiffusionPolicy:
+) -> ReferencePolicy:
     """The base policy's network and budget (``cfg.policy``) with a goal appended to its conditioning.
 
     ``gc``: goal = the episode's final frame (the outcome-frame convention the goal sets use);
@@ -248,7 +248,7 @@ def dynamics_config(cfg: PlayTablePipelineConfig, encoder, architecture: str = "
 
 
 def dynamics_data(
-    cfg: PlayTablePipelineConfig, policy: DiffusionPolicy, tokens: torch.Tensor, name: str = "train.hdf5"
+    cfg: PlayTablePipelineConfig, policy: ReferencePolicy, tokens: torch.Tensor, name: str = "train.hdf5"
 ) -> DynamicsData:
     """Every window of ``name``: (φ(o_t), agent_pos_t, normalised chunk) -> φ(final frame of its episode)."""
     w = windows(cfg, name, keys=("agent_pos",))  # the frames are already ``tokens``: load no image
@@ -268,7 +268,7 @@ def dynamics_data(
 
 
 def train_dynamics_model(
-    cfg: PlayTablePipelineConfig, policy: DiffusionPolicy, encoder, tokens: torch.Tensor, progress: bool = True
+    cfg: PlayTablePipelineConfig, policy: ReferencePolicy, encoder, tokens: torch.Tensor, progress: bool = True
 ) -> LatentDynamicsModel:
     data = dynamics_data(cfg, policy, tokens)
     return train_dynamics(
@@ -328,12 +328,12 @@ def load_goal_images(path: str | Path) -> dict[str, np.ndarray]:
 class PlayTableModels:
     config: PlayTablePipelineConfig
     encoder: Any
-    policy: DiffusionPolicy
+    policy: ReferencePolicy
     dynamics: LatentDynamicsModel | None
     goal_images: dict[str, np.ndarray]
 
-    gc: DiffusionPolicy | None = None  # goal-conditioned baselines (stages "gc", "gc_her"), when trained
-    gc_her: DiffusionPolicy | None = None
+    gc: ReferencePolicy | None = None  # goal-conditioned baselines (stages "gc", "gc_her"), when trained
+    gc_her: ReferencePolicy | None = None
 
     def fingerprints(self, method: str = "base") -> dict[str, str]:
         """Hashes of the weights (and goal images) a run of ``method`` uses: the results row's provenance."""

@@ -12,7 +12,7 @@ import torch
 
 from ..guidance.guide import Guide
 from ..guidance.sampler import SamplerConfig, Trace, guided_sample
-from .patching import CheckedGuide, check_prediction_type
+from .patching import CheckedGuide, check_scheduler_prediction_type
 
 Denoiser = Callable[[torch.Tensor, torch.Tensor, Any], Any]  # (x_t, t (B,), cond) -> output or .sample
 
@@ -43,7 +43,7 @@ def sample_chunk(
         sampler_config: K, M and mode; defaults to ``SamplerConfig()`` (10 levels, 1 repeat).
         noise: the prior x_T; drawn from N(0, I) with ``generator`` when None.
     """
-    check_prediction_type(scheduler, type(scheduler).__name__)
+    check_scheduler_prediction_type(scheduler, type(scheduler).__name__)
     if noise is None:
         noise = torch.randn(tuple(shape), generator=generator, device=device, dtype=dtype)
     elif tuple(noise.shape) != tuple(shape):
