@@ -396,7 +396,8 @@ def test_gc_training_moves_actions_toward_the_goal():
 
 
 def _store(tmp_path, lengths=(5, 7, 1, 4)):
-    from dynaguide.data.store import EpisodeReader, EpisodeWriter, WindowIndex
+    from dynaguide.data.store import EpisodeReader, EpisodeWriter
+    from dynaguide.data.windows import WindowIndex
 
     with EpisodeWriter(tmp_path / "d.hdf5", "toy", {}) as w:
         for T in lengths:

@@ -7,7 +7,8 @@ import h5py
 import numpy as np
 import pytest
 
-from dynaguide.data.store import EpisodeReader, EpisodeWriter, WindowIndex, dataset_fingerprint
+from dynaguide.data.store import EpisodeReader, EpisodeWriter, dataset_fingerprint
+from dynaguide.data.windows import WindowIndex
 
 
 def make_episode(T, rng, action_dim=2, image=8):

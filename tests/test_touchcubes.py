@@ -325,7 +325,7 @@ def test_proportions_and_target_modes():
 
 def test_collect_command_writes_resumes_and_reads(tmp_path, capsys):
     from dynaguide.data.store import EpisodeReader
-    from dynaguide.envs.touchcubes_commands import add_commands
+    from dynaguide.envs.touchcubes.commands import add_commands
 
     parser = argparse.ArgumentParser()
     add_commands(parser.add_subparsers())

@@ -6,7 +6,7 @@ import numpy as np
 import torch
 from dynaguide.experiments.playtable.config import PlayTablePipelineConfig
 from dynaguide.experiments.playtable import pipeline as P
-from dynaguide.data.store import EpisodeReader, WindowIndex
+from dynaguide.data import EpisodeReader, WindowIndex
 from dynaguide.envs.playtable.behaviours import STATE_SLICES
 
 cfg = PlayTablePipelineConfig(root="runs/playtable")

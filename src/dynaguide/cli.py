@@ -10,8 +10,8 @@ import sys
 # modules that own commands, in the order `dynaguide --help` lists them
 COMMAND_MODULES = (
     "dynaguide.experiments.demo",
-    "dynaguide.experiments.touchcubes",
-    "dynaguide.envs.touchcubes_commands",
+    "dynaguide.experiments.touchcubes.commands",
+    "dynaguide.envs.touchcubes.commands",
     "dynaguide.envs.playtable.commands",
     "dynaguide.experiments.playtable.commands",
     "dynaguide.experiments.playtable.paper",

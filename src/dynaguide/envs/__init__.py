@@ -1,4 +1,4 @@
-"""Environments (no torch): the touch-cubes 2-D toy. Commands live in ``touchcubes_commands``."""
+"""Environments (no torch): the touch-cubes 2-D toy. Commands live in ``touchcubes.commands``."""
 
 from dynaguide.envs.touchcubes import (
     BEHAVIOURS,

@@ -26,7 +26,8 @@ import numpy as np
 import torch
 
 from ...artifact import fingerprint_file, read_meta
-from ...data.store import EpisodeReader, WindowIndex, dataset_fingerprint
+from ...data.store import EpisodeReader, dataset_fingerprint
+from ...data.windows import WindowIndex
 from ...dynamics.configuration_dynamics import DynamicsConfig
 from ...dynamics.encoded import load_dynamics_model
 from ...dynamics.modeling_dynamics import LatentDynamicsModel

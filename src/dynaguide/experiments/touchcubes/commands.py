@@ -1,0 +1,178 @@
+"""`dynaguide touchcubes-train` and `dynaguide touchcubes-eval`."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from ...baselines.gc import GOAL_MODES  # training steps "gc" / "gc_her"; method -> network
+from ...guidance.goal_bank import FILE as GOALS_FILE, save_goal_bank
+from ...policy import load_policy
+from ...train_state import STATE_FILE, check_no_legacy, read_train_info
+from .config import CFG_SCALE, ITPS_SCALE, ToyConfig
+from .pipeline import (
+    DEFAULT_TRAIN_STEPS,
+    TRAIN_STEPS,
+    _done,
+    _encoder_done,
+    collect,
+    goal_latents,
+    load_toy_encoder,
+    train_classifier,
+    train_encoder,
+    train_goal_policy,
+    train_toy_dynamics,
+    train_toy_policy,
+)
+from .runs import TOY_METHODS, ToyModels, baseline_runs, default_runs, evaluate
+
+
+# ---------------------------------------------------------------- commands
+def cmd_train(args) -> int:
+    """Run the whole toy training pipeline (each step skipped when its artifact exists; all resumable)."""
+    unknown = [s for s in args.steps if s not in TRAIN_STEPS]
+    if unknown:
+        raise ValueError(f"--steps: unknown steps {unknown}; choose from {list(TRAIN_STEPS)}.")
+    torch.set_num_threads(args.threads) if args.threads else None
+    cfg = ToyConfig(root=args.root)
+    if Path(args.root).exists() and not Path(args.root).is_dir():
+        raise FileExistsError(f"--root '{args.root}' is a file; pass a directory.")
+    # every saved state is checked before any work, so a bad or legacy file fails in a second, not after collecting
+    for name in ("policy", "classifier", "dynamics"):
+        _done(cfg, name)
+    from ...encoders.autoencoder import LEGACY_STATE_FILE as OLD, training_dir
+
+    if (cfg.path("encoder") / OLD).exists():
+        check_no_legacy(cfg.path("encoder"))
+    if (training_dir(cfg.path("encoder")) / STATE_FILE).exists():
+        read_train_info(training_dir(cfg.path("encoder")) / STATE_FILE)
+    from accelerate import PartialState
+
+    process = PartialState()  # under `accelerate launch`: one writer for the data, the others wait for it
+    with process.main_process_first():
+        collect(cfg)
+    if "policy" in args.steps and not _done(cfg, "policy"):
+        policy = train_toy_policy(cfg)
+    else:
+        policy = load_policy(cfg.path("policy") / "model")
+    if "classifier" in args.steps and not _done(cfg, "classifier"):
+        train_classifier(cfg, policy)
+    if "encoder" in args.steps and not _encoder_done(cfg):
+        train_encoder(cfg)
+    if "dynamics" in args.steps:
+        encoder = load_toy_encoder(cfg)
+        if not _done(cfg, "dynamics"):
+            train_toy_dynamics(cfg, policy, encoder)
+        if process.is_main_process:
+            save_goal_bank(cfg.path(GOALS_FILE), goal_latents(cfg, encoder))
+    for step in GOAL_MODES:
+        if step in args.steps and not _done(cfg, step):
+            train_goal_policy(cfg, load_toy_encoder(cfg), step)
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    torch.set_num_threads(args.threads) if args.threads else None
+    models = ToyModels.load(args.root)
+    from ..demo import ASSETS, read_settings
+
+    settings = read_settings(Path(args.settings) if args.settings else ASSETS / "settings.json")
+    chosen = {
+        k: settings[k] if getattr(args, k) is None else getattr(args, k)
+        for k in ("classifier_scale", "latent_scale", "sigma")
+    }
+    own = default_runs(**chosen)
+    runs = own + baseline_runs(tuple(args.rank_samples), args.itps_scale, args.cfg_scale)
+    if args.methods:
+        runs = [r for r in runs if r.method in args.methods]
+    elif not args.runs:
+        runs = own
+    if args.runs:
+        unknown = [name for name in args.runs if name not in {r.name for r in runs}]
+        if unknown:
+            raise ValueError(f"--runs: unknown run names {unknown}; known: {[r.name for r in runs]}.")
+        runs = [r for r in runs if r.name in args.runs]
+    path = evaluate(
+        models,
+        runs,
+        args.out,
+        args.rollouts,
+        args.seed_base,
+        num_envs=args.num_envs,
+        video_runs=set(args.video_runs),
+        command="dynaguide " + " ".join(args.argv),
+    )
+    print((Path(args.out) / "results.md").read_text())
+    print(f"wrote {path}")
+    return 0
+
+
+def add_commands(subparsers) -> None:
+    import sys
+
+    from ...argtypes import finite_float, nonneg_int, positive_float, positive_int, threads
+
+    p = subparsers.add_parser("touchcubes-train", help="train the toy's policy, classifier, encoder and dynamics model")
+    p.add_argument(
+        "--root", default="runs/touchcubes", help="directory for data and artifacts (resumed if it has them)"
+    )
+    p.add_argument(
+        "--steps",
+        nargs="+",
+        default=list(DEFAULT_TRAIN_STEPS),
+        help=f"which of {list(TRAIN_STEPS)} to train (default: {list(DEFAULT_TRAIN_STEPS)})",
+    )
+    p.add_argument("--threads", type=threads, default=0, help="torch threads (0: torch's default)")
+    p.set_defaults(func=cmd_train)
+    p = subparsers.add_parser("touchcubes-eval", help="evaluate base / classifier / DynaGuide steering on the toy")
+    p.add_argument("--root", default="runs/touchcubes")
+    p.add_argument(
+        "--out",
+        default="results/touchcubes",
+        help="results directory; rows whose settings or models differ from this request are recomputed",
+    )
+    p.add_argument("--rollouts", type=positive_int, default=200)
+    p.add_argument("--num-envs", type=positive_int, default=200)
+    p.add_argument(
+        "--seed-base",
+        type=nonneg_int,
+        default=100_000,
+        help="scene seeds are seed_base + i (validation: use another base)",
+    )
+    p.add_argument(
+        "--settings",
+        default=None,
+        help="guidance settings JSON (latent_scale, sigma, classifier_scale); default: the shipped models' "
+        "settings.json, chosen on validation scenes (scripts/touchcubes/validate.py)",
+    )
+    p.add_argument("--classifier-scale", type=finite_float, help="overrides --settings")
+    p.add_argument("--latent-scale", type=finite_float, help="DynaGuide's s; overrides --settings")
+    p.add_argument("--sigma", type=positive_float, help="σ of Eq. 2; overrides --settings")
+    p.add_argument(
+        "--methods",
+        nargs="*",
+        choices=TOY_METHODS,
+        help="only runs of these methods (default: the toy's own runs — base, classifier, dynaguide — "
+        "and, with --runs, any named run)",
+    )
+    p.add_argument(
+        "--rank-samples",
+        nargs="+",
+        type=positive_int,
+        default=[4, 16],
+        help="N of the rank baseline (one run per N; 4 = DynaGuide's M = 4 denoiser calls)",
+    )
+    p.add_argument("--itps-scale", type=finite_float, default=ITPS_SCALE, help="λ of position guidance (validated)")
+    p.add_argument(
+        "--cfg-scale", type=finite_float, default=CFG_SCALE, help="w of classifier-free guidance (validated)"
+    )
+    p.add_argument("--runs", nargs="*", help="only these run names")
+    p.add_argument(
+        "--video-runs",
+        nargs="*",
+        default=["base", "classifier-blue", "dynaguide-blue", "dynaguide-scene-blue"],
+        help="runs that get a GIF of their first rollouts",
+    )
+    p.add_argument("--threads", type=threads, default=0)
+    p.set_defaults(func=cmd_evaluate, argv=sys.argv[1:])

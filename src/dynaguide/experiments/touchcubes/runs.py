@@ -1,0 +1,478 @@
+"""Evaluated settings of the toy (ToyRun), the models they use, their ChunkPolicies, and the resumable evaluation."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from ...baselines.gc import GOAL_POLICIES  # training steps "gc" / "gc_her"; method -> network
+from ...dynamics.encoded import EncodedDynamics, load_dynamics_model
+from ...dynamics.modeling_dynamics import LatentDynamicsModel
+from ...baselines.classifier import OutcomeClassifier, load_classifier
+from ...envs.touchcubes import (
+    BEHAVIOURS,
+    TouchCubesConfig,
+    TouchCubesVecEnv,
+)
+from ...guidance import DynaGuide, GoalSet, GuidanceConfig, ObjectiveGuide, SamplerConfig, classifier_objective
+from ...guidance.goal_bank import FILE as GOALS_FILE, LEGACY_FILE as LEGACY_GOALS_FILE, load_goal_bank
+from ...policy import ReferencePolicy, PolicyRunner, load_policy
+from .config import GUIDED_REPEATS, RELATIVE_SCALE, classifier_features, obs_features, to_env_actions
+
+
+# ---------------------------------------------------------------- guides
+def classifier_guide_factory(classifier: OutcomeClassifier, weights, scale: float) -> Callable:
+    weights = torch.as_tensor(weights, dtype=torch.float32)
+
+    def factory(obs_history):
+        feats = torch.as_tensor(classifier_features(obs_history["agent_pos"][:, -1], obs_history["state"][:, -1]))
+        return ObjectiveGuide(classifier_objective(lambda a: classifier(feats, a), weights), scale)
+
+    return factory
+
+
+def scene_goal_source(embed_goals: Callable, seek=(), avoid=(), sigma: float = GoalSet.sigma) -> Callable:
+    """``obs_history -> GoalSet``: per-scene goal renders of the sought / avoided colours (see
+    :func:`scene_goal_images`), embedded with ``embed_goals`` (frames -> latents), ``(B, 4·colours, …)`` per sample."""
+
+    def embed(state: np.ndarray, colours) -> torch.Tensor | None:
+        if not colours:
+            return None
+        banks = []
+        for c in colours:
+            images = scene_goal_images(state, c)  # (B, 4, H, W, 3)
+            with torch.no_grad():
+                latents = embed_goals(images.reshape(-1, *images.shape[2:]))  # (B·4, N, D)
+            banks.append(latents.view(state.shape[0], len(SIDES), *latents.shape[1:]))
+        return torch.cat(banks, dim=1)
+
+    cache: dict[bytes, GoalSet] = {}
+
+    def goals(obs_history: dict[str, np.ndarray]) -> GoalSet:
+        state = obs_history["state"][:, -1]
+        # the renders depend only on the square centres, which never move within an episode: a batch's
+        # goals are computed at its first chunk and reused (bit for bit the same) until the scenes change
+        key = np.ascontiguousarray(state[:, 4:12]).tobytes()
+        if key not in cache:
+            cache.clear()
+            cache[key] = GoalSet(embed(state, seek), embed(state, avoid), sigma=sigma, per_sample=True)
+        return cache[key]
+
+    return goals
+
+
+def square_centre(colour: str) -> Callable:
+    """``obs_history -> (B, 2)``: the centre of ``colour``'s square in the latest frame (ITPS's target point)."""
+    c = BEHAVIOURS.index(colour)
+    return lambda obs_history: obs_history["state"][:, -1, 4 + 2 * c : 6 + 2 * c]
+
+
+def class_weights(seek: tuple[str, ...] = (), avoid: tuple[str, ...] = ()) -> list[float]:
+    """d = Σ w_c log p_c: +1 on sought colours; avoided ones share −1 (the paper's (1, −⅓, −⅓, −⅓) is seek-one-avoid-rest)."""
+    w = [0.0] * len(BEHAVIOURS)
+    for c in seek:
+        w[BEHAVIOURS.index(c)] += 1.0
+    for c in avoid:
+        w[BEHAVIOURS.index(c)] -= 1.0 / len(avoid) if seek else 1.0
+    return w
+
+
+SIDES = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float32)
+
+
+def scene_goal_images(states: np.ndarray, colour: str, config: TouchCubesConfig | None = None) -> np.ndarray:
+    """(B, 12) states -> (B, 4, H, W, 3): each scene with the agent touching ``colour``'s square from each side.
+
+    The CALVIN-like case of fixed objects: goal images that show the *current* layout (privileged
+    scene state), unlike held-out demo finals whose squares sit elsewhere.
+    """
+    from ...envs.touchcubes import render_states
+
+    config = config or TouchCubesConfig()
+    c = BEHAVIOURS.index(colour)
+    centres = states[:, 4 + 2 * c : 6 + 2 * c]  # (B, 2)
+    reach = config.square_half_size + 0.9 * config.agent_radius
+    goal = np.repeat(states[:, None], len(SIDES), axis=1).copy()  # (B, 4, 12)
+    goal[..., 0:2] = centres[:, None] + reach * SIDES[None]
+    goal[..., 2:4] = 0.0
+    images = render_states(goal.reshape(-1, states.shape[1]), config)
+    return images.reshape(states.shape[0], len(SIDES), *images.shape[1:])
+
+
+def latent_goal_set(latents: dict[str, torch.Tensor], seek=(), avoid=(), sigma: float = GoalSet.sigma) -> GoalSet:
+    pos = torch.cat([latents[c] for c in seek]) if seek else None
+    neg = torch.cat([latents[c] for c in avoid]) if avoid else None
+    return GoalSet(pos, neg, sigma=sigma)
+
+
+# ---------------------------------------------------------------- evaluation
+TOY_METHODS = ("base", "classifier", "dynaguide", "rank", "itps", "gc", "gc-her", "cfg")
+
+
+@dataclass
+class ToyRun:
+    """One evaluated setting: a method, what it seeks/avoids, and the sampler settings.
+
+    method: ``"base"`` (no guidance), ``"classifier"`` (the paper's toy method: d = Σ w_c log p_c),
+    ``"dynaguide"`` (latent dynamics model + goal images, Eq. 2), or a baseline of
+    ``dynaguide.baselines``: ``"rank"`` (N samples, best by Eq. 2), ``"itps"`` (position guidance
+    to the target square's centre), ``"gc"`` / ``"gc-her"`` (goal-conditioned policies), ``"cfg"``.
+    ``scale`` is λ for guided methods and w for cfg; ``num_samples`` is N for rank.
+    """
+
+    name: str
+    method: str
+    seek: tuple[str, ...] = ()
+    avoid: tuple[str, ...] = ()
+    scale: float = 0.0
+    repeats: int = 1
+    mode: str = "renoise"
+    sigma: float = GoalSet.sigma
+    goals: str = "heldout"  # goal images: "heldout" demo finals, or "scene" renders of the current layout
+    num_samples: int = 4  # rank only
+
+    def __post_init__(self) -> None:
+        import math
+
+        self.seek, self.avoid = tuple(self.seek), tuple(self.avoid)
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"ToyRun.name must be a non-empty string, got {self.name!r}.")
+        if self.method not in TOY_METHODS:
+            raise ValueError(f"ToyRun {self.name!r}: unknown method {self.method!r}; use one of {list(TOY_METHODS)}.")
+        from ...baselines import check_run_knobs
+
+        check_run_knobs(f"ToyRun {self.name!r}", self.method, self.seek, self.avoid, self.num_samples)
+        unknown = [c for c in self.seek + self.avoid if c not in BEHAVIOURS]
+        if unknown:
+            raise ValueError(f"ToyRun {self.name!r}: unknown colours {unknown}; choose from {list(BEHAVIOURS)}.")
+        if self.method != "base" and not (self.seek or self.avoid):
+            raise ValueError(f"ToyRun {self.name!r}: a guided run needs a colour to seek or avoid.")
+        for name in ("scale", "sigma"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"ToyRun {self.name!r}: {name} must be a finite number, got {value!r}.")
+        if self.sigma <= 0:
+            raise ValueError(f"ToyRun {self.name!r}: sigma must be > 0, got {self.sigma!r}.")
+        if isinstance(self.repeats, bool) or not isinstance(self.repeats, int) or self.repeats < 1:
+            raise ValueError(f"ToyRun {self.name!r}: repeats must be an integer >= 1, got {self.repeats!r}.")
+        if self.goals not in ("heldout", "scene"):
+            raise ValueError(f"ToyRun {self.name!r}: goals must be 'heldout' or 'scene', got {self.goals!r}.")
+
+    def settings(self) -> dict:
+        """The run's fields as recorded in its row's provenance (``baselines.run_settings``)."""
+        from ...baselines import run_settings
+
+        return run_settings(self)
+
+    @property
+    def target(self) -> str:
+        parts = [f"seek {'+'.join(self.seek)}"] if self.seek else []
+        parts += [f"avoid {'+'.join(self.avoid)}"] if self.avoid else []
+        return self.seek[0] if len(self.seek) == 1 and not self.avoid else (", ".join(parts) or "none")
+
+    @property
+    def target_labels(self) -> list[str]:
+        if self.seek:
+            return list(self.seek)
+        return []
+
+
+def default_runs(classifier_scale: float, latent_scale: float, sigma: float) -> list[ToyRun]:
+    runs = [ToyRun("base", "base")]
+    for c in BEHAVIOURS:
+        runs.append(ToyRun(f"classifier-{c}", "classifier", (c,), scale=classifier_scale, repeats=4))
+    runs += [
+        ToyRun("classifier-blue-not-red", "classifier", ("blue",), ("red",), classifier_scale, 4),
+        ToyRun("classifier-not-red", "classifier", (), ("red",), classifier_scale, 4),
+        ToyRun("classifier-blue-repeat", "classifier", ("blue",), scale=classifier_scale, repeats=4, mode="repeat"),
+        ToyRun("classifier-blue-m1", "classifier", ("blue",), scale=classifier_scale, repeats=1),
+    ]
+    for goals, prefix in (("heldout", "dynaguide"), ("scene", "dynaguide-scene")):
+        for c in BEHAVIOURS:
+            runs.append(
+                ToyRun(f"{prefix}-{c}", "dynaguide", (c,), scale=latent_scale, repeats=4, sigma=sigma, goals=goals)
+            )
+        runs += [
+            ToyRun(
+                f"{prefix}-blue-not-red", "dynaguide", ("blue",), ("red",), latent_scale, 4, sigma=sigma, goals=goals
+            ),
+            ToyRun(f"{prefix}-not-red", "dynaguide", (), ("red",), latent_scale, 4, sigma=sigma, goals=goals),
+            ToyRun(
+                f"{prefix}-blue-repeat",
+                "dynaguide",
+                ("blue",),
+                scale=latent_scale,
+                repeats=4,
+                mode="repeat",
+                sigma=sigma,
+                goals=goals,
+            ),
+        ]
+    return runs
+
+
+def baseline_runs(
+    rank_samples: tuple[int, ...] = (4, 16), itps_scale: float = 1.0, cfg_scale: float = 1.0, goals: str = "scene"
+) -> list[ToyRun]:
+    """The baselines on every colour and on the two multi-objective targets, with the goals DynaGuide's
+    ``dynaguide-scene-*`` runs use. ``rank_samples``: N = 4 matches DynaGuide's M = 4 denoiser calls."""
+    runs = []
+    for c in BEHAVIOURS:
+        runs += [ToyRun(f"rank{n}-{c}", "rank", (c,), num_samples=n, goals=goals) for n in rank_samples]
+        runs += [
+            ToyRun(f"itps-{c}", "itps", (c,), scale=itps_scale, repeats=GUIDED_REPEATS),
+            ToyRun(f"gc-{c}", "gc", (c,), goals=goals),
+            ToyRun(f"gc-her-{c}", "gc-her", (c,), goals=goals),
+            ToyRun(f"cfg-{c}", "cfg", (c,), scale=cfg_scale, goals=goals),
+        ]
+    for seek, avoid, tag in ((("blue",), ("red",), "blue-not-red"),):
+        runs += [ToyRun(f"rank{n}-{tag}", "rank", seek, avoid, num_samples=n, goals=goals) for n in rank_samples]
+        runs.append(ToyRun(f"cfg-{tag}", "cfg", seek, avoid, scale=cfg_scale, goals=goals))
+    return runs
+
+
+@dataclass
+class ToyModels:
+    policy: ReferencePolicy
+    classifier: OutcomeClassifier | None = None
+    encoder: Any = None
+    dynamics: LatentDynamicsModel | None = None
+    goals: dict[str, torch.Tensor] | None = None
+    gc: ReferencePolicy | None = None  # goal-conditioned baselines (``touchcubes-train --steps gc gc_her``)
+    gc_her: ReferencePolicy | None = None
+
+    def fingerprints(self, run: "ToyRun") -> dict[str, str]:
+        """Hashes of the weights (and goals) ``run`` uses: a results row is tied to exactly these models."""
+        from ...artifact import fingerprint_arrays, fingerprint_state
+
+        parts: dict[str, Any] = {"policy": self.policy}
+        if run.method == "classifier":
+            parts["classifier"] = self.classifier
+        elif run.method in ("dynaguide", "rank"):
+            parts.update(encoder=self.encoder, dynamics=self.dynamics)
+        elif run.method in GOAL_POLICIES:
+            name = GOAL_POLICIES[run.method]
+            parts = {name: getattr(self, name), "encoder": self.encoder}
+        cache = self.__dict__.setdefault("_fingerprints", {})
+        out = {}
+        for name, module in parts.items():
+            if module is None:
+                raise ValueError(f"run {run.name!r} needs the toy's {name}, which was not loaded; train it first.")
+            if name not in cache:
+                cache[name] = fingerprint_state(module.state_dict())
+            out[name] = cache[name]
+        if run.method in ("dynaguide", "rank", *GOAL_POLICIES) and run.goals == "heldout":
+            if self.goals is None:
+                raise ValueError(f"run {run.name!r} needs the held-out goal bank ({GOALS_FILE}); train the toy first.")
+            out["goals"] = fingerprint_arrays(*[x for k, v in self.goals.items() for x in (k, v)])
+        return out
+
+    @classmethod
+    def load(cls, root: str | Path) -> "ToyModels":
+        root = Path(root)
+        encoder = None
+        if (root / "encoder").exists():
+            from ...encoders import load_encoder
+
+            encoder = load_encoder(root / "encoder")
+        has_goals = (root / GOALS_FILE).exists() or (root / LEGACY_GOALS_FILE).exists()
+        goals = load_goal_bank(root / GOALS_FILE) if has_goals else None  # refuses a legacy pickle
+        return cls(
+            policy=load_policy(root / "policy" / "model"),
+            classifier=load_classifier(root / "classifier" / "model")
+            if (root / "classifier" / "model").exists()
+            else None,
+            encoder=encoder,
+            dynamics=load_dynamics_model(root / "dynamics" / "model")
+            if (root / "dynamics" / "model").exists()
+            else None,
+            goals=goals,
+            **{
+                name: load_policy(root / name / "model")
+                for name in ("gc", "gc_her")
+                if (root / name / "model").exists()
+            },
+        )
+
+
+def make_runner(models: ToyModels, run: ToyRun, seed: int = 0):
+    """The ChunkPolicy of ``run``: the toy's own methods here, the baselines through ``dynaguide.baselines``."""
+    from ...baselines import PositionConfig, build_method
+
+    sampler = SamplerConfig(models.policy.config.num_inference_steps, run.repeats, run.mode)
+    knobs = dict(obs_transform=obs_features, to_env_actions=to_env_actions, seed=seed)
+    if run.method == "classifier":
+        factory = classifier_guide_factory(models.classifier, class_weights(run.seek, run.avoid), run.scale)
+        return PolicyRunner(models.policy, factory, sampler, obs_features, to_env_actions, seed=seed)
+    if run.method == "base":
+        return PolicyRunner(models.policy, None, sampler, obs_features, to_env_actions, seed=seed)
+    if run.method == "itps":
+        return build_method(
+            "itps",
+            policy=models.policy,
+            start_fn=lambda o: o["agent_pos"][:, -1],
+            target_fn=square_centre(run.seek[0]),
+            # the executed part of the chunk: its last target is where the agent ends up heading
+            position=PositionConfig.touchcubes(RELATIVE_SCALE, steps=models.policy.config.n_action_steps),
+            scale=run.scale,
+            sampler_config=sampler,
+            **knobs,
+        )
+    if models.encoder is None:
+        raise ValueError(
+            f"run {run.name!r} needs the toy's encoder (goal images are embedded with it); train it first."
+        )
+    if run.goals == "heldout":
+        if models.goals is None:
+            raise ValueError(f"run {run.name!r} needs the held-out goal bank ({GOALS_FILE}); train the toy first.")
+        goals = latent_goal_set(models.goals, run.seek, run.avoid, run.sigma)
+    else:
+        goals = scene_goal_source(models.encoder, run.seek, run.avoid, run.sigma)
+    if run.method in GOAL_POLICIES:
+        policy = getattr(models, GOAL_POLICIES[run.method])
+        if policy is None:
+            raise ValueError(
+                f"run {run.name!r} needs the goal-conditioned policy {GOAL_POLICIES[run.method]!r}: "
+                f"`dynaguide touchcubes-train --steps {GOAL_POLICIES[run.method]}`."
+            )
+        extra = {"scale": run.scale} if run.method == "cfg" else {}
+        return build_method(run.method, policy=policy, goals=goals, sampler_config=sampler, **extra, **knobs)
+    model = EncodedDynamics(models.encoder, models.dynamics)
+    if run.method == "rank":
+        return build_method(
+            "rank",
+            policy=models.policy,
+            dynamics=model,
+            goals=goals,
+            num_samples=run.num_samples,
+            sampler_config=sampler,
+            **knobs,
+        )
+    # dynaguide
+    dynaguide = DynaGuide(model, goals, GuidanceConfig(run.scale, run.sigma, repeats=run.repeats, mode=run.mode))
+    painter = None
+    if hasattr(models.encoder, "decode_uint8"):  # the predicted outcome, decoded, shown beside the rollouts
+        painter = lambda obs_history, chunk: models.encoder.decode_uint8(dynaguide.predict_outcome(obs_history, chunk))
+    return build_method("dynaguide", policy=models.policy, dynaguide=dynaguide, outcome_image=painter, **knobs)
+
+
+def evaluate(
+    models: ToyModels,
+    runs: list[ToyRun],
+    out_dir: str | Path,
+    n_rollouts: int = 200,
+    seed_base: int = 100_000,
+    env_config: TouchCubesConfig | None = None,
+    num_envs: int = 200,
+    video_rollouts: int = 4,
+    video_runs: set[str] | None = None,
+    command: str = "",
+    progress: bool = True,
+    recompute: bool = False,
+) -> Path:
+    """Roll out every run on the same scenes (seeds ``seed_base + i``); resumable per run.
+
+    A row already in ``results.json`` is reused only if its provenance (the run's settings, the
+    scenes, the env config and the fingerprints of the models and goals it used) equals this
+    request's; otherwise, or with ``recompute``, the run is rolled out again and its row replaced.
+    GIFs of the first ``video_rollouts`` rollouts are written for the runs in ``video_runs`` (all if None).
+    """
+    from ...eval import ResultsFile, bar_plot, make_row, markdown_table, rollout, save_rollout_gif
+
+    for name, value, low in (
+        ("n_rollouts", n_rollouts, 1),
+        ("num_envs", num_envs, 1),
+        ("video_rollouts", video_rollouts, 0),
+        ("seed_base", seed_base, 0),
+    ):
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            raise ValueError(f"{name} must be an integer >= {low}, got {value!r}.")
+    names = [r.name for r in runs]
+    if len(set(names)) != len(names):
+        raise ValueError(f"run names must be unique, got {names}.")
+    out_dir = Path(out_dir)
+    results = ResultsFile(out_dir / "results.json")
+    seeds = [seed_base + i for i in range(n_rollouts)]
+    env_config = env_config or TouchCubesConfig()
+    env = TouchCubesVecEnv(min(num_envs, n_rollouts), env_config)
+    for run in runs:
+        provenance = {
+            "settings": run.settings(),
+            "seeds": [seeds[0], seeds[-1]],
+            "n_rollouts": n_rollouts,
+            "env": env_config.to_dict(),
+            "models": models.fingerprints(run),
+        }
+        if not recompute and results.has(run.name, provenance):
+            continue
+        runner = make_runner(models, run)
+        t0 = time.time()
+        videos = video_rollouts if video_runs is None or run.name in video_runs else 0
+        res = rollout(env, runner, seeds, record_video=videos, progress=progress)
+        row = make_row(
+            run.method,
+            run.target,
+            [res.labels],
+            BEHAVIOURS,
+            target_labels=run.target_labels,
+            provenance=provenance,
+            config=dataclasses.asdict(run),
+            seeds=[seeds[0], seeds[-1]],
+            command=command,
+            wall_s=time.time() - t0,
+            **{"timings": res.timings()},
+        )
+        results.put(run.name, row)
+        if videos:
+            save_rollout_gif(
+                res, out_dir / "videos" / f"{run.name}.gif", target=run.target_labels[0] if run.target_labels else None
+            )
+    rows = results.rows  # this request's rows are fresh now; the file may hold other runs on the same scenes
+    own = {name: row for name, row in rows.items() if row["method"] in ("base", "classifier", "dynaguide")}
+    bar_plot(own or rows, out_dir / "distribution.png", title="touch-cubes: first square touched")
+    (out_dir / "results.md").write_text(markdown_table(rows) + "\n")
+    if len({row["method"] for row in rows.values()}) > 3:
+        comparison(rows, out_dir)
+    return out_dir / "results.json"
+
+
+def method_column(row: dict) -> str:
+    """A results row's column in the comparison: its method, with the knob that tells rows of it apart."""
+    c = row.get("config", {})
+    if row["method"] == "rank":
+        return f"rank N={c.get('num_samples')}"
+    if row["method"] in ("dynaguide", "classifier") and c.get("mode") == "repeat":
+        return f"{row['method']} (repeat)"
+    if row["method"] in ("dynaguide", "classifier") and c.get("repeats") == 1:
+        return f"{row['method']} M=1"
+    return row["method"]
+
+
+def comparison(rows: dict, out_dir: Path) -> None:
+    """``comparison.md`` / ``comparison.png``: success per target (rows) and method (columns), ± standard error."""
+    from ...eval import pivot_plot, pivot_table
+
+    base = next((row for row in rows.values() if row["method"] == "base"), None)
+    rows = {name: row for name, row in rows.items() if row.get("target_labels")}  # rows with a success to compare
+    if base is not None:  # the base policy's share of each row's target labels, as the first column
+        targets = {row["target"]: row["target_labels"] for row in rows.values()}
+        rows = {
+            **{
+                f"base-{t}": {
+                    **base,
+                    "target": t,
+                    "target_labels": labels,
+                    "success": sum(base["distribution"][c] for c in labels),
+                }
+                for t, labels in targets.items()
+            },
+            **rows,
+        }
+    (out_dir / "comparison.md").write_text(pivot_table(rows, method_column) + "\n")
+    pivot_plot(rows, method_column, out_dir / "comparison.png", title="touch-cubes: success per target and method")
