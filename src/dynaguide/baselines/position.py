@@ -15,7 +15,7 @@ The integrators follow the environments' action maps:
   ``clip(a[:3], −1, 1) · action_scale`` metres, so after T steps it has moved by
   ``action_scale · Σ_t a_t[:3]``. p_0 is the observed tool-centre point ``agent_pos[:3]``; the
   actuator target leads it by a few millimetres while the hand moves, which this ignores.
-- touch-cubes (``experiments/touchcubes.py`` ``to_env_actions`` → ``envs/touchcubes.py``
+- touch-cubes (``experiments/touchcubes/config.py`` ``to_env_actions`` → ``envs/touchcubes/geometry.py``
   ``relative_to_absolute``): an action is an agent-relative *target*, absolute target =
   p_0 + ``RELATIVE_SCALE`` · a, with p_0 the agent position at the chunk start; a PD controller
   tracks it, so the end point of T steps is the last target.
