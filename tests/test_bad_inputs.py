@@ -677,41 +677,17 @@ cli(
     "argument --threads",
 )
 cli("touchcubes-train --root a file", ["touchcubes-train", "--root", "{ws}/afile"], "is a file")
-scales = ["--latent-scale", "1", "--sigma", "1", "--classifier-scale", "1"]
+scales = ["--settings", str(ASSETS / "settings.json")]
 cli("touchcubes-export without --dest", ["touchcubes-export", "--root", str(ASSETS)] + scales, "--dest")
 cli(
-    "touchcubes-export --sigma 0",
-    [
-        "touchcubes-export",
-        "--root",
-        str(ASSETS),
-        "--dest",
-        "{ws}/bad/x",
-        "--latent-scale",
-        "1",
-        "--sigma",
-        "0",
-        "--classifier-scale",
-        "1",
-    ],
-    "argument --sigma",
+    "touchcubes-export --settings not JSON",
+    ["touchcubes-export", "--root", str(ASSETS), "--dest", "{ws}/bad/x", "--settings", "{ws}/notes.txt"],
+    "not valid JSON",
 )
 cli(
-    "touchcubes-export --latent-scale nan",
-    [
-        "touchcubes-export",
-        "--root",
-        str(ASSETS),
-        "--dest",
-        "{ws}/bad/x",
-        "--latent-scale",
-        "nan",
-        "--sigma",
-        "1",
-        "--classifier-scale",
-        "1",
-    ],
-    "argument --latent-scale",
+    "touchcubes-export --settings without the scales",
+    ["touchcubes-export", "--root", str(ASSETS), "--dest", "{ws}/bad/x", "--settings", "{ws}/results.json"],
+    "must be a finite number",
 )
 cli(
     "touchcubes-export --root missing",

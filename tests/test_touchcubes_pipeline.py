@@ -140,6 +140,8 @@ def test_demo_runs_on_exported_models_and_says_what_is_missing(trained, tmp_path
     from dynaguide.cli import main
 
     assets = tmp_path / "assets"
+    settings = tmp_path / "settings.json"
+    settings.write_text(json.dumps({"latent_scale": 1, "sigma": 1, "classifier_scale": 1, "source": "test"}))
     assert (
         main(
             [
@@ -148,12 +150,8 @@ def test_demo_runs_on_exported_models_and_says_what_is_missing(trained, tmp_path
                 trained.root,
                 "--dest",
                 str(assets),
-                "--latent-scale",
-                "1",
-                "--sigma",
-                "1",
-                "--classifier-scale",
-                "1",
+                "--settings",
+                str(settings),
             ]
         )
         == 0
@@ -167,3 +165,21 @@ def test_demo_runs_on_exported_models_and_says_what_is_missing(trained, tmp_path
     assert "dynaguide-scene-red" in capsys.readouterr().out
     assert main(["demo", "--models", str(tmp_path / "nothing"), "--out", str(tmp_path / "demo2")]) == 2
     assert "touchcubes-train" in capsys.readouterr().err
+
+
+def test_validation_picks_the_best_scale_ties_to_the_gentler_and_flags_the_grid_edge():
+    from dynaguide.experiments.touchcubes.validation import GRIDS, choose
+
+    def grid(name, shares):
+        cells = [c for c in GRIDS[name] if c[1] != "base"]
+        out = {c[0]: {"distribution": {"blue": shares.get(c[3], 0.0)}} for c in cells}
+        return out | {c[0]: {"distribution": {"blue": 0.2}} for c in GRIDS[name] if c[1] == "base"}
+
+    # classifier: s=2 and s=4 tie at M=4 renoise (the M=8 / langevin cells at s=2 do not compete)
+    settings = choose(
+        {"classifier": grid("classifier", {1: 0.5, 2: 0.8, 4: 0.8}), "dynaguide": grid("dynaguide", {4: 0.9})}
+    )
+    assert settings["classifier_scale"] == 2.0 and settings["latent_scale"] == 4.0
+    assert settings["at_grid_edge"] == []
+    edge = choose({"classifier": grid("classifier", {4: 0.9}), "dynaguide": grid("dynaguide", {8: 0.9})})
+    assert edge["at_grid_edge"] == ["classifier_scale", "latent_scale"]

@@ -122,6 +122,7 @@ def cmd_export(args) -> int:
     if src.resolve() == dst.resolve():
         raise ValueError(f"--root and --dest are the same directory ({src}); pass another --dest.")
     check_out_dir(dst, overwrite=args.overwrite, option="--dest")
+    settings = read_settings(Path(args.settings))  # checked before anything is written
     ToyModels.load(src)  # every model loads and fits its config (raises naming what is wrong)
     if not (src / GOALS).is_file():
         raise FileNotFoundError(
@@ -138,21 +139,14 @@ def cmd_export(args) -> int:
     for a, meta, state in copies:  # all checked: now write
         save_artifact(dst / a, meta["kind"], meta["config"], state, meta.get("data_fingerprint"), meta.get("extra"))
     save_goal_bank(dst / GOALS, goals)
-    atomic_write_json(
-        dst / "settings.json",
-        {
-            "latent_scale": args.latent_scale,
-            "sigma": args.sigma,
-            "classifier_scale": args.classifier_scale,
-            "source": str(src),
-        },
-    )
+    chosen = {k: settings[k] for k in SETTINGS} | {"source": settings.get("source", args.settings)}
+    atomic_write_json(dst / "settings.json", chosen)
     print(f"exported {src} -> {dst}")
     return 0
 
 
 def add_commands(subparsers) -> None:
-    from ..argtypes import finite_float, nonneg_int, positive_float, positive_int, threads
+    from ..argtypes import nonneg_int, positive_int, threads
 
     p = subparsers.add_parser("demo", help="run the touch-cubes toy end to end on the shipped models")
     p.add_argument(
@@ -176,7 +170,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--root", default="runs/touchcubes", help="the toy's training directory")
     p.add_argument("--dest", required=True, help=f"destination directory (the demo's shipped models are {ASSETS})")
     p.add_argument("--overwrite", action="store_true", help="replace the exported files in a non-empty --dest")
-    p.add_argument("--latent-scale", type=finite_float, required=True)
-    p.add_argument("--sigma", type=positive_float, required=True)
-    p.add_argument("--classifier-scale", type=finite_float, required=True)
+    p.add_argument(
+        "--settings",
+        required=True,
+        help="the validated guidance settings (results/touchcubes_validation/settings.json, dynaguide touchcubes-validate)",
+    )
     p.set_defaults(func=cmd_export)

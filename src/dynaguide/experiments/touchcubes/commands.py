@@ -10,6 +10,7 @@ from ...baselines.gc import GOAL_MODES  # training steps "gc" / "gc_her"; method
 from ...guidance.goal_bank import FILE as GOALS_FILE, save_goal_bank
 from ...policy import load_policy
 from ...train_state import STATE_FILE, check_no_legacy, read_train_info
+from . import validation
 from .config import CFG_SCALE, ITPS_SCALE, ToyConfig
 from .pipeline import (
     DEFAULT_TRAIN_STEPS,
@@ -144,7 +145,7 @@ def add_commands(subparsers) -> None:
         "--settings",
         default=None,
         help="guidance settings JSON (latent_scale, sigma, classifier_scale); default: the shipped models' "
-        "settings.json, chosen on validation scenes (scripts/touchcubes/validate.py)",
+        "settings.json, chosen on validation scenes (dynaguide touchcubes-validate)",
     )
     p.add_argument("--classifier-scale", type=finite_float, help="overrides --settings")
     p.add_argument("--latent-scale", type=finite_float, help="DynaGuide's s; overrides --settings")
@@ -176,3 +177,4 @@ def add_commands(subparsers) -> None:
     )
     p.add_argument("--threads", type=threads, default=0)
     p.set_defaults(func=cmd_evaluate, argv=sys.argv[1:])
+    validation.add_command(subparsers)
