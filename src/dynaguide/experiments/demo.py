@@ -150,7 +150,7 @@ def add_commands(subparsers) -> None:
 
     p = subparsers.add_parser("demo", help="run the touch-cubes toy end to end on the shipped models")
     p.add_argument(
-        "--out", default="out/demo", help="output directory (refused if it holds files, unless --resume/--overwrite)"
+        "--out", default="runs/demo", help="output directory (refused if it holds files, unless --resume/--overwrite)"
     )
     p.add_argument("--target", default="blue", help="colour to steer toward: blue, red, green or yellow")
     p.add_argument("--rollouts", type=positive_int, default=100, help="rollouts per method (same scenes for each)")

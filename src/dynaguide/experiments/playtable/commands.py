@@ -370,7 +370,9 @@ def add_commands(subparsers) -> None:
     p = subparsers.add_parser(
         "playtable-demo", help="steer the shipped play-table policy toward two behaviours (minutes)"
     )
-    p.add_argument("--out", default="out/playtable-demo")
+    p.add_argument(
+        "--out", default="runs/playtable-demo", help="output directory (runs/: what commands write by default)"
+    )
     p.add_argument(
         "--models", default=str(SHIPPED), help="directory of the play-table models (default: the shipped ones)"
     )
