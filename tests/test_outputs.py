@@ -105,7 +105,7 @@ def test_train_encoder_refuses_a_non_empty_out_and_overwrite_keeps_other_files(u
 
 
 def test_export_needs_a_destination_and_checks_its_source_before_writing(user_dir, tmp_path, capsys):
-    scales = ["--latent-scale", "8", "--sigma", "1", "--classifier-scale", "4"]
+    scales = ["--settings", str(ASSETS / "settings.json")]
     assert main(["touchcubes-export", "--root", str(ASSETS)] + scales) == 2  # no --dest: never the package by default
     assert "--dest" in capsys.readouterr().err
     shipped = snapshot(ASSETS)
