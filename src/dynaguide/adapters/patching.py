@@ -15,6 +15,7 @@ from typing import Any, Callable, ClassVar, Iterator
 
 import torch
 
+from ..guidance.dynaguide import DynaGuide
 from ..guidance.guide import Guide
 from ..guidance.sampler import SamplerConfig, Trace
 from ..guidance.parameterization import PREDICTION_TYPES
@@ -116,8 +117,6 @@ def as_guide_factory(guide_factory: Any) -> Callable[[Any], Any]:
 def default_sampler_config(guide_factory: Any, num_inference_steps: int) -> SamplerConfig:
     """The sampler settings when ``attach`` is given none: a DynaGuide's own (K, M, mode of its
     GuidanceConfig), else the policy's K with one repeat (plain guided DDIM/DDPM)."""
-    from ..guidance.dynaguide import DynaGuide
-
     if isinstance(guide_factory, DynaGuide):
         return guide_factory.sampler_config(num_inference_steps)
     return SamplerConfig(num_inference_steps=int(num_inference_steps))

@@ -29,7 +29,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from ..guidance import GoalSet, SamplerConfig, guided_sample
+from ..guidance import GoalSet, SamplerConfig, guided_sample, latest_context
 from ..policy import ReferencePolicy, PolicyRunner
 from ..policy.runner import ObsTransform, ToEnvActions
 
@@ -134,7 +134,7 @@ def dynamics_score_factory(
     """
 
     def factory(obs_history: dict[str, np.ndarray], n: int) -> Scorer:
-        context = observation_context(dynamics, obs_history, image_key, proprio_key)
+        context = latest_context(dynamics, obs_history, image_key, proprio_key)
         context = repeat_batch(context, n)
         chunk_goals = goals(obs_history) if callable(goals) else goals
         if not isinstance(chunk_goals, GoalSet):
@@ -148,20 +148,6 @@ def dynamics_score_factory(
         return score
 
     return factory
-
-
-def observation_context(
-    dynamics: Any, obs_history: dict[str, np.ndarray], image_key: str = "image", proprio_key: str | None = "agent_pos"
-) -> Any:
-    """``dynamics.encode_context`` of the latest frame of every env (what DynaGuide's guide factories compute)."""
-    for key in (image_key, proprio_key):
-        if key is not None and key not in obs_history:
-            raise KeyError(
-                f"the dynamics context needs observation {key!r}; the history has {sorted(obs_history)} "
-                "(pass image_key= / proprio_key= naming your keys, proprio_key=None for none)."
-            )
-    proprio = obs_history[proprio_key][:, -1] if proprio_key is not None else None
-    return dynamics.encode_context(obs_history[image_key][:, -1], proprio)
 
 
 def repeat_batch(value: Any, n: int) -> Any:

@@ -8,11 +8,12 @@ from .goals import GoalSet, pairwise_distance
 from .guide import Guide, ObjectiveGuide, classifier_objective, dynamics_objective
 from .parameterization import from_epsilon, to_epsilon
 from .sampler import SamplerConfig, Trace, TraceStep, guided_sample
-from .dynaguide import DynaGuide, GuidanceConfig
+from .dynaguide import DynaGuide, GuidanceConfig, latest_context
 
 __all__ = [
     "DynaGuide",
     "GuidanceConfig",
+    "latest_context",
     "GoalSet",
     "pairwise_distance",
     "Guide",

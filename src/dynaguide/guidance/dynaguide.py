@@ -30,6 +30,27 @@ from .sampler import Mode, SamplerConfig
 GoalSource = Callable[[Mapping[str, Any]], GoalSet]  # obs -> GoalSet, e.g. goals rendered for each env's scene
 
 
+def latest_context(
+    dynamics: Any,
+    obs: Mapping[str, Any],
+    image_key: str = "image",
+    proprio_key: str | None = "agent_pos",
+    history: bool = True,
+) -> Any:
+    """``dynamics.encode_context`` of the latest observation of every env: φ(o_t) and the action-free
+    part of h, computed once per chunk. ``history``: the arrays carry a time axis ``(B, T, ...)``."""
+    for key in (image_key, proprio_key):
+        if key is not None and (not isinstance(obs, Mapping) or key not in obs):
+            found = sorted(obs) if isinstance(obs, Mapping) else type(obs).__name__
+            raise ValueError(
+                f"the dynamics context needs the observation's {key!r} (what the dynamics model was trained on), "
+                f"got {found}: pass image_key= / proprio_key= naming your keys (proprio_key=None for none), or "
+                "hand the guide the raw observation (LeRobot: attach with preprocessor=<the policy's preprocessor>)."
+            )
+    latest = (lambda v: v[:, -1]) if history else (lambda v: v)
+    return dynamics.encode_context(latest(obs[image_key]), None if proprio_key is None else latest(obs[proprio_key]))
+
+
 @dataclass
 class GuidanceConfig:
     """The method's knobs, one default each.
@@ -131,10 +152,7 @@ class DynaGuide:
     ) -> "DynaGuide":
         """Goal images of outcomes to seek / avoid, embedded with the dynamics model's encoder φ."""
         embed = lambda images: None if images is None else dynamics.embed_goals(images)
-        config = config if config is not None else GuidanceConfig()
-        return cls(
-            dynamics, GoalSet(embed(seek_images), embed(avoid_images), **config.goal_set_overrides()), config, **kwargs
-        )
+        return cls(dynamics, GoalSet(embed(seek_images), embed(avoid_images)), config, **kwargs)
 
     def sampler_config(self, num_inference_steps: int) -> SamplerConfig:
         return self.config.sampler_config(num_inference_steps)
@@ -145,9 +163,7 @@ class DynaGuide:
 
     def context(self, obs: Mapping[str, Any]) -> Any:
         """φ(o_t) and the action-free part of h for the latest observation, computed once per chunk."""
-        return self.dynamics.encode_context(
-            self._latest(obs, self.image_key), None if self.proprio_key is None else self._latest(obs, self.proprio_key)
-        )
+        return latest_context(self.dynamics, obs, self.image_key, self.proprio_key, self.history)
 
     def __call__(self, obs: Mapping[str, Any]) -> ObjectiveGuide:
         """The guide for the chunk sampled at ``obs``: ``x_t -> s · ∇_{x_t} Eq. 2(h(context, x_t))``."""
@@ -161,17 +177,6 @@ class DynaGuide:
         return self.dynamics.predict(
             self.context(obs), chunk if self.action_transform is None else self.action_transform(chunk)
         )
-
-    def _latest(self, obs: Mapping[str, Any], key: str) -> Any:
-        if not isinstance(obs, Mapping) or key not in obs:
-            found = sorted(obs) if isinstance(obs, Mapping) else type(obs).__name__
-            raise ValueError(
-                f"DynaGuide needs the observation's {key!r} (what the dynamics model was trained on), "
-                f"got {found}: pass image_key= / proprio_key=, or hand the guide the raw observation "
-                "(LeRobot: attach with preprocessor=<the policy's preprocessor>)."
-            )
-        value = obs[key]
-        return value[:, -1] if self.history else value
 
     def _with_config(self, goals: GoalSet) -> GoalSet:
         if not isinstance(goals, GoalSet):

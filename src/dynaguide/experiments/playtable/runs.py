@@ -20,7 +20,7 @@ import torch
 
 from ...dynamics.encoded import EncodedDynamics
 from ...envs.playtable.config import BEHAVIOURS
-from ...guidance import DynaGuide, GoalSet, GuidanceConfig, SamplerConfig
+from ...guidance import DynaGuide, GoalSet, GuidanceConfig, SamplerConfig, latest_context
 from ...baselines.gc import GOAL_POLICIES
 from .config import METHODS
 from .pipeline import FEATURE_KEY, PlayTableModels, env_config, image_features
@@ -146,11 +146,24 @@ def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint
 
         def painter(obs_history, chunk):
             with torch.no_grad():
-                ctx = dynamics.encode_context(obs_history["image"][:, -1], obs_history["agent_pos"][:, -1])
-                return models.encoder.decode_uint8(dynamics.predict(ctx, chunk))
+                return models.encoder.decode_uint8(dynamics.predict(latest_context(dynamics, obs_history), chunk))
 
-    sampler = SamplerConfig(models.policy.config.num_inference_steps, run.repeats, run.mode)
     transform = obs_transform(models)
+    if run.method == "dynaguide":  # K, M and the mode from its GuidanceConfig
+        dynaguide = DynaGuide(
+            dynamics,
+            goal_set(models, run.seek, run.avoid, run.sigma),
+            GuidanceConfig(run.scale, run.sigma, repeats=run.repeats, mode=run.mode),
+        )
+        return build_method(
+            "dynaguide",
+            policy=models.policy,
+            dynaguide=dynaguide,
+            outcome_image=painter,
+            obs_transform=transform,
+            seed=seed,
+        )
+    sampler = SamplerConfig(models.policy.config.num_inference_steps, run.repeats, run.mode)
     knobs = dict(sampler_config=sampler, obs_transform=transform, seed=seed)
     if run.method in GOAL_POLICIES:
         policy = getattr(models, GOAL_POLICIES[run.method])
@@ -189,13 +202,6 @@ def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint
             scale=run.scale,
             **knobs,
         )
-    if run.method == "dynaguide":
-        dynaguide = DynaGuide(
-            dynamics,
-            goal_set(models, run.seek, run.avoid, run.sigma),
-            GuidanceConfig(run.scale, run.sigma, repeats=run.repeats, mode=run.mode),
-        )
-        return build_method("dynaguide", policy=models.policy, dynaguide=dynaguide, outcome_image=painter, **knobs)
     return build_method("base", policy=models.policy, outcome_image=painter, **knobs)
 
 
