@@ -1,4 +1,4 @@
-"""`dynaguide touchcubes-train` and `dynaguide touchcubes-eval`."""
+"""`dynaguide touchcubes-train` and `dynaguide touchcubes-eval` (and `touchcubes-validate`, from ``validation.py``)."""
 
 from __future__ import annotations
 
@@ -15,8 +15,8 @@ from .config import CFG_SCALE, ITPS_SCALE, ToyConfig
 from .pipeline import (
     DEFAULT_TRAIN_STEPS,
     TRAIN_STEPS,
-    _done,
-    _encoder_done,
+    step_done,
+    encoder_done,
     collect,
     goal_latents,
     load_toy_encoder,
@@ -29,7 +29,6 @@ from .pipeline import (
 from .runs import TOY_METHODS, ToyModels, baseline_runs, default_runs, evaluate
 
 
-# ---------------------------------------------------------------- commands
 def cmd_train(args) -> int:
     """Run the whole toy training pipeline (each step skipped when its artifact exists; all resumable)."""
     unknown = [s for s in args.steps if s not in TRAIN_STEPS]
@@ -41,7 +40,7 @@ def cmd_train(args) -> int:
         raise FileExistsError(f"--root '{args.root}' is a file; pass a directory.")
     # every saved state is checked before any work, so a bad or legacy file fails in a second, not after collecting
     for name in ("policy", "classifier", "dynamics"):
-        _done(cfg, name)
+        step_done(cfg, name)
     from ...encoders.autoencoder import LEGACY_STATE_FILE as OLD, training_dir
 
     if (cfg.path("encoder") / OLD).exists():
@@ -53,22 +52,22 @@ def cmd_train(args) -> int:
     process = PartialState()  # under `accelerate launch`: one writer for the data, the others wait for it
     with process.main_process_first():
         collect(cfg)
-    if "policy" in args.steps and not _done(cfg, "policy"):
+    if "policy" in args.steps and not step_done(cfg, "policy"):
         policy = train_toy_policy(cfg)
     else:
         policy = load_policy(cfg.path("policy") / "model")
-    if "classifier" in args.steps and not _done(cfg, "classifier"):
+    if "classifier" in args.steps and not step_done(cfg, "classifier"):
         train_classifier(cfg, policy)
-    if "encoder" in args.steps and not _encoder_done(cfg):
+    if "encoder" in args.steps and not encoder_done(cfg):
         train_encoder(cfg)
     if "dynamics" in args.steps:
         encoder = load_toy_encoder(cfg)
-        if not _done(cfg, "dynamics"):
+        if not step_done(cfg, "dynamics"):
             train_toy_dynamics(cfg, policy, encoder)
         if process.is_main_process:
             save_goal_bank(cfg.path(GOALS_FILE), goal_latents(cfg, encoder))
     for step in GOAL_MODES:
-        if step in args.steps and not _done(cfg, step):
+        if step in args.steps and not step_done(cfg, step):
             train_goal_policy(cfg, load_toy_encoder(cfg), step)
     return 0
 

@@ -27,7 +27,6 @@ from ...train_state import STATE_FILE, check_no_legacy, read_train_info
 from .config import GOAL_DROPOUT, GOAL_KEY, ToyConfig, classifier_features, window_features
 
 
-# ---------------------------------------------------------------- pipeline steps
 def collect(cfg: ToyConfig, progress: bool = True) -> None:
     env_config = TouchCubesConfig(image_size=cfg.image_size)
     for name, n, seed in (
@@ -262,7 +261,7 @@ def goal_latents(cfg: ToyConfig, encoder) -> dict[str, torch.Tensor]:
     return out
 
 
-def _done(cfg: ToyConfig, name: str) -> bool:
+def step_done(cfg: ToyConfig, name: str) -> bool:
     """Whether step ``name`` finished: read from its training state's JSON header (nothing is unpickled)."""
     check_no_legacy(cfg.path(name))
     state = cfg.path(name) / STATE_FILE
@@ -275,7 +274,7 @@ TRAIN_STEPS = ("policy", "classifier", "encoder", "dynamics", "gc", "gc_her")
 DEFAULT_TRAIN_STEPS = TRAIN_STEPS[:4]  # "gc" / "gc_her": the goal-conditioned baselines, on request
 
 
-def _encoder_done(cfg: ToyConfig) -> bool:
+def encoder_done(cfg: ToyConfig) -> bool:
     from ...encoders.autoencoder import training_dir
 
     state = training_dir(cfg.path("encoder")) / STATE_FILE
