@@ -466,3 +466,60 @@ def test_experiment_runner_validates_evaluates_and_resumes_without_repeating_cel
         json.loads((again / "results.json").read_text())["runs"]["dynaguide-drawer_open"]["distribution"]
         == rows["dynaguide-drawer_open"]["distribution"]
     )
+
+
+def test_underspecified_goals_are_built_and_steer_with_their_own_fingerprint(tiny_root):
+    """The goals stage also renders underspecified goals; a run names its goal kind only when it is not the
+    default (so rows recorded before the knob existed keep their provenance)."""
+    from dynaguide.experiments.playtable.runs import PlayTableRun, goal_set, make_runner
+
+    models = P.PlayTableModels.load(tiny_root)
+    assert set(models.underspecified_images) == set(models.goal_images)
+    demo, under = (goal_set(models, ("drawer_open",), kind=k).positives for k in ("demo_final", "underspecified"))
+    assert demo.shape == under.shape and not torch.equal(demo, under)
+    assert models.fingerprints("dynaguide")["goals"] != models.fingerprints("dynaguide", "underspecified")["goals"]
+    assert models.fingerprints("base") == models.fingerprints("base", "underspecified")  # base sees no goal
+    plain = PlayTableRun("a", "dynaguide", ("drawer_open",), scale=1.0)
+    assert not {"goal_kind", "goals_per_behaviour", "num_inference_steps"} & set(plain.settings())
+    run = PlayTableRun(
+        "b", "dynaguide", ("drawer_open",), scale=1.0, goal_kind="underspecified", goals_per_behaviour=1
+    )
+    assert run.settings()["goal_kind"] == "underspecified" and run.settings()["goals_per_behaviour"] == 1
+    assert make_runner(models, run).guide_factory.goal_set({}).positives.shape[0] == 1
+    fast = PlayTableRun("k", "dynaguide", ("drawer_open",), scale=1.0, num_inference_steps=3)
+    assert make_runner(models, fast).sampler_config.num_inference_steps == 3
+    with pytest.raises(ValueError, match="goal_kind must be one of"):
+        PlayTableRun("c", "dynaguide", ("drawer_open",), goal_kind="sketch")
+    with pytest.raises(ValueError, match="num_inference_steps must be a positive integer"):
+        PlayTableRun("d", "dynaguide", ("drawer_open",), num_inference_steps=0)
+
+
+def test_ablation_report_has_one_line_per_variant_with_its_cost(tiny_root, tmp_path):
+    from dynaguide.experiments.playtable import paper
+
+    dg = paper.Column
+    exp = paper.Experiment(
+        "tiny-ablations",
+        "tiny ablations",
+        [paper.Target("drawer_open", ("drawer_open",), reset_target="drawer_open")],
+        [
+            paper.BASE,
+            paper.DYNAGUIDE,
+            dg("dynaguide-M2", "M = 2", "dynaguide", repeats=2),
+            dg("dynaguide-goals1", "1 goal image", "dynaguide", goals_per_behaviour=1),
+            dg("dynaguide-K2", "K = 2", "dynaguide", num_inference_steps=2),
+        ],
+        [],
+        by_column=True,
+    )
+    settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1, "demo_targets": ["drawer_open"]}
+    out = tmp_path / "ablations"
+    models = P.PlayTableModels.load(tiny_root)
+    paper.run_experiment(exp, models, out, settings, rollouts=2, validation_rollouts=2, num_envs=2, progress=False)
+    rows = json.loads((out / "results.json").read_text())["runs"]
+    assert rows["dynaguide-M2-drawer_open"]["provenance"]["settings"]["repeats"] == 2
+    assert rows["dynaguide-K2-drawer_open"]["provenance"]["settings"]["num_inference_steps"] == 2
+    table = (out / "results.md").read_text().splitlines()
+    variants = [line for line in table if line.startswith("| ") and not line.startswith("| variant")]
+    assert [line.split(" | ")[0][2:] for line in variants] == [c.label for c in exp.columns]
+    assert variants[0].endswith("| 1.0× |")  # the base policy against itself

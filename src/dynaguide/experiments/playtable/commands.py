@@ -255,7 +255,7 @@ def cmd_export(args) -> int:
     from ...artifact import read_artifact, save_artifact
     from ...atomic import atomic_write_bytes, atomic_write_json
     from ...outdir import check_out_dir
-    from .pipeline import PlayTableModels
+    from .pipeline import GOAL_KINDS, PlayTableModels
 
     src, dst = Path(args.root), Path(args.dest)
     if src.resolve() == dst.resolve():
@@ -270,7 +270,9 @@ def cmd_export(args) -> int:
     copies = [(a, *read_artifact(src / a)) for a in ("encoder", "policy/model", "dynamics/model")]
     for a, meta, state in copies:  # all checked: now write
         save_artifact(dst / a, meta["kind"], meta["config"], state, meta.get("data_fingerprint"), meta.get("extra"))
-    atomic_write_bytes(dst / "goals.npz", (src / "goals.npz").read_bytes())
+    for name in GOAL_KINDS.values():  # the demo finals always; the underspecified renders when built
+        if (src / name).exists():
+            atomic_write_bytes(dst / name, (src / name).read_bytes())
     config = models.config.to_dict()
     config["root"] = "."
     atomic_write_json(dst / "pipeline.json", config)

@@ -34,17 +34,22 @@ LIFTS = tuple(b for b in BEHAVIOURS if b.startswith("lift_"))
 
 @dataclass(frozen=True)
 class Target:
-    """What a cell seeks / avoids; ``reset_target``: the behaviour the resets make possible (None: unconstrained)."""
+    """What a cell seeks / avoids; ``reset_target``: the behaviour the resets make possible (None: unconstrained);
+    ``goal_kind``: which goal images show it (``pipeline.GOAL_KINDS``)."""
 
     name: str
     seek: tuple[str, ...] = ()
     avoid: tuple[str, ...] = ()
     reset_target: str | None = None
+    goal_kind: str = "demo_final"
 
 
 @dataclass(frozen=True)
 class Column:
-    """A method column: the run's method and fixed knobs; ``tuned`` names the knob chosen on validation."""
+    """A method column: the run's method and fixed knobs; ``tuned`` names the knob chosen on validation.
+
+    ``scale`` / ``sigma`` / ``repeats`` / ``goals_per_behaviour`` / ``num_inference_steps``: fixed values
+    that replace the validated ones (the ablations' variants); None keeps the validated setting."""
 
     key: str  # run-name prefix, e.g. "rank4"
     label: str  # the column's title in results.md
@@ -52,6 +57,11 @@ class Column:
     mode: str = "renoise"
     num_samples: int = 4
     tuned: str | None = None  # "scale" for itps / cfg
+    scale: float | None = None
+    sigma: float | None = None
+    repeats: int | None = None
+    goals_per_behaviour: int | None = None
+    num_inference_steps: int | None = None
 
 
 @dataclass
@@ -64,6 +74,7 @@ class Experiment:
     grids: dict[str, tuple[float, ...]] = field(default_factory=dict)  # column key -> values of its tuned knob
     paper: dict[tuple[str, str], str] = field(default_factory=dict)  # (target, column key) -> the paper's number
     videos: tuple[str, ...] = ()  # run names that get a GIF
+    by_column: bool = False  # results.md: one line per column (the ablations' variants), targets across
 
     def cell_name(self, column: Column, target: Target) -> str:
         if column.method == "base":
@@ -84,6 +95,8 @@ class Experiment:
             scale = settings[column.key]
         elif column.method == "dynaguide":
             scale = settings["scale"]
+        pick = lambda fixed, validated: validated if fixed is None else fixed
+        scale, sigma, repeats = pick(column.scale, scale), pick(column.sigma, sigma), pick(column.repeats, repeats)
         name = self.cell_name(column, target) + (f"-s{scale:g}" if seeds == "validation" else "")
         return PlayTableRun(
             name,
@@ -96,6 +109,9 @@ class Experiment:
             mode=column.mode,
             reset_target=target.reset_target,
             num_samples=column.num_samples,
+            goal_kind=target.goal_kind,
+            goals_per_behaviour=column.goals_per_behaviour,
+            num_inference_steps=column.num_inference_steps,
         )
 
 
@@ -105,6 +121,7 @@ REPEAT = Column("dynaguide-repeat", "DynaGuide (authors' repeat)", "dynaguide", 
 RANK = Column("rank4", "sampling + ranking (N=4)", "rank", num_samples=4)
 GC = Column("gc", "GC", "gc")
 ITPS = Column("itps", "position guidance (ITPS)", "itps", tuned="scale")
+GC_HER = Column("gc-her", "GC + HER", "gc-her")
 CFG = Column("cfg", "CFG", "cfg", tuned="scale")
 DYNAGUIDE_TUNED = Column(
     "dynaguide", "DynaGuide", "dynaguide", tuned="scale"
@@ -122,6 +139,32 @@ _exp1_paper = {
 }
 _exp1_paper.update({(b, "gc"): "≈0.95" for b in ARTICULATED})
 _exp1_paper.update({(b, "base"): "≈0.08" for b in ARTICULATED})
+
+
+_exp3_paper = {  # Table 3 of the paper (CALVIN, underspecified goals)
+    **{
+        (b, "dynaguide"): v
+        for b, v in zip(ARTICULATED, ("0.33", "0.36", "0.24", "0.26", "0.26", "0.27", "0.25", "0.19"))
+    },
+    **{(b, "gc"): v for b, v in zip(ARTICULATED, ("0.02", "0.05", "0.07", "0.05", "0.00", "0.00", "0.12", "0.08"))},
+    **{(b, "gc-her"): v for b, v in zip(ARTICULATED, ("0.01", "0.09", "0.03", "0.02", "0.00", "0.00", "0.21", "0.13"))},
+}
+
+
+def _ablation_columns() -> list[Column]:
+    """DynaGuide with one knob moved off its validated value per column (the first two: the references)."""
+    dg = lambda key, label, **knobs: Column(f"dynaguide-{key}", label, "dynaguide", **knobs)
+    return [
+        BASE,
+        Column("dynaguide", "DynaGuide (validated: s, σ, M = 4, renoise, K = 10, 20 goals)", "dynaguide"),
+        *(dg(f"M{m}", f"M = {m}", repeats=m) for m in (1, 2, 8)),
+        *(dg(f"s{v:g}", f"s = {v:g}", scale=v) for v in (8.0, 16.0, 64.0, 128.0)),
+        *(dg(f"sigma{v:g}", f"σ = {v:g}", sigma=v) for v in (0.3, 3.0)),
+        *(dg(f"goals{n}", f"{n} goal image{'s' * (n > 1)}", goals_per_behaviour=n) for n in (1, 5)),
+        dg("repeat", "mode = repeat (the authors')", mode="repeat"),
+        dg("langevin", "mode = langevin", mode="langevin"),
+        dg("K5", "K = 5", num_inference_steps=5),
+    ]
 
 
 def _part(name: str) -> tuple[str, ...]:
@@ -148,6 +191,16 @@ EXPERIMENTS: dict[str, Experiment] = {
         grids={"itps": (10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0)},
         videos=("dynaguide-lift_red", "rank4-lift_red"),
     ),
+    "exp3": Experiment(
+        "exp3",
+        "Exp 3 — underspecified goals (goal set: 20 renders of the target's outcome, everything else random)",
+        [Target(b, (b,), reset_target=b, goal_kind="underspecified") for b in ARTICULATED],
+        [BASE, DYNAGUIDE_TUNED, RANK, GC, GC_HER],
+        [Target(b, (b,), reset_target=b, goal_kind="underspecified") for b in ("drawer_open", "button_on")],
+        grids={"dynaguide": (16.0, 32.0, 64.0, 128.0)},
+        paper=_exp3_paper,
+        videos=("dynaguide-switch_on", "gc-switch_on"),
+    ),
     "exp4": Experiment(
         "exp4",
         "Exp 4 — several objectives (seek any of; avoid), unconstrained resets",
@@ -171,6 +224,14 @@ EXPERIMENTS: dict[str, Experiment] = {
             ("switch-or-button-or-door", "cfg"): "0.69",
         },
         videos=("dynaguide-button-or-switch", "dynaguide-no-drawer"),
+    ),
+    "ablations": Experiment(
+        "ablations",
+        "Ablations — DynaGuide's knobs one at a time on two Exp 1 targets (the others at their validated values)",
+        [Target(b, (b,), reset_target=b) for b in ("switch_on", "door_left")],
+        _ablation_columns(),
+        [],  # nothing is chosen here: every variant is a fixed setting, the reference is the validated one
+        by_column=True,
     ),
 }
 
@@ -322,50 +383,23 @@ def run_experiment(
 
 
 def write_report(exp: Experiment, out: Path, settings: dict) -> None:
-    """results.md (one line per target, one column per method, the paper's number in brackets) and plot.png."""
+    """results.md (one line per target, one column per method, the paper's number in brackets; one line
+    per column for ``by_column`` experiments) and plot.png."""
     from ...atomic import atomic_write_bytes
     from ...eval import ResultsFile, grouped_bars
 
     rows = ResultsFile(out / "results.json").rows
+    cells = {(t.name, c.key): rows.get(exp.cell_name(c, t)) for t in exp.targets for c in exp.columns}
+    scores = {k: success(r, t) for t in exp.targets for k, r in cells.items() if k[0] == t.name and r is not None}
+    stderr = {k: _stderr(p, cells[k]["n_rollouts"]) for k, p in scores.items()}
     lines = [
         f"# {exp.title}",
         "",
         "Success ± standard error (the paper's CALVIN number in brackets where it "
         "reports one); bold: the best in the row.",
         "",
-        "| target | " + " | ".join(c.label for c in exp.columns) + " | DynaGuide / strongest baseline |",
-        "|---|" + "|".join("--:" for _ in exp.columns) + "|--:|",
     ]
-    means: dict[str, list[float]] = {c.key: [] for c in exp.columns}
-    values: dict[tuple[str, str], tuple[float, float]] = {}
-    for t in exp.targets:
-        cells = {c.key: rows.get(exp.cell_name(c, t)) for c in exp.columns}
-        scores = {k: success(r, t) for k, r in cells.items() if r is not None}
-        best = max(scores.values(), default=None)
-        line = []
-        for c in exp.columns:
-            if c.key not in scores:
-                line.append("–")
-                continue
-            p, n = scores[c.key], cells[c.key]["n_rollouts"]
-            means[c.key].append(p)
-            values[(t.name, c.label)] = (p, _stderr(p, n))
-            cell = f"{p:.2f} ± {_stderr(p, n):.2f}"
-            cell = f"**{cell}**" if p == best else cell
-            paper = exp.paper.get((t.name, c.key))
-            line.append(cell + (f" [{paper}]" if paper else ""))
-        lines.append(f"| {t.name} | " + " | ".join(line) + f" | {_ratio(scores, exp.columns)} |")
-    mean = {k: sum(v) / len(v) for k, v in means.items() if len(v) == len(exp.targets)}  # complete columns only
-    partial = {
-        k: f"{sum(v) / len(v):.2f} ({len(v)} of {len(exp.targets)})"
-        for k, v in means.items()
-        if 0 < len(v) < len(exp.targets)
-    }
-    lines.append(
-        "| **mean** | "
-        + " | ".join(f"{mean[c.key]:.2f}" if c.key in mean else partial.get(c.key, "–") for c in exp.columns)
-        + f" | {_ratio(mean, exp.columns)} |"
-    )
+    lines += _variant_table(exp, cells, scores, stderr) if exp.by_column else _method_table(exp, scores, stderr)
     n = sorted({r["n_rollouts"] for r in rows.values()})
     invalid = sum(round(r["distribution"].get("invalid", 0.0) * r["n_rollouts"]) for r in rows.values())
     lines += [
@@ -381,7 +415,74 @@ def write_report(exp: Experiment, out: Path, settings: dict) -> None:
         "Full distributions per cell: results.json (`dynaguide eval-report results.json`).",
     ]
     atomic_write_bytes(out / "results.md", ("\n".join(lines) + "\n").encode())
+    values = {(t, label[c]): (p, stderr[(t, c)]) for (t, c), p in scores.items() for label in [_labels(exp)]}
     grouped_bars([t.name for t in exp.targets], [c.label for c in exp.columns], values, out / "plot.png", exp.title)
+
+
+def _labels(exp: Experiment) -> dict[str, str]:
+    return {c.key: c.label for c in exp.columns}
+
+
+def _method_table(exp: Experiment, scores: dict, stderr: dict) -> list[str]:
+    """One line per target, one column per method, the mean over complete columns, DynaGuide's ratio."""
+    lines = [
+        "| target | " + " | ".join(c.label for c in exp.columns) + " | DynaGuide / strongest baseline |",
+        "|---|" + "|".join("--:" for _ in exp.columns) + "|--:|",
+    ]
+    means: dict[str, list[float]] = {c.key: [] for c in exp.columns}
+    for t in exp.targets:
+        row = {c.key: scores[(t.name, c.key)] for c in exp.columns if (t.name, c.key) in scores}
+        best = max(row.values(), default=None)
+        line = []
+        for c in exp.columns:
+            if c.key not in row:
+                line.append("–")
+                continue
+            p = row[c.key]
+            means[c.key].append(p)
+            cell = f"{p:.2f} ± {stderr[(t.name, c.key)]:.2f}"
+            cell = f"**{cell}**" if p == best else cell
+            paper = exp.paper.get((t.name, c.key))
+            line.append(cell + (f" [{paper}]" if paper else ""))
+        lines.append(f"| {t.name} | " + " | ".join(line) + f" | {_ratio(row, exp.columns)} |")
+    mean = {k: sum(v) / len(v) for k, v in means.items() if len(v) == len(exp.targets)}  # complete columns only
+    partial = {
+        k: f"{sum(v) / len(v):.2f} ({len(v)} of {len(exp.targets)})"
+        for k, v in means.items()
+        if 0 < len(v) < len(exp.targets)
+    }
+    lines.append(
+        "| **mean** | "
+        + " | ".join(f"{mean[c.key]:.2f}" if c.key in mean else partial.get(c.key, "–") for c in exp.columns)
+        + f" | {_ratio(mean, exp.columns)} |"
+    )
+    return lines
+
+
+def _variant_table(exp: Experiment, cells: dict, scores: dict, stderr: dict) -> list[str]:
+    """One line per column (variant), one column per target, the mean, and the policy's time per chunk
+    call relative to the base policy's in the same table (measured, not idle: a ratio of wall times)."""
+    names = [t.name for t in exp.targets]
+    cost = {
+        c.key: [r["timings"]["policy_s_per_chunk_call"] for t in names if (r := cells[(t, c.key)]) and "timings" in r]
+        for c in exp.columns
+    }
+    base = [v for c in exp.columns if c.method == "base" for v in cost[c.key]]
+    base_cost = sum(base) / len(base) if base else None
+    lines = [
+        "| variant | " + " | ".join(names) + " | mean | policy time per chunk / base |",
+        "|---|" + "|".join("--:" for _ in names) + "|--:|--:|",
+    ]
+    for c in exp.columns:
+        done = [(t, scores[(t, c.key)]) for t in names if (t, c.key) in scores]
+        if not done:
+            lines.append(f"| {c.label} | " + " | ".join("–" for _ in names) + " | – | – |")
+            continue
+        line = [f"{scores[(t, c.key)]:.2f} ± {stderr[(t, c.key)]:.2f}" if (t, c.key) in scores else "–" for t in names]
+        mean = f"{sum(p for _, p in done) / len(done):.2f}" + ("" if len(done) == len(names) else f" ({len(done)})")
+        ratio = f"{sum(cost[c.key]) / len(cost[c.key]) / base_cost:.1f}×" if base_cost and cost[c.key] else "–"
+        lines.append(f"| {c.label} | " + " | ".join(line) + f" | {mean} | {ratio} |")
+    return lines
 
 
 def cmd_experiment(args) -> int:

@@ -10,6 +10,7 @@ so an interrupted ``dynaguide playtable-train`` resumes where it stopped::
     gc/, gc_her/                  the same policy conditioned on a goal frame φ(o_goal) (baselines; not by default)
     dynamics/                     latent dynamics model h(φ(o_t), agent_pos, a) -> φ(o_final)
     goals.npz                     goal images per behaviour (held-out demo finals) + their episode ids
+    underspecified.npz            goal renders per behaviour: the outcome, everything else random (Exp 3)
 
 Why cached features: end-to-end pixel training of the policy costs ~1.25 s per batch-64 step on this
 CPU (11-17 h per policy). A frozen encoder trained once on play frames turns every later step into a
@@ -318,10 +319,28 @@ def build_goal_images(cfg: PlayTablePipelineConfig) -> None:
     atomic_write_bytes(cfg.path("goals.npz"), buf.getvalue())
 
 
-def load_goal_images(path: str | Path) -> dict[str, np.ndarray]:
-    """``demo_final/<behaviour>`` -> (K, H, W, 3) uint8 from a goals.npz (never unpickles)."""
+def build_underspecified_images(cfg: PlayTablePipelineConfig) -> None:
+    """``underspecified.npz``: ``underspecified/<behaviour>`` (K, H, W, 3) uint8 — the behaviour's outcome
+    with every other part, the blocks and the gripper at random (``envs.playtable.goals``), K =
+    ``goals_per_behaviour``; the goal images of Exp 3."""
+    import io
+
+    from ...atomic import atomic_write_bytes
+    from ...envs.playtable.goals import build_goal_sets
+
+    arrays = build_goal_sets(cfg.goals_per_behaviour, cfg.seed, env_config(cfg), kinds=("underspecified",))
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    atomic_write_bytes(cfg.path("underspecified.npz"), buf.getvalue())
+
+
+GOAL_KINDS = {"demo_final": "goals.npz", "underspecified": "underspecified.npz"}  # goal-image kind -> its file
+
+
+def load_goal_images(path: str | Path, kind: str = "demo_final") -> dict[str, np.ndarray]:
+    """``<kind>/<behaviour>`` -> (K, H, W, 3) uint8 from a goals.npz / underspecified.npz (never unpickles)."""
     with np.load(path, allow_pickle=False) as z:
-        return {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith("demo_final/")}
+        return {k.split("/", 1)[1]: z[k] for k in z.files if k.startswith(kind + "/")}
 
 
 # ---------------------------------------------------------------- loading
@@ -335,9 +354,17 @@ class PlayTableModels:
 
     gc: ReferencePolicy | None = None  # goal-conditioned baselines (stages "gc", "gc_her"), when trained
     gc_her: ReferencePolicy | None = None
+    underspecified_images: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
 
-    def fingerprints(self, method: str = "base") -> dict[str, str]:
-        """Hashes of the weights (and goal images) a run of ``method`` uses: the results row's provenance."""
+    def goal_images_of(self, kind: str = "demo_final") -> dict[str, np.ndarray]:
+        """Goal images per behaviour of ``kind`` (a key of ``GOAL_KINDS``)."""
+        if kind not in GOAL_KINDS:
+            raise ValueError(f"unknown goal kind {kind!r}; choose one of {list(GOAL_KINDS)}.")
+        return self.goal_images if kind == "demo_final" else self.underspecified_images
+
+    def fingerprints(self, method: str = "base", goal_kind: str = "demo_final") -> dict[str, str]:
+        """Hashes of the weights (and goal images of ``goal_kind``) a run of ``method`` uses: the results
+        row's provenance."""
         from ...artifact import fingerprint_arrays, fingerprint_state
 
         goal_policy = GOAL_POLICIES.get(method)
@@ -354,7 +381,8 @@ class PlayTableModels:
         if method in ("dynaguide", "rank"):
             out["dynamics"] = fingerprint_state(self.dynamics.state_dict())
         if method not in ("base", "itps"):
-            out["goals"] = fingerprint_arrays(*[x for k, v in sorted(self.goal_images.items()) for x in (k, v)])
+            images = self.goal_images_of(goal_kind)
+            out["goals"] = fingerprint_arrays(*[x for k, v in sorted(images.items()) for x in (k, v)])
         return out
 
     @classmethod
@@ -372,6 +400,11 @@ class PlayTableModels:
             load_dynamics_model(dyn) if (dyn / "config.json").exists() else None,
             load_goal_images(cfg.path("goals.npz")) if cfg.path("goals.npz").exists() else {},
             **goal_policies,
+            underspecified_images=(
+                load_goal_images(cfg.path("underspecified.npz"), "underspecified")
+                if cfg.path("underspecified.npz").exists()
+                else {}
+            ),
         )
 
 
@@ -401,6 +434,8 @@ def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tu
         timed("collect", collect, cfg, progress)
     if "goals" in stages and not cfg.path("goals.npz").exists():
         timed("goals", build_goal_images, cfg)
+    if "goals" in stages and not cfg.path("underspecified.npz").exists():
+        timed("underspecified", build_underspecified_images, cfg)
     if not ({"encoder", "features", "policy", "dynamics", *GOAL_MODES} & set(stages)):
         return seconds
     if not stage_done(cfg, "encoder"):

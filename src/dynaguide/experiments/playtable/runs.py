@@ -23,7 +23,7 @@ from ...envs.playtable.config import BEHAVIOURS
 from ...guidance import DynaGuide, GoalSet, GuidanceConfig, SamplerConfig, latest_context
 from ...baselines.gc import GOAL_POLICIES
 from .config import METHODS
-from .pipeline import FEATURE_KEY, PlayTableModels, env_config, image_features
+from .pipeline import FEATURE_KEY, GOAL_KINDS, PlayTableModels, env_config, image_features
 
 VALIDATION_SEEDS = 7_000_000
 EVALUATION_SEEDS = 9_000_000
@@ -32,7 +32,9 @@ EVALUATION_SEEDS = 9_000_000
 @dataclass
 class PlayTableRun:
     """One evaluated setting. ``scale`` is s of Eq. 3 (λ for itps, w for cfg), ``sigma`` σ of Eq. 2,
-    ``repeats`` M of Algorithm 1, ``num_samples`` N of rank."""
+    ``repeats`` M of Algorithm 1, ``num_samples`` N of rank; ``goal_kind`` which goal images
+    (``pipeline.GOAL_KINDS``), ``goals_per_behaviour`` how many of each behaviour's (None: all),
+    ``num_inference_steps`` K (None: the policy's own)."""
 
     name: str
     method: str = "base"
@@ -44,6 +46,9 @@ class PlayTableRun:
     mode: str = "renoise"
     reset_target: str | None = None  # CALVIN protocol: this behaviour's part starts where it is possible
     num_samples: int = 4  # rank only
+    goal_kind: str = "demo_final"
+    goals_per_behaviour: int | None = None
+    num_inference_steps: int | None = None
 
     def __post_init__(self) -> None:
         self.seek, self.avoid = tuple(self.seek), tuple(self.avoid)
@@ -57,6 +62,12 @@ class PlayTableRun:
                 raise ValueError(f"unknown behaviour {b!r} in run {self.name!r}; expected one of {BEHAVIOURS}.")
         if self.method != "base" and not (self.seek or self.avoid):
             raise ValueError(f"run {self.name!r}: {self.method} needs behaviours to seek and/or avoid.")
+        if self.goal_kind not in GOAL_KINDS:
+            raise ValueError(f"run {self.name!r}: goal_kind must be one of {list(GOAL_KINDS)}, got {self.goal_kind!r}.")
+        for knob in ("goals_per_behaviour", "num_inference_steps"):
+            value = getattr(self, knob)
+            if value is not None and (int(value) != value or value < 1):
+                raise ValueError(f"run {self.name!r}: {knob} must be a positive integer or None, got {value!r}.")
         if self.reset_target is not None and self.reset_target not in BEHAVIOURS:
             raise ValueError(
                 f"run {self.name!r}: unknown reset_target {self.reset_target!r}; expected one of {BEHAVIOURS}."
@@ -67,6 +78,9 @@ class PlayTableRun:
         from ...baselines import run_settings
 
         d = run_settings(self)
+        for knob, default in _LATER_KNOBS.items():  # added after rows were recorded: kept out at their default
+            if d[knob] == default:
+                d.pop(knob)
         if self.method == "cfg":
             d["goals_per_behaviour"] = CFG_GOALS_PER_BEHAVIOUR
         return d
@@ -88,6 +102,9 @@ class PlayTableRun:
         return ", ".join(parts) or "none"
 
 
+_LATER_KNOBS = {"goal_kind": "demo_final", "goals_per_behaviour": None, "num_inference_steps": None}
+
+
 def obs_transform(models: PlayTableModels):
     """Raw observation history -> the policy's features (the map it was trained with)."""
 
@@ -102,21 +119,27 @@ def obs_transform(models: PlayTableModels):
 
 
 def goal_set(
-    models: PlayTableModels, seek=(), avoid=(), sigma: float = GoalSet.sigma, per_behaviour: int | None = None
+    models: PlayTableModels,
+    seek=(),
+    avoid=(),
+    sigma: float = GoalSet.sigma,
+    per_behaviour: int | None = None,
+    kind: str = "demo_final",
 ) -> GoalSet:
-    """Eq. 2 conditions: φ of the held-out demo finals of the sought / avoided behaviours
-    (the first ``per_behaviour`` of each; None: all)."""
+    """Eq. 2 conditions: φ of the goal images of ``kind`` (held-out demo finals by default) of the
+    sought / avoided behaviours (the first ``per_behaviour`` of each; None: all)."""
+    images = models.goal_images_of(kind)
 
     def bank(names):
         if not names:
             return None
-        missing = [b for b in names if b not in models.goal_images]
+        missing = [b for b in names if b not in images]
         if missing:
             raise FileNotFoundError(
-                f"no goal images for {missing} under {models.config.root} (goals.npz): finish "
-                "`dynaguide playtable-train` first."
+                f"no {kind} goal images for {missing} under {models.config.root} ({GOAL_KINDS[kind]}): run "
+                "`dynaguide playtable-train --stages goals` first."
             )
-        return torch.cat([models.encoder(models.goal_images[b][:per_behaviour]) for b in names])
+        return torch.cat([models.encoder(images[b][:per_behaviour]) for b in names])
 
     with torch.no_grad():
         return GoalSet(bank(seek), bank(avoid), sigma=sigma)
@@ -127,9 +150,11 @@ def goal_set(
 CFG_GOALS_PER_BEHAVIOUR = 4
 
 
-def goal_features(models: PlayTableModels, seek=(), avoid=(), per_behaviour: int | None = None) -> GoalSet:
+def goal_features(
+    models: PlayTableModels, seek=(), avoid=(), per_behaviour: int | None = None, kind: str = "demo_final"
+) -> GoalSet:
     """The goal-conditioned policies' view of the same goal images: image_features(φ(frame)) per image."""
-    latents = goal_set(models, seek, avoid, per_behaviour=per_behaviour)
+    latents = goal_set(models, seek, avoid, per_behaviour=per_behaviour, kind=kind)
     flat = lambda bank: None if bank is None else bank.flatten(1)
     return GoalSet(flat(latents.positives), flat(latents.negatives))
 
@@ -152,8 +177,10 @@ def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint
     if run.method == "dynaguide":  # K, M and the mode from its GuidanceConfig
         dynaguide = DynaGuide(
             dynamics,
-            goal_set(models, run.seek, run.avoid, run.sigma),
-            GuidanceConfig(run.scale, run.sigma, repeats=run.repeats, mode=run.mode),
+            goal_set(models, run.seek, run.avoid, run.sigma, run.goals_per_behaviour, run.goal_kind),
+            GuidanceConfig(
+                run.scale, run.sigma, repeats=run.repeats, mode=run.mode, num_inference_steps=run.num_inference_steps
+            ),
         )
         return build_method(
             "dynaguide",
@@ -163,7 +190,7 @@ def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint
             obs_transform=transform,
             seed=seed,
         )
-    sampler = SamplerConfig(models.policy.config.num_inference_steps, run.repeats, run.mode)
+    sampler = SamplerConfig(run.num_inference_steps or models.policy.config.num_inference_steps, run.repeats, run.mode)
     knobs = dict(sampler_config=sampler, obs_transform=transform, seed=seed)
     if run.method in GOAL_POLICIES:
         policy = getattr(models, GOAL_POLICIES[run.method])
@@ -174,15 +201,15 @@ def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint
             )
         extra = {"scale": run.scale} if run.method == "cfg" else {}
         cap = CFG_GOALS_PER_BEHAVIOUR if run.method == "cfg" else None  # gc draws one goal: no cost to cap
-        return build_method(
-            run.method, policy=policy, goals=goal_features(models, run.seek, run.avoid, cap), **extra, **knobs
-        )
+        cap = run.goals_per_behaviour or cap
+        goals = goal_features(models, run.seek, run.avoid, cap, run.goal_kind)
+        return build_method(run.method, policy=policy, goals=goals, **extra, **knobs)
     if run.method == "rank":
         return build_method(
             "rank",
             policy=models.policy,
             dynamics=dynamics,
-            goals=goal_set(models, run.seek, run.avoid, run.sigma),
+            goals=goal_set(models, run.seek, run.avoid, run.sigma, run.goals_per_behaviour, run.goal_kind),
             num_samples=run.num_samples,
             **knobs,
         )
@@ -249,7 +276,7 @@ def evaluate(
                 "settings": run.settings(),
                 "seeds": [seeds[0], seeds[-1], len(seeds)],
                 "max_steps": models.config.max_steps,
-                "models": models.fingerprints(run.method),
+                "models": models.fingerprints(run.method, run.goal_kind),
             }
             if results.has(run.name, provenance):
                 continue

@@ -1,0 +1,38 @@
+"""The paper's experiment definitions against the committed results: adding knobs must not orphan rows."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from dynaguide.experiments.playtable import paper
+
+RESULTS = Path(__file__).resolve().parents[1] / "results" / "playtable"
+
+
+@pytest.mark.parametrize("name", ["exp1", "exp2", "exp4"])
+def test_committed_rows_are_the_cells_the_experiment_would_run_now(name):
+    """Every committed cell's recorded settings equal what ``dynaguide experiment`` builds today, so a
+    ``--resume`` keeps them instead of rolling them out again."""
+    exp = paper.EXPERIMENTS[name]
+    out = RESULTS / name
+    rows = json.loads((out / "results.json").read_text())["runs"]
+    settings = json.loads((out / "validation" / "settings.json").read_text())["settings"]
+    checked = 0
+    for column in exp.columns:
+        for target in exp.targets:
+            row = rows.get(exp.cell_name(column, target))
+            if row is None:
+                continue
+            assert row["provenance"]["settings"] == json.loads(json.dumps(exp.run(column, target, settings).settings()))
+            checked += 1
+    assert checked >= len(exp.targets) * 3
+
+
+def test_experiments_have_unique_cells_and_known_paper_keys():
+    for exp in paper.EXPERIMENTS.values():
+        names = [exp.cell_name(c, t) for c in exp.columns for t in exp.targets if c.method != "base"]
+        assert len(names) == len(set(names)), exp.name
+        keys = {c.key for c in exp.columns}
+        assert {k for _, k in exp.paper} <= keys, exp.name
+        assert {t for t, _ in exp.paper} <= {t.name for t in exp.targets}, exp.name
