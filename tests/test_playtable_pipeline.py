@@ -481,9 +481,7 @@ def test_underspecified_goals_are_built_and_steer_with_their_own_fingerprint(tin
     assert models.fingerprints("base") == models.fingerprints("base", "underspecified")  # base sees no goal
     plain = PlayTableRun("a", "dynaguide", ("drawer_open",), scale=1.0)
     assert not {"goal_kind", "goals_per_behaviour", "num_inference_steps"} & set(plain.settings())
-    run = PlayTableRun(
-        "b", "dynaguide", ("drawer_open",), scale=1.0, goal_kind="underspecified", goals_per_behaviour=1
-    )
+    run = PlayTableRun("b", "dynaguide", ("drawer_open",), scale=1.0, goal_kind="underspecified", goals_per_behaviour=1)
     assert run.settings()["goal_kind"] == "underspecified" and run.settings()["goals_per_behaviour"] == 1
     assert make_runner(models, run).guide_factory.goal_set({}).positives.shape[0] == 1
     fast = PlayTableRun("k", "dynaguide", ("drawer_open",), scale=1.0, num_inference_steps=3)

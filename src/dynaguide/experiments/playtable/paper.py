@@ -154,16 +154,17 @@ _exp3_paper = {  # Table 3 of the paper (CALVIN, underspecified goals)
 def _ablation_columns() -> list[Column]:
     """DynaGuide with one knob moved off its validated value per column (the first two: the references)."""
     dg = lambda key, label, **knobs: Column(f"dynaguide-{key}", label, "dynaguide", **knobs)
-    return [
+    return [  # in the order they run (a partial run reports the first ones)
         BASE,
         Column("dynaguide", "DynaGuide (validated: s, σ, M = 4, renoise, K = 10, 20 goals)", "dynaguide"),
         *(dg(f"M{m}", f"M = {m}", repeats=m) for m in (1, 2, 8)),
-        *(dg(f"s{v:g}", f"s = {v:g}", scale=v) for v in (8.0, 16.0, 64.0, 128.0)),
+        *(dg(f"s{v:g}", f"s = {v:g}", scale=v) for v in (16.0, 64.0)),
         *(dg(f"sigma{v:g}", f"σ = {v:g}", sigma=v) for v in (0.3, 3.0)),
         *(dg(f"goals{n}", f"{n} goal image{'s' * (n > 1)}", goals_per_behaviour=n) for n in (1, 5)),
-        dg("repeat", "mode = repeat (the authors')", mode="repeat"),
         dg("langevin", "mode = langevin", mode="langevin"),
         dg("K5", "K = 5", num_inference_steps=5),
+        dg("repeat", "mode = repeat (the authors')", mode="repeat"),
+        *(dg(f"s{v:g}", f"s = {v:g}", scale=v) for v in (8.0, 128.0)),
     ]
 
 
