@@ -104,3 +104,33 @@ def test_bad_inputs_name_the_fix():
     with pytest.raises(ValueError, match="sigma"):
         GuidanceConfig(sigma=-1.0)
     assert GuidanceConfig.from_options(scale=2.0, sigma=None) == GuidanceConfig(scale=2.0)
+
+
+def test_episode_goals_are_built_once_per_batch_of_episodes_and_steer_each_env_to_its_own():
+    from dynaguide.eval import EpisodeStart
+    from dynaguide.guidance import EpisodeGoals
+
+    builds = []
+
+    def build(episodes):  # env b seeks the point its first observation names
+        builds.append(episodes.seeds)
+        bank = torch.as_tensor(episodes.obs["goal"], dtype=torch.float32).view(len(episodes.seeds), 1, 1, 2)
+        return GoalSet(bank, None, per_sample=True), list(episodes.seeds)
+
+    goals = EpisodeGoals(build)
+    with pytest.raises(RuntimeError, match="built when episodes start"):
+        goals(history([[0.0, 0.0]]))
+    dg = DynaGuide(LinearDynamics(), goals, GuidanceConfig(scale=1.0))
+    dg.start_episodes(EpisodeStart((5, 6), {"goal": np.array([[3.0, 0.0], [0.0, -3.0]])}))
+    obs = history([[0.0, 0.0], [0.0, 0.0]])
+    first = dg.goal_set(obs)
+    assert dg.goal_set(obs) is first and builds == [(5, 6)] and goals.chosen == [5, 6]
+    grad = dg(obs)(torch.zeros(2, 3, 2), 0)  # ascent on Eq. 2 moves each env's ẑ towards its own goal
+    torch.testing.assert_close(grad[0, 0], torch.tensor([1.0, 0.0]))
+    torch.testing.assert_close(grad[1, 0], torch.tensor([0.0, -1.0]))
+    with pytest.raises(ValueError, match="built for 2 episodes"):
+        dg.goal_set(history([[0.0, 0.0]] * 3))
+    dg.start_episodes(EpisodeStart((7, 8), {"goal": np.array([[2.0, 0.0], [0.0, 2.0]])}))
+    assert builds == [(5, 6), (7, 8)] and dg.goal_set(obs) is not first
+    with pytest.raises(ValueError, match="banks for 1 envs"):
+        EpisodeGoals(lambda e: GoalSet(torch.zeros(1, 1, 2), per_sample=True)).start_episodes(EpisodeStart((1, 2), {}))

@@ -476,3 +476,28 @@ def test_write_gif_rejects_bad_frames(tmp_path):
         write_gif(np.zeros((4, 8, 8, 3), np.float32), tmp_path / "x.gif")
     with pytest.raises(ValueError, match="no videos"):
         tile_rollouts([])
+
+
+class EpisodePolicy(HintPolicy):
+    """A HintPolicy that takes the harness's EpisodeStart (the newer reset signature)."""
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.episodes = []
+
+    def reset(self, num_envs, episodes=None):
+        super().reset(num_envs)
+        self.episodes.append(episodes)
+
+
+def test_reset_hands_each_env_its_seed_and_first_observation_and_old_policies_still_work():
+    env = CorridorEnv(num_envs=3, max_steps=6)
+    policy = EpisodePolicy()
+    rollout(env, policy, [10, 11, 12, 13], progress=False)
+    first, second = policy.episodes
+    assert first.seeds == (10, 11, 12) and second.seeds == (13, 13, 13)  # the filler envs repeat the seed
+    np.testing.assert_array_equal(first.obs["pos"][:, 0], np.array([10, 11, 12]) % 3 - 1)
+    np.testing.assert_array_equal(second.obs["hint"][:, 0], [-1.0, -1.0, -1.0])
+    old = HintPolicy()  # reset(num_envs) only: called as before
+    res = rollout(CorridorEnv(num_envs=3, max_steps=6), old, [10, 11, 12], progress=False)
+    assert old.resets == [3] and len(res.labels) == 3

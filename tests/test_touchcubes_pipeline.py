@@ -183,3 +183,45 @@ def test_validation_picks_the_best_scale_ties_to_the_gentler_and_flags_the_grid_
     assert settings["at_grid_edge"] == []
     edge = choose({"classifier": grid("classifier", {4: 0.9}), "dynaguide": grid("dynaguide", {8: 0.9})})
     assert edge["at_grid_edge"] == ["classifier_scale", "latent_scale"]
+
+
+def test_scene_targets_pick_each_scenes_square_from_where_the_agent_starts():
+    state = np.zeros((2, 12), np.float32)
+    # agent at the origin; squares blue, red, green, yellow (BEHAVIOURS order) at distances 0.2, 0.9, 0.5, 0.3
+    state[0, 4:12] = [0.2, 0.0, 0.0, 0.9, -0.5, 0.0, 0.0, -0.3]
+    state[1] = state[0]
+    state[1, 0:2] = [0.0, 0.9]  # the agent starts on the red square: now blue / green are far
+    order = dict(zip(tc.BEHAVIOURS, range(4)))
+    assert list(order) == ["blue", "red", "green", "yellow"]
+    assert tc.scene_target_colours(state, "furthest") == ["red", "yellow"]
+    assert tc.scene_target_colours(state, "nearest") == ["blue", "red"]
+    with pytest.raises(ValueError, match="unknown scene target 'middle'"):
+        tc.scene_target_colours(state, "middle")
+    with pytest.raises(ValueError, match="a scene_target is sought by method 'dynaguide' or 'rank'"):
+        tc.ToyRun("x", "dynaguide", ("blue",), goals="scene", scene_target="furthest")
+    assert "scene_target" not in tc.ToyRun("y", "dynaguide", ("blue",)).settings()  # old rows keep provenance
+
+
+def test_a_per_scene_target_is_one_run_with_goals_built_once_per_episode(trained, tmp_path):
+    from dynaguide.envs.touchcubes import TouchCubesVecEnv
+    from dynaguide.eval import EpisodeStart
+
+    models = tc.ToyModels.load(trained.root)
+    env = TouchCubesVecEnv(3)
+    obs = env.reset([100000, 100001, 100002])
+    goals = tc.scene_target_goals(models.encoder, "furthest")
+    goals.start_episodes(EpisodeStart((100000, 100001, 100002), obs))
+    assert goals.chosen == tc.scene_target_colours(obs["state"], "furthest")
+    for b, colour in enumerate(goals.chosen):  # env b's bank: its own scene, its own square, from 4 sides
+        with torch.no_grad():
+            own = models.encoder(tc.scene_goal_images(obs["state"][b : b + 1], colour)[0])
+        torch.testing.assert_close(goals({"state": obs["state"][:, None]}).positives[b], own)
+    run = tc.ToyRun("dynaguide-scene-furthest", "dynaguide", scale=1.0, goals="scene", scene_target="furthest")
+    assert run.target == "the furthest square" and run.name in {r.name for r in tc.default_runs(1.0, 1.0, 1.0)}
+    path = tc.evaluate(models, [run], tmp_path, n_rollouts=5, num_envs=3, video_rollouts=0, progress=False)
+    row = json.loads(path.read_text())["runs"][run.name]
+    seeds = range(100000, 100005)
+    wanted = tc.scene_target_colours(TouchCubesVecEnv(5).reset(list(seeds))["state"], "furthest")
+    assert row["scene_targets"] == wanted and row["provenance"]["settings"]["scene_target"] == "furthest"
+    labels = row["labels_per_seed"][0]
+    assert row["success"] == pytest.approx(np.mean([a == b for a, b in zip(labels, wanted)]))

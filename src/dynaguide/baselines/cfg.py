@@ -178,6 +178,9 @@ class CFGRunner(PolicyRunner):
         super().__init__(policy, None, sampler_config, obs_transform, to_env_actions, None, n_action_steps, seed)
         self.goals, self.config = goals, config
 
+    def episode_listeners(self) -> list:
+        return [self.goals]
+
     def predict_chunk(self, obs_history: dict[str, np.ndarray]) -> np.ndarray:
         c = self.policy.config
         goals = self.goals if isinstance(self.goals, GoalSet) else self.goals(obs_history)

@@ -182,8 +182,12 @@ class GCRunner:
         self.draws = torch.Generator().manual_seed(seed + 1)
         self.n_obs_steps, self.n_action_steps = self.runner.n_obs_steps, self.runner.n_action_steps
 
-    def reset(self, num_envs: int) -> None:
+    def reset(self, num_envs: int, episodes=None) -> None:
+        from ..guidance import start_episodes
+
         self.runner.reset(num_envs)
+        if episodes is not None:
+            start_episodes(self.source, episodes)  # per-episode goals (EpisodeGoals) are built now
         self.draws = torch.Generator().manual_seed(self.seed + 1)
         self.choice = None  # drawn at the first chunk, once the number of goals is known
 

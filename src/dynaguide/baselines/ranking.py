@@ -29,7 +29,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from ..guidance import GoalSet, SamplerConfig, guided_sample, latest_context
+from ..guidance import GoalSet, SamplerConfig, guided_sample, latest_context, start_episodes
 from ..policy import ReferencePolicy, PolicyRunner
 from ..policy.runner import ObsTransform, ToEnvActions
 
@@ -86,6 +86,9 @@ class RankingRunner(PolicyRunner):
         self.config = config
         self.last_scores: torch.Tensor | None = None
         self.last_choice: torch.Tensor | None = None
+
+    def episode_listeners(self) -> list[Any]:
+        return [self.score_factory]
 
     def predict_chunk(self, obs_history: dict[str, np.ndarray]) -> np.ndarray:
         n, c = self.config.num_samples, self.policy.config
@@ -147,6 +150,7 @@ def dynamics_score_factory(
 
         return score
 
+    factory.start_episodes = lambda episodes: start_episodes(goals, episodes)  # per-episode goals (EpisodeGoals)
     return factory
 
 

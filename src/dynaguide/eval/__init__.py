@@ -7,13 +7,14 @@ Talks to environments and policies only through the ``VecEnv`` / ``ChunkPolicy``
 
 from .report import add_commands, bar_plot, grouped_bars, markdown_table, pivot_plot, pivot_table, success_stderr
 from .results import ResultsFile, make_row
-from .rollout import ChunkPolicy, RolloutResult, RolloutVideo, VecEnv, rollout
+from .rollout import ChunkPolicy, EpisodeStart, RolloutResult, RolloutVideo, VecEnv, rollout
 from .stats import NO_BEHAVIOUR, summarize
 from .video import save_rollout_gif, tile_rollouts, write_gif
 
 __all__ = [
     "NO_BEHAVIOUR",
     "ChunkPolicy",
+    "EpisodeStart",
     "ResultsFile",
     "RolloutResult",
     "RolloutVideo",

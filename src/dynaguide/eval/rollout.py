@@ -19,14 +19,19 @@ Receding-horizon control, with the notation of Diffusion Policy (``To|n_obs_step
 repeats of its own seeds so that ``env.reset`` gets one seed per env as the protocol demands;
 the filler envs are stepped (a vectorised env cannot skip a slot) but their results are dropped
 and they never keep the batch running.
+
+When a batch starts, a policy whose ``reset`` takes ``episodes`` gets an :class:`EpisodeStart`: each
+env's seed and first observation, so that what is fixed for an episode (per-env goal banks, a
+per-scene target) is built once and reused at every chunk (``dynaguide.guidance.EpisodeGoals``).
 """
 
 from __future__ import annotations
 
+import inspect
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, Protocol, Sequence, runtime_checkable
+from typing import Any, Mapping, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 from tqdm.auto import tqdm
@@ -49,14 +54,28 @@ class VecEnv(Protocol):
     def render(self) -> np.ndarray: ...
 
 
+@dataclass(frozen=True)
+class EpisodeStart:
+    """What the harness tells a policy when a batch of episodes starts.
+
+    Attributes:
+        seeds: each env's reset seed (a partial last batch repeats its own seeds in the filler envs).
+        obs: the first observation batch, ``env.reset(seeds)``: arrays ``(num_envs, ...)``.
+    """
+
+    seeds: tuple[int, ...]
+    obs: Mapping[str, np.ndarray]
+
+
 @runtime_checkable
 class ChunkPolicy(Protocol):
-    """The chunk policy protocol (docs/interfaces.md). ``last_outcome_image`` is optional."""
+    """The chunk policy protocol (docs/interfaces.md). ``last_outcome_image`` is optional, and so is
+    ``reset``'s ``episodes`` keyword (a policy that takes it gets an :class:`EpisodeStart`)."""
 
     n_obs_steps: int
     n_action_steps: int
 
-    def reset(self, num_envs: int) -> None: ...
+    def reset(self, num_envs: int, episodes: EpisodeStart | None = None) -> None: ...
 
     def predict_chunk(self, obs_history: dict[str, np.ndarray]) -> np.ndarray: ...
 
@@ -156,6 +175,7 @@ def rollout(
     """
     num_envs, max_steps, behaviours = _check_env(env)
     n_obs_steps, n_action_steps = _check_policy(policy)
+    takes_episodes = _reset_takes_episodes(policy)
     seeds = [_check_seed(s) for s in seeds]
     if not seeds:
         raise ValueError("rollout() got no seeds: pass at least one environment seed, e.g. range(100000, 100050).")
@@ -188,6 +208,7 @@ def rollout(
                 n_action_steps,
                 timing,
                 bar,
+                takes_episodes,
             )
             batch_labels, batch_steps, batch_videos = out
             labels[first : first + n_real] = batch_labels
@@ -221,6 +242,7 @@ def _run_batch(
     n_action_steps: int,
     timing: dict[str, Any],
     bar: Any,
+    takes_episodes: bool = False,
 ) -> tuple[list[str], np.ndarray, list[RolloutVideo]]:
     """Roll out one full batch of ``num_envs`` envs; only the first ``n_real`` are reported."""
     num_envs = len(seeds)
@@ -228,7 +250,10 @@ def _run_batch(
     obs = _check_obs(env.reset(seeds), num_envs, "env.reset(seeds)")
     obs = {key: value.copy() for key, value in obs.items()}
     timing["env"] += time.perf_counter() - t0
-    policy.reset(num_envs)
+    if takes_episodes:
+        policy.reset(num_envs, episodes=EpisodeStart(tuple(seeds), {key: value.copy() for key, value in obs.items()}))
+    else:
+        policy.reset(num_envs)
 
     # Observation history of To frames ending at t; before the start, the first frame is repeated.
     history: deque[dict[str, np.ndarray]] = deque([obs] * n_obs_steps, maxlen=n_obs_steps)
@@ -334,6 +359,15 @@ def _check_policy(policy: Any) -> tuple[int, int]:
         if not isinstance(value, (int, np.integer)) or value < 1:
             raise ValueError(f"policy.{name} must be an int >= 1, got {value!r}.")
     return int(policy.n_obs_steps), int(policy.n_action_steps)
+
+
+def _reset_takes_episodes(policy: Any) -> bool:
+    """Whether ``policy.reset`` accepts the ``episodes`` keyword (policies written before it existed do not)."""
+    try:
+        params = inspect.signature(policy.reset).parameters
+    except (TypeError, ValueError):  # a builtin or C callable: call it the old way
+        return False
+    return "episodes" in params or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
 
 
 def _check_seed(seed: Any) -> int:

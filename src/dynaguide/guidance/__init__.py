@@ -5,6 +5,7 @@ Depends on torch and diffusers schedulers only.
 """
 
 from .goals import GoalSet, pairwise_distance
+from .episode_goals import EpisodeGoals, start_episodes
 from .guide import Guide, ObjectiveGuide, classifier_objective, dynamics_objective
 from .parameterization import from_epsilon, to_epsilon
 from .sampler import SamplerConfig, Trace, TraceStep, guided_sample
@@ -15,6 +16,8 @@ __all__ = [
     "GuidanceConfig",
     "latest_context",
     "GoalSet",
+    "EpisodeGoals",
+    "start_episodes",
     "pairwise_distance",
     "Guide",
     "ObjectiveGuide",

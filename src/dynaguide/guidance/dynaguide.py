@@ -23,6 +23,7 @@ from typing import Any, Callable, Mapping
 
 import torch
 
+from .episode_goals import start_episodes
 from .goals import Distance, GoalSet
 from .guide import ObjectiveGuide, check_scale, dynamics_objective
 from .sampler import Mode, SamplerConfig
@@ -103,7 +104,8 @@ class DynaGuide:
     Args:
         dynamics: a frozen encoder + latent dynamics model (``EncodedDynamics``).
         goals: a :class:`GoalSet` of latents (``dynamics.embed_goals(images)``), or ``obs -> GoalSet``
-            for goals that depend on the observation (e.g. one bank per env of a batch). ``config``'s
+            for goals that depend on the observation (e.g. one bank per env of a batch), such as an
+            :class:`EpisodeGoals` built once per episode (see :meth:`start_episodes`). ``config``'s
             σ and distance, where set, replace the goal set's.
         config: the method's knobs; ``GuidanceConfig()`` if None.
         image_key / proprio_key: the observation keys of the camera the dynamics model saw and of
@@ -156,6 +158,11 @@ class DynaGuide:
 
     def sampler_config(self, num_inference_steps: int) -> SamplerConfig:
         return self.config.sampler_config(num_inference_steps)
+
+    def start_episodes(self, episodes: Any) -> None:
+        """A batch of episodes starts (each env's seed and first observation): per-episode goal sources
+        (:class:`EpisodeGoals`) build their banks now. Runners call it from ``reset``."""
+        start_episodes(self.goals, episodes)
 
     def goal_set(self, obs: Mapping[str, Any]) -> GoalSet:
         """The goal set this chunk is scored against."""

@@ -7,7 +7,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from ..guidance import SamplerConfig
+from ..guidance import SamplerConfig, start_episodes
 from .modeling_policy import ReferencePolicy
 
 ObsTransform = Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]]
@@ -58,8 +58,18 @@ class PolicyRunner:
         self.generator = torch.Generator().manual_seed(seed)
         self.scheduler = policy.make_scheduler()
 
-    def reset(self, num_envs: int) -> None:
+    def reset(self, num_envs: int, episodes: Any = None) -> None:
+        """A new batch of ``num_envs`` rollouts: the sampling noise starts again from ``seed``; ``episodes``
+        (the harness's ``EpisodeStart``: seeds and first observations) goes to the guide factory and
+        whatever else keeps per-episode state (:meth:`episode_listeners`)."""
         self.generator = torch.Generator().manual_seed(self.seed)
+        if episodes is not None:
+            for listener in self.episode_listeners():
+                start_episodes(listener, episodes)
+
+    def episode_listeners(self) -> list[Any]:
+        """The parts told when episodes start (subclasses add their goal or score sources)."""
+        return [self.guide_factory]
 
     def predict_chunk(self, obs_history: dict[str, np.ndarray]) -> np.ndarray:
         guide = self.guide_factory(obs_history) if self.guide_factory is not None else None

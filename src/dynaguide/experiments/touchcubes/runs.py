@@ -20,7 +20,15 @@ from ...envs.touchcubes import (
     TouchCubesConfig,
     TouchCubesVecEnv,
 )
-from ...guidance import DynaGuide, GoalSet, GuidanceConfig, ObjectiveGuide, SamplerConfig, classifier_objective
+from ...guidance import (
+    DynaGuide,
+    EpisodeGoals,
+    GoalSet,
+    GuidanceConfig,
+    ObjectiveGuide,
+    SamplerConfig,
+    classifier_objective,
+)
 from ...guidance.goal_bank import FILE as GOALS_FILE, LEGACY_FILE as LEGACY_GOALS_FILE, load_goal_bank
 from ...policy import ReferencePolicy, PolicyRunner, load_policy
 from .config import GUIDED_REPEATS, RELATIVE_SCALE, classifier_features, obs_features, to_env_actions
@@ -65,6 +73,48 @@ def scene_goal_source(embed_goals: Callable, seek=(), avoid=(), sigma: float = G
         return cache[key]
 
     return goals
+
+
+# Per-scene targets: states (B, 12) -> the colour index each scene seeks, from where the agent starts.
+def _start_distances(states: np.ndarray) -> np.ndarray:
+    centres = states[:, 4:12].reshape(-1, len(BEHAVIOURS), 2)
+    return np.linalg.norm(centres - states[:, None, 0:2], axis=-1)  # (B, 4)
+
+
+SCENE_TARGETS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
+    "furthest": lambda states: _start_distances(states).argmax(axis=1),  # the square furthest from the start
+    "nearest": lambda states: _start_distances(states).argmin(axis=1),
+}
+
+
+def scene_target_colours(states: np.ndarray, target: str) -> list[str]:
+    """The colour each scene's ``target`` (a key of ``SCENE_TARGETS``) names, from its (B, 12) states."""
+    if target not in SCENE_TARGETS:
+        raise ValueError(f"unknown scene target {target!r}; choose one of {list(SCENE_TARGETS)}.")
+    return [BEHAVIOURS[i] for i in SCENE_TARGETS[target](np.asarray(states))]
+
+
+def scene_target_goals(embed_goals: Callable, target: str, sigma: float = GoalSet.sigma) -> EpisodeGoals:
+    """Goals chosen per scene when its episode starts: env b seeks ``target``'s colour of its own scene
+    (e.g. "furthest"), shown by the renders of :func:`scene_goal_images`; built once per episode
+    from the first observation's ``state`` and reused at every chunk. ``chosen``: the colours."""
+    scene_target_colours(np.zeros((1, 12), np.float32), target)  # an unknown target fails here, not mid-rollout
+
+    def build(episodes) -> tuple[GoalSet, list[str]]:
+        states = np.asarray(episodes.obs["state"])
+        colours = scene_target_colours(states, target)
+        images: list = [None] * len(states)
+        for c in sorted(set(colours)):  # one render call per colour
+            rows = [b for b, chosen in enumerate(colours) if chosen == c]
+            for b, frames in zip(rows, scene_goal_images(states[rows], c)):
+                images[b] = frames  # (4, H, W, 3): env b touching its square from each side
+        images = np.stack(images)
+        with torch.no_grad():
+            latents = embed_goals(images.reshape(-1, *images.shape[2:]))
+        bank = latents.view(len(states), len(SIDES), *latents.shape[1:])
+        return GoalSet(bank, None, sigma=sigma, per_sample=True), colours
+
+    return EpisodeGoals(build)
 
 
 def square_centre(colour: str) -> Callable:
@@ -136,6 +186,7 @@ class ToyRun:
     sigma: float = GoalSet.sigma
     goals: str = "heldout"  # goal images: "heldout" demo finals, or "scene" renders of the current layout
     num_samples: int = 4  # rank only
+    scene_target: str | None = None  # instead of seek: each scene's own target (SCENE_TARGETS), "scene" goals
 
     def __post_init__(self) -> None:
         import math
@@ -151,7 +202,16 @@ class ToyRun:
         unknown = [c for c in self.seek + self.avoid if c not in BEHAVIOURS]
         if unknown:
             raise ValueError(f"ToyRun {self.name!r}: unknown colours {unknown}; choose from {list(BEHAVIOURS)}.")
-        if self.method != "base" and not (self.seek or self.avoid):
+        if self.scene_target is not None:
+            scene_target_colours(np.zeros((1, 12), np.float32), self.scene_target)
+            guided = self.method in ("dynaguide", "rank")
+            if not (guided or self.method == "base") or self.seek or self.avoid or (guided and self.goals != "scene"):
+                raise ValueError(
+                    f"ToyRun {self.name!r}: a scene_target is sought by method 'dynaguide' or 'rank' with "
+                    "goals='scene' and no seek / avoid colours (each scene's target replaces them); "
+                    "'base' measures how often the unguided policy reaches it."
+                )
+        elif self.method != "base" and not (self.seek or self.avoid):
             raise ValueError(f"ToyRun {self.name!r}: a guided run needs a colour to seek or avoid.")
         for name in ("scale", "sigma"):
             value = getattr(self, name)
@@ -168,10 +228,15 @@ class ToyRun:
         """The run's fields as recorded in its row's provenance (``baselines.run_settings``)."""
         from ...baselines import run_settings
 
-        return run_settings(self)
+        d = run_settings(self)
+        if d["scene_target"] is None:  # added after rows were recorded: kept out at its default
+            d.pop("scene_target")
+        return d
 
     @property
     def target(self) -> str:
+        if self.scene_target is not None:
+            return f"the {self.scene_target} square"
         parts = [f"seek {'+'.join(self.seek)}"] if self.seek else []
         parts += [f"avoid {'+'.join(self.avoid)}"] if self.avoid else []
         return self.seek[0] if len(self.seek) == 1 and not self.avoid else (", ".join(parts) or "none")
@@ -214,6 +279,19 @@ def default_runs(classifier_scale: float, latent_scale: float, sigma: float) -> 
                 goals=goals,
             ),
         ]
+    runs += [ToyRun(f"base-{t}", "base", scene_target=t) for t in SCENE_TARGETS]  # the same rollouts as "base"
+    runs += [  # per-scene targets: each scene seeks its own square (goals built once per episode)
+        ToyRun(
+            f"dynaguide-scene-{t}",
+            "dynaguide",
+            scale=latent_scale,
+            repeats=4,
+            sigma=sigma,
+            goals="scene",
+            scene_target=t,
+        )
+        for t in SCENE_TARGETS
+    ]
     return runs
 
 
@@ -231,6 +309,8 @@ def baseline_runs(
             ToyRun(f"gc-her-{c}", "gc-her", (c,), goals=goals),
             ToyRun(f"cfg-{c}", "cfg", (c,), scale=cfg_scale, goals=goals),
         ]
+    for t in SCENE_TARGETS:
+        runs += [ToyRun(f"rank{n}-{t}", "rank", num_samples=n, goals="scene", scene_target=t) for n in rank_samples]
     for seek, avoid, tag in ((("blue",), ("red",), "blue-not-red"),):
         runs += [ToyRun(f"rank{n}-{tag}", "rank", seek, avoid, num_samples=n, goals=goals) for n in rank_samples]
         runs.append(ToyRun(f"cfg-{tag}", "cfg", seek, avoid, scale=cfg_scale, goals=goals))
@@ -328,7 +408,9 @@ def make_runner(models: ToyModels, run: ToyRun, seed: int = 0):
         raise ValueError(
             f"run {run.name!r} needs the toy's encoder (goal images are embedded with it); train it first."
         )
-    if run.goals == "heldout":
+    if run.scene_target is not None:
+        goals = scene_target_goals(models.encoder, run.scene_target, run.sigma)
+    elif run.goals == "heldout":
         if models.goals is None:
             raise ValueError(f"run {run.name!r} needs the held-out goal bank ({GOALS_FILE}); train the toy first.")
         goals = latent_goal_set(models.goals, run.seek, run.avoid, run.sigma)
@@ -428,6 +510,8 @@ def evaluate(
             wall_s=time.time() - t0,
             **{"timings": res.timings()},
         )
+        if run.scene_target is not None:
+            row.update(scene_target_success(env, seeds, res.labels, run.scene_target))
         results.put(run.name, row)
         if videos:
             save_rollout_gif(
@@ -440,6 +524,24 @@ def evaluate(
     if len({row["method"] for row in rows.values()}) > 3:
         comparison(rows, out_dir)
     return out_dir / "results.json"
+
+
+def scene_target_success(env: TouchCubesVecEnv, seeds: list[int], labels: list[str], target: str) -> dict:
+    """A scene-target row's success: the share of rollouts whose first touch is their own scene's target
+    colour (read from each scene's reset state, independently of the guide), ± standard error."""
+    colours = []
+    for first in range(0, len(seeds), env.num_envs):
+        batch = seeds[first : first + env.num_envs]
+        padded = batch + [batch[-1]] * (env.num_envs - len(batch))
+        colours += scene_target_colours(env.reset(padded)["state"], target)[: len(batch)]
+    hits = np.array([label == colour for label, colour in zip(labels, colours)], dtype=np.float64)
+    p = float(hits.mean())
+    return {
+        "success": p,
+        "success_stderr": float(np.sqrt(p * (1 - p) / len(hits))),
+        "scene_targets": colours,
+        "scene_target_shares": {c: colours.count(c) / len(colours) for c in BEHAVIOURS},
+    }
 
 
 def method_column(row: dict) -> str:
