@@ -225,3 +225,29 @@ def test_a_per_scene_target_is_one_run_with_goals_built_once_per_episode(trained
     assert row["scene_targets"] == wanted and row["provenance"]["settings"]["scene_target"] == "furthest"
     labels = row["labels_per_seed"][0]
     assert row["success"] == pytest.approx(np.mean([a == b for a, b in zip(labels, wanted)]))
+
+
+def test_observed_goals_are_read_off_the_frame_and_match_the_renders_of_the_true_layout():
+    from dynaguide.envs.touchcubes import TouchCubesVecEnv
+
+    obs = TouchCubesVecEnv(20).reset(list(range(300000, 300020)))
+    for colour in tc.BEHAVIOURS:
+        seen = tc.observed_goal_images(obs["image"], colour)
+        true = tc.scene_goal_images(obs["state"], colour)
+        assert seen.shape == true.shape == (20, 4, *obs["image"].shape[1:])
+        differ = np.any(seen != true, axis=-1).mean(axis=(2, 3))  # share of pixels per goal image
+        assert np.median(differ) < 0.005 and differ.max() < 0.03, (colour, differ.max())
+    blank = np.full_like(obs["image"][:1], 255)
+    with pytest.raises(ValueError, match="shows no blue square"):
+        tc.observed_goal_images(blank, "blue")
+
+
+def test_observed_goal_runs_steer_through_the_harness(trained, tmp_path):
+    models = tc.ToyModels.load(trained.root)
+    run = tc.ToyRun("dynaguide-observed-blue", "dynaguide", ("blue",), scale=1.0, goals="observed")
+    rank = tc.ToyRun("rank2-observed-blue", "rank", ("blue",), num_samples=2, goals="observed")
+    path = tc.evaluate(models, [run, rank], tmp_path, n_rollouts=3, num_envs=3, video_rollouts=0, progress=False)
+    rows = json.loads(path.read_text())["runs"]
+    assert rows[run.name]["provenance"]["settings"]["goals"] == "observed" and rows[rank.name]["n_rollouts"] == 3
+    with pytest.raises(ValueError, match="goals must be one of"):
+        tc.ToyRun("x", "dynaguide", ("blue",), goals="sketch")

@@ -22,7 +22,6 @@ from ...envs.touchcubes import (
 )
 from ...guidance import (
     DynaGuide,
-    EpisodeGoals,
     GoalSet,
     GuidanceConfig,
     ObjectiveGuide,
@@ -32,6 +31,14 @@ from ...guidance import (
 from ...guidance.goal_bank import FILE as GOALS_FILE, LEGACY_FILE as LEGACY_GOALS_FILE, load_goal_bank
 from ...policy import ReferencePolicy, PolicyRunner, load_policy
 from .config import GUIDED_REPEATS, RELATIVE_SCALE, classifier_features, obs_features, to_env_actions
+from .goals import (
+    SCENE_TARGETS,
+    latent_goal_set,
+    observed_goal_source,
+    scene_goal_source,
+    scene_target_colours,
+    scene_target_goals,
+)
 
 
 # ---------------------------------------------------------------- guides
@@ -43,78 +50,6 @@ def classifier_guide_factory(classifier: OutcomeClassifier, weights, scale: floa
         return ObjectiveGuide(classifier_objective(lambda a: classifier(feats, a), weights), scale)
 
     return factory
-
-
-def scene_goal_source(embed_goals: Callable, seek=(), avoid=(), sigma: float = GoalSet.sigma) -> Callable:
-    """``obs_history -> GoalSet``: per-scene goal renders of the sought / avoided colours (see
-    :func:`scene_goal_images`), embedded with ``embed_goals`` (frames -> latents), ``(B, 4·colours, …)`` per sample."""
-
-    def embed(state: np.ndarray, colours) -> torch.Tensor | None:
-        if not colours:
-            return None
-        banks = []
-        for c in colours:
-            images = scene_goal_images(state, c)  # (B, 4, H, W, 3)
-            with torch.no_grad():
-                latents = embed_goals(images.reshape(-1, *images.shape[2:]))  # (B·4, N, D)
-            banks.append(latents.view(state.shape[0], len(SIDES), *latents.shape[1:]))
-        return torch.cat(banks, dim=1)
-
-    cache: dict[bytes, GoalSet] = {}
-
-    def goals(obs_history: dict[str, np.ndarray]) -> GoalSet:
-        state = obs_history["state"][:, -1]
-        # the renders depend only on the square centres, which never move within an episode: a batch's
-        # goals are computed at its first chunk and reused (bit for bit the same) until the scenes change
-        key = np.ascontiguousarray(state[:, 4:12]).tobytes()
-        if key not in cache:
-            cache.clear()
-            cache[key] = GoalSet(embed(state, seek), embed(state, avoid), sigma=sigma, per_sample=True)
-        return cache[key]
-
-    return goals
-
-
-# Per-scene targets: states (B, 12) -> the colour index each scene seeks, from where the agent starts.
-def _start_distances(states: np.ndarray) -> np.ndarray:
-    centres = states[:, 4:12].reshape(-1, len(BEHAVIOURS), 2)
-    return np.linalg.norm(centres - states[:, None, 0:2], axis=-1)  # (B, 4)
-
-
-SCENE_TARGETS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
-    "furthest": lambda states: _start_distances(states).argmax(axis=1),  # the square furthest from the start
-    "nearest": lambda states: _start_distances(states).argmin(axis=1),
-}
-
-
-def scene_target_colours(states: np.ndarray, target: str) -> list[str]:
-    """The colour each scene's ``target`` (a key of ``SCENE_TARGETS``) names, from its (B, 12) states."""
-    if target not in SCENE_TARGETS:
-        raise ValueError(f"unknown scene target {target!r}; choose one of {list(SCENE_TARGETS)}.")
-    return [BEHAVIOURS[i] for i in SCENE_TARGETS[target](np.asarray(states))]
-
-
-def scene_target_goals(embed_goals: Callable, target: str, sigma: float = GoalSet.sigma) -> EpisodeGoals:
-    """Goals chosen per scene when its episode starts: env b seeks ``target``'s colour of its own scene
-    (e.g. "furthest"), shown by the renders of :func:`scene_goal_images`; built once per episode
-    from the first observation's ``state`` and reused at every chunk. ``chosen``: the colours."""
-    scene_target_colours(np.zeros((1, 12), np.float32), target)  # an unknown target fails here, not mid-rollout
-
-    def build(episodes) -> tuple[GoalSet, list[str]]:
-        states = np.asarray(episodes.obs["state"])
-        colours = scene_target_colours(states, target)
-        images: list = [None] * len(states)
-        for c in sorted(set(colours)):  # one render call per colour
-            rows = [b for b, chosen in enumerate(colours) if chosen == c]
-            for b, frames in zip(rows, scene_goal_images(states[rows], c)):
-                images[b] = frames  # (4, H, W, 3): env b touching its square from each side
-        images = np.stack(images)
-        with torch.no_grad():
-            latents = embed_goals(images.reshape(-1, *images.shape[2:]))
-        bank = latents.view(len(states), len(SIDES), *latents.shape[1:])
-        return GoalSet(bank, None, sigma=sigma, per_sample=True), colours
-
-    return EpisodeGoals(build)
 
 
 def square_centre(colour: str) -> Callable:
@@ -133,36 +68,9 @@ def class_weights(seek: tuple[str, ...] = (), avoid: tuple[str, ...] = ()) -> li
     return w
 
 
-SIDES = np.array([[1, 0], [-1, 0], [0, 1], [0, -1]], dtype=np.float32)
-
-
-def scene_goal_images(states: np.ndarray, colour: str, config: TouchCubesConfig | None = None) -> np.ndarray:
-    """(B, 12) states -> (B, 4, H, W, 3): each scene with the agent touching ``colour``'s square from each side.
-
-    The CALVIN-like case of fixed objects: goal images that show the *current* layout (privileged
-    scene state), unlike held-out demo finals whose squares sit elsewhere.
-    """
-    from ...envs.touchcubes import render_states
-
-    config = config or TouchCubesConfig()
-    c = BEHAVIOURS.index(colour)
-    centres = states[:, 4 + 2 * c : 6 + 2 * c]  # (B, 2)
-    reach = config.square_half_size + 0.9 * config.agent_radius
-    goal = np.repeat(states[:, None], len(SIDES), axis=1).copy()  # (B, 4, 12)
-    goal[..., 0:2] = centres[:, None] + reach * SIDES[None]
-    goal[..., 2:4] = 0.0
-    images = render_states(goal.reshape(-1, states.shape[1]), config)
-    return images.reshape(states.shape[0], len(SIDES), *images.shape[1:])
-
-
-def latent_goal_set(latents: dict[str, torch.Tensor], seek=(), avoid=(), sigma: float = GoalSet.sigma) -> GoalSet:
-    pos = torch.cat([latents[c] for c in seek]) if seek else None
-    neg = torch.cat([latents[c] for c in avoid]) if avoid else None
-    return GoalSet(pos, neg, sigma=sigma)
-
-
 # ---------------------------------------------------------------- evaluation
 TOY_METHODS = ("base", "classifier", "dynaguide", "rank", "itps", "gc", "gc-her", "cfg")
+GOAL_KINDS = ("heldout", "scene", "observed")  # goal images: see goals.py
 
 
 @dataclass
@@ -184,7 +92,7 @@ class ToyRun:
     repeats: int = 1
     mode: str = "renoise"
     sigma: float = GoalSet.sigma
-    goals: str = "heldout"  # goal images: "heldout" demo finals, or "scene" renders of the current layout
+    goals: str = "heldout"  # "heldout" demo finals, "scene" renders of the layout, "observed" from the first frame
     num_samples: int = 4  # rank only
     scene_target: str | None = None  # instead of seek: each scene's own target (SCENE_TARGETS), "scene" goals
 
@@ -221,8 +129,8 @@ class ToyRun:
             raise ValueError(f"ToyRun {self.name!r}: sigma must be > 0, got {self.sigma!r}.")
         if isinstance(self.repeats, bool) or not isinstance(self.repeats, int) or self.repeats < 1:
             raise ValueError(f"ToyRun {self.name!r}: repeats must be an integer >= 1, got {self.repeats!r}.")
-        if self.goals not in ("heldout", "scene"):
-            raise ValueError(f"ToyRun {self.name!r}: goals must be 'heldout' or 'scene', got {self.goals!r}.")
+        if self.goals not in GOAL_KINDS:
+            raise ValueError(f"ToyRun {self.name!r}: goals must be one of {GOAL_KINDS}, got {self.goals!r}.")
 
     def settings(self) -> dict:
         """The run's fields as recorded in its row's provenance (``baselines.run_settings``)."""
@@ -279,6 +187,12 @@ def default_runs(classifier_scale: float, latent_scale: float, sigma: float) -> 
                 goals=goals,
             ),
         ]
+    runs += [  # goals read off the first observed frame (no scene state)
+        ToyRun(
+            f"dynaguide-observed-{c}", "dynaguide", (c,), scale=latent_scale, repeats=4, sigma=sigma, goals="observed"
+        )
+        for c in BEHAVIOURS
+    ]
     runs += [ToyRun(f"base-{t}", "base", scene_target=t) for t in SCENE_TARGETS]  # the same rollouts as "base"
     runs += [  # per-scene targets: each scene seeks its own square (goals built once per episode)
         ToyRun(
@@ -414,6 +328,8 @@ def make_runner(models: ToyModels, run: ToyRun, seed: int = 0):
         if models.goals is None:
             raise ValueError(f"run {run.name!r} needs the held-out goal bank ({GOALS_FILE}); train the toy first.")
         goals = latent_goal_set(models.goals, run.seek, run.avoid, run.sigma)
+    elif run.goals == "observed":
+        goals = observed_goal_source(models.encoder, run.seek, run.avoid, run.sigma)
     else:
         goals = scene_goal_source(models.encoder, run.seek, run.avoid, run.sigma)
     if run.method in GOAL_POLICIES:
