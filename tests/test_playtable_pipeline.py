@@ -521,3 +521,38 @@ def test_ablation_report_has_one_line_per_variant_with_its_cost(tiny_root, tmp_p
     variants = [line for line in table if line.startswith("| ") and not line.startswith("| variant")]
     assert [line.split(" | ")[0][2:] for line in variants] == [c.label for c in exp.columns]
     assert variants[0].endswith("| 1.0× |")  # the base policy against itself
+
+
+def test_dinov2_tokens_as_the_pipelines_encoder_from_a_local_directory(tmp_path):
+    """`playtable-train --encoder dino --dino-weights DIR`: the DINOv2 weights become the root's frozen
+    encoder (nothing trained, nothing downloaded), the policy and dynamics model train on its tokens."""
+    transformers = pytest.importorskip("transformers")
+    from dynaguide.encoders import DinoEncoder
+
+    weights = tmp_path / "dinov2"
+    config = transformers.Dinov2Config(
+        hidden_size=16, num_hidden_layers=1, num_attention_heads=2, intermediate_size=32, patch_size=14, image_size=56
+    )
+    DinoEncoder.from_config(config, image_size=56, seed=0).save_pretrained(weights)
+    root = tmp_path / "run"
+    argv = ["playtable-train", "--root", str(root), "--tiny", "--quiet", "--encoder", "dino"]
+    argv += ["--dino-weights", str(weights), "--dino-image-size", "56", "--dino-pool", "2"]
+    assert main(argv + ["--stages", "collect", "goals", "encoder", "features", "policy", "dynamics"]) == 0
+    models = P.PlayTableModels.load(root)
+    assert isinstance(models.encoder, DinoEncoder) and models.encoder.latent_shape == (4, 16)
+    assert models.dynamics.config.num_tokens == 4 and models.dynamics.config.token_dim == 16
+    assert models.policy.config.feature_dims == (64,)
+    assert P.PlayTablePipelineConfig.load(root).encoder.kind == "dino"
+    from dynaguide.experiments.playtable.runs import PlayTableRun, make_runner
+
+    runner = make_runner(models, PlayTableRun("d", "dynaguide", ("drawer_open",), scale=1.0), paint_outcome=True)
+    runner.reset(1)  # DINOv2 has no decoder: no outcome picture, the chunk is steered all the same
+    frame = models.goal_images["drawer_open"][:1]
+    chunk = runner.predict_chunk(
+        {"image": np.repeat(frame[:, None], 2, 1), "agent_pos": np.zeros((1, 2, 4), np.float32)}
+    )
+    assert np.isfinite(chunk).all() and runner.last_outcome_image is None
+    with pytest.raises(ValueError, match="needs its weights"):
+        P.PlayTablePipelineConfig.tiny(str(tmp_path / "x")).encoder.__class__(kind="dino")
+    with pytest.raises(ValueError, match="add --encoder dino"):
+        main_raising(["playtable-train", "--root", str(tmp_path / "y"), "--tiny", "--dino-weights", str(weights)])

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 import time
 from pathlib import Path
 
 from ...envs.playtable.config import BEHAVIOURS
-from .config import DEFAULT_STAGES, METHODS as RUN_METHODS, STAGES
+from .config import DEFAULT_STAGES, ENCODER_KINDS, METHODS as RUN_METHODS, STAGES
 
 SHIPPED = Path(__file__).resolve().parents[2] / "assets" / "playtable"
 SETTINGS = ("scale", "sigma", "repeats", "demo_targets")  # what playtable-validate chooses and the rest read
@@ -28,6 +29,16 @@ def cmd_train(args) -> int:
     _threads(args.threads)
     root = Path(args.root)
     cfg = PlayTablePipelineConfig.tiny(str(root)) if args.tiny else PlayTablePipelineConfig(root=str(root))
+    if args.encoder == "dino":
+        cfg.encoder = dataclasses.replace(
+            cfg.encoder,
+            kind="dino",
+            pretrained=args.dino_weights,
+            image_size=args.dino_image_size,
+            pool=args.dino_pool,
+        )
+    elif args.dino_weights is not None:
+        raise ValueError("--dino-weights is used with --encoder dino only; add --encoder dino.")
     if (root / "pipeline.json").exists():
         saved = PlayTablePipelineConfig.load(root)
         saved.root = str(root)
@@ -308,6 +319,15 @@ def add_commands(subparsers) -> None:
         "first checkpoint (its action normalisation), so it can run beside the policy in a second "
         "process: `--stages dynamics` once policy/model exists",
     )
+    p.add_argument(
+        "--encoder",
+        choices=ENCODER_KINDS,
+        default="autoencoder",
+        help="φ: the autoencoder trained here (default), or the paper's DINOv2 tokens from --dino-weights",
+    )
+    p.add_argument("--dino-weights", default=None, help="--encoder dino: a local DINOv2 directory (HF format)")
+    p.add_argument("--dino-image-size", type=positive_int, default=224, help="--encoder dino: input side (×14)")
+    p.add_argument("--dino-pool", type=positive_int, default=1, help="--encoder dino: average-pool the patch grid")
     p.add_argument("--threads", type=threads, default=0, help="torch threads (0: torch's default)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_train)

@@ -29,8 +29,14 @@ DEFAULT_STAGES = STAGES[:6]  # the DynaGuide stack; "gc" / "gc_her": the goal-co
 
 @dataclass
 class EncoderSettings:
-    """The frozen convolutional autoencoder φ (``dynaguide.encoders.autoencoder``) trained on play frames."""
+    """The frozen encoder φ: by default a convolutional autoencoder (``dynaguide.encoders.autoencoder``)
+    trained here on play frames; ``kind="dino"``: the paper's DINOv2 patch tokens from local weights
+    (``pretrained``: a DINOv2 directory; nothing is trained or downloaded; ``image_size`` a multiple of 14,
+    ``pool`` averages the patch grid — 224 px, pool 1 is the paper's 256 × 384 tokens, sized for a GPU)."""
 
+    kind: str = "autoencoder"  # or "dino"
+    pretrained: str | None = None  # kind "dino": a local DINOv2 directory (HF format)
+    pool: int = 1  # kind "dino": average-pool the patch grid by this factor
     image_size: int = 64  # the encoder resizes the 96 px camera to this (4-5× cheaper to train than 96 px here)
     downsample: int = 8  # 64 px -> an 8×8 latent grid: 64 tokens
     latent_channels: int = 8  # token dimension
@@ -38,6 +44,23 @@ class EncoderSettings:
     steps: int = 2000
     batch_size: int = 32
     lr: float = 2e-3
+
+    def __post_init__(self) -> None:
+        if self.kind not in ENCODER_KINDS:
+            raise ValueError(f"encoder kind must be one of {ENCODER_KINDS}, got {self.kind!r}.")
+        if self.kind == "dino" and not self.pretrained:
+            raise ValueError(
+                "the DINOv2 encoder needs its weights: pass pretrained=<a local DINOv2 directory> "
+                "(`playtable-train --encoder dino --dino-weights DIR`; download once elsewhere with "
+                "`huggingface-cli download facebook/dinov2-small --local-dir DIR`)."
+            )
+        if self.kind == "dino" and self.image_size % 14:
+            raise ValueError(
+                f"the DINOv2 encoder needs image_size a multiple of 14 (e.g. 112, 224), got {self.image_size}."
+            )
+
+
+ENCODER_KINDS = ("autoencoder", "dino")
 
 
 @dataclass

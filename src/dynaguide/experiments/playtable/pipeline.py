@@ -80,9 +80,17 @@ def windows(
 
 # ---------------------------------------------------------------- encoder and feature cache
 def train_encoder(cfg: PlayTablePipelineConfig, progress: bool = True):
+    """The encoder stage: train the autoencoder on the training frames, or (kind "dino") save the
+    local DINOv2 weights as the root's encoder artifact (frozen: nothing to train)."""
     from ...encoders.autoencoder import AutoencoderConfig, train_autoencoder
 
     e = cfg.encoder
+    if e.kind == "dino":
+        from ...encoders import build_encoder
+
+        encoder = build_encoder("dino", pretrained=e.pretrained, image_size=e.image_size, pool=e.pool)
+        encoder.save(cfg.path("encoder"))
+        return load_encoder(cfg)
     config = AutoencoderConfig(
         image_size=e.image_size,
         downsample=e.downsample,
@@ -227,6 +235,8 @@ def stage_done(cfg: PlayTablePipelineConfig, name: str) -> bool:
     path = cfg.path("encoder") if name == "encoder" else cfg.path(name) / "model"
     if not (path / "config.json").exists():
         return False
+    if name == "encoder" and cfg.encoder.kind == "dino":
+        return True  # pretrained weights, saved whole: no steps to reach
     budget = cfg.policy if name in GOAL_MODES else getattr(cfg, name)
     return read_meta(path).get("extra", {}).get("step", 0) >= budget.steps
 

@@ -167,7 +167,7 @@ def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint
     dynamics = EncodedDynamics(models.encoder, models.dynamics) if models.dynamics is not None else None
     if run.method in ("dynaguide", "rank") and dynamics is None:
         raise FileNotFoundError(f"{run.method} needs the dynamics model: run `dynaguide playtable-train` first.")
-    if paint_outcome and dynamics is not None:
+    if paint_outcome and dynamics is not None and hasattr(models.encoder, "decode_uint8"):  # DINOv2 has no decoder
 
         def painter(obs_history, chunk):
             with torch.no_grad():
