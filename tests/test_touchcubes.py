@@ -342,3 +342,17 @@ def test_collect_command_writes_resumes_and_reads(tmp_path, capsys):
     for i in range(5):
         assert np.array_equal(reader.episode(i).actions, direct[i].actions)
     assert '"expert_success_rate"' in capsys.readouterr().out
+
+
+def test_the_baselines_shipped_knobs_are_the_committed_validation_output():
+    """touchcubes-eval's default λ (ITPS) and w (CFG) are read from the shipped copy of the validation
+    output, which must equal the committed one (re-copy it after re-running validate_baselines.py)."""
+    import json
+    from pathlib import Path
+
+    from dynaguide.experiments.demo import ASSETS
+    from dynaguide.experiments.touchcubes.commands import BASELINES_FILE, baseline_settings
+
+    committed = Path(__file__).resolve().parents[1] / "results" / "touchcubes_validation" / "baselines" / "settings.json"
+    assert json.loads((ASSETS / BASELINES_FILE).read_text()) == json.loads(committed.read_text())
+    assert baseline_settings() == {"itps": 256.0, "cfg": 8.0}

@@ -6,7 +6,8 @@ The same protocol DynaGuide's scale went through (results/touchcubes_validation/
     python scripts/touchcubes/validate_baselines.py itps     # λ of position guidance (no training needed)
     python scripts/touchcubes/validate_baselines.py cfg      # w of CFG (needs `touchcubes-train --steps gc`)
 
-Writes results/touchcubes_validation/baselines/{results.json, results.md, settings.json} (resumable per run).
+Writes results/touchcubes_validation/baselines/{results.json, results.md, settings.json} (resumable per run);
+copy settings.json to src/dynaguide/assets/touchcubes/baselines.json, which touchcubes-eval reads its defaults from.
 """
 
 import json

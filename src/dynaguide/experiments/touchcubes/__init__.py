@@ -20,8 +20,6 @@ from ...baselines.gc import GOAL_MODES
 from ...envs.touchcubes import BEHAVIOURS, TouchCubesConfig, TouchCubesVecEnv
 from .config import (
     RELATIVE_SCALE,
-    ITPS_SCALE,
-    CFG_SCALE,
     GUIDED_REPEATS,
     ToyConfig,
     rel_state,
@@ -82,8 +80,6 @@ __all__ = [
     "load_classifier",
     "GOAL_MODES",
     "RELATIVE_SCALE",
-    "ITPS_SCALE",
-    "CFG_SCALE",
     "GUIDED_REPEATS",
     "ToyConfig",
     "rel_state",

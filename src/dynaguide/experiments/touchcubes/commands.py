@@ -11,7 +11,7 @@ from ...guidance.goal_bank import FILE as GOALS_FILE, save_goal_bank
 from ...policy import load_policy
 from ...train_state import STATE_FILE, check_no_legacy, read_train_info
 from . import validation
-from .config import CFG_SCALE, ITPS_SCALE, ToyConfig
+from .config import ToyConfig
 from .pipeline import (
     DEFAULT_TRAIN_STEPS,
     TRAIN_STEPS,
@@ -83,7 +83,10 @@ def cmd_evaluate(args) -> int:
         for k in ("classifier_scale", "latent_scale", "sigma")
     }
     own = default_runs(**chosen)
-    runs = own + baseline_runs(tuple(args.rank_samples), args.itps_scale, args.cfg_scale)
+    validated = baseline_settings()
+    itps_scale = validated["itps"] if args.itps_scale is None else args.itps_scale
+    cfg_scale = validated["cfg"] if args.cfg_scale is None else args.cfg_scale
+    runs = own + baseline_runs(tuple(args.rank_samples), itps_scale, cfg_scale)
     if args.methods:
         runs = [r for r in runs if r.method in args.methods]
     elif not args.runs:
@@ -106,6 +109,23 @@ def cmd_evaluate(args) -> int:
     print((Path(args.out) / "results.md").read_text())
     print(f"wrote {path}")
     return 0
+
+
+BASELINES_FILE = (
+    "baselines.json"  # the baselines' validation output (scripts/touchcubes/validate_baselines.py), shipped
+)
+
+
+def baseline_settings(path: Path | None = None) -> dict[str, float]:
+    """The baselines' knobs chosen on validation scenes: ``{"itps": λ, "cfg": w}`` from the shipped copy of
+    ``results/touchcubes_validation/baselines/settings.json`` (read, never retyped)."""
+    import json
+
+    from ..demo import ASSETS
+
+    path = path or ASSETS / BASELINES_FILE
+    data = json.loads(path.read_text())
+    return {method: float(data[method]["scale"]) for method in ("itps", "cfg")}
 
 
 def add_commands(subparsers) -> None:
@@ -163,9 +183,14 @@ def add_commands(subparsers) -> None:
         default=[4, 16],
         help="N of the rank baseline (one run per N; 4 = DynaGuide's M = 4 denoiser calls)",
     )
-    p.add_argument("--itps-scale", type=finite_float, default=ITPS_SCALE, help="λ of position guidance (validated)")
     p.add_argument(
-        "--cfg-scale", type=finite_float, default=CFG_SCALE, help="w of classifier-free guidance (validated)"
+        "--itps-scale", type=finite_float, default=None, help="λ of position guidance (default: the validated one)"
+    )
+    p.add_argument(
+        "--cfg-scale",
+        type=finite_float,
+        default=None,
+        help="w of classifier-free guidance (default: the validated one)",
     )
     p.add_argument("--runs", nargs="*", help="only these run names")
     p.add_argument(

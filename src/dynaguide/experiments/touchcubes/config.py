@@ -17,9 +17,6 @@ from ...training import TrainConfig
 
 
 RELATIVE_SCALE = 0.85  # agent-relative action range: targets up to 0.85 units from the agent
-# the baselines' knobs, chosen on validation scenes (seeds 200000+; results/touchcubes_validation/baselines)
-ITPS_SCALE = 256.0
-CFG_SCALE = 8.0
 GUIDED_REPEATS = 4  # M of every gradient-guided run (DynaGuide, classifier, itps), as in the paper
 
 
