@@ -556,3 +556,30 @@ def test_dinov2_tokens_as_the_pipelines_encoder_from_a_local_directory(tmp_path)
         P.PlayTablePipelineConfig.tiny(str(tmp_path / "x")).encoder.__class__(kind="dino")
     with pytest.raises(ValueError, match="add --encoder dino"):
         main_raising(["playtable-train", "--root", str(tmp_path / "y"), "--tiny", "--dino-weights", str(weights)])
+
+
+def test_exp5_retrains_only_the_base_policy_per_level_and_resumes(tiny_root, tmp_path, monkeypatch):
+    from dynaguide.data.store import EpisodeReader
+    from dynaguide.experiments.playtable import exp5
+
+    models = P.PlayTableModels.load(tiny_root)
+    settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1}
+    out = tmp_path / "exp5"
+    exp5.run_exp5(models, out, settings, levels=(50.0,), rollouts=2, num_envs=2, progress=False)
+    level = tiny_root / "exp5" / "switch_on-50"
+    commanded = lambda path: [EpisodeReader(path).episode(i, []).commanded for i in range(len(EpisodeReader(path)))]
+    main_count = commanded(tiny_root / "train.hdf5").count("switch_on")
+    assert 0 < commanded(level / "train.hdf5").count("switch_on") < main_count
+    deprived = exp5.level_models(models, level)
+    assert deprived.fingerprints()["encoder"] == models.fingerprints()["encoder"]  # the same φ, copied
+    assert deprived.fingerprints()["policy"] != models.fingerprints()["policy"]  # its own base policy
+    assert deprived.dynamics is models.dynamics
+    rows = json.loads((out / "switch_on-50" / "results.json").read_text())["runs"]
+    assert set(rows) == {"base-switch_on-50", "rank4-switch_on-50", "dynaguide-switch_on-50"}
+    assert "| 50 |" in (out / "results.md").read_text() and (out / "plot.png").stat().st_size > 0
+    import dynaguide.eval as ev
+
+    calls = []
+    monkeypatch.setattr(ev, "rollout", lambda *a, **k: calls.append(1))
+    exp5.run_exp5(models, out, settings, levels=(50.0,), rollouts=2, num_envs=2, progress=False)
+    assert not calls  # trained and evaluated: nothing again

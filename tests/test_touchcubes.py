@@ -353,6 +353,8 @@ def test_the_baselines_shipped_knobs_are_the_committed_validation_output():
     from dynaguide.experiments.demo import ASSETS
     from dynaguide.experiments.touchcubes.commands import BASELINES_FILE, baseline_settings
 
-    committed = Path(__file__).resolve().parents[1] / "results" / "touchcubes_validation" / "baselines" / "settings.json"
+    committed = (
+        Path(__file__).resolve().parents[1] / "results" / "touchcubes_validation" / "baselines" / "settings.json"
+    )
     assert json.loads((ASSETS / BASELINES_FILE).read_text()) == json.loads(committed.read_text())
     assert baseline_settings() == {"itps": 256.0, "cfg": 8.0}

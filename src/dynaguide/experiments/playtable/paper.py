@@ -494,11 +494,27 @@ def cmd_experiment(args) -> int:
     from .pipeline import PlayTableModels
 
     _threads(args.threads)
-    exp = EXPERIMENTS[args.name]
-    out = Path(args.out or f"results/playtable/{exp.name}")
+    out = Path(args.out or f"results/playtable/{args.name}")
     check_out_dir(out, resume=args.resume, overwrite=args.overwrite)
     settings = read_settings(Path(args.settings or SHIPPED / "settings.json"))
     models = PlayTableModels.load(args.root)
+    command = "dynaguide " + " ".join(sys.argv[1:])
+    if args.name == "exp5":  # its own loop: a base policy per level, then the same cells at each
+        from .exp5 import run_exp5
+
+        levels = tuple(args.levels) if args.levels else None
+        run_exp5(
+            models,
+            out,
+            settings,
+            *(() if levels is None else (levels,)),
+            rollouts=args.rollouts,
+            num_envs=args.num_envs,
+            command=command,
+        )
+        print((out / "results.md").read_text())
+        return 0
+    exp = EXPERIMENTS[args.name]
     for path in args.reuse:
         if not Path(path).is_file():
             raise FileNotFoundError(f"--reuse {path}: no such results file.")
@@ -511,7 +527,7 @@ def cmd_experiment(args) -> int:
         args.validation_rollouts,
         args.num_envs,
         [Path(p) for p in args.reuse],
-        command="dynaguide " + " ".join(sys.argv[1:]),
+        command=command,
         columns=args.columns,
         targets=args.targets,
     )
@@ -526,7 +542,10 @@ def add_commands(subparsers) -> None:
         "experiment", help="one of the paper's experiments on the play table (validated, resumable)"
     )
     p.add_argument(
-        "name", choices=sorted(EXPERIMENTS), help="; ".join(f"{k}: {e.title}" for k, e in EXPERIMENTS.items())
+        "name",
+        choices=sorted([*EXPERIMENTS, "exp5"]),
+        help="; ".join(f"{k}: {e.title}" for k, e in EXPERIMENTS.items())
+        + "; exp5: an under-represented behaviour (a base policy retrained per level, dynaguide.experiments.playtable.exp5)",
     )
     p.add_argument("--root", default="runs/playtable", help="trained play-table stack (with `--stages gc` for GC/CFG)")
     p.add_argument("--out", default=None, help="results directory (default: results/playtable/<name>)")
@@ -548,6 +567,13 @@ def add_commands(subparsers) -> None:
         help="only these method columns now (e.g. base dynaguide rank4); the report shows all finished cells",
     )
     p.add_argument("--targets", nargs="*", default=None, help="only these targets now (e.g. switch_on)")
+    p.add_argument(
+        "--levels",
+        nargs="*",
+        type=float,
+        default=None,
+        help="exp5: the %% of switch_on's data kept, one base policy each (default: 1 2 5 10 20)",
+    )
     p.add_argument("--threads", type=threads, default=0)
     p.add_argument("--resume", action="store_true", help="keep finished cells already in --out")
     p.add_argument("--overwrite", action="store_true", help="replace the files this command writes in --out")
