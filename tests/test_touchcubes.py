@@ -358,3 +358,23 @@ def test_the_baselines_shipped_knobs_are_the_committed_validation_output():
     )
     assert json.loads((ASSETS / BASELINES_FILE).read_text()) == json.loads(committed.read_text())
     assert baseline_settings() == {"itps": 256.0, "cfg": 8.0}
+
+
+def test_committed_toy_rows_are_the_runs_the_commands_build_now():
+    """Every committed row with provenance records the settings today's run of the same name records, so
+    adding knobs (scene targets, K) never orphans a measured row."""
+    import json
+    from pathlib import Path
+
+    from dynaguide.experiments import touchcubes as tc
+    from dynaguide.experiments.demo import ASSETS, read_settings
+    from dynaguide.experiments.touchcubes.commands import baseline_settings
+
+    s, b = read_settings(ASSETS / "settings.json"), baseline_settings()
+    runs = {r.name: r for r in tc.default_runs(s["classifier_scale"], s["latent_scale"], s["sigma"])}
+    runs.update({r.name: r for r in tc.baseline_runs((4, 16), b["itps"], b["cfg"])})
+    rows = json.loads((Path(__file__).resolve().parents[1] / "results/touchcubes/results.json").read_text())["runs"]
+    checked = [k for k, row in rows.items() if k in runs and row.get("provenance")]
+    assert len(checked) >= 20
+    for k in checked:
+        assert json.loads(json.dumps(runs[k].settings())) == rows[k]["provenance"]["settings"], k

@@ -95,6 +95,7 @@ class ToyRun:
     goals: str = "heldout"  # "heldout" demo finals, "scene" renders of the layout, "observed" from the first frame
     num_samples: int = 4  # rank only
     scene_target: str | None = None  # instead of seek: each scene's own target (SCENE_TARGETS), "scene" goals
+    num_inference_steps: int | None = None  # K denoising levels (None: the policy's own)
 
     def __post_init__(self) -> None:
         import math
@@ -127,6 +128,9 @@ class ToyRun:
                 raise ValueError(f"ToyRun {self.name!r}: {name} must be a finite number, got {value!r}.")
         if self.sigma <= 0:
             raise ValueError(f"ToyRun {self.name!r}: sigma must be > 0, got {self.sigma!r}.")
+        k = self.num_inference_steps
+        if k is not None and (isinstance(k, bool) or not isinstance(k, int) or k < 1):
+            raise ValueError(f"ToyRun {self.name!r}: num_inference_steps must be an integer >= 1 or None, got {k!r}.")
         if isinstance(self.repeats, bool) or not isinstance(self.repeats, int) or self.repeats < 1:
             raise ValueError(f"ToyRun {self.name!r}: repeats must be an integer >= 1, got {self.repeats!r}.")
         if self.goals not in GOAL_KINDS:
@@ -137,8 +141,9 @@ class ToyRun:
         from ...baselines import run_settings
 
         d = run_settings(self)
-        if d["scene_target"] is None:  # added after rows were recorded: kept out at its default
-            d.pop("scene_target")
+        for knob in ("scene_target", "num_inference_steps"):  # added after rows were recorded: out at None
+            if d[knob] is None:
+                d.pop(knob)
         return d
 
     @property
@@ -299,7 +304,7 @@ def make_runner(models: ToyModels, run: ToyRun, seed: int = 0):
     """The ChunkPolicy of ``run``: the toy's own methods here, the baselines through ``dynaguide.baselines``."""
     from ...baselines import PositionConfig, build_method
 
-    sampler = SamplerConfig(models.policy.config.num_inference_steps, run.repeats, run.mode)
+    sampler = SamplerConfig(run.num_inference_steps or models.policy.config.num_inference_steps, run.repeats, run.mode)
     knobs = dict(obs_transform=obs_features, to_env_actions=to_env_actions, seed=seed)
     if run.method == "classifier":
         factory = classifier_guide_factory(models.classifier, class_weights(run.seek, run.avoid), run.scale)
@@ -353,7 +358,10 @@ def make_runner(models: ToyModels, run: ToyRun, seed: int = 0):
             **knobs,
         )
     # dynaguide
-    dynaguide = DynaGuide(model, goals, GuidanceConfig(run.scale, run.sigma, repeats=run.repeats, mode=run.mode))
+    config = GuidanceConfig(
+        run.scale, run.sigma, repeats=run.repeats, mode=run.mode, num_inference_steps=run.num_inference_steps
+    )
+    dynaguide = DynaGuide(model, goals, config)
     painter = None
     if hasattr(models.encoder, "decode_uint8"):  # the predicted outcome, decoded, shown beside the rollouts
         painter = lambda obs_history, chunk: models.encoder.decode_uint8(dynaguide.predict_outcome(obs_history, chunk))
