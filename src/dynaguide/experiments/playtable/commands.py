@@ -168,17 +168,7 @@ def cmd_demo(args) -> int:
     runs = []
     for b in settings["demo_targets"]:  # the same resets (the target's part where it is possible) with and without
         runs.append(PlayTableRun(f"base-{b}", reset_target=b))
-        runs.append(
-            PlayTableRun(
-                f"dynaguide-{b}",
-                "dynaguide",
-                (b,),
-                scale=settings["scale"],
-                sigma=settings["sigma"],
-                repeats=settings["repeats"],
-                reset_target=b,
-            )
-        )
+        runs.append(PlayTableRun.validated(f"dynaguide-{b}", "dynaguide", b, settings))
     evaluate(
         models,
         runs,

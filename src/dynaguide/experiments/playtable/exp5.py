@@ -68,16 +68,8 @@ def level_runs(settings: dict, behaviour: str, percent: float) -> list[PlayTable
     tag = level_name(behaviour, percent)
     return [
         PlayTableRun(f"base-{tag}", reset_target=behaviour),
-        PlayTableRun(f"rank4-{tag}", "rank", (behaviour,), sigma=settings["sigma"], reset_target=behaviour),
-        PlayTableRun(
-            f"dynaguide-{tag}",
-            "dynaguide",
-            (behaviour,),
-            scale=settings["scale"],
-            sigma=settings["sigma"],
-            repeats=settings["repeats"],
-            reset_target=behaviour,
-        ),
+        PlayTableRun.validated(f"rank4-{tag}", "rank", behaviour, settings),
+        PlayTableRun.validated(f"dynaguide-{tag}", "dynaguide", behaviour, settings),
     ]
 
 

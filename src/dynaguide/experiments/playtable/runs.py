@@ -73,6 +73,15 @@ class PlayTableRun:
                 f"run {self.name!r}: unknown reset_target {self.reset_target!r}; expected one of {BEHAVIOURS}."
             )
 
+    @classmethod
+    def validated(cls, name: str, method: str, behaviour: str, settings: dict) -> "PlayTableRun":
+        """``method`` ("dynaguide" or "rank") seeking ``behaviour`` on resets where it is possible, with
+        DynaGuide's validated s, σ and M from ``settings`` (a settings.json; rank takes σ only)."""
+        knobs = {"sigma": settings["sigma"]}
+        if method == "dynaguide":
+            knobs.update(scale=settings["scale"], repeats=settings["repeats"])
+        return cls(name, method, (behaviour,), reset_target=behaviour, **knobs)
+
     def settings(self) -> dict:
         """The fields recorded in a row's provenance (``baselines.run_settings``), with CFG's goal cap."""
         from ...baselines import run_settings
