@@ -95,3 +95,21 @@ def test_bad_inputs_name_the_problem(tmp_path):
     save_artifact(tmp_path / "d", "dynamics", PolicyConfig(**TINY), policy.state_dict())
     with pytest.raises(ValueError, match="'policy' was expected"):
         load_policy(tmp_path / "d")
+
+
+def test_the_outcome_picture_is_painted_only_when_read():
+    """A rollout without video never pays for the predicted-outcome picture; reading it paints it once."""
+    painted = []
+
+    def paint(obs_history, chunk):
+        painted.append(chunk.shape[0])
+        return np.zeros((chunk.shape[0], 4, 4, 3), np.uint8)
+
+    runner = PolicyRunner(ReferencePolicy(PolicyConfig(**TINY)), outcome_image=paint, seed=0)
+    runner.reset(3)
+    assert runner.last_outcome_image is None  # no chunk yet
+    for _ in range(2):
+        runner.predict_chunk({k: v.numpy() for k, v in obs().items()})
+    assert painted == []
+    first = runner.last_outcome_image
+    assert first.shape == (3, 4, 4, 3) and runner.last_outcome_image is first and painted == [3]

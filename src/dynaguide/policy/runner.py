@@ -28,8 +28,8 @@ class PolicyRunner:
         to_env_actions: maps un-normalised policy actions (B, H, A) to env actions (e.g. agent-relative
             targets to absolute ones), given the observation history.
         outcome_image: optional ``(obs_history, normalised chunk) -> (B, H, W, 3) uint8`` picture of the
-            predicted outcome (e.g. the dynamics model's latent decoded); kept in ``last_outcome_image``
-            for videos.
+            predicted outcome (e.g. the dynamics model's latent decoded), read as ``last_outcome_image``
+            for videos — computed only when read (a rollout without video never pays for it).
         n_action_steps: overrides the policy config's executed actions per chunk.
         seed: seeds the sampling noise (reset by ``reset``), so runs are reproducible.
     """
@@ -51,12 +51,22 @@ class PolicyRunner:
         self.to_env_actions = to_env_actions
         self.obs_transform = obs_transform
         self.outcome_image = outcome_image
-        self.last_outcome_image: np.ndarray | None = None
+        self._outcome_of: tuple | None = None  # (obs_history, chunk) of the last chunk, painted on demand
+        self._outcome_image: np.ndarray | None = None
         self.n_obs_steps = policy.config.n_obs_steps
         self.n_action_steps = n_action_steps or policy.config.n_action_steps
         self.seed = seed
         self.generator = torch.Generator().manual_seed(seed)
         self.scheduler = policy.make_scheduler()
+
+    @property
+    def last_outcome_image(self) -> np.ndarray | None:
+        """The picture of the last chunk's predicted outcome (``outcome_image``), or None without one."""
+        if self.outcome_image is None or self._outcome_of is None:
+            return None
+        if self._outcome_image is None:
+            self._outcome_image = self.outcome_image(*self._outcome_of)
+        return self._outcome_image
 
     def reset(self, num_envs: int, episodes: Any = None) -> None:
         """A new batch of ``num_envs`` rollouts: the sampling noise starts again from ``seed``; ``episodes``
@@ -75,7 +85,6 @@ class PolicyRunner:
         guide = self.guide_factory(obs_history) if self.guide_factory is not None else None
         features = self.obs_transform(obs_history) if self.obs_transform else obs_history
         chunk = self.policy.sample(features, guide, self.sampler_config, self.generator, scheduler=self.scheduler)
-        if self.outcome_image is not None:
-            self.last_outcome_image = self.outcome_image(obs_history, chunk)
+        self._outcome_of, self._outcome_image = (obs_history, chunk), None
         actions = self.policy.unnormalize_actions(chunk).cpu().numpy()
         return self.to_env_actions(actions, obs_history) if self.to_env_actions else actions
