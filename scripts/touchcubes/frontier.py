@@ -4,8 +4,9 @@
 
 Seek blue with the scene goal renders (the setting the baselines were validated on), the shipped models
 and DynaGuide's validated s and σ; validation scenes 200000–200099 only (never the evaluation scenes).
-Per variant: success, denoiser calls per chunk (K·M), and the policy's measured time per chunk call
-relative to the base policy's in the same run (a ratio of wall times on a shared machine: rough).
+Per variant: success and denoiser calls per chunk (K·M), the cost axis; what a call costs in time is
+``dynaguide bench``'s to measure (clean ratios to the base chunk in one run), not these evaluations'
+wall times on a shared machine.
 
 Writes results/touchcubes_frontier/{results.json, results.md, frontier.png} (resumable per run).
 """
@@ -48,26 +49,24 @@ tc.evaluate(
     command="python " + " ".join(sys.argv),
 )
 rows = ResultsFile(OUT / "results.json").rows
-base_cost = rows["base"]["timings"]["policy_s_per_chunk_call"]
 lines = [
     "# DynaGuide's sampler on the toy: success against cost (validation scenes 200000–200099, seek blue)",
     "",
-    "| variant | K | M | mode | denoiser calls / chunk | policy time per chunk / base | success |",
-    "|---|--:|--:|---|--:|--:|--:|",
+    "| variant | K | M | mode | denoiser calls / chunk | success |",
+    "|---|--:|--:|---|--:|--:|",
 ]
 points = []
 for name, (run, k, m) in VARIANTS.items():
     row = rows[run.name]
     p, n = row["distribution"]["blue"], row["n_rollouts"]
     se = (p * (1 - p) / n) ** 0.5
-    ratio = row["timings"]["policy_s_per_chunk_call"] / base_cost
-    points.append((name, k * m, ratio, p, se))
-    lines.append(f"| {name} | {k} | {m} | {run.mode} | {k * m} | {ratio:.1f}× | {p:.2f} ± {se:.2f} |")
+    points.append((name, k * m, p, se))
+    lines.append(f"| {name} | {k} | {m} | {run.mode} | {k * m} | {p:.2f} ± {se:.2f} |")
 lines += [
     "",
     f"s = {settings['latent_scale']:g}, σ = {settings['sigma']:g} (the shipped, validated settings); {N} scenes per "
-    "row; success = blue touched first (the base row: its share of blue). Time ratios come from wall times "
-    "measured during the runs on a shared 2-core machine — `dynaguide bench` measures chunk cost cleanly.",
+    "row; success = blue touched first (the base row: its share of blue). Chunk cost in time: `dynaguide bench` "
+    "(guided M = 1 ≈ 1.5×, M = 4 ≈ 5–6× the base chunk on this CPU).",
 ]
 atomic_write_bytes(OUT / "results.md", ("\n".join(lines) + "\n").encode())
 
@@ -77,7 +76,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
 fig, ax = plt.subplots(figsize=(5.5, 3.8))
-for name, calls, _, p, se in points:
+for name, calls, p, se in points:
     ax.errorbar(calls, p, yerr=se, marker="o", capsize=3, color="tab:gray" if name == "base" else "tab:blue")
     ax.annotate(name, (calls, p), textcoords="offset points", xytext=(5, 4), fontsize=8)
 ax.set_xscale("log", base=2)
