@@ -225,14 +225,18 @@ def check_run_knobs(label: str, method: str, seek: tuple, avoid: tuple, num_samp
         raise ValueError(f"{label}: num_samples must be an integer >= 1, got {num_samples!r}.")
 
 
-def run_settings(run: Any) -> dict:
+def run_settings(run: Any, later_knobs: dict[str, Any] | None = None) -> dict:
     """A run record's fields as a results row's provenance records them: ``num_samples`` only where
-    it is used (rank), so the rows of the other methods stay valid across that knob's addition."""
+    it is used (rank), and each of ``later_knobs`` (field -> default: knobs added after rows were
+    recorded) only off its default, so earlier rows stay valid across those knobs' addition."""
     import dataclasses
 
     d = dataclasses.asdict(run)
     if run.method != "rank":
         d.pop("num_samples")
+    for knob, default in (later_knobs or {}).items():
+        if d[knob] == default:
+            d.pop(knob)
     return d
 
 

@@ -39,15 +39,12 @@ def cmd_train(args) -> int:
         )
     elif args.dino_weights is not None:
         raise ValueError("--dino-weights is used with --encoder dino only; add --encoder dino.")
-    if (root / "pipeline.json").exists():
-        saved = PlayTablePipelineConfig.load(root)
-        saved.root = str(root)
-        if saved.to_dict() != cfg.to_dict():
-            raise ValueError(
-                f"{root} was built with other pipeline settings (pipeline.json); pass another --root "
-                "or the same settings (--tiny or not) to resume."
-            )
-    elif root.exists() and any(root.iterdir()):
+    if cfg.differs_from_saved():
+        raise ValueError(
+            f"{root} was built with other pipeline settings (pipeline.json); pass another --root "
+            "or the same settings (--tiny or not) to resume."
+        )
+    if not (root / "pipeline.json").exists() and root.exists() and any(root.iterdir()):
         raise FileExistsError(
             f"--root {root} exists and was not written by playtable-train; pass an empty or new directory."
         )

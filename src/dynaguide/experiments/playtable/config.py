@@ -143,6 +143,14 @@ class PlayTablePipelineConfig:
 
         atomic_write_json(self.path("pipeline.json"), self.to_dict())
 
+    def differs_from_saved(self) -> bool:
+        """Whether ``root`` already holds a pipeline.json with other settings than these (root aside)."""
+        if not self.path("pipeline.json").exists():
+            return False
+        saved = PlayTablePipelineConfig.load(self.root)
+        saved.root = self.root
+        return saved.to_dict() != self.to_dict()
+
     @classmethod
     def load(cls, root: str | Path) -> "PlayTablePipelineConfig":
         path = Path(root) / "pipeline.json"

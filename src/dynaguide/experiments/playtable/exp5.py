@@ -35,19 +35,13 @@ def level_name(behaviour: str, percent: float) -> str:
 
 def train_level(models, behaviour: str, percent: float, progress: bool = True) -> Path:
     """The level's root: its data and base policy (resumable); the main root's encoder copied in."""
-    from .config import PlayTablePipelineConfig
     from .pipeline import run_pipeline
 
     main = models.config
     root = Path(main.root) / "exp5" / level_name(behaviour, percent)
     cfg = dataclasses.replace(main, root=str(root), underrepresent={behaviour: float(percent)})
-    if (root / "pipeline.json").exists():
-        saved = PlayTablePipelineConfig.load(root)
-        saved.root = cfg.root
-        if saved.to_dict() != cfg.to_dict():
-            raise ValueError(
-                f"{root} was built with other settings (pipeline.json); move it away or pass another --root."
-            )
+    if cfg.differs_from_saved():
+        raise ValueError(f"{root} was built with other settings (pipeline.json); move it away or pass another --root.")
     if not (root / "encoder" / "config.json").exists():
         shutil.copytree(Path(main.root) / "encoder", root / "encoder", ignore=shutil.ignore_patterns("*.train"))
     run_pipeline(cfg, progress=progress, stages=("collect", "features", "policy"))

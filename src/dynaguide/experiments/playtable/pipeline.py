@@ -315,33 +315,33 @@ def split_heldout(cfg: PlayTablePipelineConfig) -> dict[str, dict[str, list[int]
 def build_goal_images(cfg: PlayTablePipelineConfig) -> None:
     """``goals.npz``: ``demo_final/<behaviour>`` (K, H, W, 3) uint8 — the outcome frames (episode finals)
     of held-out demos; loaded with ``allow_pickle=False``."""
-    import io
-
-    from ...atomic import atomic_write_bytes
-
     reader = EpisodeReader(cfg.path("heldout.hdf5"))
     arrays = {}
     for b, split in split_heldout(cfg).items():
         arrays[f"demo_final/{b}"] = np.stack([reader.episode(i, ["image"]).obs["image"][-1] for i in split["goals"]])
         arrays[f"episodes/{b}"] = np.asarray(split["goals"], np.int64)
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
-    atomic_write_bytes(cfg.path("goals.npz"), buf.getvalue())
+    write_npz(cfg.path("goals.npz"), arrays)
 
 
 def build_underspecified_images(cfg: PlayTablePipelineConfig) -> None:
     """``underspecified.npz``: ``underspecified/<behaviour>`` (K, H, W, 3) uint8 — the behaviour's outcome
     with every other part, the blocks and the gripper at random (``envs.playtable.goals``), K =
     ``goals_per_behaviour``; the goal images of Exp 3."""
-    import io
-
-    from ...atomic import atomic_write_bytes
     from ...envs.playtable.goals import build_goal_sets
 
     arrays = build_goal_sets(cfg.goals_per_behaviour, cfg.seed, env_config(cfg), kinds=("underspecified",))
+    write_npz(cfg.path("underspecified.npz"), arrays)
+
+
+def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Compressed arrays (no pickles), written atomically."""
+    import io
+
+    from ...atomic import atomic_write_bytes
+
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
-    atomic_write_bytes(cfg.path("underspecified.npz"), buf.getvalue())
+    atomic_write_bytes(path, buf.getvalue())
 
 
 GOAL_KINDS = {"demo_final": "goals.npz", "underspecified": "underspecified.npz"}  # goal-image kind -> its file

@@ -86,10 +86,7 @@ class PlayTableRun:
         """The fields recorded in a row's provenance (``baselines.run_settings``), with CFG's goal cap."""
         from ...baselines import run_settings
 
-        d = run_settings(self)
-        for knob, default in _LATER_KNOBS.items():  # added after rows were recorded: kept out at their default
-            if d[knob] == default:
-                d.pop(knob)
+        d = run_settings(self, _LATER_KNOBS)
         if self.method == "cfg":
             d["goals_per_behaviour"] = CFG_GOALS_PER_BEHAVIOUR
         return d

@@ -90,10 +90,14 @@ SCENE_TARGETS: dict[str, Callable[[np.ndarray], np.ndarray]] = {
 }
 
 
-def scene_target_colours(states: np.ndarray, target: str) -> list[str]:
-    """The colour each scene's ``target`` (a key of ``SCENE_TARGETS``) names, from its (B, 12) states."""
+def check_scene_target(target: str) -> None:
     if target not in SCENE_TARGETS:
         raise ValueError(f"unknown scene target {target!r}; choose one of {list(SCENE_TARGETS)}.")
+
+
+def scene_target_colours(states: np.ndarray, target: str) -> list[str]:
+    """The colour each scene's ``target`` (a key of ``SCENE_TARGETS``) names, from its (B, 12) states."""
+    check_scene_target(target)
     return [BEHAVIOURS[i] for i in SCENE_TARGETS[target](np.asarray(states))]
 
 
@@ -101,7 +105,7 @@ def scene_target_goals(embed_goals: Callable, target: str, sigma: float = GoalSe
     """Goals chosen per scene when its episode starts: env b seeks ``target``'s colour of its own scene
     (e.g. "furthest"), shown by the renders of :func:`scene_goal_images`; built once per episode
     from the first observation's ``state`` and reused at every chunk. ``chosen``: the colours."""
-    scene_target_colours(np.zeros((1, 12), np.float32), target)  # an unknown target fails here, not mid-rollout
+    check_scene_target(target)  # an unknown target fails here, not mid-rollout
 
     def build(episodes) -> tuple[GoalSet, list[str]]:
         states = np.asarray(episodes.obs["state"])

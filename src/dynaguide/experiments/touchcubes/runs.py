@@ -33,6 +33,7 @@ from ...policy import ReferencePolicy, PolicyRunner, load_policy
 from .config import GUIDED_REPEATS, RELATIVE_SCALE, classifier_features, obs_features, to_env_actions
 from .goals import (
     SCENE_TARGETS,
+    check_scene_target,
     latent_goal_set,
     observed_goal_source,
     scene_goal_source,
@@ -112,7 +113,7 @@ class ToyRun:
         if unknown:
             raise ValueError(f"ToyRun {self.name!r}: unknown colours {unknown}; choose from {list(BEHAVIOURS)}.")
         if self.scene_target is not None:
-            scene_target_colours(np.zeros((1, 12), np.float32), self.scene_target)
+            check_scene_target(self.scene_target)
             guided = self.method in ("dynaguide", "rank")
             if not (guided or self.method == "base") or self.seek or self.avoid or (guided and self.goals != "scene"):
                 raise ValueError(
@@ -140,11 +141,7 @@ class ToyRun:
         """The run's fields as recorded in its row's provenance (``baselines.run_settings``)."""
         from ...baselines import run_settings
 
-        d = run_settings(self)
-        for knob in ("scene_target", "num_inference_steps"):  # added after rows were recorded: out at None
-            if d[knob] is None:
-                d.pop(knob)
-        return d
+        return run_settings(self, {"scene_target": None, "num_inference_steps": None})
 
     @property
     def target(self) -> str:
