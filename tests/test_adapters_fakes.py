@@ -192,8 +192,9 @@ def test_diffusion_policy_transform_is_normalised_unless_raw_units_is_asked_for(
 
 def test_action_dims_guide_zeroes_the_observation_channels():
     inner = ObjectiveGuide(lambda a: a.sum((1, 2)), 2.0)
-    grad = dp.ActionDimsGuide(inner, DA)(torch.randn(2, T, DA + DO), 50)
-    assert torch.equal(grad[..., :DA], torch.full((2, T, DA), 2.0)) and not grad[..., DA:].any()
+    guide = dp.ActionDimsGuide(inner, DA)
+    grad = guide(torch.randn(2, T, DA + DO), 50)
+    assert torch.equal(grad[..., :DA], torch.ones(2, T, DA)) and not grad[..., DA:].any() and guide.scale == 2.0
 
 
 def test_diffusion_policy_detach_restores_and_step_kwargs():

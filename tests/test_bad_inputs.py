@@ -298,21 +298,20 @@ for kwargs, match in [
 ]:
     api(f"AutoencoderConfig{kwargs}", ValueError, match)(lambda ws, k=kwargs: AutoencoderConfig(**k))
 _frames = np.zeros((4, 16, 16, 3), np.uint8)
-for name, kwargs, match in [
-    ("steps=-1", {"steps": -1}, "steps"),
-    ("steps=2.5", {"steps": 2.5}, "steps"),
-    ("batch_size=0", {"batch_size": 0}, "batch_size"),
-    ("lr=nan", {"lr": math.nan}, "lr"),
-    ("checkpoint_every=0", {"checkpoint_every": 0}, "checkpoint_every"),
-    ("float images", {"images_uint8": _frames.astype(np.float32)}, "uint8"),
-    ("no images", {"images_uint8": _frames[:0]}, "zero images"),
+for name, kwargs, error, match in [
+    ("latent_l2=nan", {"latent_l2": math.nan}, ValueError, "latent_l2"),
+    ("latent_l2=-1", {"latent_l2": -1.0}, ValueError, "latent_l2"),
+    ("float images", {"images_uint8": _frames.astype(np.float32)}, ValueError, "uint8"),
+    ("no images", {"images_uint8": _frames[:0]}, ValueError, "zero images"),
+    ("train_config=steps", {"train_config": 5}, TypeError, "TrainConfig"),
+    ("config swapped", {"config": _frames, "images_uint8": AE}, TypeError, "AutoencoderConfig"),
 ]:
 
     def _ae(ws, k=kwargs):
-        args = {"images_uint8": _frames, "config": AE, "steps": 1, "progress": False, **k}
+        args = {"images_uint8": _frames, "config": AE, "train_config": TrainConfig(steps=1), "progress": False, **k}
         return train_autoencoder(**args)
 
-    api(f"train_autoencoder({name})", ValueError, match)(_ae)
+    api(f"train_autoencoder({name})", error, match)(_ae)
 
 # toy runs and evaluation
 for name, kwargs, match in [

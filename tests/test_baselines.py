@@ -204,7 +204,7 @@ def test_position_guide_differentiates_through_unnormalize():
         torch.as_tensor(start, dtype=torch.float32), torch.as_tensor(target, dtype=torch.float32), config
     )
     fd = _fd_grad(lambda y: objective(policy.unnormalize_actions(y)), x.clone())
-    assert torch.allclose(guide(x, 0), 2.0 * fd, atol=1e-7)
+    assert guide.scale == 2.0 and torch.allclose(guide(x, 0), fd, atol=1e-7)  # the sampler applies the scale
     assert torch.equal(
         guide(x, 0)[..., 3], torch.zeros(2, 8, dtype=torch.float64)
     )  # the gripper does not move the hand

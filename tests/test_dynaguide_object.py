@@ -30,7 +30,7 @@ def history(proprio):
     return {"image": np.zeros((len(p), 2, 4, 4, 3), np.uint8), "agent_pos": np.stack([p * 0 - 9, p], axis=1)}
 
 
-def test_the_guide_is_scale_times_the_gradient_of_eq2_at_the_latest_observation():
+def test_the_guide_is_the_gradient_of_eq2_at_the_latest_observation_with_the_configs_scale():
     dyn = LinearDynamics()
     goals = GoalSet(torch.tensor([[[1.0, 0.0]]]), sigma=0.5)
     dynaguide = DynaGuide(dyn, goals, GuidanceConfig(scale=3.0))
@@ -39,7 +39,7 @@ def test_the_guide_is_scale_times_the_gradient_of_eq2_at_the_latest_observation(
     grad = dynaguide(obs)(x, t=10)
     # the same objective written by hand, on the latest step (not the older -9 one)
     reference = ObjectiveGuide(dynamics_objective(dyn, torch.tensor([[[0.0, 0.0]], [[2.0, 2.0]]]), goals), 3.0)(x, 10)
-    assert torch.allclose(grad, reference)
+    assert torch.allclose(grad, reference) and dynaguide(obs).scale == 3.0
     assert not torch.allclose(grad, torch.zeros_like(grad))
 
 

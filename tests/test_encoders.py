@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -21,7 +22,7 @@ from dynaguide.encoders import (
     to_uint8_images,
     train_autoencoder,
 )
-from dynaguide.encoders.autoencoder import TRAINING_STATE, training_dir
+from dynaguide.encoders.autoencoder import AUTOENCODER_TRAINING, TRAINING_STATE, training_dir
 
 transformers = pytest.importorskip("transformers")
 from transformers import Dinov2Config, Dinov2WithRegistersConfig  # noqa: E402
@@ -257,9 +258,8 @@ def test_autoencoder_trains_and_reconstruction_improves(tmp_path):
     x = to_model_images(held_out)
     mse_before = float(((untrained.reconstruct(held_out) - x) ** 2).mean())
 
-    result = train_autoencoder(
-        train, TINY_AE, steps=120, batch_size=16, out_dir=tmp_path / "ae", seed=0, checkpoint_every=50, progress=False
-    )
+    training = replace(AUTOENCODER_TRAINING, steps=120, batch_size=16, seed=0, checkpoint_every=50)
+    result = train_autoencoder(TINY_AE, train, training, tmp_path / "ae", progress=False)
     assert result.start_step == 0 and result.step == 120 and len(result.losses) == 120
     first, last = np.mean(result.losses[:10]), np.mean(result.losses[-10:])
     assert last < first / 3, (first, last)
@@ -286,38 +286,40 @@ def test_autoencoder_trains_and_reconstruction_improves(tmp_path):
 
 def test_autoencoder_resume_continues_from_the_saved_step(tmp_path):
     images = squares(64, seed=2)
-    kw = dict(batch_size=8, seed=3, checkpoint_every=10, progress=False)
-    straight = train_autoencoder(images, TINY_AE, steps=30, out_dir=tmp_path / "straight", **kw)
+    training = lambda steps: replace(AUTOENCODER_TRAINING, steps=steps, batch_size=8, seed=3, checkpoint_every=10)
+    straight = train_autoencoder(TINY_AE, images, training(30), tmp_path / "straight", progress=False)
 
-    first = train_autoencoder(images, TINY_AE, steps=20, out_dir=tmp_path / "run", **kw)
+    first = train_autoencoder(TINY_AE, images, training(20), tmp_path / "run", progress=False)
     assert first.step == 20 and (training_dir(tmp_path / "run") / TRAINING_STATE).is_file()
     assert not (tmp_path / "run" / TRAINING_STATE).exists()  # the state is kept out of the artifact
-    resumed = train_autoencoder(images, TINY_AE, steps=30, out_dir=tmp_path / "run", resume=True, **kw)
+    resumed = train_autoencoder(TINY_AE, images, training(30), tmp_path / "run", resume=True, progress=False)
     assert resumed.start_step == 20 and resumed.step == 30 and len(resumed.losses) == 30
     # weights, optimiser moments and batch order are restored: identical to the uninterrupted run
     np.testing.assert_allclose(resumed.losses, straight.losses, rtol=1e-5, atol=1e-7)
     for (name, a), b in zip(resumed.encoder.state_dict().items(), straight.encoder.state_dict().values()):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-6, msg=name)
 
-    again = train_autoencoder(images, TINY_AE, steps=30, out_dir=tmp_path / "run", resume=True, **kw)
+    again = train_autoencoder(TINY_AE, images, training(30), tmp_path / "run", resume=True, progress=False)
     assert again.start_step == 30 and again.step == 30  # finished run: nothing to do
-    fresh = train_autoencoder(images, TINY_AE, steps=5, out_dir=tmp_path / "run", resume=False, **kw)
+    fresh = train_autoencoder(TINY_AE, images, training(5), tmp_path / "run", resume=False, progress=False)
     assert fresh.start_step == 0 and fresh.step == 5
 
     other = AutoencoderConfig(image_size=32, downsample=4, base_channels=8, max_channels=32, latent_channels=4)
     with pytest.raises(ValueError, match="different AutoencoderConfig"):
-        train_autoencoder(images, other, steps=10, out_dir=tmp_path / "run", resume=True, **kw)
+        train_autoencoder(other, images, training(10), tmp_path / "run", resume=True, progress=False)
 
 
 def test_autoencoder_resizes_input_and_validates_training_data(tmp_path):
     enc = AutoencoderEncoder.from_config(TINY_AE)
     assert enc(squares(2, size=48)).shape == (2, 64, 8)  # 48 px frames resized to 32
-    result = train_autoencoder(squares(8, size=48), TINY_AE, steps=2, batch_size=4, progress=False)
+    result = train_autoencoder(
+        TINY_AE, squares(8, size=48), replace(AUTOENCODER_TRAINING, steps=2, batch_size=4), progress=False
+    )
     assert result.path is None and result.step == 2
     with pytest.raises(ValueError, match="uint8 numpy array"):
-        train_autoencoder(squares(8).astype(np.float32), TINY_AE, steps=1)
+        train_autoencoder(TINY_AE, squares(8).astype(np.float32), replace(AUTOENCODER_TRAINING, steps=1))
     with pytest.raises(ValueError, match="channel-last"):
-        train_autoencoder(np.zeros((4, 3, 32, 32), np.uint8), TINY_AE, steps=1)
+        train_autoencoder(TINY_AE, np.zeros((4, 3, 32, 32), np.uint8), replace(AUTOENCODER_TRAINING, steps=1))
     with pytest.raises(ValueError, match=r"\(B, 64, 8\)"):
         enc.decode(torch.zeros(2, 10, 8))
 

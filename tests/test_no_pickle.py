@@ -101,11 +101,12 @@ def test_train_encoder_resume_refuses_payload_states(payload, tmp_path, capsys):
     state_dir.mkdir()
     (state_dir / STATE_FILE).write_bytes(blob)
     from dynaguide.encoders.autoencoder import AutoencoderConfig, train_autoencoder
+    from dynaguide.training import TrainConfig
 
     images = np.zeros((4, 16, 16, 3), np.uint8)
     cfg = AutoencoderConfig(image_size=16, downsample=4, base_channels=4, max_channels=8, latent_channels=2)
     _refused(
-        lambda: train_autoencoder(images, cfg, 1, 2, out_dir=tmp_path / "enc2", progress=False),
+        lambda: train_autoencoder(cfg, images, TrainConfig(steps=1, batch_size=2), tmp_path / "enc2", progress=False),
         marker,
         "not a readable training state|No artifact",
     )

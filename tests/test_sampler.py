@@ -150,6 +150,28 @@ def test_trace_records_every_step_and_repeat():
     assert torch.allclose(s.eps_guided, expected)
 
 
+def test_eq3_is_assembled_in_the_sampler_from_the_guides_gradient_and_scale():
+    class ConstantGuide:  # ∇d = 1 everywhere, s = 2.5
+        scale = 2.5
+
+        def __call__(self, x_t, t):
+            return torch.ones_like(x_t)
+
+    sch, trace = ddim(), Trace()
+    guided_sample(
+        gaussian_denoiser(sch),
+        sch,
+        torch.randn(3, 2, 1),
+        guide=ConstantGuide(),
+        config=SamplerConfig(5, 1),
+        trace=trace,
+    )
+    for s in trace.steps:
+        ab = float(sch.alphas_cumprod[s.t])
+        torch.testing.assert_close(s.grad, torch.full_like(s.eps, 2.5))  # s·∇d
+        torch.testing.assert_close(s.eps_guided, s.eps - 2.5 * math.sqrt(1 - ab))  # ε̂ = ε − s·sqrt(1 − ᾱ_t)·∇d
+
+
 def test_nonfinite_guidance_never_returns_nans():
     sch = ddim()
     bad = ObjectiveGuide(lambda a: a.sum((1, 2)) * float("nan"), scale=1.0)

@@ -39,7 +39,7 @@ def sample_chunk(
         scheduler: a diffusers DDPMScheduler or DDIMScheduler (its state is reset by ``set_timesteps``).
         cond: passed to the denoiser unchanged (e.g. a global conditioning vector).
         shape: chunk shape; ignored when ``noise`` is given (its shape must then equal ``shape``).
-        guide: ``guide(x_t, t) -> scale·∇d``; None samples unguided.
+        guide: ``guide(x_t, t) -> ∇d`` with a ``scale`` (the sampler applies it); None samples unguided.
         sampler_config: K, M and mode; defaults to ``SamplerConfig()`` (10 levels, 1 repeat).
         noise: the prior x_T; drawn from N(0, I) with ``generator`` when None.
     """

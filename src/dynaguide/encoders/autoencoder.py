@@ -236,42 +236,59 @@ def _prepare_images(images_uint8: np.ndarray, size: int, chunk: int = 512) -> to
     return torch.cat(out)
 
 
+# Adam at a constant rate (no weight decay, EMA or clipping): a resumed or extended run is step-for-step
+# the run it continues. Callers replace steps / batch_size / lr / seed (``dataclasses.replace``).
+AUTOENCODER_TRAINING = TrainConfig(
+    steps=2000,
+    batch_size=16,
+    lr=2e-3,
+    schedule="constant",
+    weight_decay=0.0,
+    warmup_steps=0,
+    grad_clip=0.0,
+    ema_decay=None,
+    checkpoint_every=100,
+    log_every=1,
+)
+
+
 def train_autoencoder(
-    images_uint8: np.ndarray,
     config: AutoencoderConfig,
-    steps: int,
-    batch_size: int = 16,
+    images_uint8: np.ndarray,
+    train_config: TrainConfig = AUTOENCODER_TRAINING,
     out_dir: str | os.PathLike | None = None,
-    seed: int = 0,
     resume: bool = True,
+    progress: bool = True,
     *,
-    lr: float = 2e-3,
     latent_l2: float = 0.0,
-    checkpoint_every: int = 100,
     data_fingerprint: str | None = None,
     device: str | torch.device = "cpu",
-    progress: bool = True,
 ) -> AutoencoderTrainResult:
-    """Train the autoencoder on uint8 frames ``(N, H, W, 3)`` for ``steps`` total optimiser steps.
+    """Train the autoencoder on uint8 frames ``(N, H, W, 3)`` for ``train_config.steps`` optimiser steps in total.
 
+    The trainers' shape (``train_policy``, ``train_dynamics``): config, data, :class:`TrainConfig`, out_dir.
     Loss per batch: ``MSE(decode(encode(x)), x) + latent_l2 * mean(z²)``; the optional latent L2 keeps
     the latent scale bounded (distances in Eq. 2 are measured in it). Batches are drawn uniformly with
-    a generator seeded by ``seed``. With ``out_dir``, an artifact (loadable by ``load_encoder``) and,
-    in :func:`training_dir`, a resumable state are written every ``checkpoint_every`` steps and at the end; with ``resume``
-    a run continues from the saved step (``steps`` is the total, so re-running a finished command is
-    a no-op). ``resume=False`` starts over and overwrites.
+    a generator seeded by ``train_config.seed``. With ``out_dir``, an artifact (loadable by ``load_encoder``)
+    and, in :func:`training_dir`, a resumable state are written every ``checkpoint_every`` steps and at the
+    end; with ``resume`` a run continues from the saved step (``steps`` is the total, so re-running a
+    finished command is a no-op). ``resume=False`` starts over and overwrites.
     """
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
-        raise ValueError(f"steps must be a non-negative int, got {steps!r}.")
-    if isinstance(batch_size, bool) or not isinstance(batch_size, int) or batch_size <= 0:
-        raise ValueError(f"batch_size must be a positive int, got {batch_size!r}.")
-    if isinstance(checkpoint_every, bool) or not isinstance(checkpoint_every, int) or checkpoint_every <= 0:
-        raise ValueError(f"checkpoint_every must be a positive int, got {checkpoint_every!r}.")
-    for name, value in (("lr", lr), ("latent_l2", latent_l2)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
-            raise ValueError(f"{name} must be a finite number >= 0, got {value!r}.")
     if not isinstance(config, AutoencoderConfig):
         raise TypeError(f"config must be an AutoencoderConfig, got {type(config).__name__}.")
+    if not isinstance(train_config, TrainConfig):
+        raise TypeError(
+            f"train_config must be a TrainConfig (e.g. dataclasses.replace(AUTOENCODER_TRAINING, steps=...)), "
+            f"got {type(train_config).__name__}."
+        )
+    if (
+        isinstance(latent_l2, bool)
+        or not isinstance(latent_l2, (int, float))
+        or not math.isfinite(latent_l2)
+        or latent_l2 < 0
+    ):
+        raise ValueError(f"latent_l2 must be a finite number >= 0, got {latent_l2!r}.")
+    steps, batch_size, seed = train_config.steps, train_config.batch_size, train_config.seed
     data = _prepare_images(images_uint8, config.image_size)  # uint8 (N, S, S, 3)
 
     with torch.random.fork_rng(devices=[]), torch.no_grad():  # seeded init, caller's RNG untouched
@@ -306,21 +323,6 @@ def train_autoencoder(
         extra = {"step": info["step"], "seed": seed, "final_loss": info["history"]["loss"][-1]}
         save_artifact(out_path, artifact_kind("autoencoder"), m.config, m.state_dict(), data_fingerprint, extra)
 
-    # Adam at a constant rate (weight decay 0, no EMA, no clipping): a resumed or extended run is
-    # step-for-step the run it continues.
-    train_config = TrainConfig(
-        steps=steps,
-        batch_size=batch_size,
-        lr=lr,
-        schedule="constant",
-        weight_decay=0.0,
-        warmup_steps=0,
-        grad_clip=0.0,
-        ema_decay=None,
-        checkpoint_every=checkpoint_every,
-        log_every=1,
-        seed=seed,
-    )
     try:
         history = train(
             model, loss_fn, sample, train_config, state_dir, save, resume, progress, desc="train autoencoder"

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 
 import numpy as np
@@ -103,7 +104,7 @@ def load_frames(path: str, obs_key: str, every: int = 1, max_images: int | None 
 
 def cmd_train_encoder(args: argparse.Namespace) -> int:
     from dynaguide.data.store import dataset_fingerprint
-    from dynaguide.encoders.autoencoder import AutoencoderConfig, train_autoencoder
+    from dynaguide.encoders.autoencoder import AUTOENCODER_TRAINING, AutoencoderConfig, train_autoencoder
 
     from dynaguide.outdir import check_out_dir
 
@@ -128,17 +129,21 @@ def cmd_train_encoder(args: argparse.Namespace) -> int:
         latent_channels=args.latent_channels,
     )
     print(f"training autoencoder on {len(images)} frames of '{args.obs_key}' from {args.data} -> {args.out}")
-    result = train_autoencoder(
-        images,
-        config,
+    training = dataclasses.replace(
+        AUTOENCODER_TRAINING,
         steps=args.steps,
         batch_size=args.batch_size,
-        out_dir=args.out,
-        seed=args.seed,
-        resume=not args.overwrite,
         lr=args.lr,
-        latent_l2=args.latent_l2,
         checkpoint_every=args.checkpoint_every,
+        seed=args.seed,
+    )
+    result = train_autoencoder(
+        config,
+        images,
+        training,
+        args.out,
+        resume=not args.overwrite,
+        latent_l2=args.latent_l2,
         data_fingerprint=dataset_fingerprint(args.data),
     )
     tail = result.losses[-20:]

@@ -1,4 +1,4 @@
-"""The method: goal sets and the Eq. 2 metric, guides (scale·∇d), the guided sampler (Eq. 3, Alg. 1), and
+"""The method: goal sets and the Eq. 2 metric, guides (∇d and its scale), the guided sampler (Eq. 3, Alg. 1), and
 ``DynaGuide``, the object that puts them together for a dynamics model and a goal set.
 
 Depends on torch and diffusers schedulers only.

@@ -2,7 +2,7 @@
 
     dynaguide = DynaGuide(dynamics, goals, GuidanceConfig(scale=1.5))
     guide     = dynaguide(obs)                  # once per chunk: φ(o_t) and h's action-free context
-    grad      = guide(x_t, t)                   # each guided call: s · ∇_{x_t} d(h(context, x_t))   (Eq. 2, guide.py)
+    grad      = guide(x_t, t)                   # each guided call: ∇_{x_t} d(h(context, x_t))   (Eq. 2, guide.py)
     chunk     = guided_sample(denoiser, scheduler, noise, cond, guide,
                               dynaguide.sampler_config(K))   # ε̂ = ε − s·sqrt(1−ᾱ_t)·∇d, M repeats (Eq. 3, Alg. 1)
 
@@ -173,7 +173,7 @@ class DynaGuide:
         return latest_context(self.dynamics, obs, self.image_key, self.proprio_key, self.history)
 
     def __call__(self, obs: Mapping[str, Any]) -> ObjectiveGuide:
-        """The guide for the chunk sampled at ``obs``: ``x_t -> s · ∇_{x_t} Eq. 2(h(context, x_t))``."""
+        """The guide for the chunk sampled at ``obs``: ``x_t -> ∇_{x_t} Eq. 2(h(context, x_t))``, scale s."""
         objective = dynamics_objective(self.dynamics, self.context(obs), self.goal_set(obs))
         return ObjectiveGuide(objective, self.config.scale, action_transform=self.action_transform)
 

@@ -1,7 +1,7 @@
-"""Guides: turn a differentiable objective of the noisy action chunk into ``scale · ∇_a d``.
+"""Guides: the gradient ``∇_{x_t} d`` of a differentiable objective of the noisy action chunk, and its scale s.
 
-A guide is any callable ``guide(x_t, t) -> gradient`` with the shape of ``x_t``; the sampler
-(``sampler.py``) plugs it into Eq. 3. :class:`ObjectiveGuide` differentiates an arbitrary scalar-
+A guide is any callable ``guide(x_t, t) -> ∇d`` with the shape of ``x_t`` and a ``scale`` attribute;
+the sampler (``sampler.py``) assembles Eq. 3 from both, ε̂ = ε − s·sqrt(1 − ᾱ_t)·∇d. :class:`ObjectiveGuide` differentiates an arbitrary scalar-
 per-sample objective (a classifier's weighted log-probabilities, a quadratic, a position target);
 :func:`dynamics_objective` builds DynaGuide's objective, d(a) = GoalSet.score(h(context, a)), from a
 dynamics model whose observation-only context was computed once for the current observation.
@@ -18,7 +18,7 @@ Objective = Callable[[torch.Tensor], torch.Tensor]  # actions (B, H, A) -> score
 
 
 class Guide(Protocol):
-    scale: float
+    scale: float  # s of Eq. 3, applied by the sampler (0: the sampler never calls the guide)
 
     def __call__(self, x_t: torch.Tensor, t: int) -> torch.Tensor: ...
 
@@ -40,14 +40,14 @@ def check_scale(scale: Any) -> float:
 
 
 class ObjectiveGuide:
-    """``scale · ∇_{x_t} d(transform(x_t))`` for every sample of a batch at once.
+    """``∇_{x_t} d(transform(x_t))`` for every sample of a batch at once, with the scale s the sampler applies.
 
     Samples do not interact inside ``objective`` (it must not mix the batch, e.g. no BatchNorm in
     train mode), so the gradient of ``d.sum()`` is exactly the per-sample gradient for any batch.
 
     Args:
         objective: maps a batch of chunks ``(B, H, A)`` to scores ``(B,)``.
-        scale: guidance scale s of Eq. 3; 0 disables the guide (the sampler then never calls it).
+        scale: guidance scale s of Eq. 3, applied by the sampler; 0 disables the guide (it is then never called).
         action_transform: optional differentiable map from the sampler's action space to the one
             the objective expects (e.g. un-normalisation, or slicing the executed window).
     """
@@ -77,7 +77,7 @@ class ObjectiveGuide:
                     f"got {tuple(d.shape)}."
                 )
             (grad,) = torch.autograd.grad(d.sum(), x)
-        return self.scale * grad
+        return grad
 
 
 def dynamics_objective(dynamics: Any, context: Any, goals: "GoalSet") -> Objective:  # noqa: F821

@@ -3,7 +3,7 @@
 At every denoising level t (read from ``scheduler.timesteps``, never computed as t − T/N):
 
     ε      = f(x_t, t, cond)                               (denoiser, no autograd)
-    ε̂      = ε − s · sqrt(1 − ᾱ_t) · ∇_{x_t} d(x_t)        (Eq. 3; the guide returns s·∇d)
+    ε̂      = ε − s · sqrt(1 − ᾱ_t) · ∇_{x_t} d(x_t)        (Eq. 3; the guide returns ∇d, s is guide.scale)
     x_{t'} = scheduler.step(ε̂, t, x_t)                      (unchanged scheduler update)
 
 Algorithm 1 repeats the guided step M times per level ("stochastic sampling"). Modes:
@@ -185,7 +185,7 @@ def _guided_output(denoiser, x, t, t_batch, cond, guide, alpha_t, prediction_typ
     eps = to_epsilon(output, x, alpha_t, prediction_type)
     if guide is None:
         return output, eps, eps, None
-    grad = guide(x, t).detach()
+    grad = guide.scale * guide(x, t).detach()  # s·∇d: the guide returns ∇d
     if grad.shape != x.shape:
         raise ValueError(f"the guide returned shape {tuple(grad.shape)} for a chunk of shape {tuple(x.shape)}.")
     bad = ~torch.isfinite(grad.flatten(1)).all(1)

@@ -82,7 +82,7 @@ def windows(
 def train_encoder(cfg: PlayTablePipelineConfig, progress: bool = True):
     """The encoder stage: train the autoencoder on the training frames, or (kind "dino") save the
     local DINOv2 weights as the root's encoder artifact (frozen: nothing to train)."""
-    from ...encoders.autoencoder import AutoencoderConfig, train_autoencoder
+    from ...encoders.autoencoder import AUTOENCODER_TRAINING, AutoencoderConfig, train_autoencoder
 
     e = cfg.encoder
     if e.kind == "dino":
@@ -98,17 +98,21 @@ def train_encoder(cfg: PlayTablePipelineConfig, progress: bool = True):
         latent_channels=e.latent_channels,
     )
     frames = windows(cfg).load()["image"]
-    train_autoencoder(
-        frames,
-        config,
-        e.steps,
+    training = dataclasses.replace(
+        AUTOENCODER_TRAINING,
+        steps=e.steps,
         batch_size=e.batch_size,
-        out_dir=cfg.path("encoder"),
-        seed=cfg.seed,
         lr=e.lr,
         checkpoint_every=max(1, min(500, e.steps)),
-        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
+        seed=cfg.seed,
+    )
+    train_autoencoder(
+        config,
+        frames,
+        training,
+        cfg.path("encoder"),
         progress=progress,
+        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
     )
     return load_encoder(cfg)
 

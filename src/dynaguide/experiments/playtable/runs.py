@@ -14,6 +14,7 @@ import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import torch
@@ -22,6 +23,7 @@ from ...dynamics.encoded import EncodedDynamics
 from ...envs.playtable.config import BEHAVIOURS
 from ...guidance import DynaGuide, GoalSet, GuidanceConfig, SamplerConfig, latest_context
 from ...baselines.gc import GOAL_POLICIES
+from ...baselines.position import PositionConfig
 from .config import METHODS
 from .pipeline import FEATURE_KEY, GOAL_KINDS, PlayTableModels, env_config, image_features
 
@@ -165,77 +167,107 @@ def goal_features(
     return GoalSet(flat(latents.positives), flat(latents.negatives))
 
 
-def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint_outcome: bool = False):
-    """The ChunkPolicy of ``run``; the baselines come from ``dynaguide.baselines`` by name."""
-    from ...baselines import PositionConfig, build_method
+def _sampler(models: PlayTableModels, run: PlayTableRun) -> SamplerConfig:
+    return SamplerConfig(run.num_inference_steps or models.policy.config.num_inference_steps, run.repeats, run.mode)
 
-    painter = None
-    dynamics = EncodedDynamics(models.encoder, models.dynamics) if models.dynamics is not None else None
-    if run.method in ("dynaguide", "rank") and dynamics is None:
+
+def _dynamics(models: PlayTableModels, run: PlayTableRun) -> EncodedDynamics:
+    if models.dynamics is None:
         raise FileNotFoundError(f"{run.method} needs the dynamics model: run `dynaguide playtable-train` first.")
-    if paint_outcome and dynamics is not None and hasattr(models.encoder, "decode_uint8"):  # DINOv2 has no decoder
+    return EncodedDynamics(models.encoder, models.dynamics)
 
-        def painter(obs_history, chunk):
-            with torch.no_grad():
-                return models.encoder.decode_uint8(dynamics.predict(latest_context(dynamics, obs_history), chunk))
 
-    transform = obs_transform(models)
-    if run.method == "dynaguide":  # K, M and the mode from its GuidanceConfig
-        dynaguide = DynaGuide(
-            dynamics,
-            goal_set(models, run.seek, run.avoid, run.sigma, run.goals_per_behaviour, run.goal_kind),
-            GuidanceConfig(
-                run.scale, run.sigma, repeats=run.repeats, mode=run.mode, num_inference_steps=run.num_inference_steps
-            ),
-        )
-        return build_method(
-            "dynaguide",
-            policy=models.policy,
-            dynaguide=dynaguide,
-            outcome_image=painter,
-            obs_transform=transform,
-            seed=seed,
-        )
-    sampler = SamplerConfig(run.num_inference_steps or models.policy.config.num_inference_steps, run.repeats, run.mode)
-    knobs = dict(sampler_config=sampler, obs_transform=transform, seed=seed)
-    if run.method in GOAL_POLICIES:
-        policy = getattr(models, GOAL_POLICIES[run.method])
-        if policy is None:
-            raise FileNotFoundError(
-                f"{run.method} needs the goal-conditioned policy: `dynaguide playtable-train "
-                f"--stages {GOAL_POLICIES[run.method]}`."
-            )
-        extra = {"scale": run.scale} if run.method == "cfg" else {}
-        cap = CFG_GOALS_PER_BEHAVIOUR if run.method == "cfg" else None  # gc draws one goal: no cost to cap
-        cap = run.goals_per_behaviour or cap
-        goals = goal_features(models, run.seek, run.avoid, cap, run.goal_kind)
-        return build_method(run.method, policy=policy, goals=goals, **extra, **knobs)
-    if run.method == "rank":
-        return build_method(
-            "rank",
-            policy=models.policy,
-            dynamics=dynamics,
-            goals=goal_set(models, run.seek, run.avoid, run.sigma, run.goals_per_behaviour, run.goal_kind),
-            num_samples=run.num_samples,
-            **knobs,
-        )
-    if run.method == "itps":
-        from ...envs.playtable.targets import InteractionPoints
+def _latent_goals(models: PlayTableModels, run: PlayTableRun) -> GoalSet:
+    return goal_set(models, run.seek, run.avoid, run.sigma, run.goals_per_behaviour, run.goal_kind)
 
-        points, target = InteractionPoints(env_config(models.config)), run.seek[0]
-        return build_method(
-            "itps",
-            policy=models.policy,
-            start_fn=lambda o: o["agent_pos"][:, -1, :3],
-            target_fn=lambda o: points(o["state"][:, -1], target),
-            # the executed part of the chunk: where the hand is when the next chunk is planned
-            position=PositionConfig.playtable(
-                env_config(models.config).action_scale, steps=models.policy.config.n_action_steps
-            ),
-            scale=run.scale,
-            **knobs,
+
+def _base_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
+    return dict(policy=models.policy, sampler_config=_sampler(models, run))
+
+
+def _dynaguide_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
+    config = GuidanceConfig(
+        run.scale, run.sigma, repeats=run.repeats, mode=run.mode, num_inference_steps=run.num_inference_steps
+    )  # K, M and the mode come from it
+    return dict(policy=models.policy, dynaguide=DynaGuide(_dynamics(models, run), _latent_goals(models, run), config))
+
+
+def _rank_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
+    return dict(
+        policy=models.policy,
+        dynamics=_dynamics(models, run),
+        goals=_latent_goals(models, run),
+        num_samples=run.num_samples,
+        sampler_config=_sampler(models, run),
+    )
+
+
+def _goal_policy_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
+    policy = getattr(models, GOAL_POLICIES[run.method])
+    if policy is None:
+        raise FileNotFoundError(
+            f"{run.method} needs the goal-conditioned policy: `dynaguide playtable-train "
+            f"--stages {GOAL_POLICIES[run.method]}`."
         )
-    return build_method("base", policy=models.policy, outcome_image=painter, **knobs)
+    extra = {"scale": run.scale} if run.method == "cfg" else {}
+    cap = CFG_GOALS_PER_BEHAVIOUR if run.method == "cfg" else None  # gc draws one goal: no cost to cap
+    goals = goal_features(models, run.seek, run.avoid, run.goals_per_behaviour or cap, run.goal_kind)
+    return dict(policy=policy, goals=goals, sampler_config=_sampler(models, run), **extra)
+
+
+def _itps_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
+    from ...envs.playtable.targets import InteractionPoints
+
+    points, target = InteractionPoints(env_config(models.config)), run.seek[0]
+    return dict(
+        policy=models.policy,
+        start_fn=lambda o: o["agent_pos"][:, -1, :3],
+        target_fn=lambda o: points(o["state"][:, -1], target),
+        # the executed part of the chunk: where the hand is when the next chunk is planned
+        position=PositionConfig.playtable(
+            env_config(models.config).action_scale, steps=models.policy.config.n_action_steps
+        ),
+        scale=run.scale,
+        sampler_config=_sampler(models, run),
+    )
+
+
+# what each method needs, gathered from the trained stack (by method name, as ``PlayTableRun.method``)
+METHOD_ARGUMENTS: dict[str, Callable[[PlayTableModels, PlayTableRun], dict]] = {
+    "base": _base_arguments,
+    "dynaguide": _dynaguide_arguments,
+    "rank": _rank_arguments,
+    "gc": _goal_policy_arguments,
+    "gc-her": _goal_policy_arguments,
+    "cfg": _goal_policy_arguments,
+    "itps": _itps_arguments,
+}
+assert set(METHOD_ARGUMENTS) == set(METHODS)
+
+
+def outcome_painter(models: PlayTableModels) -> Callable | None:
+    """``(obs_history, chunk) -> uint8 frames``: the outcome the dynamics model predicts, decoded (None
+    without a dynamics model or a decoder: DINOv2 has none)."""
+    if models.dynamics is None or not hasattr(models.encoder, "decode_uint8"):
+        return None
+    dynamics = EncodedDynamics(models.encoder, models.dynamics)
+
+    def painter(obs_history, chunk):
+        with torch.no_grad():
+            return models.encoder.decode_uint8(dynamics.predict(latest_context(dynamics, obs_history), chunk))
+
+    return painter
+
+
+def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint_outcome: bool = False):
+    """The ChunkPolicy of ``run``: its method's arguments (:data:`METHOD_ARGUMENTS`), the method built by
+    name through ``dynaguide.baselines.build_method``; base and DynaGuide rollouts can show the predicted outcome."""
+    from ...baselines import build_method
+
+    arguments = METHOD_ARGUMENTS[run.method](models, run)
+    if run.method in ("base", "dynaguide"):
+        arguments["outcome_image"] = outcome_painter(models) if paint_outcome else None
+    return build_method(run.method, obs_transform=obs_transform(models), seed=seed, **arguments)
 
 
 def _unnamed(provenance: dict | None) -> str | None:

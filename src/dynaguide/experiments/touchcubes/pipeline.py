@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
@@ -161,18 +162,17 @@ def train_classifier(cfg: ToyConfig, policy: ReferencePolicy, progress: bool = T
 
 
 def train_encoder(cfg: ToyConfig, progress: bool = True):
-    from ...encoders.autoencoder import AutoencoderConfig, train_autoencoder
+    from ...encoders.autoencoder import AUTOENCODER_TRAINING, AutoencoderConfig, train_autoencoder
 
     frames = windows(cfg).load()["image"]
+    training = dataclasses.replace(AUTOENCODER_TRAINING, steps=cfg.encoder_steps, batch_size=32, seed=cfg.seed)
     train_autoencoder(
-        frames,
         AutoencoderConfig(image_size=cfg.image_size),
-        cfg.encoder_steps,
-        batch_size=32,
-        out_dir=cfg.path("encoder"),
-        seed=cfg.seed,
-        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
+        frames,
+        training,
+        cfg.path("encoder"),
         progress=progress,
+        data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
     )
     return load_toy_encoder(cfg)
 

@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from ...baselines.gc import GOAL_POLICIES  # training steps "gc" / "gc_her"; method -> network
+from ...baselines.position import PositionConfig
 from ...dynamics.encoded import EncodedDynamics, load_dynamics_model
 from ...dynamics.modeling_dynamics import LatentDynamicsModel
 from ...baselines.classifier import OutcomeClassifier, load_classifier
@@ -297,72 +298,107 @@ class ToyModels:
         )
 
 
-def make_runner(models: ToyModels, run: ToyRun, seed: int = 0):
-    """The ChunkPolicy of ``run``: the toy's own methods here, the baselines through ``dynaguide.baselines``."""
-    from ...baselines import PositionConfig, build_method
+def _sampler(models: ToyModels, run: ToyRun) -> SamplerConfig:
+    return SamplerConfig(run.num_inference_steps or models.policy.config.num_inference_steps, run.repeats, run.mode)
 
-    sampler = SamplerConfig(run.num_inference_steps or models.policy.config.num_inference_steps, run.repeats, run.mode)
-    knobs = dict(obs_transform=obs_features, to_env_actions=to_env_actions, seed=seed)
-    if run.method == "classifier":
-        factory = classifier_guide_factory(models.classifier, class_weights(run.seek, run.avoid), run.scale)
-        return PolicyRunner(models.policy, factory, sampler, obs_features, to_env_actions, seed=seed)
-    if run.method == "base":
-        return PolicyRunner(models.policy, None, sampler, obs_features, to_env_actions, seed=seed)
-    if run.method == "itps":
-        return build_method(
-            "itps",
-            policy=models.policy,
-            start_fn=lambda o: o["agent_pos"][:, -1],
-            target_fn=square_centre(run.seek[0]),
-            # the executed part of the chunk: its last target is where the agent ends up heading
-            position=PositionConfig.touchcubes(RELATIVE_SCALE, steps=models.policy.config.n_action_steps),
-            scale=run.scale,
-            sampler_config=sampler,
-            **knobs,
-        )
+
+def _goals(models: ToyModels, run: ToyRun):
+    """The run's goal set (or per-env goal source) in the latent of the toy's encoder."""
     if models.encoder is None:
         raise ValueError(
             f"run {run.name!r} needs the toy's encoder (goal images are embedded with it); train it first."
         )
     if run.scene_target is not None:
-        goals = scene_target_goals(models.encoder, run.scene_target, run.sigma)
-    elif run.goals == "heldout":
+        return scene_target_goals(models.encoder, run.scene_target, run.sigma)
+    if run.goals == "heldout":
         if models.goals is None:
             raise ValueError(f"run {run.name!r} needs the held-out goal bank ({GOALS_FILE}); train the toy first.")
-        goals = latent_goal_set(models.goals, run.seek, run.avoid, run.sigma)
-    elif run.goals == "observed":
-        goals = observed_goal_source(models.encoder, run.seek, run.avoid, run.sigma)
-    else:
-        goals = scene_goal_source(models.encoder, run.seek, run.avoid, run.sigma)
-    if run.method in GOAL_POLICIES:
-        policy = getattr(models, GOAL_POLICIES[run.method])
-        if policy is None:
-            raise ValueError(
-                f"run {run.name!r} needs the goal-conditioned policy {GOAL_POLICIES[run.method]!r}: "
-                f"`dynaguide touchcubes-train --steps {GOAL_POLICIES[run.method]}`."
-            )
-        extra = {"scale": run.scale} if run.method == "cfg" else {}
-        return build_method(run.method, policy=policy, goals=goals, sampler_config=sampler, **extra, **knobs)
-    model = EncodedDynamics(models.encoder, models.dynamics)
-    if run.method == "rank":
-        return build_method(
-            "rank",
-            policy=models.policy,
-            dynamics=model,
-            goals=goals,
-            num_samples=run.num_samples,
-            sampler_config=sampler,
-            **knobs,
+        return latent_goal_set(models.goals, run.seek, run.avoid, run.sigma)
+    if run.goals == "observed":
+        return observed_goal_source(models.encoder, run.seek, run.avoid, run.sigma)
+    return scene_goal_source(models.encoder, run.seek, run.avoid, run.sigma)
+
+
+def _base_arguments(models: ToyModels, run: ToyRun) -> dict:
+    return dict(policy=models.policy, sampler_config=_sampler(models, run))
+
+
+def _classifier_arguments(models: ToyModels, run: ToyRun) -> dict:
+    guide = classifier_guide_factory(models.classifier, class_weights(run.seek, run.avoid), run.scale)
+    return dict(policy=models.policy, guide_factory=guide, sampler_config=_sampler(models, run))
+
+
+def _itps_arguments(models: ToyModels, run: ToyRun) -> dict:
+    return dict(
+        policy=models.policy,
+        start_fn=lambda o: o["agent_pos"][:, -1],
+        target_fn=square_centre(run.seek[0]),
+        # the executed part of the chunk: its last target is where the agent ends up heading
+        position=PositionConfig.touchcubes(RELATIVE_SCALE, steps=models.policy.config.n_action_steps),
+        scale=run.scale,
+        sampler_config=_sampler(models, run),
+    )
+
+
+def _goal_policy_arguments(models: ToyModels, run: ToyRun) -> dict:
+    goals = _goals(models, run)
+    policy = getattr(models, GOAL_POLICIES[run.method])
+    if policy is None:
+        raise ValueError(
+            f"run {run.name!r} needs the goal-conditioned policy {GOAL_POLICIES[run.method]!r}: "
+            f"`dynaguide touchcubes-train --steps {GOAL_POLICIES[run.method]}`."
         )
-    # dynaguide
+    extra = {"scale": run.scale} if run.method == "cfg" else {}
+    return dict(policy=policy, goals=goals, sampler_config=_sampler(models, run), **extra)
+
+
+def _rank_arguments(models: ToyModels, run: ToyRun) -> dict:
+    goals = _goals(models, run)
+    return dict(
+        policy=models.policy,
+        dynamics=EncodedDynamics(models.encoder, models.dynamics),
+        goals=goals,
+        num_samples=run.num_samples,
+        sampler_config=_sampler(models, run),
+    )
+
+
+def _dynaguide_arguments(models: ToyModels, run: ToyRun) -> dict:
+    goals = _goals(models, run)
     config = GuidanceConfig(
         run.scale, run.sigma, repeats=run.repeats, mode=run.mode, num_inference_steps=run.num_inference_steps
     )
-    dynaguide = DynaGuide(model, goals, config)
+    dynaguide = DynaGuide(EncodedDynamics(models.encoder, models.dynamics), goals, config)  # K, M, mode from it
     painter = None
     if hasattr(models.encoder, "decode_uint8"):  # the predicted outcome, decoded, shown beside the rollouts
         painter = lambda obs_history, chunk: models.encoder.decode_uint8(dynaguide.predict_outcome(obs_history, chunk))
-    return build_method("dynaguide", policy=models.policy, dynaguide=dynaguide, outcome_image=painter, **knobs)
+    return dict(policy=models.policy, dynaguide=dynaguide, outcome_image=painter)
+
+
+# what each method needs, gathered from the trained models (by method name, as ``ToyRun.method``)
+METHOD_ARGUMENTS: dict[str, Callable[[ToyModels, ToyRun], dict]] = {
+    "base": _base_arguments,
+    "classifier": _classifier_arguments,
+    "itps": _itps_arguments,
+    "gc": _goal_policy_arguments,
+    "gc-her": _goal_policy_arguments,
+    "cfg": _goal_policy_arguments,
+    "rank": _rank_arguments,
+    "dynaguide": _dynaguide_arguments,
+}
+assert set(METHOD_ARGUMENTS) == set(TOY_METHODS)
+
+
+def make_runner(models: ToyModels, run: ToyRun, seed: int = 0):
+    """The ChunkPolicy of ``run``: its method's arguments (:data:`METHOD_ARGUMENTS`), the method built by
+    name through ``dynaguide.baselines.build_method`` — the toy's classifier guidance is a PolicyRunner."""
+    from ...baselines import build_method
+
+    arguments = METHOD_ARGUMENTS[run.method](models, run)
+    knobs = dict(obs_transform=obs_features, to_env_actions=to_env_actions, seed=seed)
+    if run.method == "classifier":  # the toy's own method: a guide factory under the plain runner
+        return PolicyRunner(guide_factory=arguments.pop("guide_factory"), **arguments, **knobs)
+    return build_method(run.method, **arguments, **knobs)
 
 
 def evaluate(
