@@ -240,6 +240,11 @@ def run_settings(run: Any, later_knobs: dict[str, Any] | None = None) -> dict:
     return d
 
 
+def run_sampler(run: Any, policy: Any) -> SamplerConfig:
+    """A run record's sampler settings (K, M, mode) for ``policy``: K is the policy's own unless the run sets it."""
+    return SamplerConfig(run.num_inference_steps or policy.config.num_inference_steps, run.repeats, run.mode)
+
+
 def build_method(name: str, **kwargs: Any):
     """The ChunkPolicy of method ``name`` (see ``METHODS``); errors name what is missing or unknown."""
     if name not in METHODS:
@@ -264,6 +269,7 @@ __all__ = [
     "METHODS",
     "Method",
     "build_method",
+    "run_sampler",
     "SINGLE_TARGET",
     "check_run_knobs",
     "run_settings",

@@ -21,9 +21,9 @@ import torch
 
 from ...dynamics.encoded import EncodedDynamics
 from ...envs.playtable.config import BEHAVIOURS
-from ...guidance import DynaGuide, GoalSet, GuidanceConfig, SamplerConfig, latest_context
+from ...guidance import DynaGuide, GoalSet, GuidanceConfig, latest_context
 from ...baselines.gc import GOAL_POLICIES
-from ...baselines.position import PositionConfig
+from ...baselines import PositionConfig, run_sampler
 from .config import METHODS
 from .pipeline import FEATURE_KEY, GOAL_KINDS, PlayTableModels, env_config, image_features
 
@@ -167,10 +167,6 @@ def goal_features(
     return GoalSet(flat(latents.positives), flat(latents.negatives))
 
 
-def _sampler(models: PlayTableModels, run: PlayTableRun) -> SamplerConfig:
-    return SamplerConfig(run.num_inference_steps or models.policy.config.num_inference_steps, run.repeats, run.mode)
-
-
 def _dynamics(models: PlayTableModels, run: PlayTableRun) -> EncodedDynamics:
     if models.dynamics is None:
         raise FileNotFoundError(f"{run.method} needs the dynamics model: run `dynaguide playtable-train` first.")
@@ -182,7 +178,7 @@ def _latent_goals(models: PlayTableModels, run: PlayTableRun) -> GoalSet:
 
 
 def _base_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
-    return dict(policy=models.policy, sampler_config=_sampler(models, run))
+    return dict(policy=models.policy, sampler_config=run_sampler(run, models.policy))
 
 
 def _dynaguide_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
@@ -198,7 +194,7 @@ def _rank_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
         dynamics=_dynamics(models, run),
         goals=_latent_goals(models, run),
         num_samples=run.num_samples,
-        sampler_config=_sampler(models, run),
+        sampler_config=run_sampler(run, models.policy),
     )
 
 
@@ -212,7 +208,7 @@ def _goal_policy_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
     extra = {"scale": run.scale} if run.method == "cfg" else {}
     cap = CFG_GOALS_PER_BEHAVIOUR if run.method == "cfg" else None  # gc draws one goal: no cost to cap
     goals = goal_features(models, run.seek, run.avoid, run.goals_per_behaviour or cap, run.goal_kind)
-    return dict(policy=policy, goals=goals, sampler_config=_sampler(models, run), **extra)
+    return dict(policy=policy, goals=goals, sampler_config=run_sampler(run, models.policy), **extra)
 
 
 def _itps_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
@@ -228,7 +224,7 @@ def _itps_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
             env_config(models.config).action_scale, steps=models.policy.config.n_action_steps
         ),
         scale=run.scale,
-        sampler_config=_sampler(models, run),
+        sampler_config=run_sampler(run, models.policy),
     )
 
 

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from ...baselines.gc import GOAL_POLICIES  # training steps "gc" / "gc_her"; method -> network
-from ...baselines.position import PositionConfig
+from ...baselines import PositionConfig, run_sampler
 from ...dynamics.encoded import EncodedDynamics, load_dynamics_model
 from ...dynamics.modeling_dynamics import LatentDynamicsModel
 from ...baselines.classifier import OutcomeClassifier, load_classifier
@@ -26,7 +26,6 @@ from ...guidance import (
     GoalSet,
     GuidanceConfig,
     ObjectiveGuide,
-    SamplerConfig,
     classifier_objective,
 )
 from ...guidance.goal_bank import FILE as GOALS_FILE, LEGACY_FILE as LEGACY_GOALS_FILE, load_goal_bank
@@ -298,10 +297,6 @@ class ToyModels:
         )
 
 
-def _sampler(models: ToyModels, run: ToyRun) -> SamplerConfig:
-    return SamplerConfig(run.num_inference_steps or models.policy.config.num_inference_steps, run.repeats, run.mode)
-
-
 def _goals(models: ToyModels, run: ToyRun):
     """The run's goal set (or per-env goal source) in the latent of the toy's encoder."""
     if models.encoder is None:
@@ -320,12 +315,12 @@ def _goals(models: ToyModels, run: ToyRun):
 
 
 def _base_arguments(models: ToyModels, run: ToyRun) -> dict:
-    return dict(policy=models.policy, sampler_config=_sampler(models, run))
+    return dict(policy=models.policy, sampler_config=run_sampler(run, models.policy))
 
 
 def _classifier_arguments(models: ToyModels, run: ToyRun) -> dict:
     guide = classifier_guide_factory(models.classifier, class_weights(run.seek, run.avoid), run.scale)
-    return dict(policy=models.policy, guide_factory=guide, sampler_config=_sampler(models, run))
+    return dict(policy=models.policy, guide_factory=guide, sampler_config=run_sampler(run, models.policy))
 
 
 def _itps_arguments(models: ToyModels, run: ToyRun) -> dict:
@@ -336,7 +331,7 @@ def _itps_arguments(models: ToyModels, run: ToyRun) -> dict:
         # the executed part of the chunk: its last target is where the agent ends up heading
         position=PositionConfig.touchcubes(RELATIVE_SCALE, steps=models.policy.config.n_action_steps),
         scale=run.scale,
-        sampler_config=_sampler(models, run),
+        sampler_config=run_sampler(run, models.policy),
     )
 
 
@@ -349,7 +344,7 @@ def _goal_policy_arguments(models: ToyModels, run: ToyRun) -> dict:
             f"`dynaguide touchcubes-train --steps {GOAL_POLICIES[run.method]}`."
         )
     extra = {"scale": run.scale} if run.method == "cfg" else {}
-    return dict(policy=policy, goals=goals, sampler_config=_sampler(models, run), **extra)
+    return dict(policy=policy, goals=goals, sampler_config=run_sampler(run, models.policy), **extra)
 
 
 def _rank_arguments(models: ToyModels, run: ToyRun) -> dict:
@@ -359,7 +354,7 @@ def _rank_arguments(models: ToyModels, run: ToyRun) -> dict:
         dynamics=EncodedDynamics(models.encoder, models.dynamics),
         goals=goals,
         num_samples=run.num_samples,
-        sampler_config=_sampler(models, run),
+        sampler_config=run_sampler(run, models.policy),
     )
 
 
