@@ -492,6 +492,39 @@ def test_underspecified_goals_are_built_and_steer_with_their_own_fingerprint(tin
         PlayTableRun("d", "dynaguide", ("drawer_open",), num_inference_steps=0)
 
 
+def test_ablation_dynamics_models_train_as_stages_and_steer_with_their_own_fingerprint(tiny_root):
+    """`--stages dynamics_no_noise dynamics_full` train the ablations' dynamics models beside the main one; a run
+    names its dynamics model only when it is not the main one (earlier rows keep their provenance)."""
+    from dynaguide.experiments.playtable.runs import PlayTableRun, make_runner
+
+    argv = [
+        "playtable-train",
+        "--root",
+        str(tiny_root),
+        "--tiny",
+        "--quiet",
+        "--stages",
+        "dynamics_no_noise",
+        "dynamics_full",
+    ]
+    assert main(argv) == 0
+    models = P.PlayTableModels.load(tiny_root)
+    assert set(models.dynamics_variants) == {"dynamics_no_noise", "dynamics_full"}
+    assert models.dynamics_of("dynamics_full").config.architecture == "full"
+    assert models.dynamics_of("dynamics_no_noise").config == models.dynamics.config  # same model, other training
+    prints = {stage: models.fingerprints("dynaguide", dynamics=stage)["dynamics"] for stage in P.DYNAMICS_VARIANTS}
+    assert len(set(prints.values())) == 3
+    main_run = PlayTableRun("a", "dynaguide", ("drawer_open",), scale=1.0)
+    ablated = PlayTableRun("b", "dynaguide", ("drawer_open",), scale=1.0, dynamics="dynamics_no_noise")
+    assert "dynamics" not in main_run.settings() and ablated.settings()["dynamics"] == "dynamics_no_noise"
+    for run, stage in ((main_run, "dynamics"), (ablated, "dynamics_no_noise")):
+        assert make_runner(models, run).guide_factory.dynamics.model is models.dynamics_of(stage)
+    rank = PlayTableRun("r", "rank", ("drawer_open",), dynamics="dynamics_full")
+    assert make_runner(models, rank) is not None
+    with pytest.raises(ValueError, match="dynamics must be one of"):
+        PlayTableRun("c", "dynaguide", ("drawer_open",), dynamics="dynamics_big")
+
+
 def test_ablation_report_has_one_line_per_variant_with_its_cost(tiny_root, tmp_path):
     from dynaguide.experiments.playtable import paper
 

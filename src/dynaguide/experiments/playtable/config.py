@@ -22,7 +22,9 @@ STAGES = (
     "dynamics",
     "gc",
     "gc_her",
-)  # the order playtable-train runs them
+    "dynamics_no_noise",
+    "dynamics_full",
+)  # the order playtable-train runs them; the last two: the ablations' dynamics models
 METHODS = ("base", "dynaguide", "rank", "itps", "gc", "gc-her", "cfg")  # what a play-table run can evaluate
 DEFAULT_STAGES = STAGES[:6]  # the DynaGuide stack; "gc" / "gc_her": the goal-conditioned baselines
 

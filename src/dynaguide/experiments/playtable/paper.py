@@ -49,7 +49,8 @@ class Column:
     """A method column: the run's method and fixed knobs; ``tuned`` names the knob chosen on validation.
 
     ``scale`` / ``sigma`` / ``repeats`` / ``goals_per_behaviour`` / ``num_inference_steps``: fixed values
-    that replace the validated ones (the ablations' variants); None keeps the validated setting."""
+    that replace the validated ones (the ablations' variants); None keeps the validated setting.
+    ``dynamics``: the stage whose dynamics model steers (``pipeline.DYNAMICS_VARIANTS``)."""
 
     key: str  # run-name prefix, e.g. "rank4"
     label: str  # the column's title in results.md
@@ -62,6 +63,7 @@ class Column:
     repeats: int | None = None
     goals_per_behaviour: int | None = None
     num_inference_steps: int | None = None
+    dynamics: str = "dynamics"
 
 
 @dataclass
@@ -112,6 +114,7 @@ class Experiment:
             goal_kind=target.goal_kind,
             goals_per_behaviour=column.goals_per_behaviour,
             num_inference_steps=column.num_inference_steps,
+            dynamics=column.dynamics,
         )
 
 
@@ -165,6 +168,9 @@ def _ablation_columns() -> list[Column]:
         dg("K5", "K = 5", num_inference_steps=5),
         dg("repeat", "mode = repeat (the authors')", mode="repeat"),
         *(dg(f"s{v:g}", f"s = {v:g}", scale=v) for v in (8.0, 128.0)),
+        # the dynamics model trained differently (`playtable-train --stages dynamics_no_noise dynamics_full`)
+        dg("no-noise", "dynamics trained without noise augmentation", dynamics="dynamics_no_noise"),
+        dg("full", "dynamics: the paper's full architecture", dynamics="dynamics_full"),
     ]
 
 

@@ -235,13 +235,13 @@ def train_goal_policy(
 
 
 def stage_done(cfg: PlayTablePipelineConfig, name: str) -> bool:
-    """The artifact of a trained stage ("encoder", "policy", "dynamics", "gc", "gc_her") exists and reached its steps."""
+    """The artifact of a trained stage ("encoder", "policy", a dynamics stage, "gc", "gc_her") exists and reached its steps."""
     path = cfg.path("encoder") if name == "encoder" else cfg.path(name) / "model"
     if not (path / "config.json").exists():
         return False
     if name == "encoder" and cfg.encoder.kind == "dino":
         return True  # pretrained weights, saved whole: no steps to reach
-    budget = cfg.policy if name in GOAL_MODES else getattr(cfg, name)
+    budget = cfg.policy if name in GOAL_MODES else cfg.dynamics if name in DYNAMICS_VARIANTS else getattr(cfg, name)
     return read_meta(path).get("extra", {}).get("step", 0) >= budget.steps
 
 
@@ -283,19 +283,36 @@ def dynamics_data(
     )
 
 
+# The ablations' dynamics models (stage -> what differs from the main "dynamics" stage): trained on the
+# same data with the same settings but without noise augmentation, or with the paper's full architecture.
+DYNAMICS_VARIANTS: dict[str, dict] = {
+    "dynamics": {},
+    "dynamics_no_noise": {"noise_fraction": 0.0},
+    "dynamics_full": {"architecture": "full"},
+}
+
+
 def train_dynamics_model(
-    cfg: PlayTablePipelineConfig, policy: ReferencePolicy, encoder, tokens: torch.Tensor, progress: bool = True
+    cfg: PlayTablePipelineConfig,
+    policy: ReferencePolicy,
+    encoder,
+    tokens: torch.Tensor,
+    progress: bool = True,
+    stage: str = "dynamics",
 ) -> LatentDynamicsModel:
+    """The dynamics model of ``stage`` (a key of ``DYNAMICS_VARIANTS``) into ``<root>/<stage>``."""
+    variant = DYNAMICS_VARIANTS[stage]
     data = dynamics_data(cfg, policy, tokens)
     return train_dynamics(
-        dynamics_config(cfg, encoder),
+        dynamics_config(cfg, encoder, variant.get("architecture", "cached")),
         data,
         policy.make_scheduler(),
         cfg.dynamics,
-        cfg.path("dynamics"),
+        cfg.path(stage),
         extra={"encoder": encoder_fingerprint(cfg)},
         data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
         progress=progress,
+        **({"noise_fraction": variant["noise_fraction"]} if "noise_fraction" in variant else {}),
     )
 
 
@@ -369,6 +386,17 @@ class PlayTableModels:
     gc: ReferencePolicy | None = None  # goal-conditioned baselines (stages "gc", "gc_her"), when trained
     gc_her: ReferencePolicy | None = None
     underspecified_images: dict[str, np.ndarray] = dataclasses.field(default_factory=dict)
+    dynamics_variants: dict[str, LatentDynamicsModel] = dataclasses.field(default_factory=dict)  # the ablations'
+
+    def dynamics_of(self, stage: str = "dynamics") -> LatentDynamicsModel | None:
+        """The dynamics model of ``stage`` (``DYNAMICS_VARIANTS``): the main one, or an ablation's when trained."""
+        if stage not in DYNAMICS_VARIANTS:
+            raise ValueError(f"unknown dynamics model {stage!r}; choose one of {list(DYNAMICS_VARIANTS)}.")
+        if stage == "dynamics":
+            return self.dynamics
+        if stage not in self.dynamics_variants:
+            raise FileNotFoundError(f"no trained {stage!r} model: `dynaguide playtable-train --stages {stage}`.")
+        return self.dynamics_variants[stage]
 
     def goal_images_of(self, kind: str = "demo_final") -> dict[str, np.ndarray]:
         """Goal images per behaviour of ``kind`` (a key of ``GOAL_KINDS``)."""
@@ -376,7 +404,9 @@ class PlayTableModels:
             raise ValueError(f"unknown goal kind {kind!r}; choose one of {list(GOAL_KINDS)}.")
         return self.goal_images if kind == "demo_final" else self.underspecified_images
 
-    def fingerprints(self, method: str = "base", goal_kind: str = "demo_final") -> dict[str, str]:
+    def fingerprints(
+        self, method: str = "base", goal_kind: str = "demo_final", dynamics: str = "dynamics"
+    ) -> dict[str, str]:
         """Hashes of the weights (and goal images of ``goal_kind``) a run of ``method`` uses: the results
         row's provenance."""
         from ...artifact import fingerprint_arrays, fingerprint_state
@@ -393,7 +423,7 @@ class PlayTableModels:
             "encoder": fingerprint_state(self.encoder.state_dict()),
         }
         if method in ("dynaguide", "rank"):
-            out["dynamics"] = fingerprint_state(self.dynamics.state_dict())
+            out["dynamics"] = fingerprint_state(self.dynamics_of(dynamics).state_dict())
         if method not in ("base", "itps"):
             images = self.goal_images_of(goal_kind)
             out["goals"] = fingerprint_arrays(*[x for k, v in sorted(images.items()) for x in (k, v)])
@@ -419,6 +449,11 @@ class PlayTableModels:
                 if cfg.path("underspecified.npz").exists()
                 else {}
             ),
+            dynamics_variants={
+                stage: load_dynamics_model(cfg.path(stage) / "model")
+                for stage in DYNAMICS_VARIANTS
+                if stage != "dynamics" and stage_done(cfg, stage)
+            },
         )
 
 
@@ -450,7 +485,7 @@ def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tu
         timed("goals", build_goal_images, cfg)
     if "goals" in stages and not cfg.path("underspecified.npz").exists():
         timed("underspecified", build_underspecified_images, cfg)
-    if not ({"encoder", "features", "policy", "dynamics", *GOAL_MODES} & set(stages)):
+    if not ({"encoder", "features", "policy", *DYNAMICS_VARIANTS, *GOAL_MODES} & set(stages)):
         return seconds
     if not stage_done(cfg, "encoder"):
         timed("encoder", train_encoder, cfg, progress)
@@ -458,7 +493,9 @@ def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tu
     tokens = timed("features", frame_tokens, cfg, encoder, "train.hdf5", progress)
     if "policy" in stages and not stage_done(cfg, "policy"):
         timed("policy", train_base_policy, cfg, tokens, progress)
-    if "dynamics" in stages and not stage_done(cfg, "dynamics"):
+    for stage in DYNAMICS_VARIANTS:
+        if stage not in stages or stage_done(cfg, stage):
+            continue
         if not (cfg.path("policy") / "model" / "config.json").exists():
             raise FileNotFoundError(
                 f"no policy checkpoint under {cfg.path('policy')}: the dynamics model is trained "
@@ -466,7 +503,7 @@ def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tu
                 "(its first checkpoint suffices)."
             )
         policy = load_policy(cfg.path("policy") / "model")
-        timed("dynamics", train_dynamics_model, cfg, policy, encoder, tokens, progress)
+        timed(stage, train_dynamics_model, cfg, policy, encoder, tokens, progress, stage)
     for stage in GOAL_MODES:
         if stage in stages and not stage_done(cfg, stage):
             timed(stage, train_goal_policy, cfg, tokens, stage, progress)

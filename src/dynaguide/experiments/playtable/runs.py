@@ -25,7 +25,7 @@ from ...guidance import DynaGuide, GoalSet, GuidanceConfig, latest_context
 from ...baselines.gc import GOAL_POLICIES
 from ...baselines import PositionConfig, run_sampler
 from .config import METHODS
-from .pipeline import FEATURE_KEY, GOAL_KINDS, PlayTableModels, env_config, image_features
+from .pipeline import DYNAMICS_VARIANTS, FEATURE_KEY, GOAL_KINDS, PlayTableModels, env_config, image_features
 
 VALIDATION_SEEDS = 7_000_000
 EVALUATION_SEEDS = 9_000_000
@@ -36,7 +36,8 @@ class PlayTableRun:
     """One evaluated setting. ``scale`` is s of Eq. 3 (λ for itps, w for cfg), ``sigma`` σ of Eq. 2,
     ``repeats`` M of Algorithm 1, ``num_samples`` N of rank; ``goal_kind`` which goal images
     (``pipeline.GOAL_KINDS``), ``goals_per_behaviour`` how many of each behaviour's (None: all),
-    ``num_inference_steps`` K (None: the policy's own)."""
+    ``num_inference_steps`` K (None: the policy's own); ``dynamics`` the stage whose dynamics model
+    steers (``pipeline.DYNAMICS_VARIANTS``: the main one or an ablation's)."""
 
     name: str
     method: str = "base"
@@ -51,6 +52,7 @@ class PlayTableRun:
     goal_kind: str = "demo_final"
     goals_per_behaviour: int | None = None
     num_inference_steps: int | None = None
+    dynamics: str = "dynamics"
 
     def __post_init__(self) -> None:
         self.seek, self.avoid = tuple(self.seek), tuple(self.avoid)
@@ -64,6 +66,10 @@ class PlayTableRun:
                 raise ValueError(f"unknown behaviour {b!r} in run {self.name!r}; expected one of {BEHAVIOURS}.")
         if self.method != "base" and not (self.seek or self.avoid):
             raise ValueError(f"run {self.name!r}: {self.method} needs behaviours to seek and/or avoid.")
+        if self.dynamics not in DYNAMICS_VARIANTS:
+            raise ValueError(
+                f"run {self.name!r}: dynamics must be one of {list(DYNAMICS_VARIANTS)}, got {self.dynamics!r}."
+            )
         if self.goal_kind not in GOAL_KINDS:
             raise ValueError(f"run {self.name!r}: goal_kind must be one of {list(GOAL_KINDS)}, got {self.goal_kind!r}.")
         for knob in ("goals_per_behaviour", "num_inference_steps"):
@@ -110,7 +116,12 @@ class PlayTableRun:
         return ", ".join(parts) or "none"
 
 
-_LATER_KNOBS = {"goal_kind": "demo_final", "goals_per_behaviour": None, "num_inference_steps": None}
+_LATER_KNOBS = {
+    "goal_kind": "demo_final",
+    "goals_per_behaviour": None,
+    "num_inference_steps": None,
+    "dynamics": "dynamics",
+}
 
 
 def obs_transform(models: PlayTableModels):
@@ -168,9 +179,10 @@ def goal_features(
 
 
 def _dynamics(models: PlayTableModels, run: PlayTableRun) -> EncodedDynamics:
-    if models.dynamics is None:
+    model = models.dynamics_of(run.dynamics)
+    if model is None:
         raise FileNotFoundError(f"{run.method} needs the dynamics model: run `dynaguide playtable-train` first.")
-    return EncodedDynamics(models.encoder, models.dynamics)
+    return EncodedDynamics(models.encoder, model)
 
 
 def _latent_goals(models: PlayTableModels, run: PlayTableRun) -> GoalSet:
@@ -241,12 +253,13 @@ METHOD_ARGUMENTS: dict[str, Callable[[PlayTableModels, PlayTableRun], dict]] = {
 assert set(METHOD_ARGUMENTS) == set(METHODS)
 
 
-def outcome_painter(models: PlayTableModels) -> Callable | None:
-    """``(obs_history, chunk) -> uint8 frames``: the outcome the dynamics model predicts, decoded (None
-    without a dynamics model or a decoder: DINOv2 has none)."""
-    if models.dynamics is None or not hasattr(models.encoder, "decode_uint8"):
+def outcome_painter(models: PlayTableModels, stage: str = "dynamics") -> Callable | None:
+    """``(obs_history, chunk) -> uint8 frames``: the outcome the dynamics model of ``stage`` predicts,
+    decoded (None without a dynamics model or a decoder: DINOv2 has none)."""
+    model = models.dynamics_of(stage)
+    if model is None or not hasattr(models.encoder, "decode_uint8"):
         return None
-    dynamics = EncodedDynamics(models.encoder, models.dynamics)
+    dynamics = EncodedDynamics(models.encoder, model)
 
     def painter(obs_history, chunk):
         with torch.no_grad():
@@ -262,7 +275,7 @@ def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint
 
     arguments = METHOD_ARGUMENTS[run.method](models, run)
     if run.method in ("base", "dynaguide"):
-        arguments["outcome_image"] = outcome_painter(models) if paint_outcome else None
+        arguments["outcome_image"] = outcome_painter(models, run.dynamics) if paint_outcome else None
     return build_method(run.method, obs_transform=obs_transform(models), seed=seed, **arguments)
 
 
@@ -310,7 +323,7 @@ def evaluate(
                 "settings": run.settings(),
                 "seeds": [seeds[0], seeds[-1], len(seeds)],
                 "max_steps": models.config.max_steps,
-                "models": models.fingerprints(run.method, run.goal_kind),
+                "models": models.fingerprints(run.method, run.goal_kind, run.dynamics),
             }
             if results.has(run.name, provenance):
                 continue
