@@ -554,6 +554,7 @@ def test_ablation_report_has_one_line_per_variant_with_its_cost(tiny_root, tmp_p
     variants = [line for line in table if line.startswith("| ") and not line.startswith("| variant")]
     assert [line.split(" | ")[0][2:] for line in variants] == [c.label for c in exp.columns]
     assert variants[0].endswith("| 1.0× |")  # the base policy against itself
+    assert (out / "frontier.png").is_file()  # success against cost, a point per variant
 
 
 def test_dinov2_tokens_as_the_pipelines_encoder_from_a_local_directory(tmp_path):

@@ -424,6 +424,8 @@ def write_report(exp: Experiment, out: Path, settings: dict) -> None:
     atomic_write_bytes(out / "results.md", ("\n".join(lines) + "\n").encode())
     values = {(t, label[c]): (p, stderr[(t, c)]) for (t, c), p in scores.items() for label in [_labels(exp)]}
     grouped_bars([t.name for t in exp.targets], [c.label for c in exp.columns], values, out / "plot.png", exp.title)
+    if exp.by_column:
+        _frontier_plot(exp, cells, scores, out / "frontier.png")
 
 
 def _labels(exp: Experiment) -> dict[str, str]:
@@ -466,9 +468,11 @@ def _method_table(exp: Experiment, scores: dict, stderr: dict) -> list[str]:
     return lines
 
 
-def _variant_table(exp: Experiment, cells: dict, scores: dict, stderr: dict) -> list[str]:
-    """One line per column (variant), one column per target, the mean, and the policy's time per chunk
-    call relative to the base policy's in the same table (measured, not idle: a ratio of wall times)."""
+def _variant_summary(
+    exp: Experiment, cells: dict, scores: dict
+) -> list[tuple[Column, int, float | None, float | None]]:
+    """Per column (variant): (column, targets done, mean success over them, the policy's time per chunk call
+    relative to the base policy's in the same table — measured, not idle: a ratio of wall times)."""
     names = [t.name for t in exp.targets]
     cost = {
         c.key: [r["timings"]["policy_s_per_chunk_call"] for t in names if (r := cells[(t, c.key)]) and "timings" in r]
@@ -476,20 +480,57 @@ def _variant_table(exp: Experiment, cells: dict, scores: dict, stderr: dict) -> 
     }
     base = [v for c in exp.columns if c.method == "base" for v in cost[c.key]]
     base_cost = sum(base) / len(base) if base else None
+    out = []
+    for c in exp.columns:
+        done = [scores[(t, c.key)] for t in names if (t, c.key) in scores]
+        mean = sum(done) / len(done) if done else None
+        ratio = sum(cost[c.key]) / len(cost[c.key]) / base_cost if base_cost and cost[c.key] else None
+        out.append((c, len(done), mean, ratio))
+    return out
+
+
+def _variant_table(exp: Experiment, cells: dict, scores: dict, stderr: dict) -> list[str]:
+    """One line per column (variant), one column per target, the mean, and the policy's time per chunk
+    relative to the base policy's."""
+    names = [t.name for t in exp.targets]
     lines = [
         "| variant | " + " | ".join(names) + " | mean | policy time per chunk / base |",
         "|---|" + "|".join("--:" for _ in names) + "|--:|--:|",
     ]
-    for c in exp.columns:
-        done = [(t, scores[(t, c.key)]) for t in names if (t, c.key) in scores]
+    for c, done, mean, ratio in _variant_summary(exp, cells, scores):
         if not done:
             lines.append(f"| {c.label} | " + " | ".join("–" for _ in names) + " | – | – |")
             continue
         line = [f"{scores[(t, c.key)]:.2f} ± {stderr[(t, c.key)]:.2f}" if (t, c.key) in scores else "–" for t in names]
-        mean = f"{sum(p for _, p in done) / len(done):.2f}" + ("" if len(done) == len(names) else f" ({len(done)})")
-        ratio = f"{sum(cost[c.key]) / len(cost[c.key]) / base_cost:.1f}×" if base_cost and cost[c.key] else "–"
-        lines.append(f"| {c.label} | " + " | ".join(line) + f" | {mean} | {ratio} |")
+        mean_cell = f"{mean:.2f}" + ("" if done == len(names) else f" ({done})")
+        lines.append(
+            f"| {c.label} | " + " | ".join(line) + f" | {mean_cell} | {'–' if ratio is None else f'{ratio:.1f}×'} |"
+        )
     return lines
+
+
+def _frontier_plot(exp: Experiment, cells: dict, scores: dict, path: Path) -> None:
+    """Mean success against the policy's time per chunk / base, one labelled point per variant done on every target."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    points = [(c, m, r) for c, done, m, r in _variant_summary(exp, cells, scores) if done == len(exp.targets) and r]
+    if not points:
+        return
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    for c, mean, ratio in points:
+        ax.scatter(ratio, mean, color="tab:gray" if c.method == "base" else "tab:blue")
+        ax.annotate(c.label.split(" (")[0], (ratio, mean), fontsize=7, xytext=(3, 3), textcoords="offset points")
+    ax.set_xscale("log")
+    ax.set_xlabel("policy time per chunk / base policy's (measured)")
+    ax.set_ylabel(f"mean success over {', '.join(t.name for t in exp.targets)}")
+    ax.set_ylim(0, 1)
+    ax.set_title(f"{exp.name}: success against cost")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def cmd_experiment(args) -> int:
