@@ -112,6 +112,16 @@ class GoalWindows:
         return out
 
 
+def goal_policy_of(models: Any, method: str, train_command: str) -> Any:
+    """The goal-conditioned network ``method`` runs on (``GOAL_POLICIES``: ``models.gc`` or ``models.gc_her``);
+    ``train_command`` is the benchmark's command that trains it, completed with the stage's name in the error."""
+    name = GOAL_POLICIES[method]
+    policy = getattr(models, name)
+    if policy is None:
+        raise FileNotFoundError(f"{method} needs the goal-conditioned policy {name!r}: `{train_command} {name}`.")
+    return policy
+
+
 def encode_frame_goals(
     windows, encode: Callable[[np.ndarray], Any], key: str | None = None, batch_size: int = 512
 ) -> np.ndarray:

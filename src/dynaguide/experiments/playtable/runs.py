@@ -22,7 +22,7 @@ import torch
 from ...dynamics.encoded import EncodedDynamics
 from ...envs.playtable.config import BEHAVIOURS
 from ...guidance import DynaGuide, GoalSet, GuidanceConfig, latest_context
-from ...baselines.gc import GOAL_POLICIES
+from ...baselines.gc import goal_policy_of
 from ...baselines import PositionConfig, run_sampler
 from .config import METHODS
 from .pipeline import DYNAMICS_VARIANTS, FEATURE_KEY, GOAL_KINDS, PlayTableModels, env_config, image_features
@@ -211,12 +211,7 @@ def _rank_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
 
 
 def _goal_policy_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
-    policy = getattr(models, GOAL_POLICIES[run.method])
-    if policy is None:
-        raise FileNotFoundError(
-            f"{run.method} needs the goal-conditioned policy: `dynaguide playtable-train "
-            f"--stages {GOAL_POLICIES[run.method]}`."
-        )
+    policy = goal_policy_of(models, run.method, "dynaguide playtable-train --stages")
     extra = {"scale": run.scale} if run.method == "cfg" else {}
     cap = CFG_GOALS_PER_BEHAVIOUR if run.method == "cfg" else None  # gc draws one goal: no cost to cap
     goals = goal_features(models, run.seek, run.avoid, run.goals_per_behaviour or cap, run.goal_kind)

@@ -11,7 +11,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from ...baselines.gc import GOAL_POLICIES  # training steps "gc" / "gc_her"; method -> network
+from ...baselines.gc import GOAL_POLICIES, goal_policy_of  # training steps "gc" / "gc_her"; method -> network
 from ...baselines import PositionConfig, run_sampler
 from ...dynamics.encoded import EncodedDynamics, load_dynamics_model
 from ...dynamics.modeling_dynamics import LatentDynamicsModel
@@ -337,12 +337,7 @@ def _itps_arguments(models: ToyModels, run: ToyRun) -> dict:
 
 def _goal_policy_arguments(models: ToyModels, run: ToyRun) -> dict:
     goals = _goals(models, run)
-    policy = getattr(models, GOAL_POLICIES[run.method])
-    if policy is None:
-        raise ValueError(
-            f"run {run.name!r} needs the goal-conditioned policy {GOAL_POLICIES[run.method]!r}: "
-            f"`dynaguide touchcubes-train --steps {GOAL_POLICIES[run.method]}`."
-        )
+    policy = goal_policy_of(models, run.method, "dynaguide touchcubes-train --steps")
     extra = {"scale": run.scale} if run.method == "cfg" else {}
     return dict(policy=policy, goals=goals, sampler_config=run_sampler(run, models.policy), **extra)
 
