@@ -10,7 +10,7 @@ from dynaguide.experiments.playtable import paper
 RESULTS = Path(__file__).resolve().parents[1] / "results" / "playtable"
 
 
-@pytest.mark.parametrize("name", ["exp1", "exp2", "exp3", "exp4"])
+@pytest.mark.parametrize("name", ["exp1", "exp2", "exp3", "exp4", "ablations"])
 def test_committed_rows_are_the_cells_the_experiment_would_run_now(name):
     """Every committed cell's recorded settings equal what ``dynaguide experiment`` builds today, so a
     ``--resume`` keeps them instead of rolling them out again."""
