@@ -23,7 +23,7 @@ from ...dynamics.encoded import EncodedDynamics
 from ...envs.playtable.config import BEHAVIOURS
 from ...guidance import DynaGuide, GoalSet, GuidanceConfig, latest_context
 from ...baselines.gc import goal_policy_of
-from ...baselines import PositionConfig, run_sampler
+from ...baselines import PositionConfig, build_method, check_run_knobs, run_sampler, run_settings
 from .config import METHODS
 from .pipeline import DYNAMICS_VARIANTS, FEATURE_KEY, GOAL_KINDS, PlayTableModels, env_config, image_features
 
@@ -58,8 +58,6 @@ class PlayTableRun:
         self.seek, self.avoid = tuple(self.seek), tuple(self.avoid)
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {self.method!r}.")
-        from ...baselines import check_run_knobs
-
         check_run_knobs(f"run {self.name!r}", self.method, self.seek, self.avoid, self.num_samples)
         for b in self.seek + self.avoid:
             if b not in BEHAVIOURS:
@@ -92,8 +90,6 @@ class PlayTableRun:
 
     def settings(self) -> dict:
         """The fields recorded in a row's provenance (``baselines.run_settings``), with CFG's goal cap."""
-        from ...baselines import run_settings
-
         d = run_settings(self, _LATER_KNOBS)
         if self.method == "cfg":
             d["goals_per_behaviour"] = CFG_GOALS_PER_BEHAVIOUR
@@ -221,15 +217,14 @@ def _goal_policy_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
 def _itps_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
     from ...envs.playtable.targets import InteractionPoints
 
-    points, target = InteractionPoints(env_config(models.config)), run.seek[0]
+    scene = env_config(models.config)
+    points, target = InteractionPoints(scene), run.seek[0]
     return dict(
         policy=models.policy,
         start_fn=lambda o: o["agent_pos"][:, -1, :3],
         target_fn=lambda o: points(o["state"][:, -1], target),
         # the executed part of the chunk: where the hand is when the next chunk is planned
-        position=PositionConfig.playtable(
-            env_config(models.config).action_scale, steps=models.policy.config.n_action_steps
-        ),
+        position=PositionConfig.playtable(scene.action_scale, steps=models.policy.config.n_action_steps),
         scale=run.scale,
         sampler_config=run_sampler(run, models.policy),
     )
@@ -266,8 +261,6 @@ def outcome_painter(models: PlayTableModels, stage: str = "dynamics") -> Callabl
 def make_runner(models: PlayTableModels, run: PlayTableRun, seed: int = 0, paint_outcome: bool = False):
     """The ChunkPolicy of ``run``: its method's arguments (:data:`METHOD_ARGUMENTS`), the method built by
     name through ``dynaguide.baselines.build_method``; base and DynaGuide rollouts can show the predicted outcome."""
-    from ...baselines import build_method
-
     arguments = METHOD_ARGUMENTS[run.method](models, run)
     if run.method in ("base", "dynaguide"):
         arguments["outcome_image"] = outcome_painter(models, run.dynamics) if paint_outcome else None

@@ -12,7 +12,7 @@ import numpy as np
 import torch
 
 from ...baselines.gc import GOAL_POLICIES, goal_policy_of  # training steps "gc" / "gc_her"; method -> network
-from ...baselines import PositionConfig, run_sampler
+from ...baselines import PositionConfig, build_method, check_run_knobs, run_sampler, run_settings
 from ...dynamics.encoded import EncodedDynamics, load_dynamics_model
 from ...dynamics.modeling_dynamics import LatentDynamicsModel
 from ...baselines.classifier import OutcomeClassifier, load_classifier
@@ -106,8 +106,6 @@ class ToyRun:
             raise ValueError(f"ToyRun.name must be a non-empty string, got {self.name!r}.")
         if self.method not in TOY_METHODS:
             raise ValueError(f"ToyRun {self.name!r}: unknown method {self.method!r}; use one of {list(TOY_METHODS)}.")
-        from ...baselines import check_run_knobs
-
         check_run_knobs(f"ToyRun {self.name!r}", self.method, self.seek, self.avoid, self.num_samples)
         unknown = [c for c in self.seek + self.avoid if c not in BEHAVIOURS]
         if unknown:
@@ -139,8 +137,6 @@ class ToyRun:
 
     def settings(self) -> dict:
         """The run's fields as recorded in its row's provenance (``baselines.run_settings``)."""
-        from ...baselines import run_settings
-
         return run_settings(self, {"scene_target": None, "num_inference_steps": None})
 
     @property
@@ -382,12 +378,10 @@ assert set(METHOD_ARGUMENTS) == set(TOY_METHODS)
 def make_runner(models: ToyModels, run: ToyRun, seed: int = 0):
     """The ChunkPolicy of ``run``: its method's arguments (:data:`METHOD_ARGUMENTS`), the method built by
     name through ``dynaguide.baselines.build_method`` — the toy's classifier guidance is a PolicyRunner."""
-    from ...baselines import build_method
-
     arguments = METHOD_ARGUMENTS[run.method](models, run)
     knobs = dict(obs_transform=obs_features, to_env_actions=to_env_actions, seed=seed)
     if run.method == "classifier":  # the toy's own method: a guide factory under the plain runner
-        return PolicyRunner(guide_factory=arguments.pop("guide_factory"), **arguments, **knobs)
+        return PolicyRunner(**arguments, **knobs)
     return build_method(run.method, **arguments, **knobs)
 
 
