@@ -618,6 +618,8 @@ for name, content, match in [
     ("missing key", '{"sigma": 1, "classifier_scale": 1}', "latent_scale"),
     ("sigma 0", '{"latent_scale": 1, "sigma": 0, "classifier_scale": 1}', "sigma"),
     ("NaN scale", '{"latent_scale": NaN, "sigma": 1, "classifier_scale": 1}', "latent_scale"),
+    ("horizon 0", '{"latent_scale": 1, "sigma": 1, "classifier_scale": 1, "max_steps": 0}', "max_steps"),
+    ("horizon float", '{"latent_scale": 1, "sigma": 1, "classifier_scale": 1, "max_steps": 1.5}', "max_steps"),
 ]:
     files(f"settings.json {name}", ValueError, match)(_settings(content))
 

@@ -501,3 +501,65 @@ def test_reset_hands_each_env_its_seed_and_first_observation_and_old_policies_st
     old = HintPolicy()  # reset(num_envs) only: called as before
     res = rollout(CorridorEnv(num_envs=3, max_steps=6), old, [10, 11, 12], progress=False)
     assert old.resets == [3] and len(res.labels) == 3
+
+
+class CompactingHintPolicy(HintPolicy):
+    """HintPolicy whose per-slot directions are per-env state: keep_envs must narrow them."""
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.kept: list[list[int]] = []
+
+    def reset(self, num_envs):
+        super().reset(num_envs)
+        self.state = None if self.directions is None else np.asarray(self.directions, np.float32)
+
+    def keep_envs(self, rows):
+        self.kept.append(list(rows))
+        if self.state is not None:
+            self.state = self.state[rows]
+
+    def predict_chunk(self, obs_history):
+        self.directions, saved = self.state, self.directions
+        try:
+            return super().predict_chunk(obs_history)
+        finally:
+            self.directions = saved
+
+
+def test_compaction_calls_the_policy_only_on_running_envs_with_the_same_outcomes():
+    seeds = [0, 1, 2, 3, 4]  # two batches of 3: the second has one filler slot
+    directions = [1.0, -1.0, 0.0]  # slot 2 idles to the horizon; slots 0 / 1 finish after ~10 steps
+    full = rollout(
+        CorridorEnv(3, 24), CompactingHintPolicy(n_action_steps=4, directions=directions), seeds, progress=False
+    )
+    policy = CompactingHintPolicy(n_action_steps=4, directions=directions)
+    compact = rollout(CorridorEnv(3, 24), policy, seeds, progress=False, compact=True)
+    assert compact.labels == full.labels and compact.steps.tolist() == full.steps.tolist()
+    sizes = [h["hint"].shape[0] for h in policy.histories]
+    # batch 1: chunks at t = 0, 4, 8 hold all three envs; slots 0 and 1 end after 11 and 10 steps, so from
+    # t = 12 on only slot 2 (idling to the horizon) is planned for; batch 2 drops its filler at the first chunk
+    assert sizes == [3, 3, 3, 1, 1, 1] + [2, 2, 2]
+    assert policy.kept == [[2], [0, 1]]  # the rows that remain, relative to the policy batch before
+    assert compact.n_chunks == full.n_chunks  # the same replanning steps, fewer rows in each
+
+
+def test_compaction_narrows_per_env_goals_and_needs_a_policy_that_can_follow():
+    import torch
+
+    from dynaguide.baselines.gc import GCRunner
+    from dynaguide.guidance import EpisodeGoals, GoalSet, keep_envs
+
+    banks = torch.arange(4 * 2 * 3, dtype=torch.float32).reshape(4, 2, 3)  # env b's two goals
+    goals = EpisodeGoals(lambda episodes: GoalSet(banks[: len(episodes.seeds)], per_sample=True))
+    goals.start_episodes(type("E", (), {"seeds": (0, 1, 2, 3)})())
+    keep_envs(goals, [1, 3])
+    keep_envs(goals, [1])  # env 3 of the original batch is the only one left
+    assert torch.equal(goals({"x": np.zeros((1, 1))}).positives, banks[3:4])
+    runner = GCRunner.__new__(GCRunner)  # the drawn goal of each env follows it
+    runner.runner = type("R", (), {"keep_envs": lambda self, rows: None})()
+    runner.source, runner.choice = GoalSet(banks[0]), torch.tensor([1, 0, 1])
+    runner.keep_envs([0, 2])
+    assert runner.choice.tolist() == [1, 1]
+    with pytest.raises(TypeError, match="keep_envs"):
+        rollout(CorridorEnv(num_envs=2), HintPolicy(), seeds=[0, 1], progress=False, compact=True)

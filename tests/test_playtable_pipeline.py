@@ -466,6 +466,19 @@ def test_experiment_runner_validates_evaluates_and_resumes_without_repeating_cel
         json.loads((again / "results.json").read_text())["runs"]["dynaguide-drawer_open"]["distribution"]
         == rows["dynaguide-drawer_open"]["distribution"]
     )
+    # compaction: full-batch rows serve a compacting request; new cells record that they were compacted
+    paper.run_experiment(
+        exp, models, out, settings, rollouts=4, validation_rollouts=2, num_envs=4, progress=False, compact=True
+    )
+    assert not calls and (out / "results.json").read_bytes() == before
+    monkeypatch.setattr(ev, "rollout", real_rollout)
+    compacted = tmp_path / "compacted"
+    paper.run_experiment(
+        exp, models, compacted, settings, rollouts=4, validation_rollouts=2, num_envs=4, progress=False, compact=True
+    )
+    new_rows = json.loads((compacted / "results.json").read_text())["runs"]
+    assert set(new_rows) == set(rows) and all(r["provenance"]["compact"] for r in new_rows.values())
+    assert all(sum(r["distribution"].values()) == pytest.approx(1) for r in new_rows.values())
 
 
 def test_underspecified_goals_are_built_and_steer_with_their_own_fingerprint(tiny_root):

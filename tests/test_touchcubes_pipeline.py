@@ -141,7 +141,9 @@ def test_demo_runs_on_exported_models_and_says_what_is_missing(trained, tmp_path
 
     assets = tmp_path / "assets"
     settings = tmp_path / "settings.json"
-    settings.write_text(json.dumps({"latent_scale": 1, "sigma": 1, "classifier_scale": 1, "source": "test"}))
+    settings.write_text(
+        json.dumps({"latent_scale": 1, "sigma": 1, "classifier_scale": 1, "max_steps": 12, "source": "test"})
+    )
     assert (
         main(
             [
@@ -162,6 +164,10 @@ def test_demo_runs_on_exported_models_and_says_what_is_missing(trained, tmp_path
     assert main(["demo", "--models", str(assets), "--out", str(out), "--rollouts", "4", "--target", "red"]) == 0
     rows = json.loads((out / "results.json").read_text())["runs"]
     assert set(rows) == {"base", "dynaguide-scene-red", "classifier-red"}
+    # the validated horizon travels with the settings: exported, then the demo's episodes end there
+    assert json.loads((assets / "settings.json").read_text())["max_steps"] == 12
+    assert {row["provenance"]["env"]["max_steps"] for row in rows.values()} == {12}
+    assert max(row["timings"]["env_steps"] for row in rows.values()) <= 4 * 12
     assert "dynaguide-scene-red" in capsys.readouterr().out
     assert main(["demo", "--models", str(tmp_path / "nothing"), "--out", str(tmp_path / "demo2")]) == 2
     assert "touchcubes-train" in capsys.readouterr().err
@@ -175,14 +181,26 @@ def test_validation_picks_the_best_scale_ties_to_the_gentler_and_flags_the_grid_
         out = {c[0]: {"distribution": {"blue": shares.get(c[3], 0.0)}} for c in cells}
         return out | {c[0]: {"distribution": {"blue": 0.2}} for c in GRIDS[name] if c[1] == "base"}
 
-    # classifier: s=2 and s=4 tie at M=4 renoise (the M=8 / langevin cells at s=2 do not compete)
+    # classifier: s=4 and s=8 tie (the base cell does not compete)
     settings = choose(
-        {"classifier": grid("classifier", {1: 0.5, 2: 0.8, 4: 0.8}), "dynaguide": grid("dynaguide", {4: 0.9})}
+        {"classifier": grid("classifier", {2: 0.5, 4: 0.8, 8: 0.8}), "dynaguide": grid("dynaguide", {8: 0.9})}
     )
-    assert settings["classifier_scale"] == 2.0 and settings["latent_scale"] == 4.0
+    assert settings["classifier_scale"] == 4.0 and settings["latent_scale"] == 8.0
     assert settings["at_grid_edge"] == []
-    edge = choose({"classifier": grid("classifier", {4: 0.9}), "dynaguide": grid("dynaguide", {8: 0.9})})
+    edge = choose({"classifier": grid("classifier", {8: 0.9}), "dynaguide": grid("dynaguide", {4: 0.9})})
     assert edge["at_grid_edge"] == ["classifier_scale", "latent_scale"]
+
+
+def test_validation_takes_the_shortest_horizon_at_which_the_base_policy_finishes():
+    from dynaguide.experiments.touchcubes.validation import MAX_NONE, choose_horizon
+
+    def cells(nones):
+        return {f"base-T{t}": {"max_steps": t, "distribution": {"none": n}} for t, n in nones.items()}
+
+    assert choose_horizon(cells({80: 0.2, 120: 0.08, 160: MAX_NONE, 240: 0.02})) == 160
+    assert choose_horizon(cells({240: 0.0, 80: 0.01})) == 80
+    with pytest.raises(ValueError, match="stalls in more than 5% .* at every horizon"):
+        choose_horizon(cells({80: 0.3, 160: 0.1}))
 
 
 def test_scene_targets_pick_each_scenes_square_from_where_the_agent_starts():

@@ -201,6 +201,15 @@ class GCRunner:
         self.draws = torch.Generator().manual_seed(self.seed + 1)
         self.choice = None  # drawn at the first chunk, once the number of goals is known
 
+    def keep_envs(self, rows) -> None:
+        """Only the envs ``rows`` remain (a compacting harness): each keeps the goal it drew."""
+        from ..guidance import keep_envs
+
+        self.runner.keep_envs(rows)
+        keep_envs(self.source, rows)
+        if self.choice is not None:
+            self.choice = self.choice[torch.as_tensor(rows, dtype=torch.long)]
+
     def _chosen(self, obs_history: dict[str, np.ndarray]):
         from ..guidance import GoalSet
 

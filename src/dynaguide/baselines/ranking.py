@@ -29,7 +29,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from ..guidance import GoalSet, SamplerConfig, guided_sample, latest_context, start_episodes
+from ..guidance import GoalSet, SamplerConfig, guided_sample, keep_envs, latest_context, start_episodes
 from ..policy import ReferencePolicy, PolicyRunner
 from ..policy.runner import ObsTransform, ToEnvActions
 
@@ -151,6 +151,7 @@ def dynamics_score_factory(
         return score
 
     factory.start_episodes = lambda episodes: start_episodes(goals, episodes)  # per-episode goals (EpisodeGoals)
+    factory.keep_envs = lambda rows: keep_envs(goals, rows)  # ... narrowed when the harness compacts its batch
     return factory
 
 

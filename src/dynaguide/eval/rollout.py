@@ -20,6 +20,15 @@ repeats of its own seeds so that ``env.reset`` gets one seed per env as the prot
 the filler envs are stepped (a vectorised env cannot skip a slot) but their results are dropped
 and they never keep the batch running.
 
+With ``compact=True`` the policy batch holds only the envs still running: at a replanning step the
+harness first calls ``policy.keep_envs(rows)`` (the rows of the current policy batch that remain, in
+order) and then ``predict_chunk`` on those envs' histories alone, so finished envs and the filler envs
+of a partial last batch cost no policy time. The vectorised env still steps every slot (finished
+envs replay their last chunk; their results are ignored). A policy's chunks for a sub-batch are not
+bit-identical to the same rows of the full batch (CPU kernels are chosen by batch size, the sampling
+noise is drawn for fewer rows), so a compacted evaluation is the same protocol with different
+draws: record it in the results' provenance.
+
 When a batch starts, a policy whose ``reset`` takes ``episodes`` gets an :class:`EpisodeStart`: each
 env's seed and first observation, so that what is fixed for an episode (per-env goal banks, a
 per-scene target) is built once and reused at every chunk (``dynaguide.guidance.EpisodeGoals``).
@@ -78,6 +87,13 @@ class ChunkPolicy(Protocol):
     def reset(self, num_envs: int, episodes: EpisodeStart | None = None) -> None: ...
 
     def predict_chunk(self, obs_history: dict[str, np.ndarray]) -> np.ndarray: ...
+
+
+@runtime_checkable
+class CompactingPolicy(ChunkPolicy, Protocol):
+    """A ChunkPolicy whose batch can shrink mid-rollout (``rollout(..., compact=True)``)."""
+
+    def keep_envs(self, rows: np.ndarray) -> None: ...
 
 
 @dataclass
@@ -159,6 +175,7 @@ def rollout(
     seeds: Sequence[int],
     record_video: int = 0,
     progress: bool = True,
+    compact: bool = False,
 ) -> RolloutResult:
     """Run one rollout per seed, ``env.num_envs`` at a time, and label each by its first behaviour.
 
@@ -169,6 +186,7 @@ def rollout(
         record_video: record ``env.render()`` frames (and the policy's ``last_outcome_image`` when
             it has one) of the first ``record_video`` rollouts.
         progress: show a tqdm bar over finished rollouts.
+        compact: call the policy only on the envs still running (``policy.keep_envs``; see the module doc).
 
     Returns:
         A :class:`RolloutResult`.
@@ -179,6 +197,11 @@ def rollout(
     seeds = [_check_seed(s) for s in seeds]
     if not seeds:
         raise ValueError("rollout() got no seeds: pass at least one environment seed, e.g. range(100000, 100050).")
+    if compact and not callable(getattr(policy, "keep_envs", None)):
+        raise TypeError(
+            f"rollout(compact=True) needs a policy with keep_envs(rows) (a CompactingPolicy); "
+            f"{type(policy).__name__} has none: add it, or pass compact=False."
+        )
     if not isinstance(record_video, (int, np.integer)) or record_video < 0:
         raise ValueError(f"record_video must be an int >= 0 (number of rollouts to record), got {record_video!r}.")
 
@@ -209,6 +232,7 @@ def rollout(
                 timing,
                 bar,
                 takes_episodes,
+                compact,
             )
             batch_labels, batch_steps, batch_videos = out
             labels[first : first + n_real] = batch_labels
@@ -243,6 +267,7 @@ def _run_batch(
     timing: dict[str, Any],
     bar: Any,
     takes_episodes: bool = False,
+    compact: bool = False,
 ) -> tuple[list[str], np.ndarray, list[RolloutVideo]]:
     """Roll out one full batch of ``num_envs`` envs; only the first ``n_real`` are reported."""
     num_envs = len(seeds)
@@ -279,21 +304,39 @@ def _run_batch(
 
     chunk: np.ndarray | None = None
     action_dim: int | None = None
+    rows = np.arange(num_envs)  # the env of each row of the policy batch (compaction narrows it)
     for t in range(max_steps):
         if not active.any():
             break
         k = t % n_action_steps
         if k == 0:
+            if compact and not active[rows].all():
+                keep = np.flatnonzero(active[rows])
+                policy.keep_envs(keep)
+                rows = rows[keep]
             # Replan: one batched call on (B, To, ...) histories.
-            obs_history = {key: np.stack([h[key] for h in history], axis=1) for key in obs}
+            if len(rows) == num_envs:
+                obs_history = {key: np.stack([h[key] for h in history], axis=1) for key in obs}
+            else:
+                obs_history = {key: np.stack([h[key][rows] for h in history], axis=1) for key in obs}
             t0 = time.perf_counter()
-            chunk = policy.predict_chunk(obs_history)
+            planned = policy.predict_chunk(obs_history)
             timing["policy"] += time.perf_counter() - t0
             timing["chunks"] += 1
-            chunk = _check_chunk(chunk, num_envs, n_action_steps, action_dim)
-            action_dim = chunk.shape[2]
+            planned = _check_chunk(planned, len(rows), n_action_steps, action_dim)
+            action_dim = planned.shape[2]
+            if len(rows) == num_envs:
+                chunk = planned
+            else:  # envs out of the policy batch replay their last chunk (fillers: a real env's); ignored
+                chunk = np.repeat(planned[:1], num_envs, axis=0) if chunk is None else chunk.copy()
+                chunk[rows] = planned
             if recorded:
-                outcome = _check_outcome(getattr(policy, "last_outcome_image", None), num_envs)
+                painted = _check_outcome(getattr(policy, "last_outcome_image", None), len(rows))
+                if painted is not None and len(rows) < num_envs:
+                    outcome = np.zeros((num_envs, *painted.shape[1:]), painted.dtype)
+                    outcome[rows] = painted
+                else:
+                    outcome = painted
         # Frame t beside the outcome the policy predicts from it (or the chunk still executing).
         record_frames(active)
 

@@ -43,6 +43,7 @@ def cmd_demo(args) -> int:
     from ..envs.touchcubes import BEHAVIOURS
     from ..guidance.goal_bank import FILE as GOALS
     from ..outdir import check_out_dir
+    from ..envs.touchcubes import TouchCubesConfig
     from .touchcubes import ToyModels, evaluate
 
     if args.target not in BEHAVIOURS:
@@ -68,6 +69,7 @@ def cmd_demo(args) -> int:
         out,
         n_rollouts=args.rollouts,
         seed_base=args.seed_base,
+        env_config=TouchCubesConfig(max_steps=horizon(settings)),
         num_envs=args.rollouts,
         command="dynaguide " + " ".join(sys.argv[1:]),
         recompute=args.overwrite,
@@ -78,10 +80,19 @@ def cmd_demo(args) -> int:
 
 
 SETTINGS = ("latent_scale", "sigma", "classifier_scale")
+HORIZON = "max_steps"  # the episode horizon validated with the settings; absent in older files (the env's default)
+
+
+def horizon(settings: dict) -> int:
+    """The episode horizon of a settings file: its ``max_steps``, or the env's default where it has none."""
+    from ..envs.touchcubes import TouchCubesConfig
+
+    return settings.get(HORIZON, TouchCubesConfig().max_steps)
 
 
 def read_settings(path: Path) -> dict:
-    """The guidance settings shipped with the models, checked (finite numbers; sigma > 0)."""
+    """The guidance settings shipped with the models, checked (finite numbers; sigma > 0; a horizon, if
+    there is one, an int >= 1)."""
     import json
     import math
 
@@ -103,6 +114,9 @@ def read_settings(path: Path) -> dict:
                 f"'{path}': {key!r} must be a finite number{' > 0' if key == 'sigma' else ''}, "
                 f"got {value!r}; re-export the models."
             )
+    value = settings.get(HORIZON, 1)
+    if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+        raise ValueError(f"'{path}': {HORIZON!r} must be an int >= 1 (the episode horizon), got {value!r}.")
     return settings
 
 
@@ -139,7 +153,8 @@ def cmd_export(args) -> int:
     for a, meta, state in copies:  # all checked: now write
         save_artifact(dst / a, meta["kind"], meta["config"], state, meta.get("data_fingerprint"), meta.get("extra"))
     save_goal_bank(dst / GOALS, goals)
-    chosen = {k: settings[k] for k in SETTINGS} | {"source": settings.get("source", args.settings)}
+    chosen = {k: settings[k] for k in (*SETTINGS, HORIZON) if k in settings}
+    chosen["source"] = settings.get("source", args.settings)
     atomic_write_json(dst / "settings.json", chosen)
     print(f"exported {src} -> {dst}")
     return 0

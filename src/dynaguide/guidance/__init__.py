@@ -5,7 +5,7 @@ Depends on torch and diffusers schedulers only.
 """
 
 from .goals import GoalSet, pairwise_distance
-from .episode_goals import EpisodeGoals, start_episodes
+from .episode_goals import EpisodeGoals, keep_envs, start_episodes
 from .guide import Guide, ObjectiveGuide, classifier_objective, dynamics_objective
 from .parameterization import from_epsilon, to_epsilon
 from .sampler import SamplerConfig, Trace, TraceStep, guided_sample
@@ -18,6 +18,7 @@ __all__ = [
     "GoalSet",
     "EpisodeGoals",
     "start_episodes",
+    "keep_envs",
     "pairwise_distance",
     "Guide",
     "ObjectiveGuide",

@@ -23,7 +23,7 @@ from typing import Any, Callable, Mapping
 
 import torch
 
-from .episode_goals import start_episodes
+from .episode_goals import keep_envs, start_episodes
 from .goals import Distance, GoalSet
 from .guide import ObjectiveGuide, check_scale, dynamics_objective
 from .sampler import Mode, SamplerConfig
@@ -163,6 +163,10 @@ class DynaGuide:
         """A batch of episodes starts (each env's seed and first observation): per-episode goal sources
         (:class:`EpisodeGoals`) build their banks now. Runners call it from ``reset``."""
         start_episodes(self.goals, episodes)
+
+    def keep_envs(self, rows: Any) -> None:
+        """Only the envs ``rows`` of the batch remain (a compacting harness): per-episode goals narrow."""
+        keep_envs(self.goals, rows)
 
     def goal_set(self, obs: Mapping[str, Any]) -> GoalSet:
         """The goal set this chunk is scored against."""

@@ -8,6 +8,12 @@ and first observation); the runner passes it on with :func:`start_episodes` to w
 its guide factory, its goal source — and an ``EpisodeGoals`` builds its banks from it. Every chunk
 of those episodes then reads the same banks (nothing is re-rendered or re-embedded per chunk).
 
+When some episodes of the batch finish early, an evaluation that compacts its batch
+(``rollout(..., compact=True)``) tells the policy which envs remain with :func:`keep_envs`; per-env state
+— an ``EpisodeGoals``' banks, a GC baseline's drawn goals — is narrowed to those rows until the next
+batch starts. A fixed per-sample ``GoalSet`` handed to a method directly cannot follow a shrinking
+batch: give per-env goals as an ``EpisodeGoals``.
+
 That is how a per-episode target is one call: ``build`` may pick, for each env, what to seek from
 its first observation (e.g. "the square furthest from where the agent starts") and return the
 goal images of that choice, embedded.
@@ -26,6 +32,14 @@ def start_episodes(listener: Any, episodes: Any) -> None:
     hook = getattr(listener, "start_episodes", None)
     if callable(hook):
         hook(episodes)
+
+
+def keep_envs(listener: Any, rows: Any) -> None:
+    """Tell ``listener`` that from now on the batch holds only the envs at ``rows`` of the current batch
+    (in that order), if it has a ``keep_envs`` method; anything without per-env state ignores it."""
+    hook = getattr(listener, "keep_envs", None)
+    if callable(hook):
+        hook(rows)
 
 
 class EpisodeGoals:
@@ -59,6 +73,11 @@ class EpisodeGoals:
                 f"EpisodeGoals' build returned banks for {goals.positives.shape[0]} envs, the batch has "
                 f"{self.num_envs}: return one bank per env of episodes.seeds."
             )
+
+    def keep_envs(self, rows: Any) -> None:
+        """Only the envs ``rows`` of the current batch remain (the harness compacted it): narrow the banks."""
+        if self.goals is not None:
+            self.goals, self.num_envs = self.goals.select(rows), len(rows)
 
     def __call__(self, obs: Mapping[str, Any]) -> GoalSet:
         if self.goals is None:

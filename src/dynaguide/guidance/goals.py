@@ -10,8 +10,9 @@ latents (the paper reports the plain norm steers better than the squared one it 
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 
@@ -82,6 +83,15 @@ class GoalSet:
             move(self.negative_weights),
             self.per_sample,
         )
+
+    def select(self, rows: Any) -> "GoalSet":
+        """The goal set of the envs ``rows`` of a batch: per-sample banks indexed (the weights are per
+        condition, shared by every sample); a shared goal set serves any batch as it is."""
+        if not self.per_sample:
+            return self
+        index = torch.as_tensor(rows, dtype=torch.long)
+        pick = lambda t: None if t is None else t[index]
+        return dataclasses.replace(self, positives=pick(self.positives), negatives=pick(self.negatives))
 
     def score(self, predicted: torch.Tensor) -> torch.Tensor:
         """Eq. 2 for a batch of predicted latents ``(B, *latent_shape)`` -> ``(B,)``."""

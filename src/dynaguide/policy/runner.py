@@ -7,7 +7,7 @@ from typing import Any, Callable
 import numpy as np
 import torch
 
-from ..guidance import SamplerConfig, start_episodes
+from ..guidance import SamplerConfig, keep_envs, start_episodes
 from .modeling_policy import ReferencePolicy
 
 ObsTransform = Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]]
@@ -76,6 +76,12 @@ class PolicyRunner:
         if episodes is not None:
             for listener in self.episode_listeners():
                 start_episodes(listener, episodes)
+
+    def keep_envs(self, rows: np.ndarray) -> None:
+        """The batch now holds only the envs ``rows`` of the current one (the harness compacted it): the
+        next ``predict_chunk`` gets their histories only, and per-env state narrows to them."""
+        for listener in self.episode_listeners():
+            keep_envs(listener, rows)
 
     def episode_listeners(self) -> list[Any]:
         """The parts told when episodes start (subclasses add their goal or score sources)."""

@@ -77,6 +77,7 @@ def run_exp5(
     num_envs: int = 100,
     command: str = "",
     progress: bool = True,
+    compact: bool = False,
 ) -> Path:
     """Train (resumable) and evaluate every level; the report covers every level finished under ``out``."""
     from .runs import evaluate
@@ -96,6 +97,7 @@ def run_exp5(
             video_runs=set(),
             command=command,
             progress=progress,
+            compact=compact,
         )
     write_report(out, behaviour, settings)
     return out / "results.md"

@@ -279,6 +279,7 @@ def validate(
     command: str,
     progress: bool = True,
     reuse: list[Path] = (),
+    compact: bool = False,
 ) -> dict:
     """Grid of each tuned column on the validation targets and resets; returns settings + the choices."""
     from ...atomic import atomic_write_json
@@ -308,6 +309,7 @@ def validate(
             command=command,
             progress=progress,
             reuse=list(reuse),
+            compact=compact,
         )
         rows = ResultsFile(out / "validation" / "results.json").rows
         mean = {
@@ -342,11 +344,12 @@ def run_experiment(
     progress: bool = True,
     columns: list[str] | None = None,
     targets: list[str] | None = None,
+    compact: bool = False,
 ) -> Path:
     """Validation, evaluation and report of ``exp`` under ``out``; resumable at every cell.
 
     ``columns`` / ``targets``: only these method columns / targets now (the report shows every finished
-    cell; run again for the rest).
+    cell; run again for the rest). ``compact``: plan only for running envs (``runs.evaluate``).
     """
     from .runs import evaluate
 
@@ -366,6 +369,7 @@ def run_experiment(
         command,
         progress,
         reuse,
+        compact,
     )
     if targets is not None:
         unknown = sorted(set(targets) - {t.name for t in exp.targets})
@@ -384,6 +388,7 @@ def run_experiment(
         command=command,
         progress=progress,
         reuse=list(reuse),
+        compact=compact,
     )
     write_report(exp, out, chosen)
     return out / "results.json"
@@ -558,6 +563,7 @@ def cmd_experiment(args) -> int:
             rollouts=args.rollouts,
             num_envs=args.num_envs,
             command=command,
+            compact=args.compact,
         )
         print((out / "results.md").read_text())
         return 0
@@ -577,6 +583,7 @@ def cmd_experiment(args) -> int:
         command=command,
         columns=args.columns,
         targets=args.targets,
+        compact=args.compact,
     )
     print((out / "results.md").read_text())
     return 0
@@ -614,6 +621,11 @@ def add_commands(subparsers) -> None:
         help="only these method columns now (e.g. base dynaguide rank4); the report shows all finished cells",
     )
     p.add_argument("--targets", nargs="*", default=None, help="only these targets now (e.g. switch_on)")
+    p.add_argument(
+        "--compact",
+        action="store_true",
+        help="plan only for the envs still running (finished envs leave the policy batch; recorded in each row)",
+    )
     p.add_argument(
         "--levels",
         nargs="*",

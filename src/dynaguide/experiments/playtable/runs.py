@@ -290,11 +290,14 @@ def evaluate(
     command: str = "",
     progress: bool = True,
     reuse: list[Path] = (),
+    compact: bool = False,
 ) -> Path:
     """Roll out every run on resets ``seed_base + i``; resumable per run; writes table, plot, GIFs.
 
     Runs of the same name are rolled out once. ``reuse``: results files whose rows are taken as they
     are when their provenance (settings but the run's name, resets, models) equals this request's.
+    ``compact``: the policy plans only for the envs still running (``rollout(compact=True)``); the
+    rows say so in their provenance, and a row computed on full batches also serves such a request.
     """
     from ...envs.playtable.vec_env import PlayTableVecEnv
     from ...eval import ResultsFile, bar_plot, make_row, markdown_table, rollout, save_rollout_gif
@@ -315,6 +318,10 @@ def evaluate(
             }
             if results.has(run.name, provenance):
                 continue
+            if compact:  # recorded only when on, so full-batch rows keep their provenance (and serve here)
+                provenance["compact"] = True
+                if results.has(run.name, provenance):
+                    continue
             same = [row for row in earlier if _unnamed(row.get("provenance")) == _unnamed(provenance)]
             if same:
                 # the same computation under another name: keep its numbers, record it under this one
@@ -332,7 +339,7 @@ def evaluate(
             runner = make_runner(models, run, paint_outcome=videos > 0)
             env.set_targets(run.reset_target)  # the harness's resets then make this run's target possible
             t0 = time.time()
-            res = rollout(env, runner, seeds, record_video=videos, progress=progress)
+            res = rollout(env, runner, seeds, record_video=videos, progress=progress, compact=compact)
             row = make_row(
                 run.method,
                 run.target,

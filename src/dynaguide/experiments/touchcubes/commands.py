@@ -6,6 +6,7 @@ from pathlib import Path
 
 import torch
 
+from ...envs.touchcubes import TouchCubesConfig
 from ...baselines.gc import GOAL_MODES  # training steps "gc" / "gc_her"; method -> network
 from ...guidance.goal_bank import FILE as GOALS_FILE, save_goal_bank
 from ...policy import load_policy
@@ -75,7 +76,7 @@ def cmd_train(args) -> int:
 def cmd_evaluate(args) -> int:
     torch.set_num_threads(args.threads) if args.threads else None
     models = ToyModels.load(args.root)
-    from ..demo import ASSETS, read_settings
+    from ..demo import ASSETS, horizon, read_settings
 
     settings = read_settings(Path(args.settings) if args.settings else ASSETS / "settings.json")
     chosen = {
@@ -102,6 +103,7 @@ def cmd_evaluate(args) -> int:
         args.out,
         args.rollouts,
         args.seed_base,
+        env_config=TouchCubesConfig(max_steps=args.max_steps or horizon(settings)),
         num_envs=args.num_envs,
         video_runs=set(args.video_runs),
         command="dynaguide " + " ".join(args.argv),
@@ -168,6 +170,11 @@ def add_commands(subparsers) -> None:
     )
     p.add_argument("--classifier-scale", type=finite_float, help="overrides --settings")
     p.add_argument("--latent-scale", type=finite_float, help="DynaGuide's s; overrides --settings")
+    p.add_argument(
+        "--max-steps",
+        type=positive_int,
+        help="episode horizon; overrides --settings' max_steps (the env's default if it has none)",
+    )
     p.add_argument("--sigma", type=positive_float, help="σ of Eq. 2; overrides --settings")
     p.add_argument(
         "--methods",

@@ -1,10 +1,14 @@
 """`dynaguide touchcubes-validate`: the toy's guidance settings, chosen on validation scenes only.
 
-Every cell of ``GRIDS`` is rolled out toward blue on the validation scenes (seeds ``VALIDATION_SEEDS``
+First the episode horizon: the base policy is rolled out at each of ``HORIZONS`` and the shortest one
+at which it stalls ("none") in at most ``MAX_NONE`` of the validation scenes becomes ``max_steps`` — a
+rollout that runs out of time is a failure of the protocol, not of the steering. Then every cell of
+``GRIDS`` is rolled out toward blue at that horizon on the validation scenes (seeds ``VALIDATION_SEEDS``
 onward, disjoint from the evaluation scenes 100000+) and stored in ``<out>/<grid>.json`` (resumable: a
-cell already there is kept). ``settings.json`` then holds the best scale of each method — ties go to
-the gentler scale — and names any choice that sits on the edge of its grid. ``touchcubes-eval
---settings`` and ``touchcubes-export --settings`` read that file; nobody retypes the numbers.
+cell already there at the same horizon is kept). ``settings.json`` then holds the horizon and the best
+scale of each method — ties go to the gentler scale — and names any choice that sits on the edge of its
+grid. ``touchcubes-eval --settings``, ``touchcubes-export --settings`` and the demo read that file;
+nobody retypes the numbers.
 """
 
 from __future__ import annotations
@@ -17,24 +21,18 @@ from ...guidance import GoalSet
 from .runs import ToyModels, ToyRun, make_runner
 
 VALIDATION_SEEDS = 200_000
+HORIZONS = (80, 120, 160, 240)  # candidate max_steps; the expert needs at most ~45 steps for any square
+MAX_NONE = 0.05  # the share of stalled base rollouts a horizon may leave
+HORIZON_ROLLOUTS = 200
 # grid -> cells (name, method, seek, scale, repeats, mode, goals, rollouts)
-GRIDS: dict[str, list[tuple]] = {
-    "classifier": [
-        ("base", "base", (), 0, 1, "renoise", "heldout", 200),
-        ("base-langevin-m4", "base", (), 0, 4, "langevin", "heldout", 200),
-    ]
-    + [
-        (f"classifier-blue-s{s:g}-m{m}-{mode}", "classifier", ("blue",), s, m, mode, "heldout", 200)
-        for s, m, mode in [
-            (1, 4, "renoise"),
-            (2, 4, "renoise"),
-            (4, 4, "renoise"),
-            (2, 8, "renoise"),
-            (2, 4, "langevin"),
-        ]
-    ],
+GRIDS: dict[str, list[tuple]] = {  # in the order they run: DynaGuide's first
     "dynaguide": [
-        (f"dynaguide-scene-blue-s{s:g}", "dynaguide", ("blue",), s, 4, "renoise", "scene", 100) for s in (2, 4, 8)
+        (f"dynaguide-scene-blue-s{s:g}", "dynaguide", ("blue",), s, 4, "renoise", "scene", 100) for s in (4, 8, 16)
+    ],
+    "classifier": [("base", "base", (), 0, 1, "renoise", "heldout", 200)]
+    + [
+        (f"classifier-blue-s{s:g}-m4-renoise", "classifier", ("blue",), s, 4, "renoise", "heldout", 200)
+        for s in (2, 4, 8)
     ],
 }
 # which cells compete for each setting: the scale sweep at the shipped M = 4, renoise
@@ -44,24 +42,62 @@ CANDIDATES = {
 }
 
 
-def run_grid(models: ToyModels, grid: str, out_dir: Path) -> dict:
-    """Roll out the cells of ``grid`` missing from ``<out_dir>/<grid>.json``; returns the whole grid."""
-    from ...envs.touchcubes import BEHAVIOURS, TouchCubesVecEnv
+def _validation_cell(models: ToyModels, run: ToyRun, n: int, max_steps: int) -> dict:
+    from ...envs.touchcubes import BEHAVIOURS, TouchCubesConfig, TouchCubesVecEnv
     from ...eval import rollout, summarize
 
-    path = out_dir / f"{grid}.json"
+    env = TouchCubesVecEnv(n, TouchCubesConfig(max_steps=max_steps))
+    result = rollout(env, make_runner(models, run), list(range(VALIDATION_SEEDS, VALIDATION_SEEDS + n)))
+    return {"n_rollouts": n, "max_steps": max_steps, "distribution": summarize([result.labels], BEHAVIOURS)[0]}
+
+
+def _cells_at(path: Path, max_steps: int | None = None) -> dict:
+    """The finished cells of one grid file; with ``max_steps``, only those rolled out at that horizon
+    (cells written before the horizon was recorded ran at the env's default)."""
+    from ...envs.touchcubes import TouchCubesConfig
+
     done = json.loads(path.read_text()) if path.exists() else {}
+    default = TouchCubesConfig().max_steps
+    return {k: v for k, v in done.items() if max_steps is None or v.get("max_steps", default) == max_steps}
+
+
+def run_horizons(models: ToyModels, out_dir: Path) -> dict:
+    """The base policy at every horizon of ``HORIZONS`` missing from ``<out_dir>/horizon.json``."""
+    path = out_dir / "horizon.json"
+    done = _cells_at(path)
+    for max_steps in HORIZONS:
+        name = f"base-T{max_steps}"
+        if name not in done:
+            done[name] = _validation_cell(models, ToyRun(name, "base"), HORIZON_ROLLOUTS, max_steps)
+            atomic_write_json(path, done)
+            print(name, done[name], flush=True)
+    return done
+
+
+def choose_horizon(cells: dict) -> int:
+    """The shortest horizon at which the base policy stalls in at most ``MAX_NONE`` of the scenes."""
+    ok = [c["max_steps"] for c in cells.values() if c["distribution"]["none"] <= MAX_NONE]
+    if not ok:
+        raise ValueError(
+            f"the base policy stalls in more than {MAX_NONE:.0%} of the validation scenes at every horizon "
+            f"{list(HORIZONS)}; add a longer one to HORIZONS or retrain the policy."
+        )
+    return min(ok)
+
+
+def run_grid(models: ToyModels, grid: str, out_dir: Path, max_steps: int) -> dict:
+    """Roll out the cells of ``grid`` missing from ``<out_dir>/<grid>.json`` at ``max_steps``; returns the
+    grid's cells at that horizon (a cell of another horizon is rolled out again and replaced)."""
+    path = out_dir / f"{grid}.json"
+    done = _cells_at(path)
     for name, method, seek, scale, repeats, mode, goals, n in GRIDS[grid]:
-        if name in done:
+        if name in _cells_at(path, max_steps):
             continue
         run = ToyRun(name, method, seek, scale=scale, repeats=repeats, mode=mode, sigma=GoalSet.sigma, goals=goals)
-        result = rollout(
-            TouchCubesVecEnv(n), make_runner(models, run), list(range(VALIDATION_SEEDS, VALIDATION_SEEDS + n))
-        )
-        done[name] = {"n_rollouts": n, "distribution": summarize([result.labels], BEHAVIOURS)[0]}
+        done[name] = _validation_cell(models, run, n, max_steps)
         atomic_write_json(path, done)  # cell by cell: an interrupted validation resumes
         print(name, done[name], flush=True)
-    return done
+    return _cells_at(path, max_steps)
 
 
 def choose(grids: dict[str, dict]) -> dict:
@@ -88,8 +124,13 @@ def cmd_validate(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     models = ToyModels.load(args.root)
-    grids = {grid: run_grid(models, grid, out) for grid in GRIDS}
-    settings = choose(grids) | {"source": "dynaguide " + " ".join(sys.argv[1:]), "validation_seeds": VALIDATION_SEEDS}
+    max_steps = choose_horizon(run_horizons(models, out))
+    grids = {grid: run_grid(models, grid, out, max_steps) for grid in GRIDS}
+    settings = choose(grids) | {
+        "max_steps": max_steps,
+        "source": "dynaguide " + " ".join(sys.argv[1:]),
+        "validation_seeds": VALIDATION_SEEDS,
+    }
     atomic_write_json(out / "settings.json", settings)
     print(json.dumps(settings, indent=1))
     if settings["at_grid_edge"]:
