@@ -243,6 +243,13 @@ def test_a_per_scene_target_is_one_run_with_goals_built_once_per_episode(trained
     assert row["scene_targets"] == wanted and row["provenance"]["settings"]["scene_target"] == "furthest"
     labels = row["labels_per_seed"][0]
     assert row["success"] == pytest.approx(np.mean([a == b for a, b in zip(labels, wanted)]))
+    # compacted: scenes that finish leave the batch and the per-scene banks narrow with it (a bank that
+    # did not would no longer match the batch and Eq. 2 would refuse it)
+    path = tc.evaluate(
+        models, [run], tmp_path / "c", n_rollouts=5, num_envs=3, video_rollouts=0, progress=False, compact=True
+    )
+    compacted = json.loads(path.read_text())["runs"][run.name]
+    assert compacted["provenance"]["compact"] and compacted["scene_targets"] == wanted
 
 
 def test_observed_goals_are_read_off_the_frame_and_match_the_renders_of_the_true_layout():

@@ -107,6 +107,7 @@ def cmd_evaluate(args) -> int:
         num_envs=args.num_envs,
         video_runs=set(args.video_runs),
         command="dynaguide " + " ".join(args.argv),
+        compact=args.compact,
     )
     print((Path(args.out) / "results.md").read_text())
     print(f"wrote {path}")
@@ -200,6 +201,11 @@ def add_commands(subparsers) -> None:
         help="w of classifier-free guidance (default: the validated one)",
     )
     p.add_argument("--runs", nargs="*", help="only these run names")
+    p.add_argument(
+        "--compact",
+        action="store_true",
+        help="plan only for the scenes still running (finished ones leave the policy batch; recorded in each row)",
+    )
     p.add_argument(
         "--video-runs",
         nargs="*",

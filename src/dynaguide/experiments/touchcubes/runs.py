@@ -398,6 +398,7 @@ def evaluate(
     command: str = "",
     progress: bool = True,
     recompute: bool = False,
+    compact: bool = False,
 ) -> Path:
     """Roll out every run on the same scenes (seeds ``seed_base + i``); resumable per run.
 
@@ -405,6 +406,8 @@ def evaluate(
     scenes, the env config and the fingerprints of the models and goals it used) equals this
     request's; otherwise, or with ``recompute``, the run is rolled out again and its row replaced.
     GIFs of the first ``video_rollouts`` rollouts are written for the runs in ``video_runs`` (all if None).
+    ``compact``: the policy plans only for the scenes still running (``rollout(compact=True)``), recorded
+    in the rows' provenance; a row computed on full batches also serves such a request.
     """
     from ...eval import ResultsFile, bar_plot, make_row, markdown_table, rollout, save_rollout_gif
 
@@ -434,10 +437,14 @@ def evaluate(
         }
         if not recompute and results.has(run.name, provenance):
             continue
+        if compact:  # recorded only when on, so full-batch rows keep their provenance (and serve here)
+            provenance["compact"] = True
+            if not recompute and results.has(run.name, provenance):
+                continue
         runner = make_runner(models, run)
         t0 = time.time()
         videos = video_rollouts if video_runs is None or run.name in video_runs else 0
-        res = rollout(env, runner, seeds, record_video=videos, progress=progress)
+        res = rollout(env, runner, seeds, record_video=videos, progress=progress, compact=compact)
         row = make_row(
             run.method,
             run.target,
