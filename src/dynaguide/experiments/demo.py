@@ -20,7 +20,7 @@ ARTIFACTS = ("policy/model", "classifier/model", "encoder", "dynamics/model")
 
 
 def demo_runs(target: str, settings: dict):
-    from .touchcubes import ToyRun
+    from .touchcubes import GUIDED_REPEATS, ToyRun
 
     return [
         ToyRun("base", "base"),
@@ -29,11 +29,13 @@ def demo_runs(target: str, settings: dict):
             "dynaguide",
             (target,),
             scale=settings["latent_scale"],
-            repeats=4,
+            repeats=GUIDED_REPEATS,
             sigma=settings["sigma"],
             goals="scene",
         ),
-        ToyRun(f"classifier-{target}", "classifier", (target,), scale=settings["classifier_scale"], repeats=4),
+        ToyRun(
+            f"classifier-{target}", "classifier", (target,), scale=settings["classifier_scale"], repeats=GUIDED_REPEATS
+        ),
     ]
 
 

@@ -157,29 +157,53 @@ class ToyRun:
 def default_runs(classifier_scale: float, latent_scale: float, sigma: float) -> list[ToyRun]:
     runs = [ToyRun("base", "base")]
     for c in BEHAVIOURS:
-        runs.append(ToyRun(f"classifier-{c}", "classifier", (c,), scale=classifier_scale, repeats=4))
+        runs.append(ToyRun(f"classifier-{c}", "classifier", (c,), scale=classifier_scale, repeats=GUIDED_REPEATS))
     runs += [
-        ToyRun("classifier-blue-not-red", "classifier", ("blue",), ("red",), classifier_scale, 4),
-        ToyRun("classifier-not-red", "classifier", (), ("red",), classifier_scale, 4),
-        ToyRun("classifier-blue-repeat", "classifier", ("blue",), scale=classifier_scale, repeats=4, mode="repeat"),
+        ToyRun("classifier-blue-not-red", "classifier", ("blue",), ("red",), classifier_scale, GUIDED_REPEATS),
+        ToyRun("classifier-not-red", "classifier", (), ("red",), classifier_scale, GUIDED_REPEATS),
+        ToyRun(
+            "classifier-blue-repeat",
+            "classifier",
+            ("blue",),
+            scale=classifier_scale,
+            repeats=GUIDED_REPEATS,
+            mode="repeat",
+        ),
         ToyRun("classifier-blue-m1", "classifier", ("blue",), scale=classifier_scale, repeats=1),
     ]
     for goals, prefix in (("heldout", "dynaguide"), ("scene", "dynaguide-scene")):
         for c in BEHAVIOURS:
             runs.append(
-                ToyRun(f"{prefix}-{c}", "dynaguide", (c,), scale=latent_scale, repeats=4, sigma=sigma, goals=goals)
+                ToyRun(
+                    f"{prefix}-{c}",
+                    "dynaguide",
+                    (c,),
+                    scale=latent_scale,
+                    repeats=GUIDED_REPEATS,
+                    sigma=sigma,
+                    goals=goals,
+                )
             )
         runs += [
             ToyRun(
-                f"{prefix}-blue-not-red", "dynaguide", ("blue",), ("red",), latent_scale, 4, sigma=sigma, goals=goals
+                f"{prefix}-blue-not-red",
+                "dynaguide",
+                ("blue",),
+                ("red",),
+                latent_scale,
+                GUIDED_REPEATS,
+                sigma=sigma,
+                goals=goals,
             ),
-            ToyRun(f"{prefix}-not-red", "dynaguide", (), ("red",), latent_scale, 4, sigma=sigma, goals=goals),
+            ToyRun(
+                f"{prefix}-not-red", "dynaguide", (), ("red",), latent_scale, GUIDED_REPEATS, sigma=sigma, goals=goals
+            ),
             ToyRun(
                 f"{prefix}-blue-repeat",
                 "dynaguide",
                 ("blue",),
                 scale=latent_scale,
-                repeats=4,
+                repeats=GUIDED_REPEATS,
                 mode="repeat",
                 sigma=sigma,
                 goals=goals,
@@ -187,7 +211,13 @@ def default_runs(classifier_scale: float, latent_scale: float, sigma: float) -> 
         ]
     runs += [  # goals read off the first observed frame (no scene state)
         ToyRun(
-            f"dynaguide-observed-{c}", "dynaguide", (c,), scale=latent_scale, repeats=4, sigma=sigma, goals="observed"
+            f"dynaguide-observed-{c}",
+            "dynaguide",
+            (c,),
+            scale=latent_scale,
+            repeats=GUIDED_REPEATS,
+            sigma=sigma,
+            goals="observed",
         )
         for c in BEHAVIOURS
     ]
@@ -197,7 +227,7 @@ def default_runs(classifier_scale: float, latent_scale: float, sigma: float) -> 
             f"dynaguide-scene-{t}",
             "dynaguide",
             scale=latent_scale,
-            repeats=4,
+            repeats=GUIDED_REPEATS,
             sigma=sigma,
             goals="scene",
             scene_target=t,

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from ...atomic import atomic_write_json
 from ...guidance import GoalSet
+from .config import GUIDED_REPEATS
 from .runs import ToyModels, ToyRun, make_runner
 
 VALIDATION_SEEDS = 200_000
@@ -27,11 +28,12 @@ HORIZON_ROLLOUTS = 200
 # grid -> cells (name, method, seek, scale, repeats, mode, goals, rollouts)
 GRIDS: dict[str, list[tuple]] = {  # in the order they run: DynaGuide's first
     "dynaguide": [
-        (f"dynaguide-scene-blue-s{s:g}", "dynaguide", ("blue",), s, 4, "renoise", "scene", 100) for s in (4, 8, 16)
+        (f"dynaguide-scene-blue-s{s:g}", "dynaguide", ("blue",), s, GUIDED_REPEATS, "renoise", "scene", 100)
+        for s in (4, 8, 16)
     ],
     "classifier": [("base", "base", (), 0, 1, "renoise", "heldout", 200)]
     + [
-        (f"classifier-blue-s{s:g}-m4-renoise", "classifier", ("blue",), s, 4, "renoise", "heldout", 200)
+        (f"classifier-blue-s{s:g}-m4-renoise", "classifier", ("blue",), s, GUIDED_REPEATS, "renoise", "heldout", 200)
         for s in (2, 4, 8)
     ],
 }
