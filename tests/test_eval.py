@@ -563,3 +563,20 @@ def test_compaction_narrows_per_env_goals_and_needs_a_policy_that_can_follow():
     assert runner.choice.tolist() == [1, 1]
     with pytest.raises(TypeError, match="keep_envs"):
         rollout(CorridorEnv(num_envs=2), HintPolicy(), seeds=[0, 1], progress=False, compact=True)
+
+
+def test_recording_env_keeps_each_episode_as_the_store_lays_it_out():
+    from dynaguide.eval.recording import RecordingVecEnv
+
+    env = RecordingVecEnv(CorridorEnv(num_envs=3, max_steps=30))
+    result = rollout(env, HintPolicy(), seeds=[10, 11, 12, 13], progress=False)
+    env.flush()
+    by_seed = {e.seed: e for e in env.episodes}
+    assert sorted(by_seed) == [10, 11, 12, 13] and len(env.episodes) == 6  # the last batch's fillers repeat 13
+    for seed, label, steps in zip(result.seeds, result.labels, result.steps):
+        episode = by_seed[seed]
+        assert episode.label == label
+        assert len(episode.actions) == len(episode.obs["pos"]) == steps + 1  # the final frame, its action repeated
+        np.testing.assert_array_equal(episode.actions[-1], episode.actions[-2])
+        assert episode.obs["pos"][0, 0] == seed % 3 - 1  # frame t is observed before action t
+        np.testing.assert_array_equal(np.diff(episode.obs["pos"][:, 0]), np.round(episode.actions[:-1, 0]))

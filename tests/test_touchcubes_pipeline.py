@@ -276,3 +276,50 @@ def test_observed_goal_runs_steer_through_the_harness(trained, tmp_path):
     assert rows[run.name]["provenance"]["settings"]["goals"] == "observed" and rows[rank.name]["n_rollouts"] == 3
     with pytest.raises(ValueError, match="goals must be one of"):
         tc.ToyRun("x", "dynaguide", ("blue",), goals="sketch")
+
+
+def test_distillation_records_steered_successes_and_fine_tunes_a_copy_of_the_base_policy(trained, tmp_path):
+    from dynaguide.data.store import EpisodeReader
+    from dynaguide.envs.touchcubes import TouchCubesConfig, TouchCubesVecEnv
+    from dynaguide.policy.distill import distill_policy, record_steered
+    from dynaguide.training import TrainConfig
+
+    models = tc.ToyModels.load(trained.root)
+    steered = tc.make_runner(models, tc.ToyRun("d", "dynaguide", ("blue",), scale=1.0, goals="scene"))
+    config = TouchCubesConfig(max_steps=12)
+    kept = (*tc.BEHAVIOURS, "none")  # a tiny policy rarely touches anything: keep every episode here
+    summary = record_steered(
+        TouchCubesVecEnv(3, config),
+        steered,
+        range(600000, 600005),
+        kept,
+        tmp_path,
+        "touchcubes",
+        config.to_dict(),
+        progress=False,
+    )
+    reader = EpisodeReader(tmp_path / "steered.hdf5")
+    assert summary["kept"] == len(reader) == 5 and summary["targets"] == list(kept)
+    assert {"image", "agent_pos", "state"} <= set(reader.episode(0).obs)
+    again = record_steered(None, None, range(600000, 600005), kept, tmp_path, "touchcubes", {}, progress=False)
+    assert again == summary  # recorded once: a rerun reads the summary
+    with pytest.raises(ValueError, match="toward .* pass another out directory"):
+        record_steered(None, None, range(600000, 600005), ("red",), tmp_path, "touchcubes", {}, progress=False)
+    train = TrainConfig(steps=3, batch_size=8, lr=1e-4, warmup_steps=1, checkpoint_every=3, log_every=1)
+    distilled = distill_policy(
+        models.policy,
+        lambda r: tc.windows(tc.ToyConfig(root=str(tmp_path)), r.path.name),
+        tc.window_features,
+        train,
+        tmp_path,
+        progress=False,
+    )
+    assert distilled.config == models.policy.config
+    base, tuned = models.policy.state_dict(), distilled.state_dict()
+    normalisers = [k for k in base if "normal" in k or k.endswith(("_mean", "_std", "_min", "_max"))]
+    assert normalisers and all(torch.equal(base[k], tuned[k]) for k in normalisers)  # reads and writes as before
+    assert any(not torch.equal(base[k], tuned[k]) for k in base if k not in normalisers)  # but its weights moved
+    with pytest.raises(ValueError, match="none of the 2 steered rollouts reached"):
+        record_steered(
+            TouchCubesVecEnv(2, config), steered, [1, 2], ("no-such",), tmp_path / "x", "touchcubes", {}, progress=False
+        )

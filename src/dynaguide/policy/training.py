@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from pathlib import Path
 from typing import Any, Callable
 
@@ -28,8 +29,13 @@ def train_policy(
     resume: bool = True,
     progress: bool = True,
     extra: dict | None = None,
+    init: ReferencePolicy | None = None,
 ) -> ReferencePolicy:
     """Train on a ``dynaguide.data.WindowIndex`` (optionally only the windows of ``episodes``).
+
+    ``init``: fine-tune a copy of this policy instead of training a new one (its config must be
+    ``config``; it keeps its normalisation, so the fine-tuned policy reads observations and writes
+    actions exactly as it did — e.g. guidance distillation, ``dynaguide.policy.distill``).
 
     ``window_transform`` maps a numpy window batch to the policy's observation features and action
     space (e.g. agent-relative targets); the runner must apply the same map at inference. A
@@ -55,16 +61,21 @@ def train_policy(
             f"the dataset's actions have {probe['actions'].shape[-1]} dims; the config says {config.action_dim}."
         )
     torch.manual_seed(train_config.seed)
-    policy = ReferencePolicy(config)
-    lowdim = [torch.as_tensor(probe[f"obs/{k}"]) for k in config.lowdim_keys]
-    features = [torch.as_tensor(probe[f"obs/{k}"]) for k in config.feature_keys]
-    goals = torch.as_tensor(probe[f"obs/{config.goal_key}"]) if goal_keys else None
-    policy.set_normalization(
-        torch.as_tensor(probe["actions"]),
-        torch.cat(lowdim, -1) if lowdim else None,
-        torch.cat(features, -1) if features else None,
-        goals,
-    )
+    if init is not None:
+        if init.config != config:
+            raise ValueError("train_policy(init=...) fine-tunes a policy of the same config; pass init.config.")
+        policy = copy.deepcopy(init).train().requires_grad_(True)
+    else:
+        policy = ReferencePolicy(config)
+        lowdim = [torch.as_tensor(probe[f"obs/{k}"]) for k in config.lowdim_keys]
+        features = [torch.as_tensor(probe[f"obs/{k}"]) for k in config.feature_keys]
+        goals = torch.as_tensor(probe[f"obs/{config.goal_key}"]) if goal_keys else None
+        policy.set_normalization(
+            torch.as_tensor(probe["actions"]),
+            torch.cat(lowdim, -1) if lowdim else None,
+            torch.cat(features, -1) if features else None,
+            goals,
+        )
     scheduler = policy.make_scheduler()
 
     def sample(generator: torch.Generator):

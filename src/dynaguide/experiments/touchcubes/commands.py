@@ -11,7 +11,7 @@ from ...baselines.gc import GOAL_MODES  # training steps "gc" / "gc_her"; method
 from ...guidance.goal_bank import FILE as GOALS_FILE, save_goal_bank
 from ...policy import load_policy
 from ...train_state import STATE_FILE, check_no_legacy, read_train_info
-from . import validation
+from . import distill, validation
 from .config import ToyConfig
 from .pipeline import (
     DEFAULT_TRAIN_STEPS,
@@ -215,3 +215,4 @@ def add_commands(subparsers) -> None:
     p.add_argument("--threads", type=threads, default=0)
     p.set_defaults(func=cmd_evaluate, argv=sys.argv[1:])
     validation.add_command(subparsers)
+    distill.add_command(subparsers)
