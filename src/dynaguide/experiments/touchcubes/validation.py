@@ -126,7 +126,7 @@ def cmd_validate(args) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     models = ToyModels.load(args.root)
-    max_steps = choose_horizon(run_horizons(models, out))
+    max_steps = args.max_steps or choose_horizon(run_horizons(models, out))
     grids = {grid: run_grid(models, grid, out, max_steps) for grid in GRIDS}
     settings = choose(grids) | {
         "max_steps": max_steps,
@@ -141,10 +141,17 @@ def cmd_validate(args) -> int:
 
 
 def add_command(subparsers) -> None:
-    from ...argtypes import threads
+    from ...argtypes import positive_int, threads
 
     p = subparsers.add_parser("touchcubes-validate", help="choose the toy's guidance scales on validation scenes")
     p.add_argument("--root", default="runs/touchcubes", help="the trained toy (dynaguide touchcubes-train)")
     p.add_argument("--out", default="results/touchcubes_validation", help="grids (resumed) and settings.json")
+    p.add_argument(
+        "--max-steps",
+        type=positive_int,
+        default=None,
+        help=f"validate at this episode horizon (default: the shortest of {list(HORIZONS)} at which the base "
+        f"policy stalls in at most {MAX_NONE * 100:g} %% of the validation scenes)",
+    )
     p.add_argument("--threads", type=threads, default=0)
     p.set_defaults(func=cmd_validate)
