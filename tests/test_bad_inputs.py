@@ -642,6 +642,8 @@ cli("demo --target purple", ["demo", "--out", "{ws}/bad/demo", "--target", "purp
 cli("demo --out a file", ["demo", "--out", "{ws}/afile"], "is a file")
 cli("demo --out non-empty", ["demo", "--out", "{ws}/out"], "--overwrite")
 cli("demo --models missing", ["demo", "--out", "{ws}/bad/demo", "--models", "{ws}/nothing"], "demo models missing")
+cli("distill --target purple", ["distill", "--out", "{ws}/bad/d", "--target", "purple"], "--target must be one of")
+cli("distill --record-rollouts 0", ["distill", "--out", "{ws}/bad/d", "--record-rollouts", "0"], "record-rollouts")
 cli("demo --resume --overwrite", ["demo", "--out", "{ws}/out", "--resume", "--overwrite"], "exclude each other")
 for option, value in [
     ("--classifier-scale", "nan"),

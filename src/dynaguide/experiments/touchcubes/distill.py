@@ -77,7 +77,7 @@ def cmd_distill(args) -> int:
     command = "dynaguide " + " ".join(sys.argv[1:])
     evaluate(
         models,
-        [base_run, steered_run],
+        [base_run] if args.no_steered_eval else [base_run, steered_run],
         out,
         args.rollouts,
         env_config=env_config,
@@ -118,5 +118,11 @@ def add_command(subparsers) -> None:
     p.add_argument("--steps", type=positive_int, default=FINE_TUNE["steps"], help="fine-tuning steps")
     p.add_argument("--rollouts", type=positive_int, default=200, help="evaluation scenes (seeds 100000+)")
     p.add_argument("--num-envs", type=positive_int, default=200)
+    p.add_argument(
+        "--no-steered-eval",
+        action="store_true",
+        help="evaluate only base and distilled (DynaGuide's row on the same scenes and settings is "
+        "touchcubes-eval's dynaguide-scene-<target>)",
+    )
     p.add_argument("--threads", type=threads, default=0)
     p.set_defaults(func=cmd_distill)
