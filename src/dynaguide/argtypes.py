@@ -29,8 +29,8 @@ def nonneg_int(text: str) -> int:
 
 
 def threads(text: str) -> int:
-    """torch CPU threads: 0 keeps torch's default."""
-    return _int(text, 0, ">= 0 (0: torch's default)")
+    """torch CPU threads: 0 takes the cores the load average leaves free (``dynaguide.threads``)."""
+    return _int(text, 0, ">= 0 (0: the free cores)")
 
 
 def _float(text: str, ok, what: str) -> float:

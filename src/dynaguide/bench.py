@@ -233,8 +233,9 @@ def format_table(r: dict, batch_sizes) -> str:
 
 
 def cmd_bench(args) -> int:
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    from .threads import set_threads
+
+    set_threads(args.threads)
     if args.methods:
         r = bench_methods(tuple(args.methods), tuple(args.batch_sizes), args.repeats)
         print(format_methods(r, args.batch_sizes))

@@ -147,8 +147,9 @@ def cmd_train_dynamics(args: argparse.Namespace) -> int:
     if args.filter_key is not None and kind != "robomimic":
         raise ValueError(f"--filter-key is for robomimic .hdf5 datasets; '{args.dataset}' is read as {kind}.")
     out = check_out_dir(args.out, args.resume, args.overwrite)
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    from ..threads import set_threads
+
+    set_threads(args.threads)
     spec = read_lerobot_policy(args.policy) if args.policy is not None else None
     encoder = load_encoder(args.encoder)
     default_state = spec.state_key if (spec is not None and kind == "lerobot") else None

@@ -113,10 +113,9 @@ def cmd_train_encoder(args: argparse.Namespace) -> int:
         from dynaguide.encoders.autoencoder import check_resumable
 
         check_resumable(args.out)  # before reading any data
-    if args.threads:
-        import torch
+    from ..threads import set_threads
 
-        torch.set_num_threads(args.threads)
+    set_threads(args.threads)
     images = load_frames(args.data, args.obs_key, args.every, args.max_images)
     if images.shape[1] != images.shape[2] and args.image_size is None:
         raise ValueError(

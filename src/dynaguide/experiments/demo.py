@@ -40,7 +40,6 @@ def demo_runs(target: str, settings: dict):
 
 
 def cmd_demo(args) -> int:
-    import torch
 
     from ..envs.touchcubes import BEHAVIOURS
     from ..guidance.goal_bank import FILE as GOALS
@@ -61,8 +60,9 @@ def cmd_demo(args) -> int:
             "`dynaguide touchcubes-train` then `dynaguide touchcubes-export --dest DIR`."
         )
     settings = read_settings(root / "settings.json")
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    from ..threads import set_threads
+
+    set_threads(args.threads)
     t0 = time.time()
     models = ToyModels.load(root)
     evaluate(

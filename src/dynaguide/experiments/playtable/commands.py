@@ -16,10 +16,9 @@ SETTINGS = ("scale", "sigma", "repeats", "demo_targets")  # what playtable-valid
 
 
 def _threads(n: int) -> None:
-    if n:
-        import torch
+    from ...threads import set_threads
 
-        torch.set_num_threads(n)
+    set_threads(n)
 
 
 def cmd_train(args) -> int:
@@ -283,7 +282,9 @@ def cmd_export(args) -> int:
 
 def _output_options(p, threads) -> None:
     """--threads and the --out rule's --resume / --overwrite, shared by every command that writes results."""
-    p.add_argument("--threads", type=threads, default=0, help="torch threads (0: torch's default)")
+    p.add_argument(
+        "--threads", type=threads, default=0, help="torch threads (0: the cores the load average leaves free)"
+    )
     p.add_argument("--resume", action="store_true", help="keep finished runs already in --out")
     p.add_argument("--overwrite", action="store_true", help="replace the files this command writes in --out")
 
@@ -315,7 +316,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--dino-weights", default=None, help="--encoder dino: a local DINOv2 directory (HF format)")
     p.add_argument("--dino-image-size", type=positive_int, default=224, help="--encoder dino: input side (×14)")
     p.add_argument("--dino-pool", type=positive_int, default=1, help="--encoder dino: average-pool the patch grid")
-    p.add_argument("--threads", type=threads, default=0, help="torch threads (0: torch's default)")
+    p.add_argument(
+        "--threads", type=threads, default=0, help="torch threads (0: the cores the load average leaves free)"
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_train)
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import torch
 
 from ...envs.touchcubes import TouchCubesConfig
+from ...threads import set_threads
 from ...baselines.gc import GOAL_MODES  # training steps "gc" / "gc_her"; method -> network
 from ...guidance.goal_bank import FILE as GOALS_FILE, save_goal_bank
 from ...policy import load_policy
@@ -35,7 +35,7 @@ def cmd_train(args) -> int:
     unknown = [s for s in args.steps if s not in TRAIN_STEPS]
     if unknown:
         raise ValueError(f"--steps: unknown steps {unknown}; choose from {list(TRAIN_STEPS)}.")
-    torch.set_num_threads(args.threads) if args.threads else None
+    set_threads(args.threads)
     cfg = ToyConfig(root=args.root)
     if Path(args.root).exists() and not Path(args.root).is_dir():
         raise FileExistsError(f"--root '{args.root}' is a file; pass a directory.")
@@ -74,7 +74,7 @@ def cmd_train(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
-    torch.set_num_threads(args.threads) if args.threads else None
+    set_threads(args.threads)
     models = ToyModels.load(args.root)
     from ..demo import ASSETS, horizon, read_settings
 
@@ -146,7 +146,9 @@ def add_commands(subparsers) -> None:
         default=list(DEFAULT_TRAIN_STEPS),
         help=f"which of {list(TRAIN_STEPS)} to train (default: {list(DEFAULT_TRAIN_STEPS)})",
     )
-    p.add_argument("--threads", type=threads, default=0, help="torch threads (0: torch's default)")
+    p.add_argument(
+        "--threads", type=threads, default=0, help="torch threads (0: the cores the load average leaves free)"
+    )
     p.set_defaults(func=cmd_train)
     p = subparsers.add_parser("touchcubes-eval", help="evaluate base / classifier / DynaGuide steering on the toy")
     p.add_argument("--root", default="runs/touchcubes")

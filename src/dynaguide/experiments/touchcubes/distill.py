@@ -37,7 +37,6 @@ def distill_runs(target: str, settings: dict):
 
 
 def cmd_distill(args) -> int:
-    import torch
 
     from ...envs.touchcubes import BEHAVIOURS, TouchCubesConfig, TouchCubesVecEnv
     from ...policy.distill import distill_policy, record_steered
@@ -49,8 +48,9 @@ def cmd_distill(args) -> int:
 
     if args.target not in BEHAVIOURS:
         raise ValueError(f"--target must be one of {list(BEHAVIOURS)}, got {args.target!r}.")
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    from ...threads import set_threads
+
+    set_threads(args.threads)
     settings = read_settings(Path(args.settings) if args.settings else ASSETS / "settings.json")
     env_config = TouchCubesConfig(max_steps=horizon(settings))
     models = ToyModels.load(args.root)

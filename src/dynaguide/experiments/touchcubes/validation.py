@@ -119,10 +119,9 @@ def choose(grids: dict[str, dict]) -> dict:
 def cmd_validate(args) -> int:
     import sys
 
-    import torch
+    from ...threads import set_threads
 
-    if args.threads:
-        torch.set_num_threads(args.threads)
+    set_threads(args.threads)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     models = ToyModels.load(args.root)
