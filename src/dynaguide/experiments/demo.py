@@ -75,6 +75,7 @@ def cmd_demo(args) -> int:
         num_envs=args.rollouts,
         command="dynaguide " + " ".join(sys.argv[1:]),
         recompute=args.overwrite,
+        compact=True,  # scenes that are done leave the policy batch
     )
     print((out / "results.md").read_text())
     print(f"demo finished in {time.time() - t0:.0f} s: {out}/results.json, {out}/distribution.png, {out}/videos/*.gif")
