@@ -21,18 +21,11 @@ ARTIFACTS = ("policy/model", "classifier/model", "encoder", "dynamics/model")
 
 def demo_runs(target: str, settings: dict):
     from .touchcubes import GUIDED_REPEATS, ToyRun
+    from .touchcubes.runs import scene_dynaguide_run
 
     return [
         ToyRun("base", "base"),
-        ToyRun(
-            f"dynaguide-scene-{target}",
-            "dynaguide",
-            (target,),
-            scale=settings["latent_scale"],
-            repeats=GUIDED_REPEATS,
-            sigma=settings["sigma"],
-            goals="scene",
-        ),
+        scene_dynaguide_run(target, settings),
         ToyRun(
             f"classifier-{target}", "classifier", (target,), scale=settings["classifier_scale"], repeats=GUIDED_REPEATS
         ),

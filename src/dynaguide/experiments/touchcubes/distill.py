@@ -21,19 +21,10 @@ FINE_TUNE = dict(steps=3000, batch_size=64, lr=1e-4, warmup_steps=100, checkpoin
 
 
 def distill_runs(target: str, settings: dict):
-    from .config import GUIDED_REPEATS
-    from .runs import ToyRun
+    """The base run, the distilled one (the base method on the distilled policy) and the steered one."""
+    from .runs import ToyRun, scene_dynaguide_run
 
-    steered = ToyRun(
-        f"dynaguide-scene-{target}",
-        "dynaguide",
-        (target,),
-        scale=settings["latent_scale"],
-        repeats=GUIDED_REPEATS,
-        sigma=settings["sigma"],
-        goals="scene",
-    )
-    return ToyRun("base", "base"), ToyRun(f"distilled-{target}", "base"), steered
+    return ToyRun("base", "base"), ToyRun(f"distilled-{target}", "base"), scene_dynaguide_run(target, settings)
 
 
 def cmd_distill(args) -> int:

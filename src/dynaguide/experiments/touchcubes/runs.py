@@ -154,6 +154,20 @@ class ToyRun:
         return []
 
 
+def scene_dynaguide_run(colour: str, settings: dict) -> ToyRun:
+    """DynaGuide toward ``colour`` with renders of the current layout as goals, at the validated settings
+    (``latent_scale``, ``sigma`` of a settings.json): the demo's run, and the one ``distill`` records."""
+    return ToyRun(
+        f"dynaguide-scene-{colour}",
+        "dynaguide",
+        (colour,),
+        scale=settings["latent_scale"],
+        repeats=GUIDED_REPEATS,
+        sigma=settings["sigma"],
+        goals="scene",
+    )
+
+
 def default_runs(classifier_scale: float, latent_scale: float, sigma: float) -> list[ToyRun]:
     runs = [ToyRun("base", "base")]
     for c in BEHAVIOURS:
