@@ -79,7 +79,8 @@ class EpisodeStart:
 @runtime_checkable
 class ChunkPolicy(Protocol):
     """The chunk policy protocol (docs/interfaces.md). ``last_outcome_image`` is optional, and so is
-    ``reset``'s ``episodes`` keyword (a policy that takes it gets an :class:`EpisodeStart`)."""
+    ``reset``'s ``episodes`` keyword (a policy that takes it gets an :class:`EpisodeStart`), and so is
+    ``keep_envs(rows)`` (needed only by ``rollout(..., compact=True)``; see the module doc)."""
 
     n_obs_steps: int
     n_action_steps: int
@@ -87,13 +88,6 @@ class ChunkPolicy(Protocol):
     def reset(self, num_envs: int, episodes: EpisodeStart | None = None) -> None: ...
 
     def predict_chunk(self, obs_history: dict[str, np.ndarray]) -> np.ndarray: ...
-
-
-@runtime_checkable
-class CompactingPolicy(ChunkPolicy, Protocol):
-    """A ChunkPolicy whose batch can shrink mid-rollout (``rollout(..., compact=True)``)."""
-
-    def keep_envs(self, rows: np.ndarray) -> None: ...
 
 
 @dataclass
@@ -199,7 +193,7 @@ def rollout(
         raise ValueError("rollout() got no seeds: pass at least one environment seed, e.g. range(100000, 100050).")
     if compact and not callable(getattr(policy, "keep_envs", None)):
         raise TypeError(
-            f"rollout(compact=True) needs a policy with keep_envs(rows) (a CompactingPolicy); "
+            f"rollout(compact=True) needs a policy with keep_envs(rows) (docs/interfaces.md); "
             f"{type(policy).__name__} has none: add it, or pass compact=False."
         )
     if not isinstance(record_video, (int, np.integer)) or record_video < 0:

@@ -33,11 +33,10 @@ def demo_runs(target: str, settings: dict):
 
 
 def cmd_demo(args) -> int:
-
-    from ..envs.touchcubes import BEHAVIOURS
+    from ..envs.touchcubes import BEHAVIOURS, TouchCubesConfig
     from ..guidance.goal_bank import FILE as GOALS
     from ..outdir import check_out_dir
-    from ..envs.touchcubes import TouchCubesConfig
+    from ..threads import set_threads
     from .touchcubes import ToyModels, evaluate
 
     if args.target not in BEHAVIOURS:
@@ -53,8 +52,6 @@ def cmd_demo(args) -> int:
             "`dynaguide touchcubes-train` then `dynaguide touchcubes-export --dest DIR`."
         )
     settings = read_settings(root / "settings.json")
-    from ..threads import set_threads
-
     set_threads(args.threads)
     t0 = time.time()
     models = ToyModels.load(root)

@@ -15,11 +15,12 @@ store is published atomically when complete, the fine-tuning checkpoints as any 
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from ..atomic import atomic_write_json
-from ..data.store import EpisodeReader, EpisodeWriter
+from ..data.store import EpisodeReader, EpisodeWriter, dataset_fingerprint
 from ..eval import rollout
 from ..eval.recording import RecordingVecEnv
 
@@ -42,8 +43,6 @@ def record_steered(
     out_dir = Path(out_dir)
     path, summary_path = out_dir / RECORDED, out_dir / SUMMARY
     if path.exists() and summary_path.exists():
-        import json
-
         summary = json.loads(summary_path.read_text())
         if summary.get("targets") != list(targets) or summary.get("seeds") != [min(seeds), max(seeds)]:
             raise ValueError(
@@ -93,7 +92,6 @@ def distill_policy(
 ) -> Any:
     """Fine-tune a copy of ``base`` on the windows of ``<out_dir>/steered.hdf5`` (``windows_of(reader)``,
     mapped by ``window_transform`` as the base policy's own training data was) into ``<out_dir>/policy``."""
-    from ..data.store import dataset_fingerprint
     from .training import train_policy
 
     out_dir = Path(out_dir)

@@ -9,23 +9,18 @@ import time
 from pathlib import Path
 
 from ...envs.playtable.config import BEHAVIOURS
+from ...threads import set_threads
 from .config import DEFAULT_STAGES, ENCODER_KINDS, METHODS as RUN_METHODS, STAGES
 
 SHIPPED = Path(__file__).resolve().parents[2] / "assets" / "playtable"
 SETTINGS = ("scale", "sigma", "repeats", "demo_targets")  # what playtable-validate chooses and the rest read
 
 
-def _threads(n: int) -> None:
-    from ...threads import set_threads
-
-    set_threads(n)
-
-
 def cmd_train(args) -> int:
     from .config import PlayTablePipelineConfig
     from .pipeline import run_pipeline
 
-    _threads(args.threads)
+    set_threads(args.threads)
     root = Path(args.root)
     cfg = PlayTablePipelineConfig.tiny(str(root)) if args.tiny else PlayTablePipelineConfig(root=str(root))
     if args.encoder == "dino":
@@ -109,7 +104,7 @@ def cmd_eval(args) -> int:
     from .pipeline import PlayTableModels
     from .runs import evaluate
 
-    _threads(args.threads)
+    set_threads(args.threads)
     check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)
     if args.settings:  # the validated choice, read rather than retyped
         chosen = read_settings(Path(args.settings))
@@ -138,7 +133,7 @@ def cmd_diagnose(args) -> int:
     from .diagnostics import dynamics_report, report_markdown
     from .pipeline import PlayTableModels
 
-    _threads(args.threads)
+    set_threads(args.threads)
     models = PlayTableModels.load(args.root)
     if models.dynamics is None:
         raise FileNotFoundError(f"no dynamics model under {args.root}: run `dynaguide playtable-train` first.")
@@ -156,7 +151,7 @@ def cmd_demo(args) -> int:
     from .pipeline import PlayTableModels
     from .runs import PlayTableRun, evaluate
 
-    _threads(args.threads)
+    set_threads(args.threads)
     out = check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)
     models_dir = Path(args.models)
     settings = read_settings(models_dir / "settings.json")
@@ -186,7 +181,7 @@ def cmd_validate(args) -> int:
     from .pipeline import PlayTableModels
     from .runs import VALIDATION_SEEDS, PlayTableRun, evaluate
 
-    _threads(args.threads)
+    set_threads(args.threads)
     out = check_out_dir(args.out, resume=args.resume, overwrite=args.overwrite)
     models = PlayTableModels.load(args.root)
     runs = [

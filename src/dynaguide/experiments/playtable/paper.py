@@ -542,10 +542,11 @@ def cmd_experiment(args) -> int:
     import sys
 
     from ...outdir import check_out_dir
-    from .commands import SHIPPED, _threads, read_settings
+    from ...threads import set_threads
+    from .commands import SHIPPED, read_settings
     from .pipeline import PlayTableModels
 
-    _threads(args.threads)
+    set_threads(args.threads)
     out = Path(args.out or f"results/playtable/{args.name}")
     check_out_dir(out, resume=args.resume, overwrite=args.overwrite)
     settings = read_settings(Path(args.settings or SHIPPED / "settings.json"))

@@ -28,9 +28,9 @@ def distill_runs(target: str, settings: dict):
 
 
 def cmd_distill(args) -> int:
-
     from ...envs.touchcubes import BEHAVIOURS, TouchCubesConfig, TouchCubesVecEnv
     from ...policy.distill import distill_policy, record_steered
+    from ...threads import set_threads
     from ...training import TrainConfig
     from ..demo import ASSETS, horizon, read_settings
     from .config import ToyConfig, window_features
@@ -39,8 +39,6 @@ def cmd_distill(args) -> int:
 
     if args.target not in BEHAVIOURS:
         raise ValueError(f"--target must be one of {list(BEHAVIOURS)}, got {args.target!r}.")
-    from ...threads import set_threads
-
     set_threads(args.threads)
     settings = read_settings(Path(args.settings) if args.settings else ASSETS / "settings.json")
     env_config = TouchCubesConfig(max_steps=horizon(settings))

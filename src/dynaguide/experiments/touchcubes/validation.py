@@ -91,9 +91,9 @@ def run_grid(models: ToyModels, grid: str, out_dir: Path, max_steps: int) -> dic
     """Roll out the cells of ``grid`` missing from ``<out_dir>/<grid>.json`` at ``max_steps``; returns the
     grid's cells at that horizon (a cell of another horizon is rolled out again and replaced)."""
     path = out_dir / f"{grid}.json"
-    done = _cells_at(path)
+    done, finished = _cells_at(path), _cells_at(path, max_steps)
     for name, method, seek, scale, repeats, mode, goals, n in GRIDS[grid]:
-        if name in _cells_at(path, max_steps):
+        if name in finished:
             continue
         run = ToyRun(name, method, seek, scale=scale, repeats=repeats, mode=mode, sigma=GoalSet.sigma, goals=goals)
         done[name] = _validation_cell(models, run, n, max_steps)
