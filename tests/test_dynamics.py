@@ -181,4 +181,24 @@ def test_cross_attention_equals_torch_multihead_attention_with_the_same_weights(
     ref = torch.nn.MultiheadAttention(16, 4, batch_first=True).eval()
     ref.load_state_dict(ours.state_dict())  # same parameter names and shapes
     q, kv = torch.randn(3, 7, 16), torch.randn(3, 5, 16)
-    assert torch.allclose(ours(q, kv), ref(q, kv, kv, need_weights=False)[0], atol=1e-5)
+    assert torch.allclose(ours(ours.project_queries(q), kv), ref(q, kv, kv, need_weights=False)[0], atol=1e-5)
+
+
+def test_the_cached_context_projects_the_first_queries_once_and_drops_the_proprio_row_exactly():
+    import dataclasses
+
+    torch.manual_seed(0)
+    model = LatentDynamicsModel(DynamicsConfig(residual=False, **{**SMALL, "num_decoder_layers": 2})).eval()
+    tokens, proprio, actions = torch.randn(3, 4, 3), torch.randn(3, 2), torch.randn(3, 4, 2)
+    ctx = model.encode_context(tokens, proprio)
+    assert ctx.hidden.shape == (3, 4, 32) and ctx.queries.shape == (3, 2, 4, 16)
+    # the same prediction when every block projects its own queries
+    per_call = model.predict(dataclasses.replace(ctx, queries=None), actions)
+    assert torch.allclose(model.predict(ctx, actions), per_call, atol=1e-6)
+    # and when the proprio token stays a query row to the end (it never reaches the image tokens' output)
+    h = model.blocks(torch.cat([model.token_in(tokens), model.proprio_in(proprio)[:, None]], 1) + model.obs_pos)
+    a = model.action_in(actions) + model.action_pos
+    for block in model.decoder:
+        h = block(h, a)
+    reference = model.token_out(model.norm_out(h[:, :4]))
+    assert torch.allclose(model.predict(ctx, actions), reference, atol=1e-6)

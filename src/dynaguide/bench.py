@@ -6,6 +6,8 @@ convolutional autoencoder, 8×8×8 latent) and a dynamics model of each architec
 size it times, per 16-action chunk with K = 10 DDIM steps:
 
     base          the policy's own sampling (no guide)
+    floor M=1/4   the guided sampler with a guide that costs nothing (returns ∇d = 0): the M·K denoiser
+                  calls Algorithm 1 cannot avoid, so "guided / floor" is what the dynamics model adds
     guided M=1/4  DynaGuide with the observation context computed once per chunk (our design)
     uncached M=4  the same, re-encoding the image and the context at every guidance call (the authors')
 
@@ -35,6 +37,19 @@ def _median_time(fn, repeats: int) -> float:
         fn()
         times.append(time.perf_counter() - t0)
     return statistics.median(times)
+
+
+class FreeGuide:
+    """A guide that costs nothing: ∇d = 0 at scale 1 (the sampler still runs every guided step)."""
+
+    scale = 1.0
+
+    def __call__(self, x_t: torch.Tensor, t: int) -> torch.Tensor:
+        return torch.zeros_like(x_t)
+
+
+# the cost targets of the cached design (ratios to the base chunk; see the module docstring)
+TARGETS = {"guided_m1_cached_b1": 1.2, "guided_m4_cached_b1": 4.3, "guided_m4_cached_b32": 4.15}
 
 
 def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoencoder", seed: int = 0) -> dict:
@@ -85,6 +100,10 @@ def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoen
             def base():
                 policy.sample(obs, noise=noise)
 
+            def floor(m):
+                sampler = SamplerConfig(c.num_inference_steps, m)
+                return lambda: policy.sample(obs, FreeGuide(), sampler, noise=noise)
+
             def guided(m, cached=True):
                 dynaguide = DynaGuide(EncodedDynamics(encoder, dyn), goals, GuidanceConfig(scale=1.0, repeats=m))
                 sampler = dynaguide.sampler_config(c.num_inference_steps)
@@ -107,6 +126,10 @@ def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoen
             if f"base_b{b}" not in results:
                 results[f"base_b{b}"] = _median_time(base, repeats)
             base_s = results[f"base_b{b}"]
+            for m in (1, 4):
+                if f"floor_m{m}_b{b}" not in results:
+                    results[f"floor_m{m}_b{b}"] = _median_time(floor(m), repeats)
+                    results[f"floor_m{m}_b{b}_ratio"] = results[f"floor_m{m}_b{b}"] / base_s
             for name, fn in (("guided_m1", guided(1)), ("guided_m4", guided(4)), ("uncached_m4", guided(4, False))):
                 s = _median_time(fn, repeats)
                 results[f"{name}_{key}"] = s
@@ -218,17 +241,26 @@ def format_table(r: dict, batch_sizes) -> str:
         f"encoder {r['encoder']} latent {tuple(r['latent_shape'])}, torch threads {r['threads']}, "
         f"policy {r['policy_params_M']:.2f} M params",
         "",
-        "| batch | base chunk | dynamics arch | guided M=1 | guided M=4 | uncached M=4 (authors') |",
-        "|---|---|---|---|---|---|",
+        "| batch | base chunk | dynamics arch | floor M=1 | guided M=1 | floor M=4 | guided M=4 | uncached M=4 (authors') |",
+        "|---|---|---|---|---|---|---|---|",
     ]
+    cell = lambda key: f"{r[key] * 1e3:.0f} ms ({r[f'{key}_ratio']:.2f}×)"
     for b in batch_sizes:
         for arch in ("cached", "full"):
             k = f"{arch}_b{b}"
-            cells = [
-                f"{r[f'{n}_{k}'] * 1e3:.0f} ms ({r[f'{n}_{k}_ratio']:.1f}×)"
-                for n in ("guided_m1", "guided_m4", "uncached_m4")
-            ]
+            cells = [cell(f"floor_m1_b{b}"), cell(f"guided_m1_{k}"), cell(f"floor_m4_b{b}")]
+            cells += [cell(f"guided_m4_{k}"), cell(f"uncached_m4_{k}")]
             lines.append(f"| {b} | {r[f'base_b{b}'] * 1e3:.0f} ms | {arch} | " + " | ".join(cells) + " |")
+    lines.append("")
+    for key, target in TARGETS.items():
+        if f"{key}_ratio" in r:
+            b = key.rsplit("_b", 1)[1]
+            m = key.split("_")[1]
+            floor = r[f"floor_{m}_b{b}_ratio"]
+            lines.append(
+                f"{key.replace('_', ' ')}: {r[f'{key}_ratio']:.2f}× the base chunk (target ≤ {target}×; "
+                f"floor {floor:.2f}×) {'met' if r[f'{key}_ratio'] <= target else 'MISSED'}"
+            )
     return "\n".join(lines)
 
 
@@ -246,10 +278,7 @@ def cmd_bench(args) -> int:
         return 0
     r = run_bench(tuple(args.batch_sizes), args.repeats, args.encoder)
     print(format_table(r, args.batch_sizes))
-    print(
-        f"\nguided M=4 / base (cached, batch 1): {r['guided_m4_cached_b1_ratio']:.2f}× (target ≤ 5×); "
-        f"caching speed-up at M=4: {r['caching_speedup_m4']:.2f}× (target ≥ 2×)"
-    )
+    print(f"caching speed-up at M=4 (batch 1): {r['caching_speedup_m4']:.2f}× (target ≥ 2×)")
     if args.json:
         from .atomic import atomic_write_json
 

@@ -24,7 +24,8 @@ class DynamicsContext:
     """The observation-only part of the computation, reused by every gradient call of a chunk."""
 
     tokens: torch.Tensor  # (B, N, D_enc) encoder tokens of o_t (for the residual prediction)
-    hidden: torch.Tensor  # (B, N + P, d) embedded ("full") or encoded ("cached") observation tokens
+    hidden: torch.Tensor  # "full": (B, N + P, d) embedded tokens; "cached": (B, N, d) encoded image tokens
+    queries: torch.Tensor | None = None  # "cached": the first decoder block's projected queries (B, heads, N, d/heads)
 
 
 class LatentDynamicsModel(nn.Module):
@@ -90,9 +91,13 @@ class LatentDynamicsModel(nn.Module):
                 raise ValueError("proprio contains NaN or inf; the context would be NaN: fix the state producer.")
             h = torch.cat([h, self.proprio_in(proprio)[:, None]], dim=1)  # (B, N+1, d)
         h = h + self.obs_pos
-        if c.architecture == "cached":
-            h = self.blocks(h)  # the expensive, action-free part: once per observation
-        return DynamicsContext(tokens=tokens, hidden=h)
+        if c.architecture == "full":
+            return DynamicsContext(tokens=tokens, hidden=h)
+        # the expensive, action-free part, once per observation. The decoder's queries never attend to
+        # each other, so the proprio row (which the output drops) leaves here, and the first block's
+        # query projection (no action in it) is computed once instead of at every guidance call.
+        h = self.blocks(h)[:, : c.num_tokens]
+        return DynamicsContext(tokens=tokens, hidden=h, queries=self.decoder[0].project_queries(h))
 
     def predict(self, context: DynamicsContext, actions: torch.Tensor) -> torch.Tensor:
         """Predicted latent of the target frame, (B, N, D_enc), for chunks ``actions`` (B, H, A)."""
@@ -108,9 +113,10 @@ class LatentDynamicsModel(nn.Module):
             h = self.blocks(torch.cat([hidden, a], dim=1))[:, : c.num_tokens]
         else:
             a = self.action_in(actions) + self.action_pos  # (B, H, d)
-            h = hidden
-            for block in self.decoder:
-                h = block(h, a)
+            h, queries = hidden, context.queries
+            queries = None if queries is None else _expand_batch(queries, actions.shape[0])
+            for i, block in enumerate(self.decoder):
+                h = block(h, a, queries if i == 0 else None)
             h = h[:, : c.num_tokens]
         delta = self.token_out(self.norm_out(h))  # (B, N, D_enc)
         return _expand_batch(context.tokens, actions.shape[0]) + delta if c.residual else delta
@@ -123,7 +129,8 @@ class CrossAttention(nn.Module):
     """Multi-head attention of queries over keys/values, with ``nn.MultiheadAttention``'s parameter layout.
 
     It runs K·M times per chunk at small sizes, where ``nn.MultiheadAttention``'s per-call checks cost
-    as much as the arithmetic; this is the same computation in four kernels.
+    as much as the arithmetic; this is the same computation in four kernels, split so that queries
+    without an action in them are projected once per observation (:meth:`project_queries`).
     """
 
     def __init__(self, d_model: int, num_heads: int, dropout: float = 0.0) -> None:
@@ -135,14 +142,19 @@ class CrossAttention(nn.Module):
         nn.init.xavier_uniform_(self.in_proj_weight)
         nn.init.zeros_(self.out_proj.bias)
 
-    def forward(self, q: torch.Tensor, kv: torch.Tensor) -> torch.Tensor:
+    def project_queries(self, q: torch.Tensor) -> torch.Tensor:
+        """(B, Nq, d) -> per-head queries (B, h, Nq, d/h)."""
         b, nq, d = q.shape
-        h = self.num_heads
-        w_q, w_kv = self.in_proj_weight.split([d, 2 * d])
-        b_q, b_kv = self.in_proj_bias.split([d, 2 * d])
-        q = F.linear(q, w_q, b_q).view(b, nq, h, d // h).transpose(1, 2)  # (B, h, Nq, d/h)
-        k, v = F.linear(kv, w_kv, b_kv).view(b, -1, 2, h, d // h).permute(2, 0, 3, 1, 4)  # (B, h, Nk, d/h) each
-        o = F.scaled_dot_product_attention(q, k, v, dropout_p=self.dropout if self.training else 0.0)
+        q = F.linear(q, self.in_proj_weight[:d], self.in_proj_bias[:d])
+        return q.view(b, nq, self.num_heads, d // self.num_heads).transpose(1, 2)
+
+    def forward(self, queries: torch.Tensor, kv: torch.Tensor) -> torch.Tensor:
+        """Projected ``queries`` (B, h, Nq, d/h) over ``kv`` (B, Nk, d) -> (B, Nq, d)."""
+        b, h, nq, dh = queries.shape
+        d = h * dh
+        kv = F.linear(kv, self.in_proj_weight[d:], self.in_proj_bias[d:])
+        k, v = kv.view(b, -1, 2, h, dh).permute(2, 0, 3, 1, 4)  # (B, h, Nk, d/h) each
+        o = F.scaled_dot_product_attention(queries, k, v, dropout_p=self.dropout if self.training else 0.0)
         return self.out_proj(o.transpose(1, 2).reshape(b, nq, d))
 
 
@@ -160,9 +172,14 @@ class CrossBlock(nn.Module):
         width = c.decoder_mlp_ratio * c.d_model
         self.mlp = nn.Sequential(nn.Linear(c.d_model, width), nn.GELU(), nn.Linear(width, c.d_model))
 
-    def forward(self, q: torch.Tensor, kv: torch.Tensor) -> torch.Tensor:
-        kv = self.norm_kv(kv)
-        q = q + self.attn(self.norm_q(q), kv)
+    def project_queries(self, q: torch.Tensor) -> torch.Tensor:
+        """The part of :meth:`forward` with no action in it: the normalised, projected queries."""
+        return self.attn.project_queries(self.norm_q(q))
+
+    def forward(self, q: torch.Tensor, kv: torch.Tensor, queries: torch.Tensor | None = None) -> torch.Tensor:
+        """``queries``: ``project_queries(q)``, when the caller computed it once already."""
+        queries = self.project_queries(q) if queries is None else queries
+        q = q + self.attn(queries, self.norm_kv(kv))
         return q + self.mlp(self.norm_mlp(q))
 
 
