@@ -630,3 +630,35 @@ def test_exp5_retrains_only_the_base_policy_per_level_and_resumes(tiny_root, tmp
     monkeypatch.setattr(ev, "rollout", lambda *a, **k: calls.append(1))
     exp5.run_exp5(models, out, settings, levels=(50.0,), rollouts=2, num_envs=2, progress=False)
     assert not calls  # trained and evaluated: nothing again
+
+
+def test_distill_records_steered_rollouts_and_fine_tunes_on_the_stacks_features(tiny_root, tmp_path):
+    from dynaguide.envs.playtable.vec_env import PlayTableVecEnv
+    from dynaguide.experiments.playtable.distill import RECORD_SEEDS, distill_runs, recorded_features
+    from dynaguide.experiments.playtable.pipeline import PlayTableModels, drop_pixels, env_config
+    from dynaguide.experiments.playtable.runs import make_runner
+    from dynaguide.policy.distill import distill_policy, record_steered
+    from dynaguide.training import TrainConfig
+
+    models = PlayTableModels.load(tiny_root)
+    settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1}
+    base_run, distilled_run, steered_run = distill_runs("drawer_open", settings)
+    assert (base_run.method, distilled_run.method, steered_run.method) == ("base", "base", "dynaguide")
+    assert steered_run.seek == ("drawer_open",) and distilled_run.reset_target == "drawer_open"
+    # the command keeps only the target's successes: a tiny policy has none, and says so
+    argv = ["playtable-distill", "--root", str(tiny_root), "--out", str(tmp_path / "cli"), "--target", "drawer_open"]
+    assert main([*argv, "--record-rollouts", "2", "--num-envs", "2", "--steps", "2", "--rollouts", "2"]) == 2
+    # keeping every episode, the recorded frames get the stack's features and fine-tune a copy of the policy
+    env = PlayTableVecEnv(2, env_config(models.config))
+    env.set_targets("drawer_open")
+    kept = (*env.behaviours, "none", "invalid")
+    seeds = range(RECORD_SEEDS, RECORD_SEEDS + 2)
+    record_steered(env, make_runner(models, steered_run), seeds, kept, tmp_path, "playtable", {}, progress=False)
+    env.close()
+    windows = recorded_features(models, tmp_path, progress=False)
+    assert windows.load()["image_features"].shape[-1] == models.policy.config.feature_dims[0]
+    train = TrainConfig(steps=2, batch_size=4, lr=1e-4, warmup_steps=1, checkpoint_every=2, log_every=1)
+    distilled = distill_policy(models.policy, lambda r: windows, drop_pixels, train, tmp_path, progress=False)
+    base, tuned = models.policy.state_dict(), distilled.state_dict()
+    assert distilled.config == models.policy.config
+    assert any(not torch.equal(base[k], tuned[k]) for k in base)

@@ -1,4 +1,4 @@
-"""`dynaguide playtable-train | -diagnose | -eval | -validate | -export | -demo`: the play-table commands."""
+"""`dynaguide playtable-train | -diagnose | -eval | -validate | -export | -demo | -distill`: the play-table commands."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from pathlib import Path
 
 from ...envs.playtable.config import BEHAVIOURS
 from ...threads import set_threads
+from . import distill
 from .config import DEFAULT_STAGES, ENCODER_KINDS, METHODS as RUN_METHODS, STAGES
 
 SHIPPED = Path(__file__).resolve().parents[2] / "assets" / "playtable"
@@ -397,3 +398,4 @@ def add_commands(subparsers) -> None:
     )
     p.add_argument("--overwrite", action="store_true")
     p.set_defaults(func=cmd_export)
+    distill.add_command(subparsers)
