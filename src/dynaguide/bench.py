@@ -11,8 +11,8 @@ size it times, per 16-action chunk with K = 10 DDIM steps:
     guided M=1/4  DynaGuide with the observation context computed once per chunk (our design)
     uncached M=4  the same, re-encoding the image and the context at every guidance call (the authors')
 
-Timings are medians over repeats, so a noisy machine moves them less; only ratios measured in the
-same run are comparable.
+Timings are medians over repeats, taken round-robin (one call of every variant per round), so a
+load that comes and goes moves all of them alike; only ratios measured in the same run are comparable.
 """
 
 from __future__ import annotations
@@ -29,14 +29,18 @@ from .guidance import DynaGuide, GoalSet, GuidanceConfig, ObjectiveGuide, Sample
 from .policy import ReferencePolicy, PolicyConfig
 
 
-def _median_time(fn, repeats: int) -> float:
-    fn()  # warm-up
-    times = []
+def _interleaved_medians(fns: dict, repeats: int) -> dict:
+    """Median seconds of each function, timed round-robin (one call of each per round): a load that
+    comes and goes during the run then moves every variant alike, and the ratios stay comparable."""
+    for fn in fns.values():
+        fn()  # warm-up
+    times: dict = {name: [] for name in fns}
     for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+        for name, fn in fns.items():
+            t0 = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - t0)
+    return {name: statistics.median(ts) for name, ts in times.items()}
 
 
 class FreeGuide:
@@ -49,7 +53,7 @@ class FreeGuide:
 
 
 # the cost targets of the cached design (ratios to the base chunk; see the module docstring)
-TARGETS = {"guided_m1_cached_b1": 1.2, "guided_m4_cached_b1": 4.3, "guided_m4_cached_b32": 4.15}
+TARGETS = {"guided_m1_cached_b1": 1.2, "guided_m4_cached_b1": 4.3, "guided_m4_cached_b32": 4.15}  # key -> at most
 
 
 def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoencoder", seed: int = 0) -> dict:
@@ -72,72 +76,59 @@ def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoen
         "threads": torch.get_num_threads(),
         "policy_params_M": sum(p.numel() for p in policy.parameters()) / 1e6,
     }
-    for arch in ("cached", "full"):
-        dyn = (
-            LatentDynamicsModel(
-                DynamicsConfig(
-                    architecture=arch,
-                    num_tokens=n,
-                    token_dim=d,
-                    proprio_dim=2,
-                    action_dim=c.action_dim,
-                    horizon=c.horizon,
-                )
+    dynamics = {
+        arch: LatentDynamicsModel(
+            DynamicsConfig(
+                architecture=arch, num_tokens=n, token_dim=d, proprio_dim=2, action_dim=c.action_dim, horizon=c.horizon
             )
-            .eval()
-            .requires_grad_(False)
         )
+        .eval()
+        .requires_grad_(False)
+        for arch in ("cached", "full")
+    }
+    for arch, dyn in dynamics.items():
         results[f"dynamics_{arch}_params_M"] = sum(p.numel() for p in dyn.parameters()) / 1e6
-        for b in batch_sizes:
-            g = torch.Generator().manual_seed(seed)
-            image = torch.randint(
-                0, 256, (b, c.n_obs_steps, c.image_size, c.image_size, 3), dtype=torch.uint8, generator=g
-            )
-            obs = {"image": image, "agent_pos": torch.zeros(b, c.n_obs_steps, 2)}
-            goals = GoalSet(torch.randn(20, n, d, generator=g), sigma=float((n * d) ** 0.5))
-            noise = torch.randn(b, c.horizon, c.action_dim, generator=g)
+    for b in batch_sizes:
+        g = torch.Generator().manual_seed(seed)
+        image = torch.randint(0, 256, (b, c.n_obs_steps, c.image_size, c.image_size, 3), dtype=torch.uint8, generator=g)
+        obs = {"image": image, "agent_pos": torch.zeros(b, c.n_obs_steps, 2)}
+        goals = GoalSet(torch.randn(20, n, d, generator=g), sigma=float((n * d) ** 0.5))
+        noise = torch.randn(b, c.horizon, c.action_dim, generator=g)
 
-            def base():
-                policy.sample(obs, noise=noise)
+        def floor(m):
+            sampler = SamplerConfig(c.num_inference_steps, m)
+            return lambda: policy.sample(obs, FreeGuide(), sampler, noise=noise)
 
-            def floor(m):
-                sampler = SamplerConfig(c.num_inference_steps, m)
-                return lambda: policy.sample(obs, FreeGuide(), sampler, noise=noise)
+        def guided(dyn, m, cached=True):
+            dynaguide = DynaGuide(EncodedDynamics(encoder, dyn), goals, GuidanceConfig(scale=1.0, repeats=m))
+            sampler = dynaguide.sampler_config(c.num_inference_steps)
 
-            def guided(m, cached=True):
-                dynaguide = DynaGuide(EncodedDynamics(encoder, dyn), goals, GuidanceConfig(scale=1.0, repeats=m))
-                sampler = dynaguide.sampler_config(c.num_inference_steps)
+            def run():
+                if cached:  # ours: φ(o_t) and h's context once per chunk
+                    guide = dynaguide(obs)
+                else:  # the authors': encoder + context inside every gradient call
+                    last, proprio = obs["image"][:, -1], obs["agent_pos"][:, -1]
 
-                def run():
-                    if cached:  # ours: φ(o_t) and h's context once per chunk
-                        guide = dynaguide(obs)
-                    else:  # the authors': encoder + context inside every gradient call
-                        last, proprio = obs["image"][:, -1], obs["agent_pos"][:, -1]
+                    def objective(a):
+                        return goals.score(dyn.predict(dyn.encode_context(encoder(last), proprio), a))
 
-                        def objective(a):
-                            return goals.score(dyn.predict(dyn.encode_context(encoder(last), proprio), a))
+                    guide = ObjectiveGuide(objective, 1.0)
+                policy.sample(obs, guide, sampler, noise=noise)
 
-                        guide = ObjectiveGuide(objective, 1.0)
-                    policy.sample(obs, guide, sampler, noise=noise)
+            return run
 
-                return run
-
-            key = f"{arch}_b{b}"
-            if f"base_b{b}" not in results:
-                results[f"base_b{b}"] = _median_time(base, repeats)
-            base_s = results[f"base_b{b}"]
-            for m in (1, 4):
-                if f"floor_m{m}_b{b}" not in results:
-                    results[f"floor_m{m}_b{b}"] = _median_time(floor(m), repeats)
-                    results[f"floor_m{m}_b{b}_ratio"] = results[f"floor_m{m}_b{b}"] / base_s
-            for name, fn in (("guided_m1", guided(1)), ("guided_m4", guided(4)), ("uncached_m4", guided(4, False))):
-                s = _median_time(fn, repeats)
-                results[f"{name}_{key}"] = s
-                results[f"{name}_{key}_ratio"] = s / base_s
-    results["base_chunk_s"] = results["base_b1"]
-    for name in ("guided_m1", "guided_m4", "uncached_m4"):
-        results[f"{name}_chunk_s"] = results[f"{name}_cached_b1"]
-    results["caching_speedup_m4"] = results["uncached_m4_cached_b1"] / results["guided_m4_cached_b1"]
+        fns = {"base": lambda: policy.sample(obs, noise=noise), "floor_m1": floor(1), "floor_m4": floor(4)}
+        for arch, dyn in dynamics.items():
+            fns[f"guided_m1_{arch}"] = guided(dyn, 1)
+            fns[f"guided_m4_{arch}"] = guided(dyn, 4)
+            fns[f"uncached_m4_{arch}"] = guided(dyn, 4, cached=False)
+        medians = _interleaved_medians(fns, repeats)
+        base_s = results[f"base_b{b}"] = medians.pop("base")
+        for name, seconds in medians.items():
+            results[f"{name}_b{b}"] = seconds
+            results[f"{name}_b{b}_ratio"] = seconds / base_s
+    b = batch_sizes[0]
+    results["caching_speedup_m4"] = results[f"uncached_m4_cached_b{b}"] / results[f"guided_m4_cached_b{b}"]
     return results
 
 
@@ -212,10 +203,14 @@ def bench_methods(methods=BENCH_METHODS, batch_sizes=(1, 32), repeats: int = 5, 
             "image": rng.integers(0, 256, (b, c.n_obs_steps, c.image_size, c.image_size, 3), dtype=np.uint8),
             "agent_pos": rng.random((b, c.n_obs_steps, 2), dtype=np.float32),
         }
+        fns = {}
         for name in ("base", *[m for m in methods if m != "base"]):
             runner = builders[name]()
             runner.reset(b)
-            results[f"{name}_b{b}"] = _median_time(lambda: runner.predict_chunk(obs), repeats)
+            fns[name] = lambda runner=runner: runner.predict_chunk(obs)
+        for name, seconds in _interleaved_medians(fns, repeats).items():
+            results[f"{name}_b{b}"] = seconds
+        for name in fns:
             results[f"{name}_b{b}_ratio"] = results[f"{name}_b{b}"] / results[f"base_b{b}"]
     return results
 
@@ -278,7 +273,7 @@ def cmd_bench(args) -> int:
         return 0
     r = run_bench(tuple(args.batch_sizes), args.repeats, args.encoder)
     print(format_table(r, args.batch_sizes))
-    print(f"caching speed-up at M=4 (batch 1): {r['caching_speedup_m4']:.2f}× (target ≥ 2×)")
+    print(f"caching speed-up at M=4 (batch {args.batch_sizes[0]}): {r['caching_speedup_m4']:.2f}× (target ≥ 2×)")
     if args.json:
         from .atomic import atomic_write_json
 
