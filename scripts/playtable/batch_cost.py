@@ -44,8 +44,12 @@ for run in runs:
             steps += r.timings()["env_steps"]
         wall = time.perf_counter() - t0
         rollouts = sum(len(g) for g in seeds)
-        cells[batch] = {"rollouts": rollouts, "wall_s_per_rollout": wall / rollouts, "success": successes / rollouts,
-                        "env_steps_per_rollout": steps / rollouts}
+        cells[batch] = {
+            "rollouts": rollouts,
+            "wall_s_per_rollout": wall / rollouts,
+            "success": successes / rollouts,
+            "env_steps_per_rollout": steps / rollouts,
+        }
         env.close()
         print(run.name, f"batch {batch}", cells[batch], flush=True)
     ratio = cells[BATCH]["wall_s_per_rollout"] / cells[1]["wall_s_per_rollout"]

@@ -22,6 +22,8 @@ print(f"# base policy, {n} validation scenes, {max_steps} steps; first touches p
 for executed in (8, 12, 15):
     runner = make_runner(models, ToyRun("base", "base"))
     runner.n_action_steps = executed
-    result = rollout(TouchCubesVecEnv(100, TouchCubesConfig(max_steps=max_steps)), runner, seeds, progress=False, compact=True)
+    result = rollout(
+        TouchCubesVecEnv(100, TouchCubesConfig(max_steps=max_steps)), runner, seeds, progress=False, compact=True
+    )
     shares = summarize([result.labels], BEHAVIOURS)[0]
     print(f"executed {executed:2d}: " + ", ".join(f"{k} {v:.3f}" for k, v in shares.items()), flush=True)

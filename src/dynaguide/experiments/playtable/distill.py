@@ -117,7 +117,9 @@ def add_command(subparsers) -> None:
     )
     p.add_argument("--root", default="runs/playtable", help="the trained play-table stack (`playtable-train`)")
     p.add_argument("--target", default="door_left", help="the behaviour to distil (an Exp 1 target, e.g. door_left)")
-    p.add_argument("--out", default="runs/playtable-distill", help="recorded rollouts, distilled policy, results (resumed)")
+    p.add_argument(
+        "--out", default="runs/playtable-distill", help="recorded rollouts, distilled policy, results (resumed)"
+    )
     p.add_argument("--settings", default=None, help="DynaGuide's validated settings.json (default: the shipped one)")
     p.add_argument(
         "--record-rollouts", type=positive_int, default=200, help=f"steered rollouts recorded (resets {RECORD_SEEDS}+)"
@@ -126,7 +128,10 @@ def add_command(subparsers) -> None:
     p.add_argument("--rollouts", type=positive_int, default=100, help="evaluation resets (9000000+)")
     p.add_argument("--num-envs", type=positive_int, default=100)
     p.add_argument(
-        "--reuse", nargs="*", default=[], help="results.json files whose matching base / DynaGuide rows are taken as they are"
+        "--reuse",
+        nargs="*",
+        default=[],
+        help="results.json files whose matching base / DynaGuide rows are taken as they are",
     )
     p.add_argument("--threads", type=threads, default=0)
     p.set_defaults(func=cmd_distill)
