@@ -65,7 +65,7 @@ def test_sampler_settings_come_from_the_config():
     sampler = DynaGuide(LinearDynamics(), GoalSet(torch.zeros(1, 1, 2)), config).sampler_config(10)
     assert (sampler.num_inference_steps, sampler.repeats, sampler.mode) == (10, 2, "langevin")
     assert GuidanceConfig(num_inference_steps=5).sampler_config(10).num_inference_steps == 5
-    assert GuidanceConfig().repeats == 4  # the paper's M
+    assert GuidanceConfig().repeats == 2  # chosen from the cost-quality frontier (the paper's: 4)
     assert GuidanceConfig(scale=0.0).sampler_config(10).repeats == 1  # guidance off: the plain sampler
 
 

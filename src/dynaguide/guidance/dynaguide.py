@@ -62,7 +62,9 @@ class GuidanceConfig:
         sigma: σ of Eq. 2, the soft-min temperature; scale it with sqrt(latent dimension). None keeps
             the goal set's own (``GoalSet.sigma``); a number replaces it.
         distance: ``"euclidean"`` (the paper's choice) or ``"squared"``; None keeps the goal set's.
-        repeats: M of Algorithm 1, guided steps per denoising level (paper: 4).
+        repeats: M of Algorithm 1, guided steps per denoising level (paper: 4). 2 by default: on the
+            toy's validation scenes M = 2 steers as well as M = 4 at half the denoiser calls, and the
+            play table's ablation agrees (docs/method.md); every committed experiment sets its own M.
         mode: what happens between repeats: ``"renoise"`` (default), the authors' ``"repeat"``, ``"langevin"``.
         num_inference_steps: K denoising levels; None keeps the policy's own.
     """
@@ -70,7 +72,7 @@ class GuidanceConfig:
     scale: float = 1.0
     sigma: float | None = None
     distance: Distance | None = None
-    repeats: int = 4
+    repeats: int = 2
     mode: Mode = "renoise"
     num_inference_steps: int | None = None
 
