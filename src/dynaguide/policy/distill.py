@@ -26,6 +26,8 @@ from ..eval.recording import RecordingVecEnv
 
 RECORDED = "steered.hdf5"  # the kept episodes, in the episode store's layout
 SUMMARY = "steered.json"  # what was recorded: rollouts, kept, the steered distribution
+# fine-tuning of the copy: a tenth of a policy training's learning rate, a few thousand steps
+FINE_TUNE = dict(steps=3000, batch_size=64, lr=1e-4, warmup_steps=100, checkpoint_every=500)
 
 
 def record_steered(

@@ -19,8 +19,9 @@ import dataclasses
 import sys
 from pathlib import Path
 
+from ...policy.distill import FINE_TUNE
+
 RECORD_SEEDS = 5_000_000
-FINE_TUNE = dict(steps=3000, batch_size=64, lr=1e-4, warmup_steps=100, checkpoint_every=500)
 
 
 def distill_runs(target: str, settings: dict):
