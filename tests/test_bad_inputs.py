@@ -740,6 +740,7 @@ cli("train-encoder --out a file", ["train-encoder", "--data", "{ws}/frames.hdf5"
 cli("eval-report on a corrupt file", ["eval-report", "{ws}/notes.txt"], "not valid JSON")
 cli("bench --repeats 0", ["bench", "--repeats", "0"], "argument --repeats")
 cli("bench --batch-sizes 0", ["bench", "--batch-sizes", "0"], "argument --batch-sizes")
+cli("bench --device banana", ["bench", "--device", "banana"], "--device 'banana' is not a torch device")
 cli("unknown command", ["fly"], "invalid choice")
 cli("unknown option", ["demo", "--colour", "blue"], "unrecognized arguments")
 

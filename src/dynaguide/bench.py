@@ -17,6 +17,7 @@ load that comes and goes moves all of them alike; only ratios measured in the sa
 
 from __future__ import annotations
 
+import os
 import statistics
 import time
 
@@ -29,18 +30,44 @@ from .guidance import DynaGuide, GoalSet, GuidanceConfig, ObjectiveGuide, Sample
 from .policy import ReferencePolicy, PolicyConfig
 
 
-def _interleaved_medians(fns: dict, repeats: int) -> dict:
+def _interleaved_medians(fns: dict, repeats: int, device: torch.device = torch.device("cpu")) -> dict:
     """Median seconds of each function, timed round-robin (one call of each per round): a load that
-    comes and goes during the run then moves every variant alike, and the ratios stay comparable."""
+    comes and goes during the run then moves every variant alike, and the ratios stay comparable.
+    On a GPU each call is timed to its last kernel (synchronised)."""
+    sync = torch.cuda.synchronize if device.type == "cuda" else (lambda: None)
     for fn in fns.values():
         fn()  # warm-up
+    sync()
     times: dict = {name: [] for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
             t0 = time.perf_counter()
             fn()
+            sync()
             times[name].append(time.perf_counter() - t0)
     return {name: statistics.median(ts) for name, ts in times.items()}
+
+
+def check_device(device: str) -> torch.device:
+    """``device`` as a torch device, refused with the fix when this machine has no such accelerator."""
+    try:
+        d = torch.device(device)
+    except RuntimeError as error:
+        raise ValueError(
+            f"--device {device!r} is not a torch device ({error}); use cpu, cuda, cuda:1 or mps."
+        ) from None
+    if d.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"--device {device}: this torch build sees no CUDA GPU; use --device cpu.")
+    if d.type == "mps" and not torch.backends.mps.is_available():
+        raise ValueError(f"--device {device}: MPS is not available here; use --device cpu.")
+    return d
+
+
+def device_name(device: torch.device) -> str:
+    """The device in words, for the results: the GPU's name, or the CPU's core count."""
+    if device.type == "cuda":
+        return f"{torch.cuda.get_device_name(device)} ({device})"
+    return f"{device.type}, {os.cpu_count()} cores"
 
 
 class FreeGuide:
@@ -56,11 +83,15 @@ class FreeGuide:
 TARGETS = {"guided_m1_cached_b1": 1.2, "guided_m4_cached_b1": 4.3, "guided_m4_cached_b32": 4.15}  # key -> at most
 
 
-def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoencoder", seed: int = 0) -> dict:
+def run_bench(
+    batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoencoder", seed: int = 0, device: str = "cpu"
+) -> dict:
+    """Observations start on the host (uint8 frames, as an env gives them); models and noise live on ``device``."""
     from .encoders import build_encoder
 
+    device = check_device(device)
     torch.manual_seed(seed)
-    policy = ReferencePolicy(PolicyConfig(lowdim_keys=("agent_pos",), lowdim_dims=(2,))).eval()
+    policy = ReferencePolicy(PolicyConfig(lowdim_keys=("agent_pos",), lowdim_dims=(2,))).eval().to(device)
     if encoder_name == "dino":  # ViT-S/14 shape (random weights; cost does not depend on them), 8×8 pooled grid
         vit_s = dict(
             hidden_size=384, num_hidden_layers=12, num_attention_heads=6, intermediate_size=1536, patch_size=14
@@ -68,9 +99,11 @@ def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoen
         encoder = build_encoder("dino", config=vit_s, pool=2)
     else:
         encoder = build_encoder(encoder_name)
+    encoder = encoder.to(device)
     n, d = encoder.latent_shape
     c = policy.config
     results: dict = {
+        "device": device_name(device),
         "encoder": encoder_name,
         "latent_shape": [n, d],
         "threads": torch.get_num_threads(),
@@ -84,6 +117,7 @@ def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoen
         )
         .eval()
         .requires_grad_(False)
+        .to(device)
         for arch in ("cached", "full")
     }
     for arch, dyn in dynamics.items():
@@ -92,8 +126,8 @@ def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoen
         g = torch.Generator().manual_seed(seed)
         image = torch.randint(0, 256, (b, c.n_obs_steps, c.image_size, c.image_size, 3), dtype=torch.uint8, generator=g)
         obs = {"image": image, "agent_pos": torch.zeros(b, c.n_obs_steps, 2)}
-        goals = GoalSet(torch.randn(20, n, d, generator=g), sigma=float((n * d) ** 0.5))
-        noise = torch.randn(b, c.horizon, c.action_dim, generator=g)
+        goals = GoalSet(torch.randn(20, n, d, generator=g), sigma=float((n * d) ** 0.5)).to(device)
+        noise = torch.randn(b, c.horizon, c.action_dim, generator=g).to(device)
 
         def floor(m):
             sampler = SamplerConfig(c.num_inference_steps, m)
@@ -107,7 +141,7 @@ def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoen
                 if cached:  # ours: φ(o_t) and h's context once per chunk
                     guide = dynaguide(obs)
                 else:  # the authors': encoder + context inside every gradient call
-                    last, proprio = obs["image"][:, -1], obs["agent_pos"][:, -1]
+                    last, proprio = obs["image"][:, -1], obs["agent_pos"][:, -1].to(device)
 
                     def objective(a):
                         return goals.score(dyn.predict(dyn.encode_context(encoder(last), proprio), a))
@@ -122,7 +156,7 @@ def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoen
             fns[f"guided_m1_{arch}"] = guided(dyn, 1)
             fns[f"guided_m4_{arch}"] = guided(dyn, 4)
             fns[f"uncached_m4_{arch}"] = guided(dyn, 4, cached=False)
-        medians = _interleaved_medians(fns, repeats)
+        medians = _interleaved_medians(fns, repeats, device)
         base_s = results[f"base_b{b}"] = medians.pop("base")
         for name, seconds in medians.items():
             results[f"{name}_b{b}"] = seconds
@@ -135,7 +169,9 @@ def run_bench(batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoen
 BENCH_METHODS = ("base", "dynaguide", "rank", "rank16", "itps", "gc", "cfg")
 
 
-def bench_methods(methods=BENCH_METHODS, batch_sizes=(1, 32), repeats: int = 5, seed: int = 0) -> dict:
+def bench_methods(
+    methods=BENCH_METHODS, batch_sizes=(1, 32), repeats: int = 5, seed: int = 0, device: str = "cpu"
+) -> dict:
     """Every method's chunk through its ChunkPolicy (``dynaguide.baselines``), as a ratio to the base chunk.
 
     The same reference networks as ``run_bench`` (random weights); the goal-conditioned policy is the
@@ -151,12 +187,13 @@ def bench_methods(methods=BENCH_METHODS, batch_sizes=(1, 32), repeats: int = 5, 
     unknown = sorted(set(methods) - set(BENCH_METHODS))
     if unknown:
         raise ValueError(f"unknown bench methods {unknown}; choose from {list(BENCH_METHODS)}.")
+    device = check_device(device)
     torch.manual_seed(seed)
     base_config = PolicyConfig(lowdim_keys=("agent_pos",), lowdim_dims=(2,))
-    policy = ReferencePolicy(base_config).eval()
-    encoder = build_encoder("autoencoder")
+    policy = ReferencePolicy(base_config).eval().to(device)
+    encoder = build_encoder("autoencoder").to(device)
     n, d = encoder.latent_shape
-    gc_policy = ReferencePolicy(goal_conditioned_config(base_config, n * d)).eval()
+    gc_policy = ReferencePolicy(goal_conditioned_config(base_config, n * d)).eval().to(device)
     c = policy.config
     dyn = (
         LatentDynamicsModel(
@@ -171,10 +208,11 @@ def bench_methods(methods=BENCH_METHODS, batch_sizes=(1, 32), repeats: int = 5, 
         )
         .eval()
         .requires_grad_(False)
+        .to(device)
     )
     model = EncodedDynamics(encoder, dyn)
     g = torch.Generator().manual_seed(seed)
-    goals = GoalSet(torch.randn(20, n, d, generator=g), sigma=float((n * d) ** 0.5))
+    goals = GoalSet(torch.randn(20, n, d, generator=g), sigma=float((n * d) ** 0.5)).to(device)
     goal_features = GoalSet(torch.randn(2, n * d, generator=g))
     sampler4 = SamplerConfig(c.num_inference_steps, 4)
     builders = {
@@ -196,7 +234,7 @@ def bench_methods(methods=BENCH_METHODS, batch_sizes=(1, 32), repeats: int = 5, 
         "gc": lambda: build_method("gc", policy=gc_policy, goals=GoalSet(goal_features.positives[:1])),
         "cfg": lambda: build_method("cfg", policy=gc_policy, goals=goal_features, scale=2.0),
     }
-    results: dict = {"threads": torch.get_num_threads(), "methods": list(methods)}
+    results: dict = {"device": device_name(device), "threads": torch.get_num_threads(), "methods": list(methods)}
     rng = np.random.default_rng(seed)
     for b in batch_sizes:
         obs = {
@@ -208,7 +246,7 @@ def bench_methods(methods=BENCH_METHODS, batch_sizes=(1, 32), repeats: int = 5, 
             runner = builders[name]()
             runner.reset(b)
             fns[name] = lambda runner=runner: runner.predict_chunk(obs)
-        for name, seconds in _interleaved_medians(fns, repeats).items():
+        for name, seconds in _interleaved_medians(fns, repeats, device).items():
             results[f"{name}_b{b}"] = seconds
         for name in fns:
             results[f"{name}_b{b}_ratio"] = results[f"{name}_b{b}"] / results[f"base_b{b}"]
@@ -217,7 +255,7 @@ def bench_methods(methods=BENCH_METHODS, batch_sizes=(1, 32), repeats: int = 5, 
 
 def format_methods(r: dict, batch_sizes) -> str:
     lines = [
-        f"torch threads {r['threads']}; chunk time per method, ratio to the base chunk in the same run",
+        f"{r['device']}; torch threads {r['threads']}; chunk time per method, ratio to the base chunk in the same run",
         "",
         "| method | " + " | ".join(f"batch {b}" for b in batch_sizes) + " |",
         "|---|" + "---|" * len(batch_sizes),
@@ -233,7 +271,7 @@ def format_methods(r: dict, batch_sizes) -> str:
 
 def format_table(r: dict, batch_sizes) -> str:
     lines = [
-        f"encoder {r['encoder']} latent {tuple(r['latent_shape'])}, torch threads {r['threads']}, "
+        f"{r['device']}; encoder {r['encoder']} latent {tuple(r['latent_shape'])}, torch threads {r['threads']}, "
         f"policy {r['policy_params_M']:.2f} M params",
         "",
         "| batch | base chunk | dynamics arch | floor M=1 | guided M=1 | floor M=4 | guided M=4 | uncached M=4 (authors') |",
@@ -264,14 +302,14 @@ def cmd_bench(args) -> int:
 
     set_threads(args.threads)
     if args.methods:
-        r = bench_methods(tuple(args.methods), tuple(args.batch_sizes), args.repeats)
+        r = bench_methods(tuple(args.methods), tuple(args.batch_sizes), args.repeats, device=args.device)
         print(format_methods(r, args.batch_sizes))
         if args.json:
             from .atomic import atomic_write_json
 
             atomic_write_json(args.json, r)
         return 0
-    r = run_bench(tuple(args.batch_sizes), args.repeats, args.encoder)
+    r = run_bench(tuple(args.batch_sizes), args.repeats, args.encoder, device=args.device)
     print(format_table(r, args.batch_sizes))
     print(f"caching speed-up at M=4 (batch {args.batch_sizes[0]}): {r['caching_speedup_m4']:.2f}× (target ≥ 2×)")
     if args.json:
@@ -289,6 +327,7 @@ def add_commands(subparsers) -> None:
     p.add_argument("--repeats", type=positive_int, default=5)
     p.add_argument("--encoder", default="autoencoder", choices=["autoencoder", "dino"])
     p.add_argument("--threads", type=threads, default=0)
+    p.add_argument("--device", default="cpu", help="where the models run: cpu, cuda, cuda:1 or mps")
     p.add_argument("--json", help="also write the figures to this JSON file")
     p.add_argument(
         "--methods",

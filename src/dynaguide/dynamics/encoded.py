@@ -58,8 +58,9 @@ class EncodedDynamics(nn.Module, ModelHubMixin, library_name="dynaguide", tags=l
 
     @torch.no_grad()
     def encode_context(self, images: Any, proprio: Any = None) -> DynamicsContext:
-        proprio = None if proprio is None else torch.as_tensor(proprio, dtype=torch.float32)
-        return self.model.encode_context(self.encoder(images), proprio)
+        tokens = self.encoder(images)
+        proprio = None if proprio is None else torch.as_tensor(proprio, dtype=torch.float32, device=tokens.device)
+        return self.model.encode_context(tokens, proprio)
 
     def predict(self, context: DynamicsContext, actions: torch.Tensor) -> torch.Tensor:
         return self.model.predict(context, actions)

@@ -28,7 +28,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from dynaguide.encoders.images import to_model_images
+from dynaguide.encoders.images import to_device, to_model_images
 
 
 def artifact_kind(name: str) -> str:
@@ -64,8 +64,10 @@ class FrozenEncoder(nn.Module, abc.ABC):
         return to_model_images(x)
 
     def forward(self, x: Any) -> torch.Tensor:
-        x = self.prepare(x)
         device = self.device
+        if device is not None and device.type != "cpu" and isinstance(x, np.ndarray):
+            x = to_device(x, device)  # raw frames cross to the accelerator before conversion
+        x = self.prepare(x)
         if device is not None:
             x = x.to(device)
         return self.encode(x)

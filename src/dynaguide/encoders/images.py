@@ -32,6 +32,18 @@ def _describe(x: Any) -> str:
     return f"{kind} of dtype {x.dtype} and shape {tuple(x.shape)}"
 
 
+def to_device(x: np.ndarray | torch.Tensor, device: torch.device | str) -> torch.Tensor:
+    """An env array on ``device``, as it is (uint8 frames stay uint8: a quarter of float32's bytes to copy).
+
+    To a GPU it goes through pinned host memory, an asynchronous copy; elsewhere it is a plain ``.to``.
+    """
+    t = torch.as_tensor(x)
+    device = torch.device(device)
+    if device.type == "cuda" and t.device.type == "cpu":
+        return t.pin_memory().to(device, non_blocking=True)
+    return t.to(device)
+
+
 def to_model_images(x: np.ndarray | torch.Tensor) -> torch.Tensor:
     """Convert a batch of images to the model layout: ``float32 (B, 3, H, W)`` in ``[0, 1]``.
 

@@ -214,7 +214,9 @@ def _langevin_correct(x, eps_hat, alpha_t, snr, generator):
 
 
 def _randn_like(x: torch.Tensor, generator: torch.Generator | None) -> torch.Tensor:
-    return torch.randn(x.shape, generator=generator, device=x.device, dtype=x.dtype)
+    # drawn where the generator lives (a CPU generator seeds a GPU run the same way), then moved to x
+    device = x.device if generator is None else generator.device
+    return torch.randn(x.shape, generator=generator, device=device, dtype=x.dtype).to(x.device)
 
 
 def _step_params(scheduler: Any) -> set[str]:
