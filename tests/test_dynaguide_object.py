@@ -134,3 +134,24 @@ def test_episode_goals_are_built_once_per_batch_of_episodes_and_steer_each_env_t
     assert builds == [(5, 6), (7, 8)] and dg.goal_set(obs) is not first
     with pytest.raises(ValueError, match="banks for 1 envs"):
         EpisodeGoals(lambda e: GoalSet(torch.zeros(1, 1, 2), per_sample=True)).start_episodes(EpisodeStart((1, 2), {}))
+
+
+@pytest.mark.slow
+def test_a_compiled_objective_gives_the_eager_gradients():
+    from dynaguide.dynamics.configuration_dynamics import DynamicsConfig
+    from dynaguide.dynamics.modeling_dynamics import LatentDynamicsModel
+
+    torch.manual_seed(0)
+    config = DynamicsConfig(num_tokens=4, token_dim=3, proprio_dim=2, action_dim=2, horizon=4, d_model=32, num_heads=2)
+    model = LatentDynamicsModel(config).eval().requires_grad_(False)
+    for p in model.parameters():
+        p.data.normal_(0, 0.2)
+    goals = GoalSet(torch.randn(5, 4, 3), sigma=2.0)
+    for batch in (3, 2):  # a second batch layout reuses the compiled function (dynamic shapes)
+        context = model.encode_context(torch.randn(batch, 4, 3), torch.randn(batch, 2))
+        x = torch.randn(batch, 4, 2)
+        eager = ObjectiveGuide(dynamics_objective(model, context, goals))(x, 0)
+        compiled = ObjectiveGuide(dynamics_objective(model, context, goals, compiled=True))(x, 0)
+        assert eager.abs().max() > 1e-4 and torch.allclose(compiled, eager, rtol=1e-4, atol=1e-7)
+    with pytest.raises(TypeError, match="compile must be True or False"):
+        GuidanceConfig(compile="yes")

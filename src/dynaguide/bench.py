@@ -84,9 +84,15 @@ TARGETS = {"guided_m1_cached_b1": 1.2, "guided_m4_cached_b1": 4.3, "guided_m4_ca
 
 
 def run_bench(
-    batch_sizes=(1, 32), repeats: int = 5, encoder_name: str = "autoencoder", seed: int = 0, device: str = "cpu"
+    batch_sizes=(1, 32),
+    repeats: int = 5,
+    encoder_name: str = "autoencoder",
+    seed: int = 0,
+    device: str = "cpu",
+    compiled: bool = False,
 ) -> dict:
-    """Observations start on the host (uint8 frames, as an env gives them); models and noise live on ``device``."""
+    """Observations start on the host (uint8 frames, as an env gives them); models and noise live on
+    ``device``. ``compiled``: also the cached design with ``GuidanceConfig(compile=True)``."""
     from .encoders import build_encoder
 
     device = check_device(device)
@@ -133,8 +139,9 @@ def run_bench(
             sampler = SamplerConfig(c.num_inference_steps, m)
             return lambda: policy.sample(obs, FreeGuide(), sampler, noise=noise)
 
-        def guided(dyn, m, cached=True):
-            dynaguide = DynaGuide(EncodedDynamics(encoder, dyn), goals, GuidanceConfig(scale=1.0, repeats=m))
+        def guided(dyn, m, cached=True, compiled=False):
+            config = GuidanceConfig(scale=1.0, repeats=m, compile=compiled)
+            dynaguide = DynaGuide(EncodedDynamics(encoder, dyn), goals, config)
             sampler = dynaguide.sampler_config(c.num_inference_steps)
 
             def run():
@@ -156,6 +163,9 @@ def run_bench(
             fns[f"guided_m1_{arch}"] = guided(dyn, 1)
             fns[f"guided_m4_{arch}"] = guided(dyn, 4)
             fns[f"uncached_m4_{arch}"] = guided(dyn, 4, cached=False)
+        if compiled:  # the cached design with its objective through torch.compile (compiled in the warm-up)
+            fns["guided_m1_compiled"] = guided(dynamics["cached"], 1, compiled=True)
+            fns["guided_m4_compiled"] = guided(dynamics["cached"], 4, compiled=True)
         medians = _interleaved_medians(fns, repeats, device)
         base_s = results[f"base_b{b}"] = medians.pop("base")
         for name, seconds in medians.items():
@@ -284,15 +294,23 @@ def format_table(r: dict, batch_sizes) -> str:
             cells = [cell(f"floor_m1_b{b}"), cell(f"guided_m1_{k}"), cell(f"floor_m4_b{b}")]
             cells += [cell(f"guided_m4_{k}"), cell(f"uncached_m4_{k}")]
             lines.append(f"| {b} | {r[f'base_b{b}'] * 1e3:.0f} ms | {arch} | " + " | ".join(cells) + " |")
+    for b in batch_sizes:
+        if f"guided_m4_compiled_b{b}" in r:
+            lines.append(
+                f"| {b} | {r[f'base_b{b}'] * 1e3:.0f} ms | cached, torch.compile | | {cell(f'guided_m1_compiled_b{b}')} "
+                f"| | {cell(f'guided_m4_compiled_b{b}')} | |"
+            )
     lines.append("")
     for key, target in TARGETS.items():
-        if f"{key}_ratio" in r:
-            b = key.rsplit("_b", 1)[1]
-            m = key.split("_")[1]
-            floor = r[f"floor_{m}_b{b}_ratio"]
+        for variant in ("cached", "compiled"):
+            name = key.replace("cached", variant)
+            if f"{name}_ratio" not in r:
+                continue
+            b, m = name.rsplit("_b", 1)[1], name.split("_")[1]
+            ratio, floor = r[f"{name}_ratio"], r[f"floor_{m}_b{b}_ratio"]
             lines.append(
-                f"{key.replace('_', ' ')}: {r[f'{key}_ratio']:.2f}× the base chunk (target ≤ {target}×; "
-                f"floor {floor:.2f}×) {'met' if r[f'{key}_ratio'] <= target else 'MISSED'}"
+                f"guided {m.upper().replace('M', 'M=')} {variant} batch {b}: {ratio:.2f}× the base chunk "
+                f"(target ≤ {target}×; floor {floor:.2f}×) {'met' if ratio <= target else 'MISSED'}"
             )
     return "\n".join(lines)
 
@@ -309,7 +327,7 @@ def cmd_bench(args) -> int:
 
             atomic_write_json(args.json, r)
         return 0
-    r = run_bench(tuple(args.batch_sizes), args.repeats, args.encoder, device=args.device)
+    r = run_bench(tuple(args.batch_sizes), args.repeats, args.encoder, device=args.device, compiled=args.compile)
     print(format_table(r, args.batch_sizes))
     print(f"caching speed-up at M=4 (batch {args.batch_sizes[0]}): {r['caching_speedup_m4']:.2f}× (target ≥ 2×)")
     if args.json:
@@ -328,6 +346,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--encoder", default="autoencoder", choices=["autoencoder", "dino"])
     p.add_argument("--threads", type=threads, default=0)
     p.add_argument("--device", default="cpu", help="where the models run: cpu, cuda, cuda:1 or mps")
+    p.add_argument(
+        "--compile", action="store_true", help="also time the cached design with GuidanceConfig(compile=True)"
+    )
     p.add_argument("--json", help="also write the figures to this JSON file")
     p.add_argument(
         "--methods",

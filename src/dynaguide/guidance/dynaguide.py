@@ -67,6 +67,9 @@ class GuidanceConfig:
             play table's ablation agrees (docs/method.md); every committed experiment sets its own M.
         mode: what happens between repeats: ``"renoise"`` (default), the authors' ``"repeat"``, ``"langevin"``.
         num_inference_steps: K denoising levels; None keeps the policy's own.
+        compile: run the dynamics objective through ``torch.compile`` (the same gradients; each guidance
+            call several times cheaper at small batches on CPU, ``dynaguide bench``), after a one-time
+            compile of tens of seconds per batch layout — worth it for long evaluations, not for a few chunks.
     """
 
     scale: float = 1.0
@@ -75,9 +78,12 @@ class GuidanceConfig:
     repeats: int = 2
     mode: Mode = "renoise"
     num_inference_steps: int | None = None
+    compile: bool = False
 
     def __post_init__(self) -> None:
         self.scale = check_scale(self.scale)
+        if not isinstance(self.compile, bool):
+            raise TypeError(f"GuidanceConfig.compile must be True or False, got {self.compile!r}.")
         # the sampler and the goal set check the rest; build them once here so bad values fail at construction
         SamplerConfig(self.num_inference_steps or 1, self.repeats, self.mode)
         GoalSet(torch.zeros(1, 1), **self.goal_set_overrides())
@@ -180,7 +186,7 @@ class DynaGuide:
 
     def __call__(self, obs: Mapping[str, Any]) -> ObjectiveGuide:
         """The guide for the chunk sampled at ``obs``: ``x_t -> ∇_{x_t} Eq. 2(h(context, x_t))``, scale s."""
-        objective = dynamics_objective(self.dynamics, self.context(obs), self.goal_set(obs))
+        objective = dynamics_objective(self.dynamics, self.context(obs), self.goal_set(obs), self.config.compile)
         return ObjectiveGuide(objective, self.config.scale, action_transform=self.action_transform)
 
     @torch.no_grad()

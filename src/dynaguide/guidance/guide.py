@@ -80,17 +80,30 @@ class ObjectiveGuide:
         return grad
 
 
-def dynamics_objective(dynamics: Any, context: Any, goals: "GoalSet") -> Objective:  # noqa: F821
+def dynamics_objective(dynamics: Any, context: Any, goals: "GoalSet", compiled: bool = False) -> Objective:  # noqa: F821
     """DynaGuide's objective: Eq. 2 on the latent the dynamics model predicts for a chunk.
 
     ``context`` is what ``dynamics.encode_context`` returned for the current observation batch; it
-    is reused unchanged by every gradient call of the chunk (K steps × M repeats).
+    is reused unchanged by every gradient call of the chunk (K steps × M repeats). ``compiled``: run it
+    through ``torch.compile`` (forward and backward fused; compiled once per model and batch layout).
     """
+    score = _compiled_latent_score() if compiled else _latent_score
+    return lambda actions: score(dynamics, context, goals, actions)
 
-    def objective(actions: torch.Tensor) -> torch.Tensor:
-        return goals.score(dynamics.predict(context, actions))
 
-    return objective
+def _latent_score(dynamics: Any, context: Any, goals: Any, actions: torch.Tensor) -> torch.Tensor:
+    return goals.score(dynamics.predict(context, actions))
+
+
+_COMPILED: dict = {}
+
+
+def _compiled_latent_score():
+    # one compiled function for every chunk: the context and goals are its inputs, not constants
+    # baked into a new closure each chunk (which would recompile at every chunk)
+    if "score" not in _COMPILED:
+        _COMPILED["score"] = torch.compile(_latent_score, dynamic=True)
+    return _COMPILED["score"]
 
 
 def classifier_objective(logits_fn: Callable[[torch.Tensor], torch.Tensor], weights: torch.Tensor) -> Objective:
