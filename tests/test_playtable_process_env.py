@@ -26,8 +26,11 @@ def test_workers_step_the_same_envs_in_the_same_order():
         assert np.array_equal(local.valid, pooled.valid) and local.first_behaviours == pooled.first_behaviours
         with pytest.raises(ValueError, match="one seed per env"):
             pooled.reset([1, 2])
-        with pytest.raises(ValueError, match="unknown target behaviour"):  # raised in a worker, re-raised here
+        with pytest.raises(ValueError, match="unknown target behaviour"):
             pooled.set_targets("fly")
+        with pytest.raises(AttributeError, match="no_such"):  # a worker's error is raised in the caller
+            pooled._call("no_such")
+        assert pooled.reset([5, 6, 7])["image"].shape[0] == 3  # and the workers still serve
     finally:
         local.close()
         pooled.close()

@@ -15,11 +15,10 @@ import numpy as np
 
 from .config import BEHAVIOURS, PlayTableConfig
 from .env import ACTION_DIM, check_action
+from .vec_env import PlayTableVecEnv, check_seeds, check_targets
 
 
 def _worker(conn, num_envs: int, config: PlayTableConfig) -> None:
-    from .vec_env import PlayTableVecEnv
-
     env = PlayTableVecEnv(num_envs, config)
     try:
         while True:
@@ -96,18 +95,10 @@ class PlayTableProcessVecEnv:
 
     def set_targets(self, targets: str | Sequence[str | None] | None) -> None:
         """As ``PlayTableVecEnv.set_targets``: one target for all, or one per env."""
-        if targets is None or isinstance(targets, str):
-            self._call("set_targets", [targets] * len(self.shares))
-            return
-        targets = list(targets)
-        if len(targets) != self.num_envs:
-            raise ValueError(f"targets must have one entry per env ({self.num_envs}), got {len(targets)}")
-        self._call("set_targets", self._split(targets))
+        self._call("set_targets", self._split(check_targets(targets, self.num_envs)))
 
     def reset(self, seeds: Sequence[int], targets: str | Sequence[str | None] | None = None) -> dict[str, np.ndarray]:
-        seeds = list(seeds)
-        if len(seeds) != self.num_envs:
-            raise ValueError(f"reset needs one seed per env ({self.num_envs}), got {len(seeds)}")
+        seeds = check_seeds(seeds, self.num_envs)
         if targets is not None:
             self.set_targets(targets)
         return _concat(self._call("reset", [(s, None) for s in self._split(seeds)]))

@@ -44,32 +44,19 @@ class PlayTableVecEnv:
         self.model = build_model(self.config)
         self._renderer = SceneRenderer(self.model, self.config.image_size)
         self.envs = [PlayTableEnv(self.config, model=self.model, renderer=self._renderer) for _ in range(self.num_envs)]
-        self.targets = self._check_targets(targets)
+        self.targets = check_targets(targets, self.num_envs)
         self._last_obs: list[dict[str, np.ndarray]] | None = None
-
-    def _check_targets(self, targets: str | Sequence[str | None] | None) -> list[str | None]:
-        if targets is None or isinstance(targets, str):
-            targets = [targets] * self.num_envs
-        targets = list(targets)
-        if len(targets) != self.num_envs:
-            raise ValueError(f"targets must have one entry per env ({self.num_envs}), got {len(targets)}")
-        for t in targets:
-            if t is not None and t not in BEHAVIOURS:
-                raise ValueError(f"unknown target behaviour {t!r}; expected one of {BEHAVIOURS} or None")
-        return targets
 
     def set_targets(self, targets: str | Sequence[str | None] | None) -> None:
         """The target behaviour per env (or one for all; None: unconstrained) used by every later ``reset``.
 
         For harnesses that reset through the plain ``reset(seeds)`` of the VecEnv protocol.
         """
-        self.targets = self._check_targets(targets)
+        self.targets = check_targets(targets, self.num_envs)
 
     def reset(self, seeds: Sequence[int], targets: str | Sequence[str | None] | None = None) -> dict[str, np.ndarray]:
         """Reset every env with its own seed; returns the stacked observation batch."""
-        seeds = list(seeds)
-        if len(seeds) != self.num_envs:
-            raise ValueError(f"reset needs one seed per env ({self.num_envs}), got {len(seeds)}")
+        seeds = check_seeds(seeds, self.num_envs)
         if targets is not None:
             self.set_targets(targets)
         self._last_obs = [
@@ -109,6 +96,26 @@ class PlayTableVecEnv:
 
     def close(self) -> None:
         self._renderer.close()
+
+
+def check_targets(targets: str | Sequence[str | None] | None, num_envs: int) -> list[str | None]:
+    """One target behaviour (or None) per env, from one for all or a list; unknown behaviours refused."""
+    if targets is None or isinstance(targets, str):
+        targets = [targets] * num_envs
+    targets = list(targets)
+    if len(targets) != num_envs:
+        raise ValueError(f"targets must have one entry per env ({num_envs}), got {len(targets)}")
+    for t in targets:
+        if t is not None and t not in BEHAVIOURS:
+            raise ValueError(f"unknown target behaviour {t!r}; expected one of {BEHAVIOURS} or None")
+    return targets
+
+
+def check_seeds(seeds: Sequence[int], num_envs: int) -> list[int]:
+    seeds = list(seeds)
+    if len(seeds) != num_envs:
+        raise ValueError(f"reset needs one seed per env ({num_envs}), got {len(seeds)}")
+    return seeds
 
 
 def _stack(obs_list: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
