@@ -106,8 +106,20 @@ def cmd_distill(args) -> int:
     evaluate(
         dataclasses.replace(models, policy=distilled), [distilled_run], out, video_runs={distilled_run.name}, **common
     )
+    write_report(out, [base_run.name, distilled_run.name, steered_run.name])
     print((out / "results.md").read_text())
     return 0
+
+
+def write_report(out: Path, names: list[str]) -> None:
+    """results.md and distribution.png of the three rows together (each evaluate call wrote its own)."""
+    from ...atomic import atomic_write_bytes
+    from ...eval import ResultsFile, bar_plot, markdown_table
+
+    results = ResultsFile(out / "results.json")
+    rows = {name: results.get(name) for name in names if results.has(name)}
+    bar_plot(rows, out / "distribution.png", title="play table: base, distilled, DynaGuide")
+    atomic_write_bytes(out / "results.md", (markdown_table(rows) + "\n").encode())
 
 
 def add_command(subparsers) -> None:
