@@ -28,7 +28,7 @@ import torch
 from torch import nn
 from tqdm.auto import tqdm
 
-from dynaguide.encoders.images import to_device, to_model_images
+from dynaguide.encoders.images import to_accelerator, to_model_images
 
 
 def artifact_kind(name: str) -> str:
@@ -65,9 +65,7 @@ class FrozenEncoder(nn.Module, abc.ABC):
 
     def forward(self, x: Any) -> torch.Tensor:
         device = self.device
-        if device is not None and device.type != "cpu" and isinstance(x, np.ndarray):
-            x = to_device(x, device)  # raw frames cross to the accelerator before conversion
-        x = self.prepare(x)
+        x = self.prepare(to_accelerator(x, device))
         if device is not None:
             x = x.to(device)
         return self.encode(x)

@@ -32,13 +32,15 @@ def _describe(x: Any) -> str:
     return f"{kind} of dtype {x.dtype} and shape {tuple(x.shape)}"
 
 
-def to_device(x: np.ndarray | torch.Tensor, device: torch.device | str) -> torch.Tensor:
-    """An env array on ``device``, as it is (uint8 frames stay uint8: a quarter of float32's bytes to copy).
-
-    To a GPU it goes through pinned host memory, an asynchronous copy; elsewhere it is a plain ``.to``.
-    """
+def to_accelerator(x: Any, device: torch.device | str | None) -> Any:
+    """Raw env frames moved, as they are, to an accelerator ``device`` before any conversion (uint8 frames
+    stay uint8: a quarter of float32's bytes to copy); to a GPU through pinned host memory, an asynchronous
+    copy. For the CPU (or None: a weight-free model) ``x`` is returned untouched, so the conversion that
+    follows sees, and validates, exactly what the caller gave."""
+    device = None if device is None else torch.device(device)
+    if device is None or device.type == "cpu" or not isinstance(x, (np.ndarray, torch.Tensor)):
+        return x
     t = torch.as_tensor(x)
-    device = torch.device(device)
     if device.type == "cuda" and t.device.type == "cpu":
         return t.pin_memory().to(device, non_blocking=True)
     return t.to(device)
