@@ -9,6 +9,7 @@ dynamics model whose observation-only context was computed once for the current 
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Any, Callable, Protocol
 
@@ -95,15 +96,11 @@ def _latent_score(dynamics: Any, context: Any, goals: Any, actions: torch.Tensor
     return goals.score(dynamics.predict(context, actions))
 
 
-_COMPILED: dict = {}
-
-
+@functools.cache
 def _compiled_latent_score():
     # one compiled function for every chunk: the context and goals are its inputs, not constants
     # baked into a new closure each chunk (which would recompile at every chunk)
-    if "score" not in _COMPILED:
-        _COMPILED["score"] = torch.compile(_latent_score, dynamic=True)
-    return _COMPILED["score"]
+    return torch.compile(_latent_score, dynamic=True)
 
 
 def classifier_objective(logits_fn: Callable[[torch.Tensor], torch.Tensor], weights: torch.Tensor) -> Objective:

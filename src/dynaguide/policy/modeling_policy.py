@@ -183,9 +183,8 @@ class ReferencePolicy(nn.Module):
         for key in c.image_keys:
             x = _require(obs, key, c.n_obs_steps)
             b = x.shape[0]
-            frames = to_model_images(to_accelerator(x.reshape(-1, *x.shape[2:]), device)).to(
-                device
-            )  # (B·n_obs, 3, H, W)
+            frames = to_accelerator(x.reshape(-1, *x.shape[2:]), device)  # raw frames cross first
+            frames = to_model_images(frames).to(device)  # (B·n_obs, 3, H, W)
             if frames.shape[-1] != c.image_size or frames.shape[-2] != c.image_size:
                 frames = F.interpolate(frames, size=(c.image_size, c.image_size), mode="bilinear", align_corners=False)
             feats.append(self.image_encoders[key.replace(".", "_")](frames).view(b, -1))

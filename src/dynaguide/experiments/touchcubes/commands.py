@@ -5,11 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from ...baselines.gc import GOAL_MODES  # training steps "gc" / "gc_her"; method -> network
+from ...envs.touchcubes import TouchCubesConfig
 from ...guidance.goal_bank import FILE as GOALS_FILE, save_goal_bank
 from ...policy import load_policy
-from ...train_state import STATE_FILE, check_no_legacy, read_train_info
-from ...envs.touchcubes import TouchCubesConfig
 from ...threads import set_threads
+from ...train_state import STATE_FILE, check_no_legacy, read_train_info
 from . import distill, validation
 from .config import ToyConfig
 from .pipeline import (
