@@ -322,14 +322,10 @@ def cmd_bench(args) -> int:
     if args.methods:
         r = bench_methods(tuple(args.methods), tuple(args.batch_sizes), args.repeats, device=args.device)
         print(format_methods(r, args.batch_sizes))
-        if args.json:
-            from .atomic import atomic_write_json
-
-            atomic_write_json(args.json, r)
-        return 0
-    r = run_bench(tuple(args.batch_sizes), args.repeats, args.encoder, device=args.device, compiled=args.compile)
-    print(format_table(r, args.batch_sizes))
-    print(f"caching speed-up at M=4 (batch {args.batch_sizes[0]}): {r['caching_speedup_m4']:.2f}× (target ≥ 2×)")
+    else:
+        r = run_bench(tuple(args.batch_sizes), args.repeats, args.encoder, device=args.device, compiled=args.compile)
+        print(format_table(r, args.batch_sizes))
+        print(f"caching speed-up at M=4 (batch {args.batch_sizes[0]}): {r['caching_speedup_m4']:.2f}× (target ≥ 2×)")
     if args.json:
         from .atomic import atomic_write_json
 
