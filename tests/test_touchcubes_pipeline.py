@@ -73,6 +73,21 @@ def test_pipeline_trains_steers_and_reports(trained, tmp_path):
     assert json.loads(path.read_text())["runs"] == results
 
 
+def test_a_policy_with_a_longer_history_trains_and_is_steered_with_it(trained, tmp_path):
+    import dataclasses
+    import shutil
+
+    cfg = dataclasses.replace(trained, root=str(tmp_path / "h4"), n_obs_steps=4)
+    cfg.path("policy").parent.mkdir()
+    shutil.copy(trained.path("train.hdf5"), cfg.path("train.hdf5"))
+    policy = tc.train_toy_policy(cfg, progress=False)
+    assert policy.config.n_obs_steps == 4
+    models = dataclasses.replace(tc.ToyModels.load(trained.root), policy=policy)
+    run = tc.ToyRun("dynaguide-blue", "dynaguide", ("blue",), scale=1.0, repeats=1)
+    path = tc.evaluate(models, [run], tmp_path / "out", n_rollouts=4, num_envs=4, video_rollouts=0, progress=False)
+    assert json.loads(path.read_text())["runs"]["dynaguide-blue"]["n_rollouts"] == 4
+
+
 def test_every_baseline_runs_in_the_toy_harness_beside_dynaguide(trained, tmp_path):
     """Each baseline by name, on the same scenes, resumable, with a comparison table per target and method."""
     models = tc.ToyModels.load(trained.root)

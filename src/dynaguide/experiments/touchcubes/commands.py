@@ -35,7 +35,7 @@ def cmd_train(args) -> int:
     if unknown:
         raise ValueError(f"--steps: unknown steps {unknown}; choose from {list(TRAIN_STEPS)}.")
     set_threads(args.threads)
-    cfg = ToyConfig(root=args.root)
+    cfg = ToyConfig(root=args.root, n_obs_steps=args.n_obs_steps)
     if Path(args.root).exists() and not Path(args.root).is_dir():
         raise FileExistsError(f"--root '{args.root}' is a file; pass a directory.")
     # every saved state is checked before any work, so a bad or legacy file fails in a second, not after collecting
@@ -56,6 +56,11 @@ def cmd_train(args) -> int:
         policy = train_toy_policy(cfg)
     else:
         policy = load_policy(cfg.path("policy") / "model")
+        if policy.config.n_obs_steps != cfg.n_obs_steps:
+            raise ValueError(
+                f"--n-obs-steps {cfg.n_obs_steps}: the policy in '{args.root}' was trained with "
+                f"{policy.config.n_obs_steps}; pass --n-obs-steps {policy.config.n_obs_steps} or a new --root."
+            )
     if "classifier" in args.steps and not step_done(cfg, "classifier"):
         train_classifier(cfg, policy)
     if "encoder" in args.steps and not encoder_done(cfg):
@@ -144,6 +149,12 @@ def add_commands(subparsers) -> None:
         nargs="+",
         default=list(DEFAULT_TRAIN_STEPS),
         help=f"which of {list(TRAIN_STEPS)} to train (default: {list(DEFAULT_TRAIN_STEPS)})",
+    )
+    p.add_argument(
+        "--n-obs-steps",
+        type=positive_int,
+        default=ToyConfig.n_obs_steps,
+        help="the policy's observation history in env steps (default: %(default)s, the shipped policy's)",
     )
     p.add_argument(
         "--threads", type=threads, default=0, help="torch threads (0: the cores the load average leaves free)"

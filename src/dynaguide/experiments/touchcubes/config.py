@@ -30,6 +30,7 @@ class ToyConfig:
     image_size: int = 64
     seed: int = 0
     horizon: int = 16
+    n_obs_steps: int = 2  # the policy's observation history (steps); the guides and the dynamics model see the latest
     n_action_steps: int = 8
     down_dims: tuple[int, ...] = (32, 64, 128)
     policy: TrainConfig = dataclasses.field(

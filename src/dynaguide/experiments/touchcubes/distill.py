@@ -59,7 +59,7 @@ def cmd_distill(args) -> int:
     print(f"recorded {summary['kept']} of {summary['rollouts']} steered rollouts reaching {args.target}")
     distilled = distill_policy(
         models.policy,
-        lambda reader: windows(ToyConfig(root=str(out)), reader.path.name),
+        lambda reader: windows(ToyConfig(root=str(out)), reader.path.name, history=models.policy.config.n_obs_steps),
         window_features,
         TrainConfig(**{**FINE_TUNE, "steps": args.steps}),
         out,

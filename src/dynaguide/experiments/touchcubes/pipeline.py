@@ -59,7 +59,7 @@ def policy_config(cfg: ToyConfig) -> PolicyConfig:
     return PolicyConfig(
         action_dim=2,
         horizon=cfg.horizon,
-        n_obs_steps=2,
+        n_obs_steps=cfg.n_obs_steps,
         n_action_steps=cfg.n_action_steps,
         image_keys=(),
         lowdim_keys=("agent_pos", "rel_state"),
@@ -68,11 +68,12 @@ def policy_config(cfg: ToyConfig) -> PolicyConfig:
     )
 
 
-def windows(cfg: ToyConfig, name: str = "train.hdf5", horizon: int | None = None) -> WindowIndex:
+def windows(cfg: ToyConfig, name: str = "train.hdf5", horizon: int | None = None, history: int | None = None) -> WindowIndex:
+    """Training windows; ``history`` frames of observation (default: the policy's ``cfg.n_obs_steps``)."""
     return WindowIndex(
         EpisodeReader(cfg.path(name)),
         ["image", "agent_pos", "state"],
-        n_obs_steps=2,
+        n_obs_steps=history or cfg.n_obs_steps,
         horizon=horizon or cfg.horizon,
         target="segment_end",
         target_key="image",
@@ -120,7 +121,7 @@ def _normalised_chunks(policy: ReferencePolicy, batch: dict[str, Any]) -> torch.
 def train_classifier(cfg: ToyConfig, policy: ReferencePolicy, progress: bool = True) -> OutcomeClassifier:
     from ...training import train
 
-    w = windows(cfg)
+    w = windows(cfg, history=1)  # the classifier reads the latest frame
     scheduler = policy.make_scheduler()
     labels = np.array([BEHAVIOURS.index(lab) for lab in w.labels])
     config = OutcomeClassifierConfig(feature_dim=12, action_dim=2, horizon=cfg.horizon, classes=BEHAVIOURS)
@@ -189,7 +190,7 @@ def encode_frames(encoder, frames: np.ndarray, batch: int = 512) -> torch.Tensor
 
 
 def dynamics_data(cfg: ToyConfig, policy: ReferencePolicy, encoder, name: str = "train.hdf5") -> DynamicsData:
-    w = windows(cfg, name)
+    w = windows(cfg, name, history=1)  # the dynamics model reads the latest frame
     cache = w.load()
     tokens = encode_frames(encoder, cache["image"])
     ep, t = w.window_episode, w.window_t
