@@ -47,15 +47,26 @@ def cell(run, batch, workers, groups):
     scene = env_config(models.config)
     env = PlayTableVecEnv(batch, scene) if workers == 1 else PlayTableProcessVecEnv(batch, scene, workers=workers)
     env.set_targets(run.reset_target)
-    t0, successes, steps = time.perf_counter(), 0, 0
+    t0, successes, steps, policy_s, env_s = time.perf_counter(), 0, 0, 0.0, 0.0
     for group in groups:
         r = rollout(env, make_runner(models, run), group, progress=False, compact=True)
         successes += round(r.fractions().get("door_left", 0.0) * len(group))
         steps += r.timings()["env_steps"]
+        policy_s, env_s = policy_s + r.policy_s, env_s + r.env_s
     wall = time.perf_counter() - t0
     env.close()
     n = sum(len(g) for g in groups)
-    return {"rollouts": n, "wall_s_per_rollout": wall / n, "success": successes / n, "env_steps_per_rollout": steps / n}
+    # per env step too: the resets of batch 1 and batch 64 run for different lengths; stepping the envs is
+    # linear in their number in one process, so its share at batch 1 bounds what batching can save there
+    return {
+        "rollouts": n,
+        "wall_s_per_rollout": wall / n,
+        "success": successes / n,
+        "env_steps_per_rollout": steps / n,
+        "ms_per_env_step": 1000 * wall / steps,
+        "policy_ms_per_env_step": 1000 * policy_s / steps,
+        "env_ms_per_env_step": 1000 * env_s / steps,
+    }
 
 
 out = {}
@@ -67,10 +78,17 @@ for key in args.runs:
     for workers in args.workers:
         batched = cell(run, BATCH, workers, [list(range(100000, 100000 + BATCH))])
         ratio = batched["wall_s_per_rollout"] / single["wall_s_per_rollout"]
-        out[run.name][f"batch_{BATCH}_workers_{workers}"] = {**batched, "ratio_to_batch_1": ratio}
+        step_ratio = batched["ms_per_env_step"] / single["ms_per_env_step"]
+        out[run.name][f"batch_{BATCH}_workers_{workers}"] = {
+            **batched,
+            "ratio_to_batch_1": ratio,
+            "step_ratio_to_batch_1": step_ratio,
+        }
         print(run.name, f"batch {BATCH}, {workers} env process(es)", batched, flush=True)
         print(
-            f"{run.name}: per-rollout cost at {BATCH} envs ({workers} env process(es)) / at 1 env = {ratio:.3f} (aim ≤ 0.1)",
+            f"{run.name}: per-rollout cost at {BATCH} envs ({workers} env process(es)) / at 1 env = {ratio:.3f} "
+            f"(aim ≤ 0.1); per env step {step_ratio:.3f}; the envs' share of batch 1's step "
+            f"{single['env_ms_per_env_step'] / single['ms_per_env_step']:.3f}",
             flush=True,
         )
 print(f"# load average at end (1, 5, 15 min): {os.getloadavg()}")

@@ -11,6 +11,11 @@ size it times, per 16-action chunk with K = 10 DDIM steps:
     guided M=1/4  DynaGuide with the observation context computed once per chunk (our design)
     uncached M=4  the same, re-encoding the image and the context at every guidance call (the authors')
 
+Beside the times it counts arithmetic (``torch.utils.flop_counter``): the base chunk's FLOPs and one
+gradient call's (the dynamics model forward and backward to the actions). ``arithmetic M=m`` =
+m·(1 + K·FLOPs(gradient call) / FLOPs(base chunk)) is the ratio the guided chunk would have if both
+networks ran at the same FLOP rate — a target below it needs a cheaper dynamics model, not a faster loop.
+
 Timings are medians over repeats, taken round-robin (one call of every variant per round), so a
 load that comes and goes moves all of them alike; only ratios measured in the same run are comparable.
 """
@@ -70,6 +75,26 @@ def device_name(device: torch.device) -> str:
     return f"{device.type}, {os.cpu_count()} cores"
 
 
+def _flops(fn) -> int:
+    from torch.utils.flop_counter import FlopCounterMode
+
+    with FlopCounterMode(display=False) as counter:
+        fn()
+    return counter.get_total_flops()
+
+
+def _gradient_call_flops(dynaguide: DynaGuide, obs: dict, noise: torch.Tensor) -> int:
+    """FLOPs of one guidance call: h(context, a) and Eq. 2 forward, and the backward to the actions."""
+    context, goals = dynaguide.context(obs), dynaguide.goal_set(obs)
+    actions = noise.detach().clone().requires_grad_(True)
+
+    def call():  # .backward(), not autograd.grad: the FLOP counter cannot follow the latter
+        with torch.enable_grad():
+            goals.score(dynaguide.dynamics.predict(context, actions)).sum().backward()
+
+    return _flops(call)
+
+
 class FreeGuide:
     """A guide that costs nothing: ∇d = 0 at scale 1 (the sampler still runs every guided step)."""
 
@@ -113,6 +138,7 @@ def run_bench(
         "encoder": encoder_name,
         "latent_shape": [n, d],
         "threads": torch.get_num_threads(),
+        "num_inference_steps": c.num_inference_steps,
         "policy_params_M": sum(p.numel() for p in policy.parameters()) / 1e6,
     }
     dynamics = {
@@ -166,6 +192,13 @@ def run_bench(
         if compiled:  # the cached design with its objective through torch.compile (compiled in the warm-up)
             fns["guided_m1_compiled"] = guided(dynamics["cached"], 1, compiled=True)
             fns["guided_m4_compiled"] = guided(dynamics["cached"], 4, compiled=True)
+        base_flops = results[f"flops_base_b{b}"] = _flops(lambda: policy.sample(obs, noise=noise))
+        for arch, dyn in dynamics.items():
+            dynaguide = DynaGuide(EncodedDynamics(encoder, dyn), goals)
+            grad_flops = results[f"flops_gradient_call_{arch}_b{b}"] = _gradient_call_flops(dynaguide, obs, noise)
+            for m in (1, 4):
+                arithmetic = m * (1 + c.num_inference_steps * grad_flops / base_flops)
+                results[f"arithmetic_m{m}_{arch}_b{b}_ratio"] = arithmetic
         medians = _interleaved_medians(fns, repeats, device)
         base_s = results[f"base_b{b}"] = medians.pop("base")
         for name, seconds in medians.items():
@@ -308,10 +341,20 @@ def format_table(r: dict, batch_sizes) -> str:
                 continue
             b, m = name.rsplit("_b", 1)[1], name.split("_")[1]
             ratio, floor = r[f"{name}_ratio"], r[f"floor_{m}_b{b}_ratio"]
+            arithmetic = r[f"arithmetic_{m}_cached_b{b}_ratio"]
             lines.append(
                 f"guided {m.upper().replace('M', 'M=')} {variant} batch {b}: {ratio:.2f}× the base chunk "
-                f"(target ≤ {target}×; floor {floor:.2f}×) {'met' if ratio <= target else 'MISSED'}"
+                f"(target ≤ {target}×; floor {floor:.2f}×; arithmetic {arithmetic:.2f}×) "
+                f"{'met' if ratio <= target else 'MISSED'}"
             )
+    for b in batch_sizes:
+        denoiser_call = r[f"flops_base_b{b}"] / r["num_inference_steps"]
+        ratio = r[f"flops_gradient_call_cached_b{b}"] / denoiser_call
+        lines.append(
+            f"batch {b}: one gradient call of the cached dynamics model does {ratio:.2f}× a denoiser call's "
+            f"arithmetic ({r[f'flops_gradient_call_cached_b{b}'] / 1e6:.1f} MFLOP against "
+            f"{denoiser_call / 1e6:.1f})"
+        )
     return "\n".join(lines)
 
 
