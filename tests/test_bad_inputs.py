@@ -680,6 +680,7 @@ cli(
     "argument --threads",
 )
 cli("touchcubes-train --root a file", ["touchcubes-train", "--root", "{ws}/afile"], "is a file")
+cli("touchcubes-train --n-obs-steps 0", ["touchcubes-train", "--n-obs-steps", "0"], "argument --n-obs-steps")
 scales = ["--settings", str(ASSETS / "settings.json")]
 cli("touchcubes-export without --dest", ["touchcubes-export", "--root", str(ASSETS)] + scales, "--dest")
 cli(
