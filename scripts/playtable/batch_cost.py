@@ -26,24 +26,8 @@ from dynaguide.experiments.playtable.runs import PlayTableRun, env_config, make_
 
 SINGLE, BATCH = 4, 64
 
-parser = argparse.ArgumentParser()
-parser.add_argument("root")
-parser.add_argument("--runs", nargs="+", default=["base", "dynaguide"], choices=["base", "dynaguide"])
-parser.add_argument(
-    "--workers", nargs="+", type=int, default=[1], help="env worker processes at batch 64 (1: in process)"
-)
-args = parser.parse_args()
-torch.set_num_threads(1)
-models = PlayTableModels.load(args.root)
-settings = read_settings(SHIPPED / "settings.json")
-runs = {
-    "base": PlayTableRun("base-door_left", reset_target="door_left"),
-    "dynaguide": PlayTableRun.validated("dynaguide-door_left", "dynaguide", "door_left", settings),
-}
-print(f"# load average at start (1, 5, 15 min): {os.getloadavg()}, cores: {os.cpu_count()}", flush=True)
 
-
-def cell(run, batch, workers, groups):
+def cell(models, run, batch, workers, groups):
     scene = env_config(models.config)
     env = PlayTableVecEnv(batch, scene) if workers == 1 else PlayTableProcessVecEnv(batch, scene, workers=workers)
     env.set_targets(run.reset_target)
@@ -69,27 +53,49 @@ def cell(run, batch, workers, groups):
     }
 
 
-out = {}
-for key in args.runs:
-    run = runs[key]
-    single = cell(run, 1, 1, [[100000 + i] for i in range(SINGLE)])
-    print(run.name, "batch 1", single, flush=True)
-    out[run.name] = {"batch_1": single}
-    for workers in args.workers:
-        batched = cell(run, BATCH, workers, [list(range(100000, 100000 + BATCH))])
-        ratio = batched["wall_s_per_rollout"] / single["wall_s_per_rollout"]
-        step_ratio = batched["ms_per_env_step"] / single["ms_per_env_step"]
-        out[run.name][f"batch_{BATCH}_workers_{workers}"] = {
-            **batched,
-            "ratio_to_batch_1": ratio,
-            "step_ratio_to_batch_1": step_ratio,
-        }
-        print(run.name, f"batch {BATCH}, {workers} env process(es)", batched, flush=True)
-        print(
-            f"{run.name}: per-rollout cost at {BATCH} envs ({workers} env process(es)) / at 1 env = {ratio:.3f} "
-            f"(aim ≤ 0.1); per env step {step_ratio:.3f}; the envs' share of batch 1's step "
-            f"{single['env_ms_per_env_step'] / single['ms_per_env_step']:.3f}",
-            flush=True,
-        )
-print(f"# load average at end (1, 5, 15 min): {os.getloadavg()}")
-print(json.dumps(out, indent=1))
+
+
+def main():
+    parser = argparse.ArgumentParser()
+    parser.add_argument("root")
+    parser.add_argument("--runs", nargs="+", default=["base", "dynaguide"], choices=["base", "dynaguide"])
+    parser.add_argument(
+        "--workers", nargs="+", type=int, default=[1], help="env worker processes at batch 64 (1: in process)"
+    )
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    models = PlayTableModels.load(args.root)
+    settings = read_settings(SHIPPED / "settings.json")
+    runs = {
+        "base": PlayTableRun("base-door_left", reset_target="door_left"),
+        "dynaguide": PlayTableRun.validated("dynaguide-door_left", "dynaguide", "door_left", settings),
+    }
+    print(f"# load average at start (1, 5, 15 min): {os.getloadavg()}, cores: {os.cpu_count()}", flush=True)
+    out = {}
+    for key in args.runs:
+        run = runs[key]
+        single = cell(models, run, 1, 1, [[100000 + i] for i in range(SINGLE)])
+        print(run.name, "batch 1", single, flush=True)
+        out[run.name] = {"batch_1": single}
+        for workers in args.workers:
+            batched = cell(models, run, BATCH, workers, [list(range(100000, 100000 + BATCH))])
+            ratio = batched["wall_s_per_rollout"] / single["wall_s_per_rollout"]
+            step_ratio = batched["ms_per_env_step"] / single["ms_per_env_step"]
+            out[run.name][f"batch_{BATCH}_workers_{workers}"] = {
+                **batched,
+                "ratio_to_batch_1": ratio,
+                "step_ratio_to_batch_1": step_ratio,
+            }
+            print(run.name, f"batch {BATCH}, {workers} env process(es)", batched, flush=True)
+            print(
+                f"{run.name}: per-rollout cost at {BATCH} envs ({workers} env process(es)) / at 1 env = {ratio:.3f} "
+                f"(aim ≤ 0.1); per env step {step_ratio:.3f}; the envs' share of batch 1's step "
+                f"{single['env_ms_per_env_step'] / single['ms_per_env_step']:.3f}",
+                flush=True,
+            )
+    print(f"# load average at end (1, 5, 15 min): {os.getloadavg()}")
+    print(json.dumps(out, indent=1))
+
+
+if __name__ == "__main__":  # the env worker processes are spawned: they import this file and must not rerun it
+    main()

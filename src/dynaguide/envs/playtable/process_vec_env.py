@@ -4,6 +4,9 @@ A :class:`PlayTableVecEnv` steps its envs one after another in the caller's proc
 batch the MuJoCo steps and renders dominate a rollout of a cheap policy. This splits the batch over
 ``workers`` processes (spawned, each with its own model and GL context) that step their shares at the
 same time; the caller sees the same VecEnv protocol and the same observations, env for env.
+
+Spawned workers import the caller's main module: a script that builds one must keep its work under
+``if __name__ == "__main__":`` (Python's rule for the spawn start method), or every worker reruns it.
 """
 
 from __future__ import annotations
