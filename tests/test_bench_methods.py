@@ -35,7 +35,9 @@ def test_the_guided_table_sets_each_ratio_beside_its_floor_and_target():
     assert (
         "guided M=4 cached batch 1: 4.40× the base chunk (target ≤ 4.3×; floor 3.60×; arithmetic 5.60×) MISSED" in lines
     )
-    assert "batch 1: one gradient call of the cached dynamics model does 0.40× a denoiser call's arithmetic" in lines[-1]
+    assert (
+        "batch 1: one gradient call of the cached dynamics model does 0.40× a denoiser call's arithmetic" in lines[-1]
+    )
     assert not any("batch 32" in line for line in lines)  # only the batch sizes that ran
     assert set(TARGETS) == {"guided_m1_cached_b1", "guided_m4_cached_b1", "guided_m4_cached_b32"}
 
@@ -53,7 +55,9 @@ def test_a_gradient_call_is_counted_as_the_dynamics_forward_and_its_backward():
         def forward(self, frames):
             return torch.zeros(len(frames), 4, 8)
 
-    dyn = LatentDynamicsModel(DynamicsConfig(num_tokens=4, token_dim=8, proprio_dim=2, action_dim=2, horizon=4, d_model=16))
+    dyn = LatentDynamicsModel(
+        DynamicsConfig(num_tokens=4, token_dim=8, proprio_dim=2, action_dim=2, horizon=4, d_model=16)
+    )
     dynaguide = DynaGuide(EncodedDynamics(Tokens(), dyn.eval().requires_grad_(False)), GoalSet(torch.randn(3, 4, 8)))
     obs = {"image": torch.zeros(2, 1, 8, 8, 3, dtype=torch.uint8), "agent_pos": torch.zeros(2, 1, 2)}
     actions = torch.randn(2, 4, 2)

@@ -53,8 +53,6 @@ def cell(models, run, batch, workers, groups):
     }
 
 
-
-
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("root")

@@ -68,7 +68,9 @@ def policy_config(cfg: ToyConfig) -> PolicyConfig:
     )
 
 
-def windows(cfg: ToyConfig, name: str = "train.hdf5", horizon: int | None = None, history: int | None = None) -> WindowIndex:
+def windows(
+    cfg: ToyConfig, name: str = "train.hdf5", horizon: int | None = None, history: int | None = None
+) -> WindowIndex:
     """Training windows; ``history`` frames of observation (default: the policy's ``cfg.n_obs_steps``)."""
     return WindowIndex(
         EpisodeReader(cfg.path(name)),
