@@ -48,9 +48,13 @@ def synthetic_data(n=512, seed=0):
     )
 
 
-@pytest.mark.parametrize("architecture", ["full", "cached"])
-def test_predict_from_cached_context_equals_forward(architecture):
-    model = LatentDynamicsModel(DynamicsConfig(architecture=architecture, residual=False, **SMALL)).eval()
+ARCHITECTURES = [("full", None), ("cached", None), ("cached", 8)]  # (architecture, decoder_d_model): 8 = narrow
+
+
+@pytest.mark.parametrize("architecture, decoder_d_model", ARCHITECTURES)
+def test_predict_from_cached_context_equals_forward(architecture, decoder_d_model):
+    config = DynamicsConfig(architecture=architecture, residual=False, decoder_d_model=decoder_d_model, **SMALL)
+    model = LatentDynamicsModel(config).eval()
     tokens, proprio, actions = torch.randn(3, 4, 3), torch.randn(3, 2), torch.randn(3, 4, 2)
     ctx = model.encode_context(tokens, proprio)
     assert model.predict(ctx, actions).shape == (3, 4, 3)
@@ -60,10 +64,10 @@ def test_predict_from_cached_context_equals_forward(architecture):
     assert torch.allclose(model.predict(one, actions)[1], model(tokens[:1], proprio[:1], actions[1:2])[0], atol=1e-5)
 
 
-@pytest.mark.parametrize("architecture", ["full", "cached"])
-def test_learns_an_action_dependent_target_and_the_diagnostic_sees_it(architecture, tmp_path):
+@pytest.mark.parametrize("architecture, decoder_d_model", ARCHITECTURES)
+def test_learns_an_action_dependent_target_and_the_diagnostic_sees_it(architecture, decoder_d_model, tmp_path):
     data = synthetic_data()
-    cfg = DynamicsConfig(architecture=architecture, **SMALL)
+    cfg = DynamicsConfig(architecture=architecture, decoder_d_model=decoder_d_model, **SMALL)
     model = train_dynamics(
         cfg,
         data,
@@ -86,6 +90,23 @@ def test_learns_an_action_dependent_target_and_the_diagnostic_sees_it(architectu
     clone.load_state_dict(state)
     b = data.batch(torch.arange(5))
     assert torch.equal(clone(b["tokens"], b["proprio"], b["actions"]), model(b["tokens"], b["proprio"], b["actions"]))
+
+
+def test_a_narrow_decoder_runs_the_guidance_call_at_its_width_and_leaves_the_encoder_alone():
+    wide = LatentDynamicsModel(DynamicsConfig(**SMALL))
+    narrow = LatentDynamicsModel(DynamicsConfig(decoder_d_model=8, **SMALL))
+    assert wide.config.decoder_width == 32 and narrow.config.decoder_width == 8
+    assert [p.shape for p in narrow.blocks.parameters()] == [p.shape for p in wide.blocks.parameters()]
+    ctx = narrow.encode_context(torch.randn(2, 4, 3), torch.randn(2, 2))
+    assert ctx.hidden.shape == (2, 4, 8)  # projected once per observation, not per call
+    assert sum(p.numel() for p in narrow.decoder.parameters()) < sum(p.numel() for p in wide.decoder.parameters()) / 8
+    # the full width adds no projection: models saved before the knob existed load unchanged
+    same = LatentDynamicsModel(DynamicsConfig(decoder_d_model=32, **SMALL))
+    assert set(same.state_dict()) == set(wide.state_dict()) and "decoder_in.weight" in narrow.state_dict()
+    with pytest.raises(ValueError, match="'cached' architecture only"):
+        DynamicsConfig(architecture="full", decoder_d_model=8, **SMALL)
+    with pytest.raises(ValueError, match="divisible by num_heads"):
+        DynamicsConfig(decoder_d_model=7, **SMALL)
 
 
 def test_sensitivity_flags_a_model_that_ignores_actions():

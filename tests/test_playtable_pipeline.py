@@ -506,8 +506,8 @@ def test_underspecified_goals_are_built_and_steer_with_their_own_fingerprint(tin
 
 
 def test_ablation_dynamics_models_train_as_stages_and_steer_with_their_own_fingerprint(tiny_root):
-    """`--stages dynamics_no_noise dynamics_full` train the ablations' dynamics models beside the main one; a run
-    names its dynamics model only when it is not the main one (earlier rows keep their provenance)."""
+    """`--stages dynamics_no_noise dynamics_full dynamics_narrow` train the ablations' dynamics models beside the
+    main one; a run names its dynamics model only when it is not the main one (earlier rows keep their provenance)."""
     from dynaguide.experiments.playtable.runs import PlayTableRun, make_runner
 
     argv = [
@@ -519,14 +519,19 @@ def test_ablation_dynamics_models_train_as_stages_and_steer_with_their_own_finge
         "--stages",
         "dynamics_no_noise",
         "dynamics_full",
+        "dynamics_narrow",
     ]
     assert main(argv) == 0
     models = P.PlayTableModels.load(tiny_root)
-    assert set(models.dynamics_variants) == {"dynamics_no_noise", "dynamics_full"}
+    assert set(models.dynamics_variants) == {"dynamics_no_noise", "dynamics_full", "dynamics_narrow"}
     assert models.dynamics_of("dynamics_full").config.architecture == "full"
+    narrow = models.dynamics_of("dynamics_narrow").config
+    assert (
+        narrow.decoder_width == models.dynamics.config.d_model // 4 and narrow.d_model == models.dynamics.config.d_model
+    )
     assert models.dynamics_of("dynamics_no_noise").config == models.dynamics.config  # same model, other training
     prints = {stage: models.fingerprints("dynaguide", dynamics=stage)["dynamics"] for stage in P.DYNAMICS_VARIANTS}
-    assert len(set(prints.values())) == 3
+    assert len(set(prints.values())) == 4
     main_run = PlayTableRun("a", "dynaguide", ("drawer_open",), scale=1.0)
     ablated = PlayTableRun("b", "dynaguide", ("drawer_open",), scale=1.0, dynamics="dynamics_no_noise")
     assert "dynamics" not in main_run.settings() and ablated.settings()["dynamics"] == "dynamics_no_noise"

@@ -24,6 +24,9 @@ class DynamicsConfig:
             that size is too slow to train on a laptop CPU, keep it for GPUs).
         num_decoder_layers / decoder_mlp_ratio: ``"cached"`` only: the blocks run per guidance call,
             light by default (1 block, MLP 2× wide) since they run K·M times per chunk.
+        decoder_d_model: ``"cached"`` only: the width of those blocks (None: ``d_model``). The cached
+            observation tokens are projected down to it once per observation, so a narrow decoder cuts
+            the arithmetic of every guidance call (≈ width² per token) and leaves the encoder as it is.
         residual: predict ẑ = z_t + Δ (most of the scene does not move in one behaviour).
         target: what the model predicts: ``"segment_end"`` (last frame of the behaviour segment,
             paper on CALVIN) or an int H (the frame H steps ahead, paper on the real robot).
@@ -40,6 +43,7 @@ class DynamicsConfig:
     num_layers: int = 4
     num_decoder_layers: int = 1
     decoder_mlp_ratio: int = 2
+    decoder_d_model: int | None = None
     mlp_ratio: int = 4
     dropout: float = 0.0
     residual: bool = True
@@ -50,7 +54,20 @@ class DynamicsConfig:
             raise ValueError(f"architecture must be 'full' or 'cached', got {self.architecture!r}.")
         if self.d_model % self.num_heads:
             raise ValueError(f"d_model={self.d_model} must be divisible by num_heads={self.num_heads}.")
+        if self.decoder_d_model is not None:
+            if self.architecture != "cached":
+                raise ValueError("decoder_d_model applies to the 'cached' architecture only; leave it None for 'full'.")
+            if self.decoder_d_model < 1 or self.decoder_d_model % self.num_heads:
+                raise ValueError(
+                    f"decoder_d_model={self.decoder_d_model} must be positive and divisible by "
+                    f"num_heads={self.num_heads}."
+                )
         if min(self.num_tokens, self.token_dim, self.action_dim, self.horizon) < 1:
             raise ValueError("num_tokens, token_dim, action_dim and horizon must be positive.")
         if not (self.target == "segment_end" or (isinstance(self.target, int) and self.target > 0)):
             raise ValueError(f"target must be 'segment_end' or a positive number of steps, got {self.target!r}.")
+
+    @property
+    def decoder_width(self) -> int:
+        """The width the ``"cached"`` decoder blocks run at."""
+        return self.decoder_d_model or self.d_model

@@ -52,14 +52,16 @@ class LatentDynamicsModel(nn.Module):
                 nn.Linear(c.horizon * c.action_dim, c.d_model), nn.GELU(), nn.Linear(c.d_model, c.d_model)
             )
             self.action_pos = nn.Parameter(torch.zeros(1, 1, c.d_model))
+            width = c.d_model
         else:
-            self.action_in = nn.Sequential(
-                nn.Linear(c.action_dim, c.d_model), nn.GELU(), nn.Linear(c.d_model, c.d_model)
-            )
-            self.action_pos = nn.Parameter(torch.zeros(1, c.horizon, c.d_model))
+            width = c.decoder_width
+            # a narrow decoder: the cached tokens are projected to its width once per observation
+            self.decoder_in = nn.Linear(c.d_model, width) if width != c.d_model else None
+            self.action_in = nn.Sequential(nn.Linear(c.action_dim, width), nn.GELU(), nn.Linear(width, width))
+            self.action_pos = nn.Parameter(torch.zeros(1, c.horizon, width))
             self.decoder = nn.ModuleList(CrossBlock(c) for _ in range(c.num_decoder_layers))
-        self.norm_out = nn.LayerNorm(c.d_model)
-        self.token_out = nn.Linear(c.d_model, c.token_dim)
+        self.norm_out = nn.LayerNorm(width)
+        self.token_out = nn.Linear(width, c.token_dim)
         nn.init.normal_(self.obs_pos, std=0.02)
         nn.init.normal_(self.action_pos, std=0.02)
         if c.residual:  # start as the identity map ẑ = z_t
@@ -97,6 +99,8 @@ class LatentDynamicsModel(nn.Module):
         # each other, so the proprio row (which the output drops) leaves here, and the first block's
         # query projection (no action in it) is computed once instead of at every guidance call.
         h = self.blocks(h)[:, : c.num_tokens]
+        if self.decoder_in is not None:
+            h = self.decoder_in(h)
         return DynamicsContext(tokens=tokens, hidden=h, queries=self.decoder[0].project_queries(h))
 
     def predict(self, context: DynamicsContext, actions: torch.Tensor) -> torch.Tensor:
@@ -163,14 +167,12 @@ class CrossBlock(nn.Module):
 
     def __init__(self, c: DynamicsConfig) -> None:
         super().__init__()
-        self.norm_q, self.norm_kv, self.norm_mlp = (
-            nn.LayerNorm(c.d_model),
-            nn.LayerNorm(c.d_model),
-            nn.LayerNorm(c.d_model),
+        d = c.decoder_width
+        self.norm_q, self.norm_kv, self.norm_mlp = nn.LayerNorm(d), nn.LayerNorm(d), nn.LayerNorm(d)
+        self.attn = CrossAttention(d, c.num_heads, c.dropout)
+        self.mlp = nn.Sequential(
+            nn.Linear(d, c.decoder_mlp_ratio * d), nn.GELU(), nn.Linear(c.decoder_mlp_ratio * d, d)
         )
-        self.attn = CrossAttention(c.d_model, c.num_heads, c.dropout)
-        width = c.decoder_mlp_ratio * c.d_model
-        self.mlp = nn.Sequential(nn.Linear(c.d_model, width), nn.GELU(), nn.Linear(width, c.d_model))
 
     def project_queries(self, q: torch.Tensor) -> torch.Tensor:
         """The part of :meth:`forward` with no action in it: the normalised, projected queries."""

@@ -246,7 +246,9 @@ def stage_done(cfg: PlayTablePipelineConfig, name: str) -> bool:
 
 
 # ---------------------------------------------------------------- dynamics model
-def dynamics_config(cfg: PlayTablePipelineConfig, encoder, architecture: str = "cached") -> DynamicsConfig:
+def dynamics_config(
+    cfg: PlayTablePipelineConfig, encoder, architecture: str = "cached", decoder_d_model: int | None = None
+) -> DynamicsConfig:
     n, d = encoder.latent_shape
     return DynamicsConfig(
         architecture=architecture,
@@ -260,6 +262,7 @@ def dynamics_config(cfg: PlayTablePipelineConfig, encoder, architecture: str = "
         num_layers=cfg.dynamics_layers,
         num_decoder_layers=2,
         decoder_mlp_ratio=4,
+        decoder_d_model=decoder_d_model,
     )
 
 
@@ -284,11 +287,13 @@ def dynamics_data(
 
 
 # The ablations' dynamics models (stage -> what differs from the main "dynamics" stage): trained on the
-# same data with the same settings but without noise augmentation, or with the paper's full architecture.
+# same data with the same settings but without noise augmentation, with the paper's full architecture, or
+# with a decoder a quarter as wide (1/16 of the arithmetic per guidance call; the encoder unchanged).
 DYNAMICS_VARIANTS: dict[str, dict] = {
     "dynamics": {},
     "dynamics_no_noise": {"noise_fraction": 0.0},
     "dynamics_full": {"architecture": "full"},
+    "dynamics_narrow": {"decoder_narrowing": 4},  # decoder_d_model = dynamics_d_model / 4 (32)
 }
 
 
@@ -304,7 +309,12 @@ def train_dynamics_model(
     variant = DYNAMICS_VARIANTS[stage]
     data = dynamics_data(cfg, policy, tokens)
     return train_dynamics(
-        dynamics_config(cfg, encoder, variant.get("architecture", "cached")),
+        dynamics_config(
+            cfg,
+            encoder,
+            variant.get("architecture", "cached"),
+            cfg.dynamics_d_model // variant["decoder_narrowing"] if "decoder_narrowing" in variant else None,
+        ),
         data,
         policy.make_scheduler(),
         cfg.dynamics,
