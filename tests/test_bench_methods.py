@@ -35,9 +35,20 @@ def test_the_guided_table_sets_each_ratio_beside_its_floor_and_target():
     assert (
         "guided M=4 cached batch 1: 4.40× the base chunk (target ≤ 4.3×; floor 3.60×; arithmetic 5.60×) MISSED" in lines
     )
-    assert (
-        "batch 1: one gradient call of the cached dynamics model does 0.40× a denoiser call's arithmetic" in lines[-1]
+    assert "batch 1: one gradient call of the cached dynamics model does 0.400× a denoiser call's arithmetic" in (
+        lines[-1]
     )
+    assert not any("32 wide" in line for line in lines)  # a result without the narrow design prints no row for it
+    r.update(flops_gradient_call_narrow_b1=1.5e6, arithmetic_m1_narrow_b1_ratio=1.03, arithmetic_m4_narrow_b1_ratio=4.1)
+    for name, ratio in {"guided_m1_narrow": 1.08, "guided_m4_narrow": 4.2, "uncached_m4_narrow": 6.0}.items():
+        r[f"{name}_b1"], r[f"{name}_b1_ratio"] = 0.1 * ratio, ratio
+    lines = format_table(r, (1,)).splitlines()
+    assert any(line.startswith("| 1 | 100 ms | cached, decoder 32 wide | ") for line in lines)
+    assert (
+        "guided M=4 cached, decoder 32 wide, batch 1: 4.20× the base chunk (target ≤ 4.3×; floor 3.60×; "
+        "arithmetic 4.10×) met" in lines
+    )
+    assert "dynamics model does 0.025× a denoiser call's arithmetic" in lines[-1]
     assert not any("batch 32" in line for line in lines)  # only the batch sizes that ran
     assert set(TARGETS) == {"guided_m1_cached_b1", "guided_m4_cached_b1", "guided_m4_cached_b32"}
 

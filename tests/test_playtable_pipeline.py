@@ -505,7 +505,7 @@ def test_underspecified_goals_are_built_and_steer_with_their_own_fingerprint(tin
         PlayTableRun("d", "dynaguide", ("drawer_open",), num_inference_steps=0)
 
 
-def test_ablation_dynamics_models_train_as_stages_and_steer_with_their_own_fingerprint(tiny_root):
+def test_ablation_dynamics_models_train_as_stages_and_steer_with_their_own_fingerprint(tiny_root, tmp_path):
     """`--stages dynamics_no_noise dynamics_full dynamics_narrow` train the ablations' dynamics models beside the
     main one; a run names its dynamics model only when it is not the main one (earlier rows keep their provenance)."""
     from dynaguide.experiments.playtable.runs import PlayTableRun, make_runner
@@ -541,6 +541,9 @@ def test_ablation_dynamics_models_train_as_stages_and_steer_with_their_own_finge
     assert make_runner(models, rank) is not None
     with pytest.raises(ValueError, match="dynamics must be one of"):
         PlayTableRun("c", "dynaguide", ("drawer_open",), dynamics="dynamics_big")
+    out = tmp_path / "diag"  # the diagnostics of an ablation's model, by name
+    assert main(["playtable-diagnose", "--root", str(tiny_root), "--dynamics", "dynamics_narrow", "--out", str(out)]) == 0
+    assert json.loads((out / "diagnostics.json").read_text())["dynamics"] == "dynamics_narrow"
 
 
 def test_ablation_report_has_one_line_per_variant_with_its_cost(tiny_root, tmp_path):

@@ -106,6 +106,10 @@ class FreeGuide:
 
 # the cost targets of the cached design (ratios to the base chunk; see the module docstring)
 TARGETS = {"guided_m1_cached_b1": 1.2, "guided_m4_cached_b1": 4.3, "guided_m4_cached_b32": 4.15}  # key -> at most
+# The dynamics models timed: the default cached design, the paper's full one, and the cached design with its
+# decoder a quarter as wide (``decoder_d_model``; the play table's ``dynamics_narrow`` is the same change).
+ARCHS = {"cached": {}, "full": {"architecture": "full"}, "narrow": {"decoder_d_model": 32}}
+ARCH_LABELS = {"cached": "cached", "full": "full", "narrow": "cached, decoder 32 wide"}
 
 
 def run_bench(
@@ -141,16 +145,10 @@ def run_bench(
         "num_inference_steps": c.num_inference_steps,
         "policy_params_M": sum(p.numel() for p in policy.parameters()) / 1e6,
     }
+    shape = dict(num_tokens=n, token_dim=d, proprio_dim=2, action_dim=c.action_dim, horizon=c.horizon)
     dynamics = {
-        arch: LatentDynamicsModel(
-            DynamicsConfig(
-                architecture=arch, num_tokens=n, token_dim=d, proprio_dim=2, action_dim=c.action_dim, horizon=c.horizon
-            )
-        )
-        .eval()
-        .requires_grad_(False)
-        .to(device)
-        for arch in ("cached", "full")
+        arch: LatentDynamicsModel(DynamicsConfig(**shape, **knobs)).eval().requires_grad_(False).to(device)
+        for arch, knobs in ARCHS.items()
     }
     for arch, dyn in dynamics.items():
         results[f"dynamics_{arch}_params_M"] = sum(p.numel() for p in dyn.parameters()) / 1e6
@@ -322,11 +320,13 @@ def format_table(r: dict, batch_sizes) -> str:
     ]
     cell = lambda key: f"{r[key] * 1e3:.0f} ms ({r[f'{key}_ratio']:.2f}×)"
     for b in batch_sizes:
-        for arch in ("cached", "full"):
+        for arch, label in ARCH_LABELS.items():
             k = f"{arch}_b{b}"
+            if f"guided_m1_{k}" not in r:  # a result written before that design was timed
+                continue
             cells = [cell(f"floor_m1_b{b}"), cell(f"guided_m1_{k}"), cell(f"floor_m4_b{b}")]
             cells += [cell(f"guided_m4_{k}"), cell(f"uncached_m4_{k}")]
-            lines.append(f"| {b} | {r[f'base_b{b}'] * 1e3:.0f} ms | {arch} | " + " | ".join(cells) + " |")
+            lines.append(f"| {b} | {r[f'base_b{b}'] * 1e3:.0f} ms | {label} | " + " | ".join(cells) + " |")
     for b in batch_sizes:
         if f"guided_m4_compiled_b{b}" in r:
             lines.append(
@@ -335,26 +335,30 @@ def format_table(r: dict, batch_sizes) -> str:
             )
     lines.append("")
     for key, target in TARGETS.items():
-        for variant in ("cached", "compiled"):
+        for variant in ("cached", "compiled", "narrow"):
             name = key.replace("cached", variant)
             if f"{name}_ratio" not in r:
                 continue
             b, m = name.rsplit("_b", 1)[1], name.split("_")[1]
             ratio, floor = r[f"{name}_ratio"], r[f"floor_{m}_b{b}_ratio"]
-            arithmetic = r[f"arithmetic_{m}_cached_b{b}_ratio"]
+            arithmetic = r[f"arithmetic_{m}_{'narrow' if variant == 'narrow' else 'cached'}_b{b}_ratio"]
+            label = "cached, decoder 32 wide," if variant == "narrow" else variant
             lines.append(
-                f"guided {m.upper().replace('M', 'M=')} {variant} batch {b}: {ratio:.2f}× the base chunk "
+                f"guided {m.upper().replace('M', 'M=')} {label} batch {b}: {ratio:.2f}× the base chunk "
                 f"(target ≤ {target}×; floor {floor:.2f}×; arithmetic {arithmetic:.2f}×) "
                 f"{'met' if ratio <= target else 'MISSED'}"
             )
     for b in batch_sizes:
         denoiser_call = r[f"flops_base_b{b}"] / r["num_inference_steps"]
-        ratio = r[f"flops_gradient_call_cached_b{b}"] / denoiser_call
-        lines.append(
-            f"batch {b}: one gradient call of the cached dynamics model does {ratio:.2f}× a denoiser call's "
-            f"arithmetic ({r[f'flops_gradient_call_cached_b{b}'] / 1e6:.1f} MFLOP against "
-            f"{denoiser_call / 1e6:.1f})"
-        )
+        for arch in ("cached", "narrow"):
+            if f"flops_gradient_call_{arch}_b{b}" not in r:
+                continue
+            flops = r[f"flops_gradient_call_{arch}_b{b}"]
+            lines.append(
+                f"batch {b}: one gradient call of the {ARCH_LABELS[arch]} dynamics model does "
+                f"{flops / denoiser_call:.3f}× a denoiser call's arithmetic ({flops / 1e6:.1f} MFLOP against "
+                f"{denoiser_call / 1e6:.1f})"
+            )
     return "\n".join(lines)
 
 

@@ -139,8 +139,8 @@ def cmd_diagnose(args) -> int:
     if models.dynamics is None:
         raise FileNotFoundError(f"no dynamics model under {args.root}: run `dynaguide playtable-train` first.")
     grid = tuple((d, s, k) for d in ("euclidean", "squared") for s in args.grid_sigmas for k in args.grid_goals)
-    report = dynamics_report(models, args.sigma, distance=args.distance, grid=grid)
-    out = Path(args.out or Path(args.root) / "dynamics")
+    report = dynamics_report(models, args.sigma, distance=args.distance, grid=grid, stage=args.dynamics)
+    out = Path(args.out or Path(args.root) / args.dynamics)
     atomic_write_json(out / "diagnostics.json", report)
     atomic_write_bytes(out / "diagnostics.md", report_markdown(report).encode())
     print(report_markdown(report))
@@ -371,7 +371,13 @@ def add_commands(subparsers) -> None:
     p.add_argument("--distance", choices=["euclidean", "squared"], default="euclidean")
     p.add_argument("--grid-sigmas", nargs="*", type=positive_float, default=[], help="also measure these σ ...")
     p.add_argument("--grid-goals", nargs="*", type=positive_int, default=[20], help="... with these goal-set sizes")
-    p.add_argument("--out", default=None, help="default: <root>/dynamics")
+    p.add_argument(
+        "--dynamics",
+        default="dynamics",
+        choices=[s for s in STAGES if s.startswith("dynamics")],
+        help="which dynamics model (an ablation's too)",
+    )
+    p.add_argument("--out", default=None, help="default: <root>/<dynamics>")
     p.add_argument("--threads", type=threads, default=0)
     p.set_defaults(func=cmd_diagnose)
 

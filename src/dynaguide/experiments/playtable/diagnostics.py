@@ -26,10 +26,13 @@ def dynamics_report(
     progress: bool = False,
     distance: str = "euclidean",
     grid: tuple[tuple[str, float, int], ...] = (),
+    stage: str = "dynamics",
 ) -> dict:
     """Per-behaviour checks and retrieval at ``sigma``; ``grid`` adds the mean gain-retrieval accuracy at
-    progress 0 for each (distance, σ, goals per behaviour) — the measurement behind the metric's settings."""
+    progress 0 for each (distance, σ, goals per behaviour) — the measurement behind the metric's settings.
+    ``stage``: which dynamics model (``pipeline.DYNAMICS_VARIANTS``: the main one or an ablation's)."""
     cfg: PlayTablePipelineConfig = models.config
+    dynamics = models.dynamics_of(stage)
     tokens = frame_tokens(cfg, models.encoder, "heldout.hdf5", progress)
     data = dynamics_data(cfg, models.policy, tokens, "heldout.hdf5")
     split = split_heldout(cfg)
@@ -39,12 +42,14 @@ def dynamics_report(
     diagnostic = {b: split[b]["diagnostic"] for b in BEHAVIOURS}
 
     report: dict = {"sigma": sigma, "distance": distance, "per_behaviour": {}, "retrieval": {}, "grid": []}
+    if stage != "dynamics":
+        report["dynamics"] = stage
     for b, eps in diagnostic.items():
         sub = data.subset(torch.isin(data.episode, torch.as_tensor(eps)))
         report["per_behaviour"][b] = {
             "episodes": len(eps),
-            "action_sensitivity": action_sensitivity(models.dynamics, sub),
-            "error_by_progress": error_by_progress(models.dynamics, sub),
+            "action_sensitivity": action_sensitivity(dynamics, sub),
+            "error_by_progress": error_by_progress(dynamics, sub),
         }
     for p in progress_points:
         idx, labels = [], []
@@ -55,7 +60,7 @@ def dynamics_report(
                 labels.append(b)
         idx = torch.as_tensor(idx)
         batch = data.batch(idx)
-        predicted = models.dynamics(batch["tokens"], batch["proprio"], batch["actions"])
+        predicted = dynamics(batch["tokens"], batch["proprio"], batch["actions"])
         key = f"progress_{p:.2f}"
         kw = {"sigma": sigma, "distance": distance}
         report["retrieval"][key] = {
