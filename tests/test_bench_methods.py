@@ -35,8 +35,9 @@ def test_the_guided_table_sets_each_ratio_beside_its_floor_and_target():
     assert (
         "guided M=4 cached batch 1: 4.40× the base chunk (target ≤ 4.3×; floor 3.60×; arithmetic 5.60×) MISSED" in lines
     )
-    assert "batch 1: one gradient call of the cached dynamics model does 0.400× a denoiser call's arithmetic" in (
-        lines[-1]
+    assert (
+        "batch 1: one gradient call of the cached dynamics model does 0.400× a denoiser call's arithmetic"
+        in (lines[-1])
     )
     assert not any("32 wide" in line for line in lines)  # a result without the narrow design prints no row for it
     r.update(flops_gradient_call_narrow_b1=1.5e6, arithmetic_m1_narrow_b1_ratio=1.03, arithmetic_m4_narrow_b1_ratio=4.1)

@@ -173,6 +173,36 @@ def test_invalid_state_is_its_own_label_and_overrides_an_earlier_behaviour():
     assert "invalid" not in summarize([plain.labels], CorridorEnv.behaviours)[0]
 
 
+class LazyCorridorEnv(CorridorEnv):
+    """CorridorEnv whose step takes ``observe``: an unobserved step returns a poisoned ``t`` (-1), as an env
+    that skips rendering returns stale images."""
+
+    def step(self, actions, observe=True):
+        obs, done, found = super().step(actions)
+        self.observed = getattr(self, "observed", []) + [observe]
+        if not observe:
+            obs["t"] = np.full_like(obs["t"], -1.0)
+        return obs, done, found
+
+
+@pytest.mark.parametrize("n_obs_steps, n_action_steps", [(2, 3), (1, 4), (5, 3)])
+def test_an_env_that_can_skip_observations_is_asked_only_for_the_frames_the_policy_sees(n_obs_steps, n_action_steps):
+    lazy, plain = LazyCorridorEnv(num_envs=3, max_steps=25), CorridorEnv(num_envs=3, max_steps=25)
+    runs = []
+    for env in (lazy, plain):
+        policy = HintPolicy(n_obs_steps=n_obs_steps, n_action_steps=n_action_steps, horizon=6)
+        runs.append((rollout(env, policy, seeds=[0, 1, 2], progress=False), policy.histories))
+    (lazy_result, lazy_seen), (plain_result, plain_seen) = runs
+    assert lazy_result.labels == plain_result.labels and lazy_result.steps.tolist() == plain_result.steps.tolist()
+    assert len(lazy_seen) == len(plain_seen)
+    for a, b in zip(lazy_seen, plain_seen):  # the policy never got a skipped frame: the same histories
+        assert all(np.array_equal(a[k], b[k]) for k in b)
+    # o_s (returned by step s - 1) is read iff it lies in the last To frames before a replanning step
+    wanted = [(s % n_action_steps == 0 or s % n_action_steps > n_action_steps - n_obs_steps) for s in range(1, 26)]
+    assert lazy.observed == wanted[: len(lazy.observed)]
+    assert (not all(lazy.observed)) == (n_obs_steps < n_action_steps)
+
+
 def test_history_padding_repeats_first_frame():
     env = CorridorEnv(num_envs=2, max_steps=12)
     policy = HintPolicy(n_obs_steps=3, n_action_steps=4, horizon=6, directions=[0.0, 0.0])

@@ -226,6 +226,21 @@ def test_segmenter_on_a_recorded_stream_matches_the_scripts():
 
 
 # ---------------------------------------------------------------- vec env and data
+def test_an_unobserved_step_renders_nothing_and_keeps_the_state_current():
+    venv = PlayTableVecEnv(2, PlayTableConfig(image_size=64, max_steps=40))
+    first = venv.reset([0, 1])
+    renders = []
+    real = venv._renderer.render
+    venv._renderer.render = lambda *a, **k: renders.append(1) or real(*a, **k)
+    move = np.array([[1, 0, 0, 0], [0, 1, 0, 0]], np.float32)
+    skipped, _, _ = venv.step(move, observe=False)
+    assert not renders and np.array_equal(skipped["image"], first["image"])  # the last rendered images
+    assert not np.allclose(skipped["agent_pos"], first["agent_pos"])  # the state moved
+    seen, _, _ = venv.step(move)
+    assert len(renders) == 2 and not np.array_equal(seen["image"], first["image"])
+    assert np.array_equal(seen["image"], venv.render())  # observed again: this state's picture
+
+
 def test_vec_env_protocol_and_first_behaviour_stop():
     venv = PlayTableVecEnv(2, PlayTableConfig(image_size=64, max_steps=40), targets=["button_on", None])
     obs = venv.reset([0, 1])

@@ -542,7 +542,9 @@ def test_ablation_dynamics_models_train_as_stages_and_steer_with_their_own_finge
     with pytest.raises(ValueError, match="dynamics must be one of"):
         PlayTableRun("c", "dynaguide", ("drawer_open",), dynamics="dynamics_big")
     out = tmp_path / "diag"  # the diagnostics of an ablation's model, by name
-    assert main(["playtable-diagnose", "--root", str(tiny_root), "--dynamics", "dynamics_narrow", "--out", str(out)]) == 0
+    assert (
+        main(["playtable-diagnose", "--root", str(tiny_root), "--dynamics", "dynamics_narrow", "--out", str(out)]) == 0
+    )
     assert json.loads((out / "diagnostics.json").read_text())["dynamics"] == "dynamics_narrow"
 
 

@@ -17,9 +17,10 @@ def test_workers_step_the_same_envs_in_the_same_order():
         a, b = local.reset([5, 6, 7], targets), pooled.reset([5, 6, 7], targets)
         assert a.keys() == b.keys() and all(np.array_equal(a[k], b[k]) for k in a)
         rng = np.random.default_rng(0)
-        for _ in range(6):
+        for step in range(6):
             actions = rng.uniform(-1, 1, (3, local.action_dim)).astype(np.float32)
-            (oa, da, ba), (ob, db, bb) = local.step(actions), pooled.step(actions)
+            observe = step % 2 == 1  # the workers skip the same renders
+            (oa, da, ba), (ob, db, bb) = local.step(actions, observe), pooled.step(actions, observe)
             assert all(np.array_equal(oa[k], ob[k]) for k in oa)
             assert np.array_equal(da, db) and ba == bb
         assert np.array_equal(local.render(), pooled.render())

@@ -29,6 +29,11 @@ bit-identical to the same rows of the full batch (CPU kernels are chosen by batc
 noise is drawn for fewer rows), so a compacted evaluation is the same protocol with different
 draws: record it in the results' provenance.
 
+An env whose ``step`` takes ``observe`` (the play table's) is told at every step whether the policy
+will see the observation it returns: only the ``To`` frames before each replanning step are ever
+read, so with ``Ta = 8, To = 2`` three steps in four skip rendering (most of an env step's cost).
+The histories the policy gets are the same, so the rollouts are too.
+
 When a batch starts, a policy whose ``reset`` takes ``episodes`` gets an :class:`EpisodeStart`: each
 env's seed and first observation, so that what is fixed for an episode (per-env goal banks, a
 per-scene target) is built once and reused at every chunk (``dynaguide.guidance.EpisodeGoals``).
@@ -188,6 +193,7 @@ def rollout(
     num_envs, max_steps, behaviours = _check_env(env)
     n_obs_steps, n_action_steps = _check_policy(policy)
     takes_episodes = _reset_takes_episodes(policy)
+    step_observes = _takes_keyword(env.step, "observe")
     seeds = [_check_seed(s) for s in seeds]
     if not seeds:
         raise ValueError("rollout() got no seeds: pass at least one environment seed, e.g. range(100000, 100050).")
@@ -227,6 +233,7 @@ def rollout(
                 bar,
                 takes_episodes,
                 compact,
+                step_observes,
             )
             batch_labels, batch_steps, batch_videos = out
             labels[first : first + n_real] = batch_labels
@@ -262,6 +269,7 @@ def _run_batch(
     bar: Any,
     takes_episodes: bool = False,
     compact: bool = False,
+    step_observes: bool = False,
 ) -> tuple[list[str], np.ndarray, list[RolloutVideo]]:
     """Roll out one full batch of ``num_envs`` envs; only the first ``n_real`` are reported."""
     num_envs = len(seeds)
@@ -336,7 +344,11 @@ def _run_batch(
 
         was_active = active.copy()
         t0 = time.perf_counter()
-        obs, done, found = env.step(np.ascontiguousarray(chunk[:, k], dtype=np.float32))
+        actions = np.ascontiguousarray(chunk[:, k], dtype=np.float32)
+        if step_observes:  # o_{t+1} is read only if it falls in the history of a replanning step
+            obs, done, found = env.step(actions, observe=_policy_sees(t + 1, n_obs_steps, n_action_steps))
+        else:
+            obs, done, found = env.step(actions)
         timing["env"] += time.perf_counter() - t0
         obs = _check_obs(obs, num_envs, "env.step(actions)[0]")
         if obs.keys() != history[0].keys():
@@ -400,11 +412,20 @@ def _check_policy(policy: Any) -> tuple[int, int]:
 
 def _reset_takes_episodes(policy: Any) -> bool:
     """Whether ``policy.reset`` accepts the ``episodes`` keyword (policies written before it existed do not)."""
+    return _takes_keyword(policy.reset, "episodes")
+
+
+def _takes_keyword(fn: Any, name: str) -> bool:
     try:
-        params = inspect.signature(policy.reset).parameters
+        params = inspect.signature(fn).parameters
     except (TypeError, ValueError):  # a builtin or C callable: call it the old way
         return False
-    return "episodes" in params or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+    return name in params or any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values())
+
+
+def _policy_sees(s: int, n_obs_steps: int, n_action_steps: int) -> bool:
+    """Whether observation ``o_s`` is in the history ``o_{t-To+1..t}`` of some replanning step t (t % Ta == 0)."""
+    return s % n_action_steps == 0 or s % n_action_steps > n_action_steps - n_obs_steps
 
 
 def _check_seed(seed: Any) -> int:

@@ -147,6 +147,7 @@ class PlayTableEnv(gym.Env):
         self.model = model if model is not None else build_model(self.config)
         self.data = mujoco.MjData(self.model)
         self._renderer = renderer
+        self._images: dict[str, np.ndarray] | None = None  # the last rendered observation images
         self._owns_renderer = renderer is None
         m = self.model
         self._qadr = {
@@ -372,13 +373,15 @@ class PlayTableEnv(gym.Env):
         self.valid = self.check_valid()
 
     # ------------------------------------------------------------------ step
-    def step(self, action: np.ndarray):
+    def step(self, action: np.ndarray, *, render: bool = True):
         """Apply one action; returns ``(obs, reward, terminated, truncated, info)``.
 
-        A finished rollout (terminated or truncated) ignores further actions until ``reset``."""
+        A finished rollout (terminated or truncated) ignores further actions until ``reset``.
+        ``render=False``: the observation's images are the last rendered ones, not this state's — for a
+        caller that will not look at them (rendering is most of a step's cost); the state is current."""
         action = check_action(action)
         if self.done:
-            return self._observation(), 0.0, self._terminated, not self._terminated, self._info(None)
+            return self._observation(render), 0.0, self._terminated, not self._terminated, self._info(None)
         self.apply_action(action)
         had_label = self.first_behaviour is not None
         behaviour = self._advance()
@@ -389,7 +392,7 @@ class PlayTableEnv(gym.Env):
                 self.config.stop_at_first_behaviour and self.first_behaviour is not None
             )
         return (
-            self._observation(),
+            self._observation(render),
             reward,
             self.done and self._terminated,
             self.done and not self._terminated,
@@ -457,16 +460,18 @@ class PlayTableEnv(gym.Env):
             raise ValueError(f"camera must be 'static' or 'wrist', got {camera!r}")
         return self._ensure_renderer().render(self, camera)
 
-    def _observation(self) -> dict[str, np.ndarray]:
+    def _observation(self, render: bool = True) -> dict[str, np.ndarray]:
         s = self._scene_state
         obs = {
             "agent_pos": np.concatenate([s[STATE_SLICES["tcp"]], s[STATE_SLICES["opening"]]]).astype(np.float32),
             "state": s.copy(),
         }
         if self.config.render:
-            obs["image"] = self.render("static")
-            if self.config.wrist_camera:
-                obs["wrist_image"] = self.render("wrist")
+            if render or self._images is None:
+                self._images = {"image": self.render("static")}
+                if self.config.wrist_camera:
+                    self._images["wrist_image"] = self.render("wrist")
+            obs.update(self._images)
         return obs
 
     def observation(self) -> dict[str, np.ndarray]:

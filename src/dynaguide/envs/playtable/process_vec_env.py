@@ -32,7 +32,7 @@ def _worker(conn, num_envs: int, config: PlayTableConfig) -> None:
                 if command == "reset":
                     result = env.reset(*payload)
                 elif command == "step":
-                    result = env.step(payload)
+                    result = env.step(*payload)
                 elif command == "set_targets":
                     result = env.set_targets(payload)
                 else:  # an attribute: render / valid / first_behaviours
@@ -106,9 +106,12 @@ class PlayTableProcessVecEnv:
             self.set_targets(targets)
         return _concat(self._call("reset", [(s, None) for s in self._split(seeds)]))
 
-    def step(self, actions: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, list[str | None]]:
+    def step(
+        self, actions: np.ndarray, observe: bool = True
+    ) -> tuple[dict[str, np.ndarray], np.ndarray, list[str | None]]:
+        """As ``PlayTableVecEnv.step`` (``observe=False``: this step's images are not rendered)."""
         actions = check_action(actions, batch=self.num_envs)
-        parts = self._call("step", [actions[share] for share in self.shares])
+        parts = self._call("step", [(actions[share], observe) for share in self.shares])
         obs = _concat([p[0] for p in parts])
         done = np.concatenate([p[1] for p in parts])
         behaviours = [b for p in parts for b in p[2]]

@@ -64,7 +64,11 @@ class PlayTableVecEnv:
         ]
         return _stack(self._last_obs)
 
-    def step(self, actions: np.ndarray) -> tuple[dict[str, np.ndarray], np.ndarray, list[str | None]]:
+    def step(
+        self, actions: np.ndarray, observe: bool = True
+    ) -> tuple[dict[str, np.ndarray], np.ndarray, list[str | None]]:
+        """``observe=False``: the caller will not look at this step's images (the rollout harness knows
+        which frames a policy sees), so they are not rendered; the returned ones are stale."""
         if self._last_obs is None:
             raise RuntimeError("call reset(seeds) before step(actions)")
         actions = check_action(actions, batch=self.num_envs)
@@ -74,7 +78,7 @@ class PlayTableVecEnv:
             if env.done:  # finished envs ignore their actions
                 done[i] = True
                 continue
-            self._last_obs[i], _, terminated, truncated, info = env.step(actions[i])
+            self._last_obs[i], _, terminated, truncated, info = env.step(actions[i], render=observe)
             done[i] = terminated or truncated
             behaviours[i] = info["behaviour"]
         return _stack(self._last_obs), done, behaviours
