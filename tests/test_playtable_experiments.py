@@ -36,3 +36,16 @@ def test_experiments_have_unique_cells_and_known_paper_keys():
         keys = {c.key for c in exp.columns}
         assert {k for _, k in exp.paper} <= keys, exp.name
         assert {t for t, _ in exp.paper} <= {t.name for t in exp.targets}, exp.name
+
+
+def test_an_experiment_steered_by_another_dynamics_model_changes_only_the_columns_that_query_one():
+    exp = paper.EXPERIMENTS["exp1"]
+    narrow = paper.with_dynamics(exp, "dynamics_narrow")
+    assert "dynamics_narrow" in narrow.title and exp.columns[0].dynamics == "dynamics"  # the original untouched
+    for before, after in zip(exp.columns, narrow.columns):
+        uses = before.method in ("dynaguide", "rank")
+        assert after.dynamics == ("dynamics_narrow" if uses else "dynamics")
+        target = exp.targets[0]
+        settings = {"scale": 32.0, "sigma": 1.0, "repeats": 4, "itps": 1.0}
+        recorded = narrow.run(after, target, settings).settings()
+        assert recorded.get("dynamics") == ("dynamics_narrow" if uses else None)  # rows cannot be mistaken

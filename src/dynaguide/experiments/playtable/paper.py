@@ -26,6 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ...envs.playtable.config import BEHAVIOURS
+from .config import STAGES
 from .runs import EVALUATION_SEEDS, VALIDATION_SEEDS, PlayTableRun
 
 ARTICULATED = BEHAVIOURS[:8]
@@ -543,6 +544,16 @@ def _frontier_plot(exp: Experiment, cells: dict, scores: dict, path: Path) -> No
     plt.close(fig)
 
 
+DYNAMICS_METHODS = ("dynaguide", "rank")  # the columns that query a dynamics model
+
+
+def with_dynamics(exp: Experiment, stage: str) -> Experiment:
+    """``exp`` with every column that queries a dynamics model steered by the model of ``stage`` instead
+    (an ablation's, e.g. ``dynamics_narrow``); each row records the stage in its settings."""
+    columns = [dataclasses.replace(c, dynamics=stage) if c.method in DYNAMICS_METHODS else c for c in exp.columns]
+    return dataclasses.replace(exp, title=f"{exp.title} — dynamics model: {stage}", columns=columns)
+
+
 def cmd_experiment(args) -> int:
     import sys
 
@@ -557,6 +568,8 @@ def cmd_experiment(args) -> int:
     settings = read_settings(Path(args.settings or SHIPPED / "settings.json"))
     models = PlayTableModels.load(args.root)
     command = "dynaguide " + " ".join(sys.argv[1:])
+    if args.name == "exp5" and args.dynamics != "dynamics":
+        raise ValueError("--dynamics applies to exp1-exp4 and the ablations; exp5 steers with the main model.")
     if args.name == "exp5":  # its own loop: a base policy per level, then the same cells at each
         from .exp5 import run_exp5
 
@@ -574,6 +587,8 @@ def cmd_experiment(args) -> int:
         print((out / "results.md").read_text())
         return 0
     exp = EXPERIMENTS[args.name]
+    if args.dynamics != "dynamics":
+        exp = with_dynamics(exp, args.dynamics)
     for path in args.reuse:
         if not Path(path).is_file():
             raise FileNotFoundError(f"--reuse {path}: no such results file.")
@@ -631,6 +646,12 @@ def add_commands(subparsers) -> None:
         "--compact",
         action="store_true",
         help="plan only for the envs still running (finished envs leave the policy batch; recorded in each row)",
+    )
+    p.add_argument(
+        "--dynamics",
+        default="dynamics",
+        choices=[s for s in STAGES if s.startswith("dynamics")],
+        help="steer the DynaGuide and ranking columns with this dynamics model (an ablation's; use its own --out)",
     )
     p.add_argument(
         "--levels",
