@@ -106,10 +106,21 @@ class FreeGuide:
 
 # the cost targets of the cached design (ratios to the base chunk; see the module docstring)
 TARGETS = {"guided_m1_cached_b1": 1.2, "guided_m4_cached_b1": 4.3, "guided_m4_cached_b32": 4.15}  # key -> at most
-# The dynamics models timed: the default cached design, the paper's full one, and the cached design with its
-# decoder a quarter as wide (``decoder_d_model``; the play table's ``dynamics_narrow`` is the same change).
-ARCHS = {"cached": {}, "full": {"architecture": "full"}, "narrow": {"decoder_d_model": 32}}
-ARCH_LABELS = {"cached": "cached", "full": "full", "narrow": "cached, decoder 32 wide"}
+# The dynamics models timed: the default cached design (1 decoder block, MLP 2×), the paper's full one, the
+# decoder the toy's and the play table's models are trained with (2 blocks, MLP 4×), and that decoder 32 wide
+# instead of 128 (the play table's ``dynamics_narrow``, trained and validated too).
+ARCHS = {
+    "cached": {},
+    "full": {"architecture": "full"},
+    "trained": {"num_decoder_layers": 2, "decoder_mlp_ratio": 4},
+    "narrow": {"decoder_d_model": 32, "num_decoder_layers": 2, "decoder_mlp_ratio": 4},
+}
+ARCH_LABELS = {
+    "cached": "cached",
+    "full": "full",
+    "trained": "cached, as trained (2 blocks)",
+    "narrow": "cached, decoder 32 wide",
+}
 
 
 def run_bench(
@@ -350,7 +361,7 @@ def format_table(r: dict, batch_sizes) -> str:
             )
     for b in batch_sizes:
         denoiser_call = r[f"flops_base_b{b}"] / r["num_inference_steps"]
-        for arch in ("cached", "narrow"):
+        for arch in ("cached", "trained", "narrow"):
             if f"flops_gradient_call_{arch}_b{b}" not in r:
                 continue
             flops = r[f"flops_gradient_call_{arch}_b{b}"]
