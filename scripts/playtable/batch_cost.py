@@ -2,6 +2,7 @@
 
     python scripts/playtable/batch_cost.py runs/playtable > results/bench/batch_cost_playtable.txt
     python scripts/playtable/batch_cost.py runs/playtable --runs base --workers 1 2 > results/bench/env_workers_playtable.txt
+    python scripts/playtable/batch_cost.py runs/playtable --runs base dynaguide dynaguide-narrow --workers 1 2
 
 The trained stack at ROOT (seeded from the shipped assets); door_left's evaluation resets (100000+), the base
 policy and DynaGuide at the validated settings, compacted rollouts. Batch 1 rolls out SINGLE resets one
@@ -11,6 +12,7 @@ to batch 1 (the issue's aim: 64 envs ≤ 1/10 of batch 1). Then the figures as J
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import time
@@ -56,7 +58,9 @@ def cell(models, run, batch, workers, groups):
 def main():
     parser = argparse.ArgumentParser()
     parser.add_argument("root")
-    parser.add_argument("--runs", nargs="+", default=["base", "dynaguide"], choices=["base", "dynaguide"])
+    parser.add_argument(
+        "--runs", nargs="+", default=["base", "dynaguide"], choices=["base", "dynaguide", "dynaguide-narrow"]
+    )
     parser.add_argument(
         "--workers", nargs="+", type=int, default=[1], help="env worker processes at batch 64 (1: in process)"
     )
@@ -68,6 +72,10 @@ def main():
         "base": PlayTableRun("base-door_left", reset_target="door_left"),
         "dynaguide": PlayTableRun.validated("dynaguide-door_left", "dynaguide", "door_left", settings),
     }
+    # the same steering through the narrow-decoder dynamics model (`playtable-train --stages dynamics_narrow`)
+    runs["dynaguide-narrow"] = dataclasses.replace(
+        runs["dynaguide"], name="dynaguide-narrow-door_left", dynamics="dynamics_narrow"
+    )
     print(f"# load average at start (1, 5, 15 min): {os.getloadavg()}, cores: {os.cpu_count()}", flush=True)
     out = {}
     for key in args.runs:
