@@ -136,6 +136,8 @@ def test_train_dynamics_on_a_robomimic_split_normalises_with_the_training_demos(
                 "4",
                 "--d-model",
                 "16",
+                "--decoder-d-model",
+                "8",
                 "--layers",
                 "1",
                 "--heads",
@@ -150,6 +152,7 @@ def test_train_dynamics_on_a_robomimic_split_normalises_with_the_training_demos(
     train = np.concatenate([e["actions"] for e in episodes[:2]])  # demo_2 is the held-out one
     low, high = train.min(0), train.max(0)
     model = EncodedDynamics.from_pretrained(out)
+    assert model.model.config.decoder_width == 8  # a narrow decoder, saved with the model
     norm = model.info["action_normalization"]
     assert (
         norm["from"] == "dataset" and np.allclose(norm["stats"]["min"], low) and np.allclose(norm["stats"]["max"], high)

@@ -99,6 +99,13 @@ def add_commands(subparsers: argparse._SubParsersAction) -> None:
     p.add_argument("--d-model", type=positive_int, default=128)
     p.add_argument("--heads", type=positive_int, default=4)
     p.add_argument("--layers", type=positive_int, default=4)
+    p.add_argument(
+        "--decoder-d-model",
+        type=positive_int,
+        default=None,
+        help="cached only: width of the blocks run at every guidance call (default: --d-model); a quarter of "
+        "--d-model cuts a call's arithmetic ~16x and steered as well on the play table (docs/results.md)",
+    )
     p.add_argument("--checkpoint-every", type=positive_int, default=500)
     p.add_argument("--encode-batch", type=positive_int, default=32, help="frames encoded at a time (default: 32)")
     p.add_argument("--resume", action="store_true", help="continue from the checkpoint in --out")
@@ -206,6 +213,7 @@ def cmd_train_dynamics(args: argparse.Namespace) -> int:
         d_model=args.d_model,
         num_heads=args.heads,
         num_layers=args.layers,
+        decoder_d_model=args.decoder_d_model,
         target=chunk,
     )
     train_config = TrainConfig(
