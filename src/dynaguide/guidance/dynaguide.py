@@ -69,7 +69,8 @@ class GuidanceConfig:
         num_inference_steps: K denoising levels; None keeps the policy's own.
         compile: run the dynamics objective through ``torch.compile`` (the same gradients; each guidance
             call several times cheaper at small batches on CPU, ``dynaguide bench``), after a one-time
-            compile of tens of seconds per batch layout — worth it for long evaluations, not for a few chunks.
+            compile of tens of seconds (and one more when the batch size first changes) — worth it for long
+            evaluations, not for a few chunks.
     """
 
     scale: float = 1.0

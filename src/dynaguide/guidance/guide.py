@@ -99,8 +99,10 @@ def _latent_score(dynamics: Any, context: Any, goals: Any, actions: torch.Tensor
 @functools.cache
 def _compiled_latent_score():
     # one compiled function for every chunk: the context and goals are its inputs, not constants
-    # baked into a new closure each chunk (which would recompile at every chunk)
-    return torch.compile(_latent_score, dynamic=True)
+    # baked into a new closure each chunk (which would recompile at every chunk). torch's automatic
+    # dynamic shapes: the first batch layout gets static kernels (at batch 1 far faster than dynamic
+    # ones), a second layout (a compacted batch) one recompile with dynamic sizes that serves the rest.
+    return torch.compile(_latent_score)
 
 
 def classifier_objective(logits_fn: Callable[[torch.Tensor], torch.Tensor], weights: torch.Tensor) -> Objective:
