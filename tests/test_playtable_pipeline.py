@@ -506,8 +506,8 @@ def test_underspecified_goals_are_built_and_steer_with_their_own_fingerprint(tin
 
 
 def test_ablation_dynamics_models_train_as_stages_and_steer_with_their_own_fingerprint(tiny_root, tmp_path):
-    """`--stages dynamics_no_noise dynamics_full dynamics_narrow` train the ablations' dynamics models beside the
-    main one; a run names its dynamics model only when it is not the main one (earlier rows keep their provenance)."""
+    """`--stages dynamics_no_noise dynamics_full dynamics_narrow dynamics_light` train the ablations' dynamics
+    models beside the main one; a run names its dynamics model only when it is not the main one (earlier rows keep their provenance)."""
     from dynaguide.experiments.playtable.runs import PlayTableRun, make_runner
 
     argv = [
@@ -520,10 +520,11 @@ def test_ablation_dynamics_models_train_as_stages_and_steer_with_their_own_finge
         "dynamics_no_noise",
         "dynamics_full",
         "dynamics_narrow",
+        "dynamics_light",
     ]
     assert main(argv) == 0
     models = P.PlayTableModels.load(tiny_root)
-    assert set(models.dynamics_variants) == {"dynamics_no_noise", "dynamics_full", "dynamics_narrow"}
+    assert set(models.dynamics_variants) == {"dynamics_no_noise", "dynamics_full", "dynamics_narrow", "dynamics_light"}
     assert models.dynamics_of("dynamics_full").config.architecture == "full"
     narrow = models.dynamics_of("dynamics_narrow").config
     assert (
@@ -531,7 +532,9 @@ def test_ablation_dynamics_models_train_as_stages_and_steer_with_their_own_finge
     )
     assert models.dynamics_of("dynamics_no_noise").config == models.dynamics.config  # same model, other training
     prints = {stage: models.fingerprints("dynaguide", dynamics=stage)["dynamics"] for stage in P.DYNAMICS_VARIANTS}
-    assert len(set(prints.values())) == 4
+    light = models.dynamics_of("dynamics_light").config
+    assert (light.decoder_width, light.num_decoder_layers, light.decoder_mlp_ratio) == (narrow.decoder_width, 1, 2)
+    assert len(set(prints.values())) == 5
     main_run = PlayTableRun("a", "dynaguide", ("drawer_open",), scale=1.0)
     ablated = PlayTableRun("b", "dynaguide", ("drawer_open",), scale=1.0, dynamics="dynamics_no_noise")
     assert "dynamics" not in main_run.settings() and ablated.settings()["dynamics"] == "dynamics_no_noise"

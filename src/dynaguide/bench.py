@@ -107,19 +107,31 @@ class FreeGuide:
 # the cost targets of the cached design (ratios to the base chunk; see the module docstring)
 TARGETS = {"guided_m1_cached_b1": 1.2, "guided_m4_cached_b1": 4.3, "guided_m4_cached_b32": 4.15}  # key -> at most
 # The dynamics models timed: the default cached design (1 decoder block, MLP 2×), the paper's full one, the
-# decoder the toy's and the play table's models are trained with (2 blocks, MLP 4×), and that decoder 32 wide
-# instead of 128 (the play table's ``dynamics_narrow``, trained and validated too).
+# decoder the toy's and the play table's models are trained with (2 blocks, MLP 4×), that decoder 32 wide
+# instead of 128 (the play table's ``dynamics_narrow``, trained and validated too), and the default decoder
+# 32 wide (``dynamics_light``: fewer operations per call, which is what batch 1 pays for).
 ARCHS = {
     "cached": {},
     "full": {"architecture": "full"},
     "trained": {"num_decoder_layers": 2, "decoder_mlp_ratio": 4},
     "narrow": {"decoder_d_model": 32, "num_decoder_layers": 2, "decoder_mlp_ratio": 4},
+    "light": {"decoder_d_model": 32},  # the default decoder (1 block, MLP 2x) 32 wide: the play table's dynamics_light
 }
 ARCH_LABELS = {
     "cached": "cached",
     "full": "full",
     "trained": "cached, as trained (2 blocks)",
     "narrow": "cached, decoder 32 wide",
+    "light": "cached, 1 block 32 wide",
+}
+COMPILED = {"cached": "compiled", "light": "light_compiled"}  # design -> its key when compiled
+# a result's variant key -> (its label in the target lines, the design whose arithmetic it does)
+VARIANTS = {
+    "cached": ("cached", "cached"),
+    "compiled": ("compiled", "cached"),
+    "narrow": ("cached, decoder 32 wide,", "narrow"),
+    "light": ("cached, 1 block 32 wide,", "light"),
+    "light_compiled": ("cached, 1 block 32 wide, compiled,", "light"),
 }
 
 
@@ -198,9 +210,10 @@ def run_bench(
             fns[f"guided_m1_{arch}"] = guided(dyn, 1)
             fns[f"guided_m4_{arch}"] = guided(dyn, 4)
             fns[f"uncached_m4_{arch}"] = guided(dyn, 4, cached=False)
-        if compiled:  # the cached design with its objective through torch.compile (compiled in the warm-up)
-            fns["guided_m1_compiled"] = guided(dynamics["cached"], 1, compiled=True)
-            fns["guided_m4_compiled"] = guided(dynamics["cached"], 4, compiled=True)
+        if compiled:  # the objective through torch.compile (compiled in the warm-up): the default and light designs
+            for arch, key in COMPILED.items():
+                fns[f"guided_m1_{key}"] = guided(dynamics[arch], 1, compiled=True)
+                fns[f"guided_m4_{key}"] = guided(dynamics[arch], 4, compiled=True)
         base_flops = results[f"flops_base_b{b}"] = _flops(lambda: policy.sample(obs, noise=noise))
         for arch, dyn in dynamics.items():
             dynaguide = DynaGuide(EncodedDynamics(encoder, dyn), goals)
@@ -339,21 +352,21 @@ def format_table(r: dict, batch_sizes) -> str:
             cells += [cell(f"guided_m4_{k}"), cell(f"uncached_m4_{k}")]
             lines.append(f"| {b} | {r[f'base_b{b}'] * 1e3:.0f} ms | {label} | " + " | ".join(cells) + " |")
     for b in batch_sizes:
-        if f"guided_m4_compiled_b{b}" in r:
-            lines.append(
-                f"| {b} | {r[f'base_b{b}'] * 1e3:.0f} ms | cached, torch.compile | | {cell(f'guided_m1_compiled_b{b}')} "
-                f"| | {cell(f'guided_m4_compiled_b{b}')} | |"
-            )
+        for arch, key in COMPILED.items():
+            if f"guided_m4_{key}_b{b}" in r:
+                lines.append(
+                    f"| {b} | {r[f'base_b{b}'] * 1e3:.0f} ms | {ARCH_LABELS[arch]}, torch.compile | | "
+                    f"{cell(f'guided_m1_{key}_b{b}')} | | {cell(f'guided_m4_{key}_b{b}')} | |"
+                )
     lines.append("")
     for key, target in TARGETS.items():
-        for variant in ("cached", "compiled", "narrow"):
+        for variant, (label, design) in VARIANTS.items():
             name = key.replace("cached", variant)
             if f"{name}_ratio" not in r:
                 continue
             b, m = name.rsplit("_b", 1)[1], name.split("_")[1]
             ratio, floor = r[f"{name}_ratio"], r[f"floor_{m}_b{b}_ratio"]
-            arithmetic = r[f"arithmetic_{m}_{'narrow' if variant == 'narrow' else 'cached'}_b{b}_ratio"]
-            label = "cached, decoder 32 wide," if variant == "narrow" else variant
+            arithmetic = r[f"arithmetic_{m}_{design}_b{b}_ratio"]
             lines.append(
                 f"guided {m.upper().replace('M', 'M=')} {label} batch {b}: {ratio:.2f}× the base chunk "
                 f"(target ≤ {target}×; floor {floor:.2f}×; arithmetic {arithmetic:.2f}×) "
@@ -361,7 +374,7 @@ def format_table(r: dict, batch_sizes) -> str:
             )
     for b in batch_sizes:
         denoiser_call = r[f"flops_base_b{b}"] / r["num_inference_steps"]
-        for arch in ("cached", "trained", "narrow"):
+        for arch in ("cached", "trained", "narrow", "light"):
             if f"flops_gradient_call_{arch}_b{b}" not in r:
                 continue
             flops = r[f"flops_gradient_call_{arch}_b{b}"]

@@ -25,7 +25,8 @@ STAGES = (
     "dynamics_no_noise",
     "dynamics_full",
     "dynamics_narrow",
-)  # the order playtable-train runs them; the last three: the ablations' dynamics models
+    "dynamics_light",
+)  # the order playtable-train runs them; the last four: the ablations' dynamics models
 METHODS = ("base", "dynaguide", "rank", "itps", "gc", "gc-her", "cfg")  # what a play-table run can evaluate
 DEFAULT_STAGES = STAGES[:6]  # the DynaGuide stack; "gc" / "gc_her": the goal-conditioned baselines
 

@@ -169,13 +169,18 @@ def _ablation_columns() -> list[Column]:
         dg("K5", "K = 5", num_inference_steps=5),
         dg("repeat", "mode = repeat (the authors')", mode="repeat"),
         *(dg(f"s{v:g}", f"s = {v:g}", scale=v) for v in (8.0, 128.0)),
-        # the dynamics model trained differently (`playtable-train --stages dynamics_no_noise dynamics_full dynamics_narrow`)
+        # the dynamics model trained differently (`playtable-train --stages dynamics_no_noise ... dynamics_light`)
         dg("no-noise", "dynamics trained without noise augmentation", dynamics="dynamics_no_noise"),
         dg("full", "dynamics: the paper's full architecture", dynamics="dynamics_full"),
         dg(
             "narrow",
             "dynamics: a decoder 32 wide (1/16 of the arithmetic per guidance call)",
             dynamics="dynamics_narrow",
+        ),
+        dg(
+            "light",
+            "dynamics: one decoder block, 32 wide, MLP 2× (fewer operations per call)",
+            dynamics="dynamics_light",
         ),
     ]
 

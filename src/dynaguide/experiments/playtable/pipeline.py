@@ -246,12 +246,12 @@ def stage_done(cfg: PlayTablePipelineConfig, name: str) -> bool:
 
 
 # ---------------------------------------------------------------- dynamics model
-def dynamics_config(
-    cfg: PlayTablePipelineConfig, encoder, architecture: str = "cached", decoder_d_model: int | None = None
-) -> DynamicsConfig:
+def dynamics_config(cfg: PlayTablePipelineConfig, encoder, stage: str = "dynamics") -> DynamicsConfig:
+    """The dynamics model of ``stage``: the main one's shape with the variant's changes (``DYNAMICS_VARIANTS``)."""
     n, d = encoder.latent_shape
+    variant = DYNAMICS_VARIANTS[stage]
+    narrowing = variant.get("decoder_narrowing")
     return DynamicsConfig(
-        architecture=architecture,
         num_tokens=n,
         token_dim=d,
         proprio_dim=4,
@@ -260,9 +260,12 @@ def dynamics_config(
         d_model=cfg.dynamics_d_model,
         num_heads=4,
         num_layers=cfg.dynamics_layers,
-        num_decoder_layers=2,
-        decoder_mlp_ratio=4,
-        decoder_d_model=decoder_d_model,
+        **{
+            "num_decoder_layers": 2,
+            "decoder_mlp_ratio": 4,
+            "decoder_d_model": None if narrowing is None else cfg.dynamics_d_model // narrowing,
+            **variant.get("model", {}),
+        },
     )
 
 
@@ -287,13 +290,16 @@ def dynamics_data(
 
 
 # The ablations' dynamics models (stage -> what differs from the main "dynamics" stage): trained on the
-# same data with the same settings but without noise augmentation, with the paper's full architecture, or
-# with a decoder a quarter as wide (1/16 of the arithmetic per guidance call; the encoder unchanged).
+# same data with the same settings but without noise augmentation ("noise_fraction"), with other model
+# knobs ("model": DynamicsConfig fields; the paper's full architecture), or with the per-call decoder a
+# quarter as wide ("decoder_narrowing": decoder_d_model = dynamics_d_model / 4; 1/16 of the arithmetic per
+# guidance call), also with one block and a 2x MLP instead of two and 4x ("light": fewer operations per call).
 DYNAMICS_VARIANTS: dict[str, dict] = {
     "dynamics": {},
     "dynamics_no_noise": {"noise_fraction": 0.0},
-    "dynamics_full": {"architecture": "full"},
-    "dynamics_narrow": {"decoder_narrowing": 4},  # decoder_d_model = dynamics_d_model / 4 (32)
+    "dynamics_full": {"model": {"architecture": "full"}},
+    "dynamics_narrow": {"decoder_narrowing": 4},
+    "dynamics_light": {"decoder_narrowing": 4, "model": {"num_decoder_layers": 1, "decoder_mlp_ratio": 2}},
 }
 
 
@@ -309,12 +315,7 @@ def train_dynamics_model(
     variant = DYNAMICS_VARIANTS[stage]
     data = dynamics_data(cfg, policy, tokens)
     return train_dynamics(
-        dynamics_config(
-            cfg,
-            encoder,
-            variant.get("architecture", "cached"),
-            cfg.dynamics_d_model // variant["decoder_narrowing"] if "decoder_narrowing" in variant else None,
-        ),
+        dynamics_config(cfg, encoder, stage),
         data,
         policy.make_scheduler(),
         cfg.dynamics,
