@@ -129,9 +129,8 @@ COMPILED = {"cached": "compiled", "light": "light_compiled"}  # design -> its ke
 VARIANTS = {
     "cached": ("cached", "cached"),
     "compiled": ("compiled", "cached"),
-    "narrow": ("cached, decoder 32 wide,", "narrow"),
-    "light": ("cached, 1 block 32 wide,", "light"),
-    "light_compiled": ("cached, 1 block 32 wide, compiled,", "light"),
+    **{arch: (f"{ARCH_LABELS[arch]},", arch) for arch in ("narrow", "light")},
+    "light_compiled": (f"{ARCH_LABELS['light']}, compiled,", "light"),
 }
 
 
@@ -374,8 +373,8 @@ def format_table(r: dict, batch_sizes) -> str:
             )
     for b in batch_sizes:
         denoiser_call = r[f"flops_base_b{b}"] / r["num_inference_steps"]
-        for arch in ("cached", "trained", "narrow", "light"):
-            if f"flops_gradient_call_{arch}_b{b}" not in r:
+        for arch in ARCHS:
+            if arch == "full" or f"flops_gradient_call_{arch}_b{b}" not in r:  # full: no per-call decoder
                 continue
             flops = r[f"flops_gradient_call_{arch}_b{b}"]
             lines.append(

@@ -11,7 +11,7 @@ from pathlib import Path
 from ...envs.playtable.config import BEHAVIOURS
 from ...threads import set_threads
 from . import distill
-from .config import DEFAULT_STAGES, ENCODER_KINDS, METHODS as RUN_METHODS, STAGES
+from .config import DEFAULT_STAGES, DYNAMICS_STAGES, ENCODER_KINDS, METHODS as RUN_METHODS, STAGES
 
 SHIPPED = Path(__file__).resolve().parents[2] / "assets" / "playtable"
 SETTINGS = ("scale", "sigma", "repeats", "demo_targets")  # what playtable-validate chooses and the rest read
@@ -374,7 +374,7 @@ def add_commands(subparsers) -> None:
     p.add_argument(
         "--dynamics",
         default="dynamics",
-        choices=[s for s in STAGES if s.startswith("dynamics")],
+        choices=DYNAMICS_STAGES,
         help="which dynamics model (an ablation's too)",
     )
     p.add_argument("--out", default=None, help="default: <root>/<dynamics>")

@@ -27,6 +27,7 @@ STAGES = (
     "dynamics_narrow",
     "dynamics_light",
 )  # the order playtable-train runs them; the last four: the ablations' dynamics models
+DYNAMICS_STAGES = tuple(s for s in STAGES if s.startswith("dynamics"))  # the main dynamics model and the ablations'
 METHODS = ("base", "dynaguide", "rank", "itps", "gc", "gc-her", "cfg")  # what a play-table run can evaluate
 DEFAULT_STAGES = STAGES[:6]  # the DynaGuide stack; "gc" / "gc_her": the goal-conditioned baselines
 

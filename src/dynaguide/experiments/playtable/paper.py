@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ...envs.playtable.config import BEHAVIOURS
-from .config import STAGES
+from .config import DYNAMICS_STAGES
 from .runs import EVALUATION_SEEDS, VALIDATION_SEEDS, PlayTableRun
 
 ARTICULATED = BEHAVIOURS[:8]
@@ -655,7 +655,7 @@ def add_commands(subparsers) -> None:
     p.add_argument(
         "--dynamics",
         default="dynamics",
-        choices=[s for s in STAGES if s.startswith("dynamics")],
+        choices=DYNAMICS_STAGES,
         help="steer the DynaGuide and ranking columns with this dynamics model (an ablation's; use its own --out)",
     )
     p.add_argument(

@@ -36,7 +36,7 @@ from ...dynamics.training import DynamicsData, train_dynamics
 from ...envs.playtable.config import BEHAVIOURS, PlayTableConfig
 from ...policy import ReferencePolicy, PolicyConfig, load_policy, train_policy
 from ...baselines.gc import GOAL_MODES, GOAL_POLICIES  # stages "gc" / "gc_her"; method -> network
-from .config import DEFAULT_STAGES, STAGES, PlayTablePipelineConfig
+from .config import DEFAULT_STAGES, DYNAMICS_STAGES, STAGES, PlayTablePipelineConfig
 
 FEATURE_KEY = "image_features"  # the policy's view of the static camera: φ(image) flattened
 HELDOUT_SEED_OFFSET = 1001  # held-out episodes are collected with cfg.seed + this (disjoint from training seeds)
@@ -301,6 +301,7 @@ DYNAMICS_VARIANTS: dict[str, dict] = {
     "dynamics_narrow": {"decoder_narrowing": 4},
     "dynamics_light": {"decoder_narrowing": 4, "model": {"num_decoder_layers": 1, "decoder_mlp_ratio": 2}},
 }
+assert set(DYNAMICS_VARIANTS) == set(DYNAMICS_STAGES)
 
 
 def train_dynamics_model(
