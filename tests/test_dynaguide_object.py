@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from dynaguide.guidance import DynaGuide, GoalSet, GuidanceConfig, ObjectiveGuide, dynamics_objective
+from dynaguide.guidance import DynaGuide, GoalSet, GradientGuide, GuidanceConfig, ObjectiveGuide, dynamics_objective
 
 
 class LinearDynamics:
@@ -147,11 +147,17 @@ def test_a_compiled_objective_gives_the_eager_gradients():
     for p in model.parameters():
         p.data.normal_(0, 0.2)
     goals = GoalSet(torch.randn(5, 4, 3), sigma=2.0)
-    for batch in (3, 2):  # a second batch layout reuses the compiled function (dynamic shapes)
-        context = model.encode_context(torch.randn(batch, 4, 3), torch.randn(batch, 2))
+    dynaguide = DynaGuide(model, goals, GuidanceConfig(compile=True), history=False)  # obs = (tokens, proprio)
+    for batch in (3, 2, 3):  # a second batch layout reuses the compiled function (dynamic shapes)
+        obs = {"image": torch.randn(batch, 4, 3), "agent_pos": torch.randn(batch, 2)}
+        context = model.encode_context(obs["image"], obs["agent_pos"])
         x = torch.randn(batch, 4, 2)
         eager = ObjectiveGuide(dynamics_objective(model, context, goals))(x, 0)
         compiled = ObjectiveGuide(dynamics_objective(model, context, goals, compiled=True))(x, 0)
         assert eager.abs().max() > 1e-4 and torch.allclose(compiled, eager, rtol=1e-4, atol=1e-7)
+        # DynaGuide: the first layout (batch 3) fused forward + backward, batch 2 the dynamic objective
+        guide = dynaguide(obs)
+        assert isinstance(guide, GradientGuide) == (batch == 3)
+        assert torch.allclose(guide(x, 0), eager, rtol=1e-4, atol=1e-7)
     with pytest.raises(TypeError, match="compile must be True or False"):
         GuidanceConfig(compile="yes")

@@ -6,7 +6,7 @@ Depends on torch and diffusers schedulers only.
 
 from .goals import GoalSet, pairwise_distance
 from .episode_goals import EpisodeGoals, keep_envs, start_episodes
-from .guide import Guide, ObjectiveGuide, classifier_objective, dynamics_objective
+from .guide import GradientGuide, Guide, ObjectiveGuide, classifier_objective, dynamics_gradient, dynamics_objective
 from .parameterization import from_epsilon, to_epsilon
 from .sampler import SamplerConfig, Trace, TraceStep, guided_sample
 from .dynaguide import DynaGuide, GuidanceConfig, latest_context
@@ -22,8 +22,10 @@ __all__ = [
     "pairwise_distance",
     "Guide",
     "ObjectiveGuide",
+    "GradientGuide",
     "classifier_objective",
     "dynamics_objective",
+    "dynamics_gradient",
     "from_epsilon",
     "to_epsilon",
     "SamplerConfig",

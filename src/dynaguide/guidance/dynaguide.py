@@ -25,7 +25,7 @@ import torch
 
 from .episode_goals import keep_envs, start_episodes
 from .goals import Distance, GoalSet
-from .guide import ObjectiveGuide, check_scale, dynamics_objective
+from .guide import GradientGuide, ObjectiveGuide, check_scale, dynamics_gradient, dynamics_objective
 from .sampler import Mode, SamplerConfig
 
 GoalSource = Callable[[Mapping[str, Any]], GoalSet]  # obs -> GoalSet, e.g. goals rendered for each env's scene
@@ -68,9 +68,10 @@ class GuidanceConfig:
         mode: what happens between repeats: ``"renoise"`` (default), the authors' ``"repeat"``, ``"langevin"``.
         num_inference_steps: K denoising levels; None keeps the policy's own.
         compile: run the dynamics objective through ``torch.compile`` (the same gradients; each guidance
-            call several times cheaper at small batches on CPU, ``dynaguide bench``), after a one-time
-            compile of tens of seconds (and one more when the batch size first changes) — worth it for long
-            evaluations, not for a few chunks.
+            call several times cheaper at small batches on CPU, ``dynaguide bench``). The first chunk's
+            layout (batch and goal-set sizes) gets forward and backward fused in one fixed-shape graph,
+            any other layout one dynamic-shape compiled objective. Each compile takes seconds to tens of
+            seconds — worth it for long evaluations and deployment, not for a few chunks.
     """
 
     scale: float = 1.0
@@ -151,6 +152,7 @@ class DynaGuide:
         self.goals = self._with_config(goals) if isinstance(goals, GoalSet) else goals
         self.image_key, self.proprio_key, self.history = image_key, proprio_key, history
         self.action_transform = action_transform
+        self._first_layout: tuple | None = None  # see _fixed_layout
 
     @classmethod
     def from_images(
@@ -185,10 +187,25 @@ class DynaGuide:
         """φ(o_t) and the action-free part of h for the latest observation, computed once per chunk."""
         return latest_context(self.dynamics, obs, self.image_key, self.proprio_key, self.history)
 
-    def __call__(self, obs: Mapping[str, Any]) -> ObjectiveGuide:
+    def __call__(self, obs: Mapping[str, Any]) -> ObjectiveGuide | GradientGuide:
         """The guide for the chunk sampled at ``obs``: ``x_t -> ∇_{x_t} Eq. 2(h(context, x_t))``, scale s."""
-        objective = dynamics_objective(self.dynamics, self.context(obs), self.goal_set(obs), self.config.compile)
+        context, goals = self.context(obs), self.goal_set(obs)
+        if self.config.compile and self._fixed_layout(obs, goals):
+            gradient = dynamics_gradient(self.dynamics, context, goals, self.action_transform)
+            return GradientGuide(gradient, self.config.scale)
+        objective = dynamics_objective(self.dynamics, context, goals, self.config.compile)
         return ObjectiveGuide(objective, self.config.scale, action_transform=self.action_transform)
+
+    def _fixed_layout(self, obs: Mapping[str, Any], goals: GoalSet) -> bool:
+        """Whether this chunk has the first chunk's batch and goal-set sizes. That layout gets the fused
+        fixed-shape gradient (``dynamics_gradient``), compiled once; any other (a compacted batch,
+        another goal count) the dynamic-shape compiled objective, so a shrinking batch never recompiles."""
+        layout = (
+            len(obs[self.image_key]),
+            *(None if b is None else b.shape for b in (goals.positives, goals.negatives)),
+        )
+        self._first_layout = self._first_layout or layout
+        return layout == self._first_layout
 
     @torch.no_grad()
     def predict_outcome(self, obs: Mapping[str, Any], chunk: torch.Tensor) -> torch.Tensor:

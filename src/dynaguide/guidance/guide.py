@@ -105,6 +105,45 @@ def _compiled_latent_score():
     return torch.compile(_latent_score)
 
 
+class GradientGuide:
+    """A guide from a function that returns ∇d itself (``dynamics_gradient``), with the scale s the sampler applies."""
+
+    def __init__(self, gradient: Callable[[torch.Tensor], torch.Tensor], scale: float = 1.0) -> None:
+        self.gradient = gradient
+        self.scale = check_scale(scale)
+
+    def __call__(self, x_t: torch.Tensor, t: int) -> torch.Tensor:
+        return self.gradient(x_t.detach())
+
+
+def dynamics_gradient(
+    dynamics: Any,
+    context: Any,
+    goals: "GoalSet",  # noqa: F821
+    action_transform: Callable[[torch.Tensor], torch.Tensor] | None = None,
+) -> Callable[[torch.Tensor], torch.Tensor]:
+    """``actions -> ∇_actions d`` of :func:`dynamics_objective`, forward and backward compiled as one graph.
+
+    ``torch.func.grad`` under ``torch.compile``: no autograd tape is recorded at run time, which makes
+    each call about a third cheaper than differentiating the compiled objective (``dynaguide bench``).
+    Its graphs have fixed shapes: every new input layout (batch size, goal-set size) compiles anew, so
+    :class:`DynaGuide` uses it for one layout and the dynamic-shape compiled objective for the rest.
+    """
+    gradient = _compiled_latent_score_gradient()
+    return lambda actions: gradient(actions, dynamics, context, goals, action_transform)
+
+
+def _summed_latent_score(actions, dynamics, context, goals, action_transform):
+    # samples do not interact, so the gradient of the sum is each sample's own gradient (ObjectiveGuide)
+    a = actions if action_transform is None else action_transform(actions)
+    return _latent_score(dynamics, context, goals, a).sum()
+
+
+@functools.cache
+def _compiled_latent_score_gradient():
+    return torch.compile(torch.func.grad(_summed_latent_score))
+
+
 def classifier_objective(logits_fn: Callable[[torch.Tensor], torch.Tensor], weights: torch.Tensor) -> Objective:
     """The toy's objective d = Σ_c w_c log p_c(o, a) (e.g. w = (1, −⅓, −⅓, −⅓): seek one, avoid the rest)."""
     weights = torch.as_tensor(weights, dtype=torch.float32)
