@@ -143,7 +143,7 @@ def run_bench(
     compiled: bool = False,
 ) -> dict:
     """Observations start on the host (uint8 frames, as an env gives them); models and noise live on
-    ``device``. ``compiled``: also the cached design with ``GuidanceConfig(compile=True)``."""
+    ``device``. ``compiled``: also the default and light designs with ``GuidanceConfig(compile=True)``."""
     from .encoders import build_encoder
 
     device = check_device(device)
@@ -209,7 +209,7 @@ def run_bench(
             fns[f"guided_m1_{arch}"] = guided(dyn, 1)
             fns[f"guided_m4_{arch}"] = guided(dyn, 4)
             fns[f"uncached_m4_{arch}"] = guided(dyn, 4, cached=False)
-        if compiled:  # the objective through torch.compile (compiled in the warm-up): the default and light designs
+        if compiled:  # GuidanceConfig(compile=True), compiled in the warm-up: the default and light designs
             for arch, key in COMPILED.items():
                 fns[f"guided_m1_{key}"] = guided(dynamics[arch], 1, compiled=True)
                 fns[f"guided_m4_{key}"] = guided(dynamics[arch], 4, compiled=True)
@@ -413,7 +413,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--threads", type=threads, default=0)
     p.add_argument("--device", default="cpu", help="where the models run: cpu, cuda, cuda:1 or mps")
     p.add_argument(
-        "--compile", action="store_true", help="also time the cached design with GuidanceConfig(compile=True)"
+        "--compile",
+        action="store_true",
+        help="also time the default and light designs with GuidanceConfig(compile=True)",
     )
     p.add_argument("--json", help="also write the figures to this JSON file")
     p.add_argument(
