@@ -89,6 +89,18 @@ def test_one_step_observations_and_action_transforms():
     assert torch.allclose(dynaguide.predict_outcome(obs, torch.ones(1, 4, 2)), torch.full((1, 1, 2), 2.0))
 
 
+def test_the_fused_gradient_is_the_objective_guides_gradient_through_the_action_transform():
+    # dynamics_gradient's function, before torch.compile (the compiled one: the slow test below)
+    from dynaguide.guidance.guide import _summed_latent_score
+
+    dyn, goals, window = LinearDynamics(), GoalSet(torch.randn(3, 1, 2), sigma=0.7), lambda a: 2 * a[:, 1:3]
+    context, x = torch.randn(2, 1, 2), torch.randn(2, 4, 2)
+    fused = GradientGuide(lambda a: torch.func.grad(_summed_latent_score)(a, dyn, context, goals, window), 5.0)
+    reference = ObjectiveGuide(dynamics_objective(dyn, context, goals), 5.0, action_transform=window)
+    assert torch.allclose(fused(x, 0), reference(x, 0)) and fused.scale == 5.0
+    assert torch.equal(fused(x, 0)[:, [0, 3]], torch.zeros(2, 2, 2)) and fused(x, 0).abs().sum() > 0
+
+
 def test_bad_inputs_name_the_fix():
     goals = GoalSet(torch.zeros(1, 1, 2))
     with pytest.raises(TypeError, match="encode_context"):
