@@ -70,8 +70,9 @@ class GuidanceConfig:
         compile: run the dynamics objective through ``torch.compile`` (the same gradients; each guidance
             call several times cheaper at small batches on CPU, ``dynaguide bench``). The first chunk's
             layout (batch and goal-set sizes) gets forward and backward fused in one fixed-shape graph,
-            any other layout one dynamic-shape compiled objective. Each compile takes seconds to tens of
-            seconds — worth it for long evaluations and deployment, not for a few chunks.
+            other layouts the compiled objective (static kernels for the first of them, one dynamic-shape
+            recompile for the rest). Each compile takes seconds to tens of seconds — worth it for long
+            evaluations and deployment, not for a few chunks.
     """
 
     scale: float = 1.0
@@ -199,7 +200,8 @@ class DynaGuide:
     def _fixed_layout(self, obs: Mapping[str, Any], goals: GoalSet) -> bool:
         """Whether this chunk has the first chunk's batch and goal-set sizes. That layout gets the fused
         fixed-shape gradient (``dynamics_gradient``), compiled once; any other (a compacted batch,
-        another goal count) the dynamic-shape compiled objective, so a shrinking batch never recompiles."""
+        another goal count) the compiled objective, which goes dynamic at its second layout, so a shrinking
+        batch costs at most three compiles in all, not one per size."""
         layout = (
             len(obs[self.image_key]),
             *(None if b is None else b.shape for b in (goals.positives, goals.negatives)),

@@ -124,10 +124,11 @@ def dynamics_gradient(
 ) -> Callable[[torch.Tensor], torch.Tensor]:
     """``actions -> ∇_actions d`` of :func:`dynamics_objective`, forward and backward compiled as one graph.
 
-    ``torch.func.grad`` under ``torch.compile``: no autograd tape is recorded at run time, which makes
-    each call about a third cheaper than differentiating the compiled objective (``dynaguide bench``).
-    Its graphs have fixed shapes: every new input layout (batch size, goal-set size) compiles anew, so
-    :class:`DynaGuide` uses it for one layout and the dynamic-shape compiled objective for the rest.
+    ``torch.func.grad`` under ``torch.compile``: no autograd tape is recorded at run time, so a call has
+    fewer operations than differentiating the compiled objective (``dynaguide bench``, batch 1, M = 4, the
+    light decoder on quiet cores: 4.38× → 4.25× the base chunk in two runs; the gain per call is small and
+    varies with the load). Its graphs have fixed shapes: every new input layout (batch size, goal-set
+    size) compiles anew, so :class:`DynaGuide` uses it for one layout and the compiled objective for the rest.
     """
     gradient = _compiled_latent_score_gradient()
     return lambda actions: gradient(actions, dynamics, context, goals, action_transform)
