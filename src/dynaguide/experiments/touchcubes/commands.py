@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from ...baselines.gc import GOAL_MODES  # training steps "gc" / "gc_her"; method -> network
-from ...envs.touchcubes import TouchCubesConfig
+from ...envs.touchcubes import ScriptedReacherConfig, TouchCubesConfig
 from ...guidance.goal_bank import FILE as GOALS_FILE, save_goal_bank
 from ...policy import load_policy
 from ...threads import set_threads
@@ -35,7 +35,10 @@ def cmd_train(args) -> int:
     if unknown:
         raise ValueError(f"--steps: unknown steps {unknown}; choose from {list(TRAIN_STEPS)}.")
     set_threads(args.threads)
-    cfg = ToyConfig(root=args.root, n_obs_steps=args.n_obs_steps)
+    expert = ScriptedReacherConfig(
+        max_control_points=args.expert_control_points, normal_offset=args.expert_normal_offset
+    )
+    cfg = ToyConfig(root=args.root, n_obs_steps=args.n_obs_steps, expert=expert)
     if Path(args.root).exists() and not Path(args.root).is_dir():
         raise FileExistsError(f"--root '{args.root}' is a file; pass a directory.")
     # every saved state is checked before any work, so a bad or legacy file fails in a second, not after collecting
@@ -138,7 +141,7 @@ def baseline_settings(path: Path | None = None) -> dict[str, float]:
 def add_commands(subparsers) -> None:
     import sys
 
-    from ...argtypes import finite_float, nonneg_int, positive_float, positive_int, threads
+    from ...argtypes import finite_float, nonneg_float, nonneg_int, positive_float, positive_int, threads
 
     p = subparsers.add_parser("touchcubes-train", help="train the toy's policy, classifier, encoder and dynamics model")
     p.add_argument(
@@ -155,6 +158,21 @@ def add_commands(subparsers) -> None:
         type=positive_int,
         default=ToyConfig.n_obs_steps,
         help="the policy's observation history in env steps (default: %(default)s, the shipped policy's)",
+    )
+    p.add_argument(
+        "--expert-control-points",
+        type=int,
+        choices=(0, 1, 2),
+        default=ScriptedReacherConfig.max_control_points,
+        help="the demos' paths: Bezier curves with up to this many random interior control points "
+        "(0 = straight lines; default: %(default)s)",
+    )
+    p.add_argument(
+        "--expert-normal-offset",
+        type=nonneg_float,
+        default=ScriptedReacherConfig.normal_offset,
+        help="how far the control points sit off the straight line, as a fraction of its length "
+        "(default: %(default)s; the expert widens it by itself when a square blocks the way)",
     )
     p.add_argument(
         "--threads", type=threads, default=0, help="torch threads (0: the cores the load average leaves free)"

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from ...envs.touchcubes import (
+    ScriptedReacherConfig,
     absolute_to_relative,
     relative_to_absolute,
 )
@@ -29,6 +30,9 @@ class ToyConfig:
     heldout_episodes: int = 400
     image_size: int = 64
     seed: int = 0
+    expert: ScriptedReacherConfig = dataclasses.field(
+        default_factory=ScriptedReacherConfig
+    )  # shape of the demos' paths
     horizon: int = 16
     n_obs_steps: int = 2  # the policy's observation history (steps); the guides and the dynamics model see the latest
     n_action_steps: int = 8

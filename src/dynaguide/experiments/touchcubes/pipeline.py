@@ -20,6 +20,7 @@ from ...baselines.classifier import OutcomeClassifier, OutcomeClassifierConfig, 
 from ...dynamics.training import DynamicsData, noise_augment, train_dynamics
 from ...envs.touchcubes import (
     BEHAVIOURS,
+    ScriptedReacherConfig,
     TouchCubesConfig,
     collect_demos,
 )
@@ -30,20 +31,22 @@ from .config import GOAL_DROPOUT, GOAL_KEY, ToyConfig, classifier_features, wind
 
 def collect(cfg: ToyConfig, progress: bool = True) -> None:
     env_config = TouchCubesConfig(image_size=cfg.image_size)
+    expert = dataclasses.asdict(cfg.expert)
     for name, n, seed in (
         ("train.hdf5", cfg.train_episodes, cfg.seed),
         ("heldout.hdf5", cfg.heldout_episodes, cfg.seed + 1),
     ):
         path = cfg.path(name)
         if path.exists():
+            _check_expert(path, expert)
             continue
         with EpisodeWriter(
-            path, "touchcubes", {**env_config.to_dict(), "collection": {"seed": seed}}, resume=True
+            path, "touchcubes", {**env_config.to_dict(), "collection": {"seed": seed, "expert": expert}}, resume=True
         ) as w:
             from tqdm.auto import tqdm
 
             for demo in tqdm(
-                collect_demos(n, seed, env_config, start=len(w)),
+                collect_demos(n, seed, env_config, cfg.expert, start=len(w)),
                 total=n,
                 initial=len(w),
                 desc=f"collect {name}",
@@ -53,6 +56,21 @@ def collect(cfg: ToyConfig, progress: bool = True) -> None:
                 w.add_episode(
                     demo.actions, {**demo.obs, "state": demo.states}, demo.states, demo.commanded, demo.detected
                 )
+
+
+# Data collected before the expert was recorded used these paths (the models shipped until 2026-12-18).
+LEGACY_EXPERT = dataclasses.asdict(ScriptedReacherConfig(max_control_points=2, normal_offset=0.2, along_offset=0.1))
+
+
+def _check_expert(path, expert: dict) -> None:
+    """A root's demos were drawn by one expert: refuse to train on them under another."""
+    stored = EpisodeReader(path).env_config.get("collection", {}).get("expert", LEGACY_EXPERT)
+    if stored != expert:
+        changed = {k: (stored.get(k), v) for k, v in expert.items() if stored.get(k) != v}
+        raise ValueError(
+            f"'{path}' holds demos of another expert (stored vs requested: {changed}); pass the stored "
+            "--expert-control-points / --expert-normal-offset or a new --root."
+        )
 
 
 def policy_config(cfg: ToyConfig) -> PolicyConfig:
