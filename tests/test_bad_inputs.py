@@ -681,6 +681,16 @@ cli(
 )
 cli("touchcubes-train --root a file", ["touchcubes-train", "--root", "{ws}/afile"], "is a file")
 cli("touchcubes-train --n-obs-steps 0", ["touchcubes-train", "--n-obs-steps", "0"], "argument --n-obs-steps")
+cli(
+    "touchcubes-train --expert-control-points 3",
+    ["touchcubes-train", "--expert-control-points", "3"],
+    "argument --expert-control-points",
+)
+cli(
+    "touchcubes-train --expert-normal-offset -1",
+    ["touchcubes-train", "--expert-normal-offset", "-1"],
+    "argument --expert-normal-offset",
+)
 scales = ["--settings", str(ASSETS / "settings.json")]
 cli("touchcubes-export without --dest", ["touchcubes-export", "--root", str(ASSETS)] + scales, "--dest")
 cli(

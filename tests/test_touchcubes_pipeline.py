@@ -42,6 +42,20 @@ def test_features_and_relative_actions_round_trip():
     assert np.allclose(back, 0.6, atol=1e-6)
 
 
+def test_a_root_keeps_the_expert_its_demos_were_drawn_by(trained):
+    import dataclasses
+
+    from dynaguide.data.store import EpisodeReader
+    from dynaguide.envs.touchcubes import ScriptedReacherConfig
+
+    stored = EpisodeReader(trained.path("train.hdf5")).env_config["collection"]["expert"]
+    assert stored == dataclasses.asdict(trained.expert)
+    tc.collect(trained, progress=False)  # the same expert: nothing to do
+    straighter = dataclasses.replace(trained, expert=ScriptedReacherConfig(max_control_points=1, normal_offset=0.05))
+    with pytest.raises(ValueError, match="another expert.*--expert-control-points"):
+        tc.collect(straighter, progress=False)
+
+
 def test_class_weights_for_seek_and_avoid():
     assert tc.class_weights(("blue",), ("red",)) == [1.0, -1.0, 0.0, 0.0]
     assert tc.class_weights((), ("red",)) == [0.0, -1.0, 0.0, 0.0]

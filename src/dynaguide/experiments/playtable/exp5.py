@@ -27,6 +27,7 @@ from .runs import EVALUATION_SEEDS, PlayTableRun
 LEVELS = (1.0, 2.0, 5.0, 10.0, 20.0)  # % of the behaviour's share kept (the paper also has 40, 60, 80)
 BEHAVIOUR = "switch_on"
 COLUMNS = ("base", "rank4", "dynaguide")
+VIDEO_COLUMNS = ("base", "dynaguide")  # each level's GIFs: what the deprived policy does, and what steering makes of it
 
 
 def level_name(behaviour: str, percent: float) -> str:
@@ -94,7 +95,7 @@ def run_exp5(
             rollouts,
             EVALUATION_SEEDS,
             num_envs,
-            video_runs=set(),
+            video_runs={f"{c}-{level_name(behaviour, percent)}" for c in VIDEO_COLUMNS},
             command=command,
             progress=progress,
             compact=compact,
@@ -146,6 +147,12 @@ def write_report(out: Path, behaviour: str, settings: dict) -> None:
             ratio = f"{dg['distribution'].get(behaviour, 0.0) / r:.2f}×" if r > 0 else "∞"
         lines.append(f"| {percent:g} | " + " | ".join(cells) + f" | {ratio} |")
     lines += ["", "Settings: " + json.dumps({k: settings[k] for k in ("scale", "sigma", "repeats")})]
+    gifs = sorted(
+        out.glob(f"{behaviour}-*/videos/*.gif"), key=lambda g: (float(g.parent.parent.name.rsplit("-", 1)[1]), g.name)
+    )
+    if gifs:
+        lines += ["", "Videos (the first evaluation resets of each level):", ""]
+        lines += [f"- [{g.stem}]({g.relative_to(out).as_posix()})" for g in gifs]
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "results.md", ("\n".join(lines) + "\n").encode())
     fig, ax = plt.subplots(figsize=(5, 3.5))

@@ -278,6 +278,26 @@ def _unnamed(provenance: dict | None) -> str | None:
     return json.dumps(p, sort_keys=True)
 
 
+def _video_only(models: PlayTableModels, run: PlayTableRun, seeds: list[int], gif: Path, progress: bool) -> None:
+    """The GIF of a run whose row was computed without one: its first resets rolled out again, the row untouched.
+
+    The policy's sampling noise is not tied to the reset, so these rollouts are new draws on the same
+    resets: the GIF shows how the run behaves there, not the row's own first rollouts.
+    """
+    from ...envs.playtable.vec_env import PlayTableVecEnv
+    from ...eval import rollout, save_rollout_gif
+
+    env = PlayTableVecEnv(len(seeds), env_config(models.config))
+    try:
+        env.set_targets(run.reset_target)
+        res = rollout(
+            env, make_runner(models, run, paint_outcome=True), seeds, record_video=len(seeds), progress=progress
+        )
+    finally:
+        env.close()
+    save_rollout_gif(res, gif, target=run.seek[0] if run.seek else None)
+
+
 def evaluate(
     models: PlayTableModels,
     runs: list[PlayTableRun],
@@ -316,12 +336,16 @@ def evaluate(
                 "max_steps": models.config.max_steps,
                 "models": models.fingerprints(run.method, run.goal_kind, run.dynamics),
             }
-            if results.has(run.name, provenance):
-                continue
-            if compact:  # recorded only when on, so full-batch rows keep their provenance (and serve here)
+            videos = video_rollouts if video_runs is None or run.name in video_runs else 0
+            gif = out_dir / "videos" / f"{run.name}.gif"
+            done = results.has(run.name, provenance)
+            if not done and compact:  # recorded only when on, so full-batch rows keep their provenance (and serve here)
                 provenance["compact"] = True
-                if results.has(run.name, provenance):
-                    continue
+                done = results.has(run.name, provenance)
+            if done:
+                if videos and not gif.exists():
+                    _video_only(models, run, seeds[:videos], gif, progress)
+                continue
             same = [row for row in earlier if _unnamed(row.get("provenance")) == _unnamed(provenance)]
             if same:
                 # the same computation under another name: keep its numbers, record it under this one
@@ -335,7 +359,6 @@ def evaluate(
                     },
                 )
                 continue
-            videos = video_rollouts if video_runs is None or run.name in video_runs else 0
             runner = make_runner(models, run, paint_outcome=videos > 0)
             env.set_targets(run.reset_target)  # the harness's resets then make this run's target possible
             t0 = time.time()
@@ -355,7 +378,7 @@ def evaluate(
             )
             results.put(run.name, row)
             if videos:
-                save_rollout_gif(res, out_dir / "videos" / f"{run.name}.gif", target=run.seek[0] if run.seek else None)
+                save_rollout_gif(res, gif, target=run.seek[0] if run.seek else None)
     finally:
         env.close()
     rows = {r.name: results.get(r.name) for r in runs if results.has(r.name)}

@@ -56,14 +56,14 @@ def cmd_train(args) -> int:
     with process.main_process_first():
         collect(cfg)
     if "policy" in args.steps and not step_done(cfg, "policy"):
-        policy = train_toy_policy(cfg)
-    else:
-        policy = load_policy(cfg.path("policy") / "model")
-        if policy.config.n_obs_steps != cfg.n_obs_steps:
-            raise ValueError(
-                f"--n-obs-steps {cfg.n_obs_steps}: the policy in '{args.root}' was trained with "
-                f"{policy.config.n_obs_steps}; pass --n-obs-steps {policy.config.n_obs_steps} or a new --root."
-            )
+        train_toy_policy(cfg)
+    needs_policy = "classifier" in args.steps or "dynamics" in args.steps  # both learn in the policy's action space
+    policy = load_policy(cfg.path("policy") / "model") if needs_policy else None
+    if policy is not None and policy.config.n_obs_steps != cfg.n_obs_steps:
+        raise ValueError(
+            f"--n-obs-steps {cfg.n_obs_steps}: the policy in '{args.root}' was trained with "
+            f"{policy.config.n_obs_steps}; pass --n-obs-steps {policy.config.n_obs_steps} or a new --root."
+        )
     if "classifier" in args.steps and not step_done(cfg, "classifier"):
         train_classifier(cfg, policy)
     if "encoder" in args.steps and not encoder_done(cfg):
