@@ -102,6 +102,55 @@ def test_a_policy_with_a_longer_history_trains_and_is_steered_with_it(trained, t
     assert json.loads(path.read_text())["runs"]["dynaguide-blue"]["n_rollouts"] == 4
 
 
+def test_a_pixel_observing_policy_sees_the_frame_through_the_encoder_never_the_layout(trained, tmp_path):
+    import dataclasses
+    import shutil
+
+    from dynaguide.experiments.touchcubes.runs import policy_view
+
+    cfg = dataclasses.replace(trained, root=str(tmp_path / "px"), observation="pixels")
+    cfg.path("policy").parent.mkdir()
+    shutil.copy(trained.path("train.hdf5"), cfg.path("train.hdf5"))
+    with pytest.raises(ValueError, match="train the toy's encoder first"):
+        tc.train_toy_policy(cfg, progress=False)
+    models = tc.ToyModels.load(trained.root)
+    policy = tc.train_toy_policy(cfg, models.encoder, progress=False)
+    assert policy.config.lowdim_keys == ("agent_pos",) and policy.config.feature_keys == (tc.FEATURE_KEY,)
+    models = dataclasses.replace(models, policy=policy)
+    rng = np.random.default_rng(0)
+    obs = {
+        "image": rng.integers(0, 256, (3, 2, 64, 64, 3), dtype=np.uint8),
+        "agent_pos": np.zeros((3, 2, 2), np.float32),
+        "state": np.zeros((3, 2, 12), np.float32),
+    }
+    view = policy_view(models)
+    seen = view(obs)
+    assert set(seen) == {"agent_pos", tc.FEATURE_KEY} and seen[tc.FEATURE_KEY].shape == (
+        3,
+        2,
+        policy.config.feature_dims[0],
+    )
+    moved = view({**obs, "state": np.ones((3, 2, 12), np.float32)})  # another layout, the same frames
+    assert np.array_equal(moved[tc.FEATURE_KEY], seen[tc.FEATURE_KEY])
+    other = view({**obs, "image": obs["image"][::-1]})
+    assert not np.allclose(other[tc.FEATURE_KEY][0], seen[tc.FEATURE_KEY][0])
+    run = tc.ToyRun("dynaguide-blue", "dynaguide", ("blue",), scale=1.0, repeats=1)
+    path = tc.evaluate(
+        models,
+        [tc.ToyRun("base", "base"), run],
+        tmp_path / "out",
+        n_rollouts=4,
+        num_envs=4,
+        video_rollouts=0,
+        progress=False,
+    )
+    rows = json.loads(path.read_text())["runs"]
+    assert rows["base"]["n_rollouts"] == 4 and rows["dynaguide-blue"]["n_rollouts"] == 4
+    assert (
+        "encoder" in rows["base"]["provenance"]["models"]
+    )  # the base run's row is tied to the encoder it sees through
+
+
 def test_every_baseline_runs_in_the_toy_harness_beside_dynaguide(trained, tmp_path):
     """Each baseline by name, on the same scenes, resumable, with a comparison table per target and method."""
     models = tc.ToyModels.load(trained.root)

@@ -19,6 +19,8 @@ from ...baselines.classifier import load_classifier
 from ...baselines.gc import GOAL_MODES
 from ...envs.touchcubes import BEHAVIOURS, TouchCubesConfig, TouchCubesVecEnv
 from .config import (
+    FEATURE_KEY,
+    OBSERVATIONS,
     RELATIVE_SCALE,
     GUIDED_REPEATS,
     ToyConfig,
@@ -84,6 +86,8 @@ __all__ = [
     "ToyConfig",
     "rel_state",
     "obs_features",
+    "FEATURE_KEY",
+    "OBSERVATIONS",
     "window_features",
     "to_env_actions",
     "classifier_features",

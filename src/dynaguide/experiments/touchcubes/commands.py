@@ -11,7 +11,7 @@ from ...policy import load_policy
 from ...threads import set_threads
 from ...train_state import STATE_FILE, check_no_legacy, read_train_info
 from . import distill, validation
-from .config import ToyConfig
+from .config import OBSERVATIONS, ToyConfig
 from .pipeline import (
     DEFAULT_TRAIN_STEPS,
     TRAIN_STEPS,
@@ -38,7 +38,7 @@ def cmd_train(args) -> int:
     expert = ScriptedReacherConfig(
         max_control_points=args.expert_control_points, normal_offset=args.expert_normal_offset
     )
-    cfg = ToyConfig(root=args.root, n_obs_steps=args.n_obs_steps, expert=expert)
+    cfg = ToyConfig(root=args.root, n_obs_steps=args.n_obs_steps, expert=expert, observation=args.observation)
     if Path(args.root).exists() and not Path(args.root).is_dir():
         raise FileExistsError(f"--root '{args.root}' is a file; pass a directory.")
     # every saved state is checked before any work, so a bad or legacy file fails in a second, not after collecting
@@ -55,8 +55,13 @@ def cmd_train(args) -> int:
     process = PartialState()  # under `accelerate launch`: one writer for the data, the others wait for it
     with process.main_process_first():
         collect(cfg)
+    if "encoder" in args.steps and not encoder_done(cfg):
+        train_encoder(cfg)  # first: a pixel-observing policy sees through it
     if "policy" in args.steps and not step_done(cfg, "policy"):
-        train_toy_policy(cfg)
+        pixels = cfg.observation == "pixels"
+        if pixels and not encoder_done(cfg):
+            raise ValueError(f"--observation pixels: '{args.root}' has no trained encoder; add 'encoder' to --steps.")
+        train_toy_policy(cfg, load_toy_encoder(cfg) if pixels else None)
     needs_policy = "classifier" in args.steps or "dynamics" in args.steps  # both learn in the policy's action space
     policy = load_policy(cfg.path("policy") / "model") if needs_policy else None
     if policy is not None and policy.config.n_obs_steps != cfg.n_obs_steps:
@@ -66,8 +71,6 @@ def cmd_train(args) -> int:
         )
     if "classifier" in args.steps and not step_done(cfg, "classifier"):
         train_classifier(cfg, policy)
-    if "encoder" in args.steps and not encoder_done(cfg):
-        train_encoder(cfg)
     if "dynamics" in args.steps:
         encoder = load_toy_encoder(cfg)
         if not step_done(cfg, "dynamics"):
@@ -158,6 +161,13 @@ def add_commands(subparsers) -> None:
         type=positive_int,
         default=ToyConfig.n_obs_steps,
         help="the policy's observation history in env steps (default: %(default)s, the shipped policy's)",
+    )
+    p.add_argument(
+        "--observation",
+        choices=OBSERVATIONS,
+        default=ToyConfig.observation,
+        help="what the base policy sees besides its position: the squares' layout (state, privileged) or "
+        "the 64 px frame through the toy's frozen encoder (pixels) (default: %(default)s)",
     )
     p.add_argument(
         "--expert-control-points",

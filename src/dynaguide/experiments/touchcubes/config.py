@@ -17,6 +17,8 @@ from ...envs.touchcubes import (
 from ...training import TrainConfig
 
 
+OBSERVATIONS = ("state", "pixels")  # ToyConfig.observation
+FEATURE_KEY = "image_features"  # a pixel-observing policy's view: φ(frame) flattened
 RELATIVE_SCALE = 0.85  # agent-relative action range: targets up to 0.85 units from the agent
 GUIDED_REPEATS = 4  # M of every gradient-guided run (DynaGuide, classifier, itps), as in the paper
 
@@ -30,9 +32,10 @@ class ToyConfig:
     heldout_episodes: int = 400
     image_size: int = 64
     seed: int = 0
-    expert: ScriptedReacherConfig = dataclasses.field(
-        default_factory=ScriptedReacherConfig
-    )  # shape of the demos' paths
+    expert: ScriptedReacherConfig = dataclasses.field(default_factory=ScriptedReacherConfig)  # the demos' paths
+    # what the base policy observes besides its position: "state" = the squares' layout relative to the agent
+    # (privileged); "pixels" = φ(64 px frame) through the frozen autoencoder, computed once for the dataset
+    observation: str = "state"
     horizon: int = 16
     n_obs_steps: int = 2  # the policy's observation history (steps); the guides and the dynamics model see the latest
     n_action_steps: int = 8
@@ -49,6 +52,10 @@ class ToyConfig:
     )
     dynamics_d_model: int = 128
     goals_per_target: int = 20
+
+    def __post_init__(self):
+        if self.observation not in OBSERVATIONS:
+            raise ValueError(f"observation must be one of {OBSERVATIONS}, got {self.observation!r}")
 
     @classmethod
     def tiny(cls, root: str) -> "ToyConfig":

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ...artifact import save_artifact
+from ...artifact import fingerprint_state, save_artifact
 from ...baselines.gc import GOAL_MODES  # training steps "gc" / "gc_her"; method -> network
 from ...data.store import EpisodeReader, EpisodeWriter, dataset_fingerprint
 from ...data.windows import WindowIndex
@@ -26,7 +26,7 @@ from ...envs.touchcubes import (
 )
 from ...policy import ReferencePolicy, PolicyConfig, train_policy
 from ...train_state import STATE_FILE, check_no_legacy, read_train_info
-from .config import GOAL_DROPOUT, GOAL_KEY, ToyConfig, classifier_features, window_features
+from .config import FEATURE_KEY, GOAL_DROPOUT, GOAL_KEY, ToyConfig, classifier_features, window_features
 
 
 def collect(cfg: ToyConfig, progress: bool = True) -> None:
@@ -73,16 +73,24 @@ def _check_expert(path, expert: dict) -> None:
         )
 
 
-def policy_config(cfg: ToyConfig) -> PolicyConfig:
+def policy_config(cfg: ToyConfig, feature_dim: int | None = None) -> PolicyConfig:
+    """The base policy's network; ``feature_dim`` (the encoder's latent size) for ``observation="pixels"``."""
+    if cfg.observation == "pixels":
+        if feature_dim is None:
+            raise ValueError("a pixel-observing policy needs feature_dim, the size of its frozen encoder's latent")
+        view = dict(
+            lowdim_keys=("agent_pos",), lowdim_dims=(2,), feature_keys=(FEATURE_KEY,), feature_dims=(feature_dim,)
+        )
+    else:
+        view = dict(lowdim_keys=("agent_pos", "rel_state"), lowdim_dims=(2, 10))
     return PolicyConfig(
         action_dim=2,
         horizon=cfg.horizon,
         n_obs_steps=cfg.n_obs_steps,
         n_action_steps=cfg.n_action_steps,
         image_keys=(),
-        lowdim_keys=("agent_pos", "rel_state"),
-        lowdim_dims=(2, 10),
         down_dims=cfg.down_dims,
+        **view,
     )
 
 
@@ -100,22 +108,42 @@ def windows(
     )
 
 
-def train_toy_policy(cfg: ToyConfig, progress: bool = True) -> ReferencePolicy:
+def train_toy_policy(cfg: ToyConfig, encoder=None, progress: bool = True) -> ReferencePolicy:
+    """The base policy; observing pixels, it trains on φ of every stored frame, encoded once here."""
+    w, transform, extra, feature_dim = windows(cfg), window_features, {}, None
+    if cfg.observation == "pixels":
+        if encoder is None:
+            raise ValueError("observation='pixels': the policy sees φ(frame); train the toy's encoder first.")
+        from ...baselines.gc import encode_frame_goals
+
+        features = encode_frame_goals(w, encoder, key="image")
+        w.attach(FEATURE_KEY, features)
+        transform, feature_dim = _pixels_only, features.shape[1]
+        extra = {"encoder": fingerprint_state(encoder.state_dict())}
     return train_policy(
-        policy_config(cfg),
-        windows(cfg),
+        policy_config(cfg, feature_dim),
+        w,
         cfg.policy,
         cfg.path("policy"),
-        window_transform=window_features,
+        window_transform=transform,
         data_fingerprint=dataset_fingerprint(cfg.path("train.hdf5")),
         progress=progress,
+        extra=extra,
     )
+
+
+def _pixels_only(batch: dict[str, Any]) -> dict[str, Any]:
+    """A pixel-observing policy's batch: cached features and position, never the privileged layout."""
+    out = window_features(batch)
+    return {k: v for k, v in out.items() if k not in ("obs/state", "obs/rel_state", "obs/image")}
 
 
 def train_goal_policy(cfg: ToyConfig, encoder, step: str = "gc", progress: bool = True) -> ReferencePolicy:
     """The base policy's network and budget (``cfg.policy``) conditioned on a goal frame (GC / GC + HER / CFG)."""
     from ...baselines.gc import GoalWindows, GoalWindowsConfig, encode_frame_goals, goal_conditioned_config
 
+    if cfg.observation != "state":
+        raise ValueError(f"the goal-conditioned baselines observe the layout: train {step!r} with observation='state'.")
     w = windows(cfg)
     frame_goals = encode_frame_goals(w, encoder)
     goals = GoalWindows(

@@ -30,7 +30,7 @@ from ...guidance import (
 )
 from ...guidance.goal_bank import FILE as GOALS_FILE, LEGACY_FILE as LEGACY_GOALS_FILE, load_goal_bank
 from ...policy import ReferencePolicy, PolicyRunner, load_policy
-from .config import GUIDED_REPEATS, RELATIVE_SCALE, classifier_features, obs_features, to_env_actions
+from .config import FEATURE_KEY, GUIDED_REPEATS, RELATIVE_SCALE, classifier_features, obs_features, to_env_actions
 from .goals import (
     SCENE_TARGETS,
     check_scene_target,
@@ -288,6 +288,8 @@ class ToyModels:
         from ...artifact import fingerprint_arrays, fingerprint_state
 
         parts: dict[str, Any] = {"policy": self.policy}
+        if FEATURE_KEY in self.policy.config.feature_keys:
+            parts["encoder"] = self.encoder  # a pixel-observing policy sees through it
         if run.method == "classifier":
             parts["classifier"] = self.classifier
         elif run.method in ("dynaguide", "rank"):
@@ -419,11 +421,28 @@ METHOD_ARGUMENTS: dict[str, Callable[[ToyModels, ToyRun], dict]] = {
 assert set(METHOD_ARGUMENTS) == set(TOY_METHODS)
 
 
+def policy_view(models: ToyModels) -> Callable[[dict[str, np.ndarray]], dict[str, np.ndarray]]:
+    """Raw observation history -> what the base policy observes: the layout, or φ(frame) when it sees pixels."""
+    if FEATURE_KEY not in models.policy.config.feature_keys:
+        return obs_features
+    if models.encoder is None:
+        raise ValueError("this toy policy observes pixels through the toy's encoder, which was not loaded.")
+
+    def view(obs_history: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        images = obs_history["image"]  # (B, n_obs, H, W, 3)
+        with torch.no_grad():
+            z = models.encoder(images.reshape(-1, *images.shape[2:]))
+        features = z.reshape(images.shape[0], images.shape[1], -1).cpu().numpy().astype(np.float32)
+        return {"agent_pos": obs_history["agent_pos"], FEATURE_KEY: features}
+
+    return view
+
+
 def make_runner(models: ToyModels, run: ToyRun, seed: int = 0):
     """The ChunkPolicy of ``run``: its method's arguments (:data:`METHOD_ARGUMENTS`), the method built by
     name through ``dynaguide.baselines.build_method`` — the toy's classifier guidance is a PolicyRunner."""
     arguments = METHOD_ARGUMENTS[run.method](models, run)
-    knobs = dict(obs_transform=obs_features, to_env_actions=to_env_actions, seed=seed)
+    knobs = dict(obs_transform=policy_view(models), to_env_actions=to_env_actions, seed=seed)
     if run.method == "classifier":  # the toy's own method: a guide factory under the plain runner
         return PolicyRunner(**arguments, **knobs)
     return build_method(run.method, **arguments, **knobs)
