@@ -638,7 +638,7 @@ def test_exp5_retrains_only_the_base_policy_per_level_and_resumes(tiny_root, tmp
     assert set(rows) == {"base-switch_on-50", "rank4-switch_on-50", "dynaguide-switch_on-50"}
     assert "| 50 |" in (out / "results.md").read_text() and (out / "plot.png").stat().st_size > 0
     videos = out / "switch_on-50" / "videos"
-    assert sorted(g.name for g in videos.glob("*.gif")) == ["base-switch_on-50.gif", "dynaguide-switch_on-50.gif"]
+    assert sorted(g.name for g in videos.glob("*.gif")) == ["dynaguide-switch_on-50.gif"]
     assert "videos/dynaguide-switch_on-50.gif" in (out / "results.md").read_text()
     # a finished row without its GIF (e.g. computed before videos were asked for) gets one; its numbers stay
     before = (out / "switch_on-50" / "results.json").read_bytes()

@@ -27,7 +27,7 @@ from .runs import EVALUATION_SEEDS, PlayTableRun
 LEVELS = (1.0, 2.0, 5.0, 10.0, 20.0)  # % of the behaviour's share kept (the paper also has 40, 60, 80)
 BEHAVIOUR = "switch_on"
 COLUMNS = ("base", "rank4", "dynaguide")
-VIDEO_COLUMNS = ("base", "dynaguide")  # each level's GIFs: what the deprived policy does, and what steering makes of it
+VIDEO_COLUMNS = ("dynaguide",)  # each level's GIF: what steering makes of the deprived policy (≈ 1.2 MB each)
 
 
 def level_name(behaviour: str, percent: float) -> str:
@@ -151,7 +151,11 @@ def write_report(out: Path, behaviour: str, settings: dict) -> None:
         out.glob(f"{behaviour}-*/videos/*.gif"), key=lambda g: (float(g.parent.parent.name.rsplit("-", 1)[1]), g.name)
     )
     if gifs:
-        lines += ["", "Videos (the first evaluation resets of each level):", ""]
+        lines += [
+            "",
+            "Videos (DynaGuide on the first four evaluation resets of each level; a row computed before its GIF was asked for keeps its numbers, and the GIF shows those resets rolled out again):",
+            "",
+        ]
         lines += [f"- [{g.stem}]({g.relative_to(out).as_posix()})" for g in gifs]
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "results.md", ("\n".join(lines) + "\n").encode())
