@@ -34,7 +34,7 @@ def cmd_distill(args) -> int:
     from ...threads import set_threads
     from ...training import TrainConfig
     from ..demo import ASSETS, horizon, read_settings
-    from .config import ToyConfig, window_features
+    from .config import FEATURE_KEY, ToyConfig, window_features
     from .pipeline import windows
     from .runs import ToyModels, evaluate, make_runner
 
@@ -44,6 +44,11 @@ def cmd_distill(args) -> int:
     settings = read_settings(Path(args.settings) if args.settings else ASSETS / "settings.json")
     env_config = TouchCubesConfig(max_steps=horizon(settings))
     models = ToyModels.load(args.root)
+    if FEATURE_KEY in models.policy.config.feature_keys:
+        raise ValueError(
+            f"--root '{args.root}': its policy observes pixels; distillation fine-tunes a state-observing toy policy "
+            "(train one with touchcubes-train --observation state)."
+        )
     base_run, distilled_run, steered_run = distill_runs(args.target, settings)
     out = Path(args.out)
     seeds = list(range(RECORD_SEEDS, RECORD_SEEDS + args.record_rollouts))
