@@ -54,6 +54,8 @@ def test_a_root_keeps_the_expert_its_demos_were_drawn_by(trained):
     straighter = dataclasses.replace(trained, expert=ScriptedReacherConfig(max_control_points=1, normal_offset=0.05))
     with pytest.raises(ValueError, match="another expert.*--expert-control-points"):
         tc.collect(straighter, progress=False)
+    with pytest.raises(ValueError, match="holds 48 demos, not the 96.*--train-episodes"):
+        tc.collect(dataclasses.replace(trained, train_episodes=96), progress=False)
 
 
 def test_class_weights_for_seek_and_avoid():

@@ -38,7 +38,13 @@ def cmd_train(args) -> int:
     expert = ScriptedReacherConfig(
         max_control_points=args.expert_control_points, normal_offset=args.expert_normal_offset
     )
-    cfg = ToyConfig(root=args.root, n_obs_steps=args.n_obs_steps, expert=expert, observation=args.observation)
+    cfg = ToyConfig(
+        root=args.root,
+        train_episodes=args.train_episodes,
+        n_obs_steps=args.n_obs_steps,
+        expert=expert,
+        observation=args.observation,
+    )
     if Path(args.root).exists() and not Path(args.root).is_dir():
         raise FileExistsError(f"--root '{args.root}' is a file; pass a directory.")
     # every saved state is checked before any work, so a bad or legacy file fails in a second, not after collecting
@@ -161,6 +167,12 @@ def add_commands(subparsers) -> None:
         type=positive_int,
         default=ToyConfig.n_obs_steps,
         help="the policy's observation history in env steps (default: %(default)s, the shipped policy's)",
+    )
+    p.add_argument(
+        "--train-episodes",
+        type=positive_int,
+        default=ToyConfig.train_episodes,
+        help="scripted demos the models train on (default: %(default)s, the shipped models')",
     )
     p.add_argument(
         "--observation",

@@ -38,7 +38,7 @@ def collect(cfg: ToyConfig, progress: bool = True) -> None:
     ):
         path = cfg.path(name)
         if path.exists():
-            _check_expert(path, expert)
+            _check_stored(path, expert, n)
             continue
         with EpisodeWriter(
             path, "touchcubes", {**env_config.to_dict(), "collection": {"seed": seed, "expert": expert}}, resume=True
@@ -62,14 +62,20 @@ def collect(cfg: ToyConfig, progress: bool = True) -> None:
 LEGACY_EXPERT = dataclasses.asdict(ScriptedReacherConfig(max_control_points=2, normal_offset=0.2, along_offset=0.1))
 
 
-def _check_expert(path, expert: dict) -> None:
-    """A root's demos were drawn by one expert: refuse to train on them under another."""
-    stored = EpisodeReader(path).env_config.get("collection", {}).get("expert", LEGACY_EXPERT)
+def _check_stored(path, expert: dict, n: int) -> None:
+    """A root's demos are one expert's, as many as asked for: refuse to train on others silently."""
+    reader = EpisodeReader(path)
+    stored = reader.env_config.get("collection", {}).get("expert", LEGACY_EXPERT)
     if stored != expert:
         changed = {k: (stored.get(k), v) for k, v in expert.items() if stored.get(k) != v}
         raise ValueError(
             f"'{path}' holds demos of another expert (stored vs requested: {changed}); pass the stored "
             "--expert-control-points / --expert-normal-offset or a new --root."
+        )
+    if len(reader) != n:
+        raise ValueError(
+            f"'{path}' holds {len(reader)} demos, not the {n} asked for; pass that many (--train-episodes for "
+            "train.hdf5) or a new --root."
         )
 
 
