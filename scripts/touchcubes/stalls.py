@@ -1,6 +1,7 @@
 """Why the toy's base policy ends some episodes touching nothing: knobs tried at run time, and where it goes.
 
     python scripts/touchcubes/stalls.py results/touchcubes_ceiling > results/touchcubes_ceiling/stalls.txt
+    python scripts/touchcubes/stalls.py OUT --root runs/touchcubes-straight --trails-only   # another policy's paths
 
 The shipped base policy on the 200 validation scenes (200000+) at the validated 160-step horizon:
 first-touch distributions when it executes 8 (its own), 12 or 15 (the whole window after the
@@ -22,8 +23,11 @@ from dynaguide.experiments.touchcubes.runs import ToyModels, ToyRun, make_runner
 from dynaguide.experiments.touchcubes.validation import VALIDATION_SEEDS
 
 torch.set_num_threads(1)
-out = Path(sys.argv[1])
-models = ToyModels.load("src/dynaguide/assets/touchcubes")
+args = sys.argv[1:]
+out = Path(args[0])
+root = args[args.index("--root") + 1] if "--root" in args else "src/dynaguide/assets/touchcubes"
+trails_only = "--trails-only" in args
+models = ToyModels.load(root)
 n, max_steps = 200, 160
 seeds = list(range(VALIDATION_SEEDS, VALIDATION_SEEDS + n))
 
@@ -40,11 +44,12 @@ def line(name: str, result) -> str:
     return f"{name}: " + ", ".join(f"{k} {v:.3f}" for k, v in shares.items())
 
 
-print(f"# base policy, {n} validation scenes, {max_steps} steps, full batches of 100 envs")
-for executed in (8, 12, 15):
-    print(line(f"executed {executed:2d} actions per chunk", run(executed)), flush=True)
-for levels in (25, 50):
-    print(line(f"K = {levels} denoising levels", run(levels=levels)), flush=True)
+print(f"# base policy of {root}, {n} validation scenes, {max_steps} steps, full batches of 100 envs")
+if not trails_only:
+    for executed in (8, 12, 15):
+        print(line(f"executed {executed:2d} actions per chunk", run(executed)), flush=True)
+    for levels in (25, 50):
+        print(line(f"K = {levels} denoising levels", run(levels=levels)), flush=True)
 videos = [v for v in run(record=n).videos if v.label == "none"][:4]
 panels = []
 for video in videos:
