@@ -58,7 +58,7 @@ def collect(cfg: ToyConfig, progress: bool = True) -> None:
                 )
 
 
-# Data collected before the expert was recorded used these paths (the models shipped until 2026-12-18).
+# Data collected before the expert was recorded: the shipped models' expert (also the default today).
 LEGACY_EXPERT = dataclasses.asdict(ScriptedReacherConfig(max_control_points=2, normal_offset=0.2, along_offset=0.1))
 
 
