@@ -99,6 +99,15 @@ class FrozenEncoder(nn.Module, abc.ABC):
         return super().train(False)
 
     @torch.no_grad()
+    def history_features(self, images: np.ndarray | torch.Tensor) -> np.ndarray:
+        """An observation history of frames ``(B, T, H, W, 3)`` -> float32 ``(B, T, num_tokens·dim)``.
+
+        What a policy trained on cached features sees per frame: φ of each frame, flattened, under no_grad.
+        """
+        with torch.no_grad():
+            tokens = self(images.reshape(-1, *images.shape[2:]))
+        return tokens.reshape(images.shape[0], images.shape[1], -1).float().cpu().numpy()
+
     def encode_numpy(
         self,
         batch: np.ndarray | torch.Tensor,

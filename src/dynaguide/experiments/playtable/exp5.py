@@ -147,9 +147,7 @@ def write_report(out: Path, behaviour: str, settings: dict) -> None:
             ratio = f"{dg['distribution'].get(behaviour, 0.0) / r:.2f}×" if r > 0 else "∞"
         lines.append(f"| {percent:g} | " + " | ".join(cells) + f" | {ratio} |")
     lines += ["", "Settings: " + json.dumps({k: settings[k] for k in ("scale", "sigma", "repeats")})]
-    gifs = sorted(
-        out.glob(f"{behaviour}-*/videos/*.gif"), key=lambda g: (float(g.parent.parent.name.rsplit("-", 1)[1]), g.name)
-    )
+    gifs = [g for p in sorted(found) for g in sorted((out / level_name(behaviour, p) / "videos").glob("*.gif"))]
     if gifs:
         lines += [
             "",

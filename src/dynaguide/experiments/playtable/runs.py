@@ -25,7 +25,7 @@ from ...guidance import DynaGuide, GoalSet, GuidanceConfig, latest_context
 from ...baselines.gc import goal_policy_of
 from ...baselines import PositionConfig, build_method, check_run_knobs, run_sampler, run_settings
 from .config import METHODS
-from .pipeline import DYNAMICS_VARIANTS, FEATURE_KEY, GOAL_KINDS, PlayTableModels, env_config, image_features
+from .pipeline import DYNAMICS_VARIANTS, FEATURE_KEY, GOAL_KINDS, PlayTableModels, env_config
 
 VALIDATION_SEEDS = 7_000_000
 EVALUATION_SEEDS = 9_000_000
@@ -124,11 +124,11 @@ def obs_transform(models: PlayTableModels):
     """Raw observation history -> the policy's features (the map it was trained with)."""
 
     def transform(obs_history: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        images = obs_history["image"]  # (B, n_obs, H, W, 3) uint8
-        with torch.no_grad():
-            tokens = models.encoder(images.reshape(-1, *images.shape[2:]))
-        feats = image_features(tokens.numpy()).reshape(images.shape[0], images.shape[1], -1)
-        return {"agent_pos": obs_history["agent_pos"], FEATURE_KEY: feats}
+        # φ(frame) flattened, as image_features flattened the cached tokens the policy trained on
+        return {
+            "agent_pos": obs_history["agent_pos"],
+            FEATURE_KEY: models.encoder.history_features(obs_history["image"]),
+        }
 
     return transform
 

@@ -429,11 +429,10 @@ def policy_view(models: ToyModels) -> Callable[[dict[str, np.ndarray]], dict[str
         raise ValueError("this toy policy observes pixels through the toy's encoder, which was not loaded.")
 
     def view(obs_history: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        images = obs_history["image"]  # (B, n_obs, H, W, 3)
-        with torch.no_grad():
-            z = models.encoder(images.reshape(-1, *images.shape[2:]))
-        features = z.reshape(images.shape[0], images.shape[1], -1).cpu().numpy().astype(np.float32)
-        return {"agent_pos": obs_history["agent_pos"], FEATURE_KEY: features}
+        return {
+            "agent_pos": obs_history["agent_pos"],
+            FEATURE_KEY: models.encoder.history_features(obs_history["image"]),
+        }
 
     return view
 
