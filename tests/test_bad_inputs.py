@@ -681,6 +681,8 @@ cli(
 )
 cli("touchcubes-train --root a file", ["touchcubes-train", "--root", "{ws}/afile"], "is a file")
 cli("touchcubes-train --n-obs-steps 0", ["touchcubes-train", "--n-obs-steps", "0"], "argument --n-obs-steps")
+cli("touchcubes-train --down-dims 0", ["touchcubes-train", "--down-dims", "32", "0"], "argument --down-dims")
+cli("touchcubes-train --policy-steps 0", ["touchcubes-train", "--policy-steps", "0"], "argument --policy-steps")
 cli(
     "touchcubes-train --expert-control-points 3",
     ["touchcubes-train", "--expert-control-points", "3"],

@@ -58,6 +58,16 @@ def test_a_root_keeps_the_expert_its_demos_were_drawn_by(trained):
         tc.collect(dataclasses.replace(trained, train_episodes=96), progress=False)
 
 
+def test_a_root_keeps_the_policy_network_it_trained(trained, capsys):
+    from dynaguide.cli import main
+
+    before = sorted(p.name for p in trained.path("policy").iterdir())
+    code = main(["touchcubes-train", "--root", trained.root, "--down-dims", "32", "64", "128", "--steps", "policy"])
+    assert code == 2
+    assert "pass --down-dims 16 32 or a new --root" in capsys.readouterr().err
+    assert sorted(p.name for p in trained.path("policy").iterdir()) == before
+
+
 def test_class_weights_for_seek_and_avoid():
     assert tc.class_weights(("blue",), ("red",)) == [1.0, -1.0, 0.0, 0.0]
     assert tc.class_weights((), ("red",)) == [0.0, -1.0, 0.0, 0.0]

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
+from ...artifact import WEIGHTS, read_meta
 from ...baselines.gc import GOAL_MODES  # training steps "gc" / "gc_her"; method -> network
 from ...envs.touchcubes import ScriptedReacherConfig, TouchCubesConfig
 from ...guidance.goal_bank import FILE as GOALS_FILE, save_goal_bank
@@ -38,18 +40,22 @@ def cmd_train(args) -> int:
     expert = ScriptedReacherConfig(
         max_control_points=args.expert_control_points, normal_offset=args.expert_normal_offset
     )
+    shipped = ToyConfig()
     cfg = ToyConfig(
         root=args.root,
         train_episodes=args.train_episodes,
         n_obs_steps=args.n_obs_steps,
         expert=expert,
         observation=args.observation,
+        down_dims=tuple(args.down_dims),
+        policy=dataclasses.replace(shipped.policy, steps=args.policy_steps),
     )
     if Path(args.root).exists() and not Path(args.root).is_dir():
         raise FileExistsError(f"--root '{args.root}' is a file; pass a directory.")
     # every saved state is checked before any work, so a bad or legacy file fails in a second, not after collecting
     for name in ("policy", "classifier", "dynamics"):
         step_done(cfg, name)
+    _check_policy_network(cfg)
     from ...encoders.autoencoder import LEGACY_STATE_FILE as OLD, training_dir
 
     if (cfg.path("encoder") / OLD).exists():
@@ -87,6 +93,20 @@ def cmd_train(args) -> int:
         if step in args.steps and not step_done(cfg, step):
             train_goal_policy(cfg, load_toy_encoder(cfg), step)
     return 0
+
+
+def _check_policy_network(cfg: ToyConfig) -> None:
+    """A root's trained policy must be the network asked for: resuming or reusing another would mix two."""
+    model = cfg.path("policy") / "model"
+    if not (model / WEIGHTS).exists():
+        return
+    trained = tuple(read_meta(model, "policy")["config"]["down_dims"])
+    if trained != cfg.down_dims:
+        dims = " ".join(map(str, trained))
+        raise ValueError(
+            f"--down-dims {' '.join(map(str, cfg.down_dims))}: the policy in '{cfg.root}' has down_dims {trained}; "
+            f"pass --down-dims {dims} or a new --root."
+        )
 
 
 def cmd_evaluate(args) -> int:
@@ -167,6 +187,20 @@ def add_commands(subparsers) -> None:
         type=positive_int,
         default=ToyConfig.n_obs_steps,
         help="the policy's observation history in env steps (default: %(default)s, the shipped policy's)",
+    )
+    p.add_argument(
+        "--down-dims",
+        type=positive_int,
+        nargs="+",
+        default=list(ToyConfig.down_dims),
+        help="the policy UNet's channel widths per level (default: %(default)s, the shipped policy's)",
+    )
+    p.add_argument(
+        "--policy-steps",
+        type=positive_int,
+        default=ToyConfig().policy.steps,
+        help="the policy's training steps (default: %(default)s, the shipped policy's budget; the learning-rate "
+        "schedule spans them)",
     )
     p.add_argument(
         "--train-episodes",
