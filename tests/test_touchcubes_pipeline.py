@@ -281,16 +281,18 @@ def test_validation_picks_the_best_scale_ties_to_the_gentler_and_flags_the_grid_
     assert edge["at_grid_edge"] == ["classifier_scale", "latent_scale"]
 
 
-def test_validation_takes_the_shortest_horizon_at_which_the_base_policy_finishes():
-    from dynaguide.experiments.touchcubes.validation import MAX_NONE, choose_horizon
+def test_validation_takes_the_shortest_horizon_at_which_the_base_policy_finishes_beyond_noise():
+    from dynaguide.experiments.touchcubes.validation import choose_horizon
 
-    def cells(nones):
-        return {f"base-T{t}": {"max_steps": t, "distribution": {"none": n}} for t, n in nones.items()}
+    def cells(nones, n=200):
+        return {f"base-T{t}": {"max_steps": t, "n_rollouts": n, "distribution": {"none": p}} for t, p in nones.items()}
 
-    assert choose_horizon(cells({80: 0.2, 120: 0.08, 160: MAX_NONE, 240: 0.02})) == 160
+    # the shipped policy's validation cells: 0.035 at 160 is under 5 % but not beyond its noise (bound 0.056)
+    assert choose_horizon(cells({80: 0.205, 120: 0.085, 160: 0.035, 240: 0.02})) == 240
+    assert choose_horizon(cells({80: 0.205, 120: 0.085, 160: 0.035, 240: 0.02}, n=2000)) == 160
     assert choose_horizon(cells({240: 0.0, 80: 0.01})) == 80
     with pytest.raises(ValueError, match="stalls in more than 5% .* at every horizon"):
-        choose_horizon(cells({80: 0.3, 160: 0.1}))
+        choose_horizon(cells({80: 0.3, 160: 0.04}))
 
 
 def test_scene_targets_pick_each_scenes_square_from_where_the_agent_starts():
