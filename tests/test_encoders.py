@@ -242,6 +242,17 @@ def test_encode_numpy_matches_forward_in_uneven_chunks(dino):
         dino.encode_numpy(images, batch_size=0)
 
 
+def test_encoding_a_dataset_or_a_history_builds_no_autograd_graph():
+    ae = build_encoder("autoencoder", image_size=32, downsample=4, base_channels=8, latent_channels=4)
+    grad_modes = []
+    ae.register_forward_pre_hook(lambda module, args: grad_modes.append(torch.is_grad_enabled()))
+    frames = np.zeros((3, 32, 32, 3), np.uint8)
+    ae.encode_numpy(frames, batch_size=2, progress=False)
+    history = ae.history_features(frames.reshape(1, 3, 32, 32, 3))
+    assert history.shape == (1, 3, 64 * 4) and history.dtype == np.float32
+    assert grad_modes == [False, False, False]
+
+
 # ------------------------------------------------------------------------------------ autoencoder
 def test_autoencoder_config_validation():
     with pytest.raises(ValueError, match="power of 2"):

@@ -104,10 +104,10 @@ class FrozenEncoder(nn.Module, abc.ABC):
 
         What a policy trained on cached features sees per frame: φ of each frame, flattened, under no_grad.
         """
-        with torch.no_grad():
-            tokens = self(images.reshape(-1, *images.shape[2:]))
+        tokens = self(images.reshape(-1, *images.shape[2:]))
         return tokens.reshape(images.shape[0], images.shape[1], -1).float().cpu().numpy()
 
+    @torch.no_grad()
     def encode_numpy(
         self,
         batch: np.ndarray | torch.Tensor,
