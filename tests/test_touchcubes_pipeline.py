@@ -65,6 +65,9 @@ def test_a_root_keeps_the_policy_network_it_trained(trained, capsys):
     code = main(["touchcubes-train", "--root", trained.root, "--down-dims", "32", "64", "128", "--steps", "policy"])
     assert code == 2
     assert "pass --down-dims 16 32 or a new --root" in capsys.readouterr().err
+    code = main(["touchcubes-train", "--root", trained.root, "--down-dims", "16", "32", "--n-obs-steps", "8"])
+    assert code == 2
+    assert "pass --n-obs-steps 2 or a new --root" in capsys.readouterr().err
     assert sorted(p.name for p in trained.path("policy").iterdir()) == before
 
 

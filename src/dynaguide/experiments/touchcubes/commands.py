@@ -40,7 +40,6 @@ def cmd_train(args) -> int:
     expert = ScriptedReacherConfig(
         max_control_points=args.expert_control_points, normal_offset=args.expert_normal_offset
     )
-    shipped = ToyConfig()
     cfg = ToyConfig(
         root=args.root,
         train_episodes=args.train_episodes,
@@ -48,14 +47,14 @@ def cmd_train(args) -> int:
         expert=expert,
         observation=args.observation,
         down_dims=tuple(args.down_dims),
-        policy=dataclasses.replace(shipped.policy, steps=args.policy_steps),
+        policy=dataclasses.replace(ToyConfig().policy, steps=args.policy_steps),
     )
     if Path(args.root).exists() and not Path(args.root).is_dir():
         raise FileExistsError(f"--root '{args.root}' is a file; pass a directory.")
     # every saved state is checked before any work, so a bad or legacy file fails in a second, not after collecting
     for name in ("policy", "classifier", "dynamics"):
         step_done(cfg, name)
-    _check_policy_network(cfg)
+    _check_trained_policy(cfg)
     from ...encoders.autoencoder import LEGACY_STATE_FILE as OLD, training_dir
 
     if (cfg.path("encoder") / OLD).exists():
@@ -76,11 +75,6 @@ def cmd_train(args) -> int:
         train_toy_policy(cfg, load_toy_encoder(cfg) if pixels else None)
     needs_policy = "classifier" in args.steps or "dynamics" in args.steps  # both learn in the policy's action space
     policy = load_policy(cfg.path("policy") / "model") if needs_policy else None
-    if policy is not None and policy.config.n_obs_steps != cfg.n_obs_steps:
-        raise ValueError(
-            f"--n-obs-steps {cfg.n_obs_steps}: the policy in '{args.root}' was trained with "
-            f"{policy.config.n_obs_steps}; pass --n-obs-steps {policy.config.n_obs_steps} or a new --root."
-        )
     if "classifier" in args.steps and not step_done(cfg, "classifier"):
         train_classifier(cfg, policy)
     if "dynamics" in args.steps:
@@ -95,18 +89,24 @@ def cmd_train(args) -> int:
     return 0
 
 
-def _check_policy_network(cfg: ToyConfig) -> None:
-    """A root's trained policy must be the network asked for: resuming or reusing another would mix two."""
+def _check_trained_policy(cfg: ToyConfig) -> None:
+    """A root's trained policy must be the one asked for (history, width): resuming, or training the classifier,
+    dynamics model or goal policies beside another, would mix two. Read from its header, before any work."""
     model = cfg.path("policy") / "model"
     if not (model / WEIGHTS).exists():
         return
-    trained = tuple(read_meta(model, "policy")["config"]["down_dims"])
-    if trained != cfg.down_dims:
-        dims = " ".join(map(str, trained))
-        raise ValueError(
-            f"--down-dims {' '.join(map(str, cfg.down_dims))}: the policy in '{cfg.root}' has down_dims {trained}; "
-            f"pass --down-dims {dims} or a new --root."
-        )
+    trained = read_meta(model, "policy")["config"]
+    for flag, field in (("--n-obs-steps", "n_obs_steps"), ("--down-dims", "down_dims")):
+        asked, had = _as_flag(getattr(cfg, field)), _as_flag(trained[field])
+        if asked != had:
+            raise ValueError(
+                f"{flag} {asked}: the policy in '{cfg.root}' was trained with {had}; pass {flag} {had} or a new --root."
+            )
+
+
+def _as_flag(value) -> str:
+    """A config value as it is typed on the command line (``[48, 96]`` -> ``"48 96"``)."""
+    return " ".join(map(str, value)) if isinstance(value, (list, tuple)) else str(value)
 
 
 def cmd_evaluate(args) -> int:
