@@ -618,6 +618,35 @@ def test_dinov2_tokens_as_the_pipelines_encoder_from_a_local_directory(tmp_path)
         main_raising(["playtable-train", "--root", str(tmp_path / "y"), "--tiny", "--dino-weights", str(weights)])
 
 
+def test_experiment_cells_run_in_worker_processes_and_resume_in_one(tiny_root, tmp_path, monkeypatch):
+    """``workers=2``: every cell rolled out in a worker, rows with the provenance a one-process run asks for."""
+    from dynaguide.experiments.playtable import paper
+
+    exp = paper.Experiment(
+        "tiny-workers",
+        "tiny",
+        [paper.Target("drawer_open", ("drawer_open",), reset_target="drawer_open")],
+        [paper.BASE, paper.DYNAGUIDE, paper.RANK],
+        [],
+    )
+    settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1}
+    models = P.PlayTableModels.load(tiny_root)
+    out = tmp_path / "exp"
+    run = lambda workers: paper.run_experiment(
+        exp, models, out, settings, rollouts=2, num_envs=2, progress=False, workers=workers
+    )
+    run(2)
+    rows = json.loads((out / "results.json").read_text())["runs"]
+    assert set(rows) == {"base-drawer_open", "dynaguide-drawer_open", "rank4-drawer_open"}
+    assert all(r["n_rollouts"] == 2 for r in rows.values())
+    import dynaguide.eval as ev
+
+    calls = []
+    monkeypatch.setattr(ev, "rollout", lambda *a, **k: calls.append(1))
+    run(1)
+    assert not calls and "| **mean** |" in (out / "results.md").read_text()
+
+
 def test_exp5_retrains_only_the_base_policy_per_level_and_resumes(tiny_root, tmp_path, monkeypatch):
     from dynaguide.data.store import EpisodeReader
     from dynaguide.experiments.playtable import exp5
@@ -625,8 +654,13 @@ def test_exp5_retrains_only_the_base_policy_per_level_and_resumes(tiny_root, tmp
     models = P.PlayTableModels.load(tiny_root)
     settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1}
     out = tmp_path / "exp5"
-    exp5.run_exp5(models, out, settings, levels=(50.0,), rollouts=2, num_envs=2, progress=False)
-    level = tiny_root / "exp5" / "switch_on-50"
+    run = lambda: exp5.run_exp5(
+        models, out, settings, (50.0,), rollouts=2, num_envs=2, progress=False, policy_steps=3, policy_down_dims=(8, 16)
+    )
+    run()
+    level = tiny_root / "exp5" / "policy3-8-16" / "switch_on-50"
+    assert P.PlayTablePipelineConfig.load(level).policy.steps == 3  # the level's own budget
+    assert not (level / "heldout.hdf5").exists()  # a level trains a policy only
     commanded = lambda path: [EpisodeReader(path).episode(i, []).commanded for i in range(len(EpisodeReader(path)))]
     main_count = commanded(tiny_root / "train.hdf5").count("switch_on")
     assert 0 < commanded(level / "train.hdf5").count("switch_on") < main_count
@@ -637,21 +671,51 @@ def test_exp5_retrains_only_the_base_policy_per_level_and_resumes(tiny_root, tmp
     rows = json.loads((out / "switch_on-50" / "results.json").read_text())["runs"]
     assert set(rows) == {"base-switch_on-50", "rank4-switch_on-50", "dynaguide-switch_on-50"}
     assert "| 50 |" in (out / "results.md").read_text() and (out / "plot.png").stat().st_size > 0
+    timed = json.loads((out / "switch_on-50" / "training.json").read_text())
+    assert timed["policy_steps"] == 3 and {"collect", "policy"} <= set(timed["seconds"])
     videos = out / "switch_on-50" / "videos"
     assert sorted(g.name for g in videos.glob("*.gif")) == ["dynaguide-switch_on-50.gif"]
     assert "videos/dynaguide-switch_on-50.gif" in (out / "results.md").read_text()
     # a finished row without its GIF (e.g. computed before videos were asked for) gets one; its numbers stay
     before = (out / "switch_on-50" / "results.json").read_bytes()
     (videos / "dynaguide-switch_on-50.gif").unlink()
-    exp5.run_exp5(models, out, settings, levels=(50.0,), rollouts=2, num_envs=2, progress=False)
+    run()
     assert (videos / "dynaguide-switch_on-50.gif").stat().st_size > 0
     assert (out / "switch_on-50" / "results.json").read_bytes() == before
     import dynaguide.eval as ev
 
     calls = []
     monkeypatch.setattr(ev, "rollout", lambda *a, **k: calls.append(1))
-    exp5.run_exp5(models, out, settings, levels=(50.0,), rollouts=2, num_envs=2, progress=False)
+    run()
     assert not calls  # trained and evaluated: nothing again
+
+
+def test_exp5_runs_levels_in_worker_processes_each_with_its_own_policy(tiny_root, tmp_path):
+    from dynaguide.experiments.playtable import exp5
+
+    models = P.PlayTableModels.load(tiny_root)
+    settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1}
+    out = tmp_path / "exp5"
+    exp5.run_exp5(
+        models,
+        out,
+        settings,
+        (50.0, 100.0),
+        rollouts=2,
+        num_envs=2,
+        progress=False,
+        policy_steps=2,
+        policy_down_dims=(8, 16),
+        workers=2,
+    )
+    for p in ("50", "100"):
+        rows = json.loads((out / f"switch_on-{p}" / "results.json").read_text())["runs"]
+        assert set(rows) == {f"{c}-switch_on-{p}" for c in exp5.COLUMNS}
+        assert (tiny_root / "exp5" / "policy2-8-16" / f"switch_on-{p}" / "log.txt").exists()
+    table = (out / "results.md").read_text()
+    assert "| 50 |" in table and "| 100 |" in table
+    with pytest.raises(ValueError, match="policy_steps"):
+        exp5.run_exp5(models, out, settings, (50.0,), policy_steps=0)
 
 
 def test_distill_records_steered_rollouts_and_fine_tunes_on_the_stacks_features(tiny_root, tmp_path):

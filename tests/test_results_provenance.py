@@ -25,6 +25,27 @@ def test_has_compares_provenance(tmp_path):
     assert reread.has("old") and not reread.has("old", a)
 
 
+def _put_rows(path, prefix, n):
+    results = ResultsFile(path)
+    for i in range(n):
+        results.put(f"{prefix}{i}", make_row("base", "none", [["blue"]], ["blue"]))
+
+
+def test_rows_put_by_processes_at_once_are_all_kept(tmp_path):
+    """Evaluation workers write one results file: each put re-reads it under a lock, so none is lost."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    procs = [ctx.Process(target=_put_rows, args=(tmp_path / "results.json", p, 40)) for p in "ab"]
+    for proc in procs:
+        proc.start()
+    for proc in procs:
+        proc.join()
+    assert all(proc.exitcode == 0 for proc in procs)
+    assert set(ResultsFile(tmp_path / "results.json").rows) == {f"{p}{i}" for p in "ab" for i in range(40)}
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["results.json"]  # no lock file, no temporaries
+
+
 @pytest.fixture(scope="module")
 def models():
     torch.set_num_threads(1)

@@ -27,6 +27,7 @@ Typical loop::
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import os
@@ -38,6 +39,11 @@ import numpy as np
 from dynaguide.atomic import atomic_write_json, remove_stale_temps
 
 from .stats import summarize
+
+try:
+    import fcntl
+except ImportError:  # Windows: no flock; one writer per results file there
+    fcntl = None
 
 FORMAT = "dynaguide-results/1"
 REQUIRED = ("method", "target", "n_rollouts", "distribution", "stderr")
@@ -148,11 +154,11 @@ class ResultsFile:
             raise ValueError(f"run names must be non-empty strings, got {run!r}.")
         row = _jsonable(dict(row))
         validate_row(row, run)
-        # Re-read first so rows that another process added meanwhile are kept.
-        runs = self._read()
-        remove_stale_temps(self.path.parent, [self.path.name])  # a killed writer's half-written copy
-        runs[run] = row
-        atomic_write_json(self.path, {"format": FORMAT, "runs": runs})
+        with _directory_lock(self.path.parent):  # another process's put cannot land between read and write
+            runs = self._read()  # re-read, so rows that another process added meanwhile are kept
+            remove_stale_temps(self.path.parent, [self.path.name])  # a killed writer's half-written copy
+            runs[run] = row
+            atomic_write_json(self.path, {"format": FORMAT, "runs": runs})
         self._runs = runs
 
     @property
@@ -165,6 +171,19 @@ class ResultsFile:
 
     def __iter__(self) -> Iterator[str]:
         return iter(list(self._runs))
+
+
+@contextlib.contextmanager
+def _directory_lock(directory: Path) -> Iterator[None]:
+    """An exclusive advisory lock on ``directory`` itself (POSIX flock; no lock file is left behind)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    fd = os.open(directory, os.O_RDONLY)
+    try:
+        if fcntl is not None:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
 
 
 def validate_row(row: Mapping[str, Any], run: str = "?") -> None:

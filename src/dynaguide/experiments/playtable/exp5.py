@@ -1,18 +1,21 @@
 """Exp 5, an under-represented behaviour: base policies retrained with one behaviour kept at p % of the data.
 
-    dynaguide experiment exp5 --root runs/playtable [--levels 1 2 5 10 20] [--rollouts 100]
+    dynaguide experiment exp5 --root runs/playtable [--levels 1 2 5 10 20 100] [--rollouts 100] [--workers 2]
 
-For each level p a root ``<root>/exp5/<behaviour>-<p>/`` holds that level's play data (the main
-collection's schedule with the behaviour in p % of the rounds, ``collect.behaviour_schedule``) and a
-base policy trained on it with the main pipeline's settings. Only the base policy is deprived, as in
-the paper: the frozen encoder (copied into the level's root, so its features are the same φ), the
-dynamics model and the goal sets are the main root's. Each level is evaluated — base, sampling and
-ranking (N = 4), DynaGuide at its validated s, σ, M — on the evaluation resets where the behaviour is
-possible, into ``<out>/<behaviour>-<p>/results.json`` (one results file per level, so levels can run
-in separate processes); ``<out>/results.md`` and ``plot.png`` put success against p.
+For each level p a root ``<root>/exp5/policy<steps>-<widths>/<behaviour>-<p>/`` holds that level's training
+data (the main collection's schedule with the behaviour in p % of the rounds,
+``collect.behaviour_schedule``; no held-out split, which the level does not use) and a base policy
+trained on it with the main pipeline's settings but its own budget (``POLICY_STEPS``, ``POLICY_DOWN_DIMS``). Only the base
+policy is deprived, as in the paper: the frozen encoder (copied into the level's root, so its features
+are the same φ), the dynamics model and the goal sets are the main root's. Each level is evaluated —
+base, sampling and ranking (N = 4), DynaGuide at its validated s, σ, M — on the evaluation resets where
+the behaviour is possible, into ``<out>/<behaviour>-<p>/results.json`` (one results file per level, so
+levels run in separate worker processes); ``<out>/results.md`` and ``plot.png`` put success against p.
+Level 100 is the same recipe on all the data: the reference the deprived levels are read against.
 
-Cost per level on the 2-core CPU: the policy stage is the main pipeline's (about 45 min alone), the
-rest a few minutes; run levels in two processes (``--levels 1 5 20`` beside ``--levels 2 10``).
+Cost on the 2-core CPU: the main pipeline's 8000-step policy takes 45 min or more per level, which puts
+the five levels past 4 h; at ``POLICY_STEPS`` and two workers the six levels fit 2 h (docs/results.md,
+"Exp 5"). Each level's stage times go to ``<out>/<behaviour>-<p>/training.json``.
 """
 
 from __future__ import annotations
@@ -24,8 +27,13 @@ from pathlib import Path
 
 from .runs import EVALUATION_SEEDS, PlayTableRun
 
-LEVELS = (1.0, 2.0, 5.0, 10.0, 20.0)  # % of the behaviour's share kept (the paper also has 40, 60, 80)
+LEVELS = (1.0, 2.0, 5.0, 10.0, 20.0, 100.0)  # % of the behaviour's share kept (the paper also has 40, 60, 80)
 BEHAVIOUR = "switch_on"
+# Each level's base policy budget, chosen for time alone before any level was evaluated: on this 2-core
+# CPU (AVX2) with two workers, a step of the main policy (64, 128, 256) costs 0.95 s and of this one 0.38 s,
+# so 3000 steps (19 min) leave the six levels inside 2 h with their data and evaluations.
+POLICY_STEPS = 3000
+POLICY_DOWN_DIMS = (32, 64, 128)
 COLUMNS = ("base", "rank4", "dynaguide")
 VIDEO_COLUMNS = ("dynaguide",)  # each level's GIF: what steering makes of the deprived policy (≈ 1.2 MB each)
 
@@ -34,19 +42,42 @@ def level_name(behaviour: str, percent: float) -> str:
     return f"{behaviour}-{percent:g}"
 
 
-def train_level(models, behaviour: str, percent: float, progress: bool = True) -> Path:
-    """The level's root: its data and base policy (resumable); the main root's encoder copied in."""
-    from .pipeline import run_pipeline
+def level_config(main, behaviour: str, percent: float, policy_steps: int = POLICY_STEPS, down_dims=POLICY_DOWN_DIMS):
+    """The level's pipeline settings: the main ones, its data deprived, its own policy budget and root."""
+    budget = "policy" + "-".join(str(d) for d in (policy_steps, *down_dims))
+    return dataclasses.replace(
+        main,
+        root=str(Path(main.root) / "exp5" / budget / level_name(behaviour, percent)),
+        underrepresent={behaviour: float(percent)},
+        policy_down_dims=tuple(int(d) for d in down_dims),
+        policy=dataclasses.replace(main.policy, steps=int(policy_steps)),
+    )
 
-    main = models.config
-    root = Path(main.root) / "exp5" / level_name(behaviour, percent)
-    cfg = dataclasses.replace(main, root=str(root), underrepresent={behaviour: float(percent)})
+
+def train_level(
+    models, behaviour: str, percent: float, policy_steps: int = POLICY_STEPS, down_dims=POLICY_DOWN_DIMS,
+    progress: bool = True,
+) -> tuple[Path, dict[str, float]]:  # fmt: skip
+    """The level's root: its data and base policy (resumable); the main root's encoder copied in.
+    Returns the root and the seconds of each stage run now."""
+    import time
+
+    from .pipeline import collect, run_pipeline
+
+    cfg = level_config(models.config, behaviour, percent, policy_steps, down_dims)
+    root = Path(cfg.root)
     if cfg.differs_from_saved():
         raise ValueError(f"{root} was built with other settings (pipeline.json); move it away or pass another --root.")
     if not (root / "encoder" / "config.json").exists():
-        shutil.copytree(Path(main.root) / "encoder", root / "encoder", ignore=shutil.ignore_patterns("*.train"))
-    run_pipeline(cfg, progress=progress, stages=("collect", "features", "policy"))
-    return root
+        shutil.copytree(
+            Path(models.config.root) / "encoder", root / "encoder", ignore=shutil.ignore_patterns("*.train")
+        )
+    cfg.save()
+    t0 = time.time()
+    collect(cfg, progress, heldout=False)
+    seconds = {"collect": time.time() - t0} if time.time() - t0 > 1 else {}
+    seconds.update(run_pipeline(cfg, progress=progress, stages=("features", "policy")))
+    return root, seconds
 
 
 def level_models(models, root: Path):
@@ -79,29 +110,88 @@ def run_exp5(
     command: str = "",
     progress: bool = True,
     compact: bool = False,
+    policy_steps: int = POLICY_STEPS,
+    policy_down_dims: tuple[int, ...] = POLICY_DOWN_DIMS,
+    workers: int = 1,
 ) -> Path:
-    """Train (resumable) and evaluate every level; the report covers every level finished under ``out``."""
-    from .runs import evaluate
+    """Train (resumable) and evaluate every level; the report covers every level finished under ``out``.
 
+    ``workers`` > 1 runs levels in that many one-thread processes (each reloads the stack from
+    ``models.config.root`` and logs its progress bars to ``log.txt`` in the level's root)."""
     out = Path(out)
     for percent in levels:
         if not 0 < percent <= 100:
             raise ValueError(f"levels are percentages in (0, 100], got {percent!r}.")
-        root = train_level(models, behaviour, percent, progress)
-        evaluate(
-            level_models(models, root),
-            level_runs(settings, behaviour, percent),
-            out / level_name(behaviour, percent),
-            rollouts,
-            EVALUATION_SEEDS,
-            num_envs,
-            video_runs={f"{c}-{level_name(behaviour, percent)}" for c in VIDEO_COLUMNS},
-            command=command,
-            progress=progress,
-            compact=compact,
-        )
+    if policy_steps < 1:
+        raise ValueError(f"policy_steps must be >= 1, got {policy_steps!r}.")
+    if not policy_down_dims or min(policy_down_dims) < 1:
+        raise ValueError(f"policy_down_dims must be positive widths, got {policy_down_dims!r}.")
+    job = dict(
+        settings=settings, behaviour=behaviour, rollouts=rollouts, num_envs=num_envs, command=command,
+        compact=compact, policy_steps=policy_steps, policy_down_dims=tuple(policy_down_dims),
+    )  # fmt: skip
+    if workers <= 1:
+        for percent in levels:
+            run_level(models, out, percent, progress=progress, **job)
+    else:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        from tqdm.auto import tqdm
+
+        ctx = multiprocessing.get_context("spawn")  # MuJoCo and torch state are not fork-safe
+        with ProcessPoolExecutor(min(workers, len(levels)), mp_context=ctx) as pool:
+            futures = [pool.submit(_level_worker, str(models.config.root), out, percent, job) for percent in levels]
+            for future in tqdm(futures, desc="exp5 levels", disable=not progress):
+                future.result()
     write_report(out, behaviour, settings)
     return out / "results.md"
+
+
+def run_level(models, out: Path, percent: float, *, settings, behaviour, rollouts, num_envs, command, compact,
+              policy_steps, policy_down_dims, progress=True) -> None:  # fmt: skip
+    """One level: train its base policy (resumable), record the stage times, evaluate its three cells."""
+    from ...atomic import atomic_write_bytes
+    from .runs import evaluate
+
+    root, seconds = train_level(models, behaviour, percent, policy_steps, policy_down_dims, progress)
+    level_out = Path(out) / level_name(behaviour, percent)
+    level_out.mkdir(parents=True, exist_ok=True)
+    record = level_out / "training.json"
+    earlier = json.loads(record.read_text())["seconds"] if record.exists() else {}
+    if seconds.keys() - {"features"} or not record.exists():  # a resumed stage adds to its earlier time
+        merged = {k: earlier.get(k, 0.0) + seconds.get(k, 0.0) for k in {*earlier, *seconds}}
+        budget = {"policy_steps": policy_steps, "policy_down_dims": list(policy_down_dims)}
+        text = json.dumps({**budget, "seconds": merged, "command": command}, indent=1)
+        atomic_write_bytes(record, (text + "\n").encode())
+    evaluate(
+        level_models(models, root),
+        level_runs(settings, behaviour, percent),
+        level_out,
+        rollouts,
+        EVALUATION_SEEDS,
+        num_envs,
+        video_runs={f"{c}-{level_name(behaviour, percent)}" for c in VIDEO_COLUMNS},
+        command=command,
+        progress=progress,
+        compact=compact,
+    )
+
+
+def _level_worker(root: str, out: Path, percent: float, job: dict) -> None:
+    """A worker process: one torch thread, the stack reloaded, its progress bars in the level's log."""
+    import contextlib
+
+    from ...threads import set_threads
+    from .pipeline import PlayTableModels
+
+    set_threads(1)
+    models = PlayTableModels.load(root)
+    cfg = level_config(models.config, job["behaviour"], percent, job["policy_steps"], job["policy_down_dims"])
+    log = Path(cfg.root) / "log.txt"
+    log.parent.mkdir(parents=True, exist_ok=True)
+    with open(log, "a") as f, contextlib.redirect_stderr(f), contextlib.redirect_stdout(f):
+        run_level(models, out, percent, progress=True, **job)
 
 
 def write_report(out: Path, behaviour: str, settings: dict) -> None:

@@ -291,6 +291,7 @@ def validate(
     progress: bool = True,
     reuse: list[Path] = (),
     compact: bool = False,
+    workers: int = 1,
 ) -> dict:
     """Grid of each tuned column on the validation targets and resets; returns settings + the choices."""
     from ...atomic import atomic_write_json
@@ -321,6 +322,7 @@ def validate(
             progress=progress,
             reuse=list(reuse),
             compact=compact,
+            workers=workers,
         )
         rows = ResultsFile(out / "validation" / "results.json").rows
         mean = {
@@ -356,11 +358,13 @@ def run_experiment(
     columns: list[str] | None = None,
     targets: list[str] | None = None,
     compact: bool = False,
+    workers: int = 1,
 ) -> Path:
     """Validation, evaluation and report of ``exp`` under ``out``; resumable at every cell.
 
     ``columns`` / ``targets``: only these method columns / targets now (the report shows every finished
-    cell; run again for the rest). ``compact``: plan only for running envs (``runs.evaluate``).
+    cell; run again for the rest). ``compact``: plan only for running envs; ``workers``: cells in that
+    many one-thread processes (both ``runs.evaluate``).
     """
     from .runs import evaluate
 
@@ -381,6 +385,7 @@ def run_experiment(
         progress,
         reuse,
         compact,
+        workers,
     )
     if targets is not None:
         unknown = sorted(set(targets) - {t.name for t in exp.targets})
@@ -400,6 +405,7 @@ def run_experiment(
         progress=progress,
         reuse=list(reuse),
         compact=compact,
+        workers=workers,
     )
     write_report(exp, out, chosen)
     return out / "results.json"
@@ -575,19 +581,25 @@ def cmd_experiment(args) -> int:
     command = "dynaguide " + " ".join(sys.argv[1:])
     if args.name == "exp5" and args.dynamics != "dynamics":
         raise ValueError("--dynamics applies to exp1-exp4 and the ablations; exp5 steers with the main model.")
+    if args.name != "exp5" and (args.policy_steps or args.policy_down_dims or args.levels):
+        raise ValueError(
+            "--levels, --policy-steps and --policy-down-dims apply to exp5 only (it retrains a base policy per level)."
+        )
     if args.name == "exp5":  # its own loop: a base policy per level, then the same cells at each
-        from .exp5 import run_exp5
+        from .exp5 import LEVELS, POLICY_DOWN_DIMS, POLICY_STEPS, run_exp5
 
-        levels = tuple(args.levels) if args.levels else None
         run_exp5(
             models,
             out,
             settings,
-            *(() if levels is None else (levels,)),
+            tuple(args.levels) if args.levels else LEVELS,
             rollouts=args.rollouts,
             num_envs=args.num_envs,
             command=command,
             compact=args.compact,
+            policy_steps=args.policy_steps or POLICY_STEPS,
+            policy_down_dims=tuple(args.policy_down_dims or POLICY_DOWN_DIMS),
+            workers=args.workers,
         )
         print((out / "results.md").read_text())
         return 0
@@ -610,6 +622,7 @@ def cmd_experiment(args) -> int:
         columns=args.columns,
         targets=args.targets,
         compact=args.compact,
+        workers=args.workers,
     )
     print((out / "results.md").read_text())
     return 0
@@ -663,7 +676,26 @@ def add_commands(subparsers) -> None:
         nargs="*",
         type=float,
         default=None,
-        help="exp5: the %% of switch_on's data kept, one base policy each (default: 1 2 5 10 20)",
+        help="exp5: the %% of switch_on's data kept, one base policy each (default: 1 2 5 10 20 100)",
+    )
+    p.add_argument(
+        "--policy-steps",
+        type=positive_int,
+        default=None,
+        help="exp5: optimiser steps of each level's base policy (default: exp5.POLICY_STEPS; the main pipeline's is 8000)",
+    )
+    p.add_argument(
+        "--policy-down-dims",
+        nargs="+",
+        type=positive_int,
+        default=None,
+        help="exp5: the UNet widths of each level's base policy (default: exp5.POLICY_DOWN_DIMS; the main one is 64 128 256)",
+    )
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        default=1,
+        help="one-thread processes at once: cells (exp5: levels, each trained and evaluated) — 2 on a 2-core CPU",
     )
     p.add_argument("--threads", type=threads, default=0)
     p.add_argument("--resume", action="store_true", help="keep finished cells already in --out")

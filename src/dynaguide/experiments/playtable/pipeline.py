@@ -47,14 +47,15 @@ def env_config(cfg: PlayTablePipelineConfig, **overrides: Any) -> PlayTableConfi
     return PlayTableConfig(image_size=cfg.image_size, **{"max_steps": cfg.max_steps, **overrides})
 
 
-def collect(cfg: PlayTablePipelineConfig, progress: bool = True) -> None:
-    """Scripted episodes for training (``cfg.seed``) and held out (goal sets, diagnostics)."""
+def collect(cfg: PlayTablePipelineConfig, progress: bool = True, heldout: bool = True) -> None:
+    """Scripted episodes for training (``cfg.seed``) and, unless ``heldout=False``, held out (goal sets,
+    diagnostics; a root that only trains a policy, like Exp 5's levels, needs none)."""
     from ...envs.playtable.collect import collect_episodes
 
-    for name, n, seed, under in (
-        ("train.hdf5", cfg.train_episodes, cfg.seed, cfg.underrepresent),
-        ("heldout.hdf5", cfg.heldout_episodes, cfg.seed + HELDOUT_SEED_OFFSET, {}),
-    ):
+    splits = [("train.hdf5", cfg.train_episodes, cfg.seed, cfg.underrepresent)]
+    if heldout:
+        splits.append(("heldout.hdf5", cfg.heldout_episodes, cfg.seed + HELDOUT_SEED_OFFSET, {}))
+    for name, n, seed, under in splits:
         path = cfg.path(name)
         if path.exists() and len(EpisodeReader(path)) >= n:
             continue

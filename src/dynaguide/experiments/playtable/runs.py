@@ -278,6 +278,40 @@ def _unnamed(provenance: dict | None) -> str | None:
     return json.dumps(p, sort_keys=True)
 
 
+def _evaluate_in_workers(models: PlayTableModels, runs: list[PlayTableRun], job: dict, workers: int, progress: bool):
+    """Each run ``evaluate``d alone in a pool of one-thread processes (spawned: MuJoCo and torch are not fork-safe)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    from tqdm.auto import tqdm
+
+    expected = {m: models.fingerprints(m) for m in ("base",)}
+    ctx = multiprocessing.get_context("spawn")
+    init = (str(models.config.root), expected)
+    with ProcessPoolExecutor(min(workers, len(runs)), mp_context=ctx, initializer=_worker_init, initargs=init) as pool:
+        futures = [pool.submit(_worker_evaluate, run, job) for run in runs]
+        for future in tqdm(as_completed(futures), total=len(futures), desc="runs", disable=not progress):
+            future.result()
+
+
+_WORKER_MODELS: PlayTableModels | None = None  # a worker process's stack, loaded once by _worker_init
+
+
+def _worker_init(root: str, expected: dict) -> None:
+    global _WORKER_MODELS
+    from ...threads import set_threads
+
+    set_threads(1)
+    _WORKER_MODELS = PlayTableModels.load(root)
+    found = {m: _WORKER_MODELS.fingerprints(m) for m in expected}
+    if found != expected:
+        raise ValueError(f"the stack at {root} is not the one being evaluated (other weights); pass workers=1.")
+
+
+def _worker_evaluate(run: PlayTableRun, job: dict) -> None:
+    evaluate(_WORKER_MODELS, [run], progress=False, **job)
+
+
 def _video_only(models: PlayTableModels, run: PlayTableRun, seeds: list[int], gif: Path, progress: bool) -> None:
     """The GIF of a run whose row was computed without one: its first resets rolled out again, the row untouched.
 
@@ -311,6 +345,7 @@ def evaluate(
     progress: bool = True,
     reuse: list[Path] = (),
     compact: bool = False,
+    workers: int = 1,
 ) -> Path:
     """Roll out every run on resets ``seed_base + i``; resumable per run; writes table, plot, GIFs.
 
@@ -318,14 +353,23 @@ def evaluate(
     are when their provenance (settings but the run's name, resets, models) equals this request's.
     ``compact``: the policy plans only for the envs still running (``rollout(compact=True)``); the
     rows say so in their provenance, and a row computed on full batches also serves such a request.
+    ``workers`` > 1: runs are rolled out in that many one-thread processes, each with the stack
+    reloaded from ``models.config.root`` (which must hold exactly ``models``); the rows are the same
+    computation, written to the one results file under a lock.
     """
     from ...envs.playtable.vec_env import PlayTableVecEnv
     from ...eval import ResultsFile, bar_plot, make_row, markdown_table, rollout, save_rollout_gif
 
     out_dir = Path(out_dir)
+    runs = list({r.name: r for r in runs}.values())
+    job = dict(
+        out_dir=out_dir, n_rollouts=n_rollouts, seed_base=seed_base, num_envs=num_envs, video_runs=video_runs,
+        video_rollouts=video_rollouts, command=command, reuse=list(reuse), compact=compact,
+    )  # fmt: skip
+    if workers > 1 and len(runs) > 1:
+        _evaluate_in_workers(models, runs, job, workers, progress)  # then the pass below finds every row done
     results = ResultsFile(out_dir / "results.json")
     seeds = [seed_base + i for i in range(n_rollouts)]
-    runs = list({r.name: r for r in runs}.values())
     earlier = [row for path in reuse for row in ResultsFile(path).rows.values()]
     env = PlayTableVecEnv(min(num_envs, n_rollouts), env_config(models.config))
     try:
