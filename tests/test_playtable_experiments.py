@@ -49,3 +49,12 @@ def test_an_experiment_steered_by_another_dynamics_model_changes_only_the_column
         settings = {"scale": 32.0, "sigma": 1.0, "repeats": 4, "itps": 1.0}
         recorded = narrow.run(after, target, settings).settings()
         assert recorded.get("dynamics") == ("dynamics_narrow" if uses else None)  # rows cannot be mistaken
+
+
+def test_exp5_only_options_are_refused_elsewhere_before_any_work(tmp_path):
+    from dynaguide.cli import main
+
+    out = tmp_path / "out"
+    for extra in (["--policy-steps", "100"], ["--policy-down-dims", "8", "16"], ["--levels", "1"]):
+        assert main(["experiment", "exp1", "--root", str(tmp_path / "none"), "--out", str(out), *extra]) != 0
+    assert not out.exists()  # refused before the out dir or the stack is touched

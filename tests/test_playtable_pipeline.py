@@ -645,6 +645,18 @@ def test_experiment_cells_run_in_worker_processes_and_resume_in_one(tiny_root, t
     monkeypatch.setattr(ev, "rollout", lambda *a, **k: calls.append(1))
     run(1)
     assert not calls and "| **mean** |" in (out / "results.md").read_text()
+    # a stack other than the root's (here: other policy weights) is refused in the worker, and the error surfaces
+    import dataclasses
+    import copy
+
+    other = copy.deepcopy(models.policy)
+    with torch.no_grad():
+        next(other.parameters()).add_(1.0)
+    changed = dataclasses.replace(models, policy=other)
+    with pytest.raises(ValueError, match="not the one being evaluated"):
+        paper.run_experiment(
+            exp, changed, tmp_path / "other", settings, rollouts=2, num_envs=2, progress=False, workers=2
+        )
 
 
 def test_exp5_retrains_only_the_base_policy_per_level_and_resumes(tiny_root, tmp_path, monkeypatch):
@@ -716,6 +728,8 @@ def test_exp5_runs_levels_in_worker_processes_each_with_its_own_policy(tiny_root
     assert "| 50 |" in table and "| 100 |" in table
     with pytest.raises(ValueError, match="policy_steps"):
         exp5.run_exp5(models, out, settings, (50.0,), policy_steps=0)
+    with pytest.raises(ValueError, match="another budget"):  # never a table mixing two budgets' policies
+        exp5.run_exp5(models, out, settings, (50.0,), policy_steps=3, policy_down_dims=(8, 16))
 
 
 def test_distill_records_steered_rollouts_and_fine_tunes_on_the_stacks_features(tiny_root, tmp_path):

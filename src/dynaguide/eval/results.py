@@ -42,7 +42,7 @@ from .stats import summarize
 
 try:
     import fcntl
-except ImportError:  # Windows: no flock; one writer per results file there
+except ImportError:  # Windows: no flock (see _directory_lock)
     fcntl = None
 
 FORMAT = "dynaguide-results/1"
@@ -175,12 +175,19 @@ class ResultsFile:
 
 @contextlib.contextmanager
 def _directory_lock(directory: Path) -> Iterator[None]:
-    """An exclusive advisory lock on ``directory`` itself (POSIX flock; no lock file is left behind)."""
+    """An exclusive advisory lock on ``directory`` itself (POSIX flock; no lock file is left behind).
+    Where flock is missing (Windows) or refused (some network file systems) it locks nothing: one
+    writer per results file there."""
     directory.mkdir(parents=True, exist_ok=True)
+    if fcntl is None:
+        yield
+        return
     fd = os.open(directory, os.O_RDONLY)
     try:
-        if fcntl is not None:
+        try:
             fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError:
+            pass
         yield
     finally:
         os.close(fd)  # closing releases the lock

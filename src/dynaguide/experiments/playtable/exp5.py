@@ -13,9 +13,10 @@ the behaviour is possible, into ``<out>/<behaviour>-<p>/results.json`` (one resu
 levels run in separate worker processes); ``<out>/results.md`` and ``plot.png`` put success against p.
 Level 100 is the same recipe on all the data: the reference the deprived levels are read against.
 
-Cost on the 2-core CPU: the main pipeline's 8000-step policy takes 45 min or more per level, which puts
-the five levels past 4 h; at ``POLICY_STEPS`` and two workers the six levels fit 2 h (docs/results.md,
-"Exp 5"). Each level's stage times go to ``<out>/<behaviour>-<p>/training.json``.
+Cost on the 2-core CPU: the main pipeline's 8000-step policy takes 45 min to 2 h per level (by host),
+which put the five levels past 4 h; ``POLICY_STEPS`` and ``POLICY_DOWN_DIMS`` are sized so that the six
+levels fit 2 h in two workers. Each level's stage times go to ``<out>/<behaviour>-<p>/training.json``,
+which also records the budget: an ``out`` refuses levels of another budget.
 """
 
 from __future__ import annotations
@@ -59,10 +60,11 @@ def train_level(
     progress: bool = True,
 ) -> tuple[Path, dict[str, float]]:  # fmt: skip
     """The level's root: its data and base policy (resumable); the main root's encoder copied in.
-    Returns the root and the seconds of each stage run now."""
+    Returns the root and the seconds of each stage that had work to do now (a cached stage is not timed)."""
     import time
 
-    from .pipeline import collect, run_pipeline
+    from ...data.store import EpisodeReader
+    from .pipeline import collect, run_pipeline, stage_done
 
     cfg = level_config(models.config, behaviour, percent, policy_steps, down_dims)
     root = Path(cfg.root)
@@ -73,11 +75,17 @@ def train_level(
             Path(models.config.root) / "encoder", root / "encoder", ignore=shutil.ignore_patterns("*.train")
         )
     cfg.save()
+    data = cfg.path("train.hdf5")
+    todo = {
+        "collect": not (data.exists() and len(EpisodeReader(data)) >= cfg.train_episodes),
+        "features": not (cfg.path("features") / "train.safetensors").exists(),
+        "policy": not stage_done(cfg, "policy"),
+    }
     t0 = time.time()
     collect(cfg, progress, heldout=False)
-    seconds = {"collect": time.time() - t0} if time.time() - t0 > 1 else {}
+    seconds = {"collect": time.time() - t0}
     seconds.update(run_pipeline(cfg, progress=progress, stages=("features", "policy")))
-    return root, seconds
+    return root, {k: v for k, v in seconds.items() if todo[k]}
 
 
 def level_models(models, root: Path):
@@ -122,6 +130,7 @@ def run_exp5(
     for percent in levels:
         if not 0 < percent <= 100:
             raise ValueError(f"levels are percentages in (0, 100], got {percent!r}.")
+    levels = tuple({level_name(behaviour, p): float(p) for p in levels}.values())  # 5 and 5.0: one level, one root
     if policy_steps < 1:
         raise ValueError(f"policy_steps must be >= 1, got {policy_steps!r}.")
     if not policy_down_dims or min(policy_down_dims) < 1:
@@ -130,22 +139,39 @@ def run_exp5(
         settings=settings, behaviour=behaviour, rollouts=rollouts, num_envs=num_envs, command=command,
         compact=compact, policy_steps=policy_steps, policy_down_dims=tuple(policy_down_dims),
     )  # fmt: skip
-    if workers <= 1:
-        for percent in levels:
-            run_level(models, out, percent, progress=progress, **job)
-    else:
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
+    for percent in levels:
+        check_level_out(out, behaviour, percent, policy_steps, policy_down_dims)
+    try:
+        if workers <= 1:
+            for percent in levels:
+                run_level(models, out, percent, progress=progress, **job)
+        else:
+            from .workers import run_in_workers
 
-        from tqdm.auto import tqdm
-
-        ctx = multiprocessing.get_context("spawn")  # MuJoCo and torch state are not fork-safe
-        with ProcessPoolExecutor(min(workers, len(levels)), mp_context=ctx) as pool:
-            futures = [pool.submit(_level_worker, str(models.config.root), out, percent, job) for percent in levels]
-            for future in tqdm(futures, desc="exp5 levels", disable=not progress):
-                future.result()
-    write_report(out, behaviour, settings)
+            tasks = [(_level_worker, level_runs(settings, behaviour, p), (out, p, job)) for p in levels]
+            run_in_workers(models, tasks, workers, progress, desc="exp5 levels")
+    finally:  # the levels finished so far are reported even when one fails or is interrupted
+        write_report(out, behaviour, settings)
     return out / "results.md"
+
+
+def check_level_out(out: Path, behaviour: str, percent: float, policy_steps: int, down_dims) -> None:
+    """Refuse to put a level's rows beside rows of a base policy trained with another budget."""
+    level_out = Path(out) / level_name(behaviour, percent)
+    record = level_out / "training.json"
+    budget = {"policy_steps": int(policy_steps), "policy_down_dims": [int(d) for d in down_dims]}
+    if record.exists():
+        saved = json.loads(record.read_text())
+        found = {k: saved.get(k) for k in budget}
+    elif (level_out / "results.json").exists():
+        found = "not recorded"
+    else:
+        return
+    if found != budget:
+        raise ValueError(
+            f"{level_out} holds a level whose base policy had another budget ({found}; asked: {budget}); "
+            "pass another --out, or that budget (--policy-steps, --policy-down-dims)."
+        )
 
 
 def run_level(models, out: Path, percent: float, *, settings, behaviour, rollouts, num_envs, command, compact,
@@ -154,12 +180,14 @@ def run_level(models, out: Path, percent: float, *, settings, behaviour, rollout
     from ...atomic import atomic_write_bytes
     from .runs import evaluate
 
+    check_level_out(out, behaviour, percent, policy_steps, policy_down_dims)
     root, seconds = train_level(models, behaviour, percent, policy_steps, policy_down_dims, progress)
     level_out = Path(out) / level_name(behaviour, percent)
     level_out.mkdir(parents=True, exist_ok=True)
     record = level_out / "training.json"
     earlier = json.loads(record.read_text())["seconds"] if record.exists() else {}
-    if seconds.keys() - {"features"} or not record.exists():  # a resumed stage adds to its earlier time
+    if seconds or not record.exists():
+        # the calls that finished work: a stage killed and resumed counts only its resumed part
         merged = {k: earlier.get(k, 0.0) + seconds.get(k, 0.0) for k in {*earlier, *seconds}}
         budget = {"policy_steps": policy_steps, "policy_down_dims": list(policy_down_dims)}
         text = json.dumps({**budget, "seconds": merged, "command": command}, indent=1)
@@ -178,15 +206,10 @@ def run_level(models, out: Path, percent: float, *, settings, behaviour, rollout
     )
 
 
-def _level_worker(root: str, out: Path, percent: float, job: dict) -> None:
-    """A worker process: one torch thread, the stack reloaded, its progress bars in the level's log."""
+def _level_worker(models, out: Path, percent: float, job: dict) -> None:
+    """One level in a worker process (``workers.run_in_workers``), its progress bars in the level's log."""
     import contextlib
 
-    from ...threads import set_threads
-    from .pipeline import PlayTableModels
-
-    set_threads(1)
-    models = PlayTableModels.load(root)
     cfg = level_config(models.config, job["behaviour"], percent, job["policy_steps"], job["policy_down_dims"])
     log = Path(cfg.root) / "log.txt"
     log.parent.mkdir(parents=True, exist_ok=True)

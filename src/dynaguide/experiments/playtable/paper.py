@@ -573,18 +573,18 @@ def cmd_experiment(args) -> int:
     from .commands import SHIPPED, read_settings
     from .pipeline import PlayTableModels
 
-    set_threads(args.threads)
-    out = Path(args.out or f"results/playtable/{args.name}")
-    check_out_dir(out, resume=args.resume, overwrite=args.overwrite)
-    settings = read_settings(Path(args.settings or SHIPPED / "settings.json"))
-    models = PlayTableModels.load(args.root)
-    command = "dynaguide " + " ".join(sys.argv[1:])
     if args.name == "exp5" and args.dynamics != "dynamics":
         raise ValueError("--dynamics applies to exp1-exp4 and the ablations; exp5 steers with the main model.")
     if args.name != "exp5" and (args.policy_steps or args.policy_down_dims or args.levels):
         raise ValueError(
             "--levels, --policy-steps and --policy-down-dims apply to exp5 only (it retrains a base policy per level)."
         )
+    set_threads(args.threads)
+    out = Path(args.out or f"results/playtable/{args.name}")
+    check_out_dir(out, resume=args.resume, overwrite=args.overwrite)
+    settings = read_settings(Path(args.settings or SHIPPED / "settings.json"))
+    models = PlayTableModels.load(args.root)
+    command = "dynaguide " + " ".join(sys.argv[1:])
     if args.name == "exp5":  # its own loop: a base policy per level, then the same cells at each
         from .exp5 import LEVELS, POLICY_DOWN_DIMS, POLICY_STEPS, run_exp5
 
@@ -673,7 +673,7 @@ def add_commands(subparsers) -> None:
     )
     p.add_argument(
         "--levels",
-        nargs="*",
+        nargs="+",
         type=float,
         default=None,
         help="exp5: the %% of switch_on's data kept, one base policy each (default: 1 2 5 10 20 100)",
@@ -695,7 +695,8 @@ def add_commands(subparsers) -> None:
         "--workers",
         type=positive_int,
         default=1,
-        help="one-thread processes at once: cells (exp5: levels, each trained and evaluated) — 2 on a 2-core CPU",
+        help="one-thread processes at once (then --threads is 1 in each): cells, or exp5's levels (each trained "
+        "and evaluated) — 2 on a 2-core CPU",
     )
     p.add_argument("--threads", type=threads, default=0)
     p.add_argument("--resume", action="store_true", help="keep finished cells already in --out")

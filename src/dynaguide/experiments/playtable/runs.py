@@ -278,38 +278,9 @@ def _unnamed(provenance: dict | None) -> str | None:
     return json.dumps(p, sort_keys=True)
 
 
-def _evaluate_in_workers(models: PlayTableModels, runs: list[PlayTableRun], job: dict, workers: int, progress: bool):
-    """Each run ``evaluate``d alone in a pool of one-thread processes (spawned: MuJoCo and torch are not fork-safe)."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    from tqdm.auto import tqdm
-
-    expected = {m: models.fingerprints(m) for m in ("base",)}
-    ctx = multiprocessing.get_context("spawn")
-    init = (str(models.config.root), expected)
-    with ProcessPoolExecutor(min(workers, len(runs)), mp_context=ctx, initializer=_worker_init, initargs=init) as pool:
-        futures = [pool.submit(_worker_evaluate, run, job) for run in runs]
-        for future in tqdm(as_completed(futures), total=len(futures), desc="runs", disable=not progress):
-            future.result()
-
-
-_WORKER_MODELS: PlayTableModels | None = None  # a worker process's stack, loaded once by _worker_init
-
-
-def _worker_init(root: str, expected: dict) -> None:
-    global _WORKER_MODELS
-    from ...threads import set_threads
-
-    set_threads(1)
-    _WORKER_MODELS = PlayTableModels.load(root)
-    found = {m: _WORKER_MODELS.fingerprints(m) for m in expected}
-    if found != expected:
-        raise ValueError(f"the stack at {root} is not the one being evaluated (other weights); pass workers=1.")
-
-
-def _worker_evaluate(run: PlayTableRun, job: dict) -> None:
-    evaluate(_WORKER_MODELS, [run], progress=False, **job)
+def _evaluate_alone(stack: PlayTableModels, run: PlayTableRun, job: dict) -> None:
+    """A worker's share of ``evaluate``: one run, no summary (the parent writes it)."""
+    evaluate(stack, [run], progress=False, summary=False, **job)
 
 
 def _video_only(models: PlayTableModels, run: PlayTableRun, seeds: list[int], gif: Path, progress: bool) -> None:
@@ -346,6 +317,7 @@ def evaluate(
     reuse: list[Path] = (),
     compact: bool = False,
     workers: int = 1,
+    summary: bool = True,
 ) -> Path:
     """Roll out every run on resets ``seed_base + i``; resumable per run; writes table, plot, GIFs.
 
@@ -353,81 +325,102 @@ def evaluate(
     are when their provenance (settings but the run's name, resets, models) equals this request's.
     ``compact``: the policy plans only for the envs still running (``rollout(compact=True)``); the
     rows say so in their provenance, and a row computed on full batches also serves such a request.
-    ``workers`` > 1: runs are rolled out in that many one-thread processes, each with the stack
-    reloaded from ``models.config.root`` (which must hold exactly ``models``); the rows are the same
-    computation, written to the one results file under a lock.
+    ``workers`` > 1: the runs that need rollouts go to that many one-thread processes
+    (``workers.run_in_workers``: each reloads the stack from ``models.config.root`` and refuses other
+    weights); their rows land in the one results file under its lock. ``summary``: write the table
+    and plot of ``runs`` (``results.md``, ``distribution.png``).
     """
-    from ...envs.playtable.vec_env import PlayTableVecEnv
     from ...eval import ResultsFile, bar_plot, make_row, markdown_table, rollout, save_rollout_gif
 
     out_dir = Path(out_dir)
-    runs = list({r.name: r for r in runs}.values())
-    job = dict(
-        out_dir=out_dir, n_rollouts=n_rollouts, seed_base=seed_base, num_envs=num_envs, video_runs=video_runs,
-        video_rollouts=video_rollouts, command=command, reuse=list(reuse), compact=compact,
-    )  # fmt: skip
-    if workers > 1 and len(runs) > 1:
-        _evaluate_in_workers(models, runs, job, workers, progress)  # then the pass below finds every row done
     results = ResultsFile(out_dir / "results.json")
     seeds = [seed_base + i for i in range(n_rollouts)]
+    runs = list({r.name: r for r in runs}.values())
     earlier = [row for path in reuse for row in ResultsFile(path).rows.values()]
-    env = PlayTableVecEnv(min(num_envs, n_rollouts), env_config(models.config))
+    plans = {r.name: _plan(models, r, results, earlier, seeds, compact, video_runs, video_rollouts) for r in runs}
+    work = [r for r in runs if plans[r.name][0] in ("rollout", "video")]
+    if workers > 1 and len(work) > 1:
+        from .workers import run_in_workers
+
+        job = dict(
+            out_dir=out_dir, n_rollouts=n_rollouts, seed_base=seed_base, num_envs=num_envs,
+            video_runs=video_runs, video_rollouts=video_rollouts, command=command, compact=compact,
+        )  # fmt: skip
+        run_in_workers(models, [(_evaluate_alone, [r], (r, job)) for r in work], workers, progress)
+        results = ResultsFile(out_dir / "results.json")
+        plans = {r.name: _plan(models, r, results, earlier, seeds, compact, video_runs, video_rollouts) for r in runs}
+    env = None
     try:
         for run in runs:
-            provenance = {
-                "settings": run.settings(),
-                "seeds": [seeds[0], seeds[-1], len(seeds)],
-                "max_steps": models.config.max_steps,
-                "models": models.fingerprints(run.method, run.goal_kind, run.dynamics),
-            }
-            videos = video_rollouts if video_runs is None or run.name in video_runs else 0
+            action, provenance, videos, same = plans[run.name]
             gif = out_dir / "videos" / f"{run.name}.gif"
-            done = results.has(run.name, provenance)
-            if not done and compact:  # recorded only when on, so full-batch rows keep their provenance (and serve here)
-                provenance["compact"] = True
-                done = results.has(run.name, provenance)
-            if done:
-                if videos and not gif.exists():
-                    _video_only(models, run, seeds[:videos], gif, progress)
-                continue
-            same = [row for row in earlier if _unnamed(row.get("provenance")) == _unnamed(provenance)]
-            if same:
-                # the same computation under another name: keep its numbers, record it under this one
+            if action == "video":
+                _video_only(models, run, seeds[:videos], gif, progress)
+            elif action == "reuse":  # the same computation under another name: its numbers, recorded under this one
                 results.put(
                     run.name,
                     {
-                        **same[0],
+                        **same,
                         "config": dataclasses.asdict(run),
                         "provenance": provenance,
-                        "reused_from": same[0]["config"]["name"],
+                        "reused_from": same["config"]["name"],
                     },
                 )
-                continue
-            runner = make_runner(models, run, paint_outcome=videos > 0)
-            env.set_targets(run.reset_target)  # the harness's resets then make this run's target possible
-            t0 = time.time()
-            res = rollout(env, runner, seeds, record_video=videos, progress=progress, compact=compact)
-            row = make_row(
-                run.method,
-                run.target,
-                [res.labels],
-                BEHAVIOURS,
-                target_labels=run.target_labels,
-                config=dataclasses.asdict(run),
-                provenance=provenance,
-                seeds=[seeds[0], seeds[-1]],
-                command=command,
-                wall_s=time.time() - t0,
-                timings=res.timings(),
-            )
-            results.put(run.name, row)
-            if videos:
-                save_rollout_gif(res, gif, target=run.seek[0] if run.seek else None)
-    finally:
-        env.close()
-    rows = {r.name: results.get(r.name) for r in runs if results.has(r.name)}
-    bar_plot(rows, out_dir / "distribution.png", title="play table: first behaviour")
-    from ...atomic import atomic_write_bytes
+            elif action == "rollout":
+                if env is None:
+                    from ...envs.playtable.vec_env import PlayTableVecEnv
 
-    atomic_write_bytes(out_dir / "results.md", (markdown_table(rows) + "\n").encode())
+                    env = PlayTableVecEnv(min(num_envs, n_rollouts), env_config(models.config))
+                runner = make_runner(models, run, paint_outcome=videos > 0)
+                env.set_targets(run.reset_target)  # the harness's resets then make this run's target possible
+                t0 = time.time()
+                res = rollout(env, runner, seeds, record_video=videos, progress=progress, compact=compact)
+                row = make_row(
+                    run.method,
+                    run.target,
+                    [res.labels],
+                    BEHAVIOURS,
+                    target_labels=run.target_labels,
+                    config=dataclasses.asdict(run),
+                    provenance=provenance,
+                    seeds=[seeds[0], seeds[-1]],
+                    command=command,
+                    wall_s=time.time() - t0,
+                    timings=res.timings(),
+                )
+                results.put(run.name, row)
+                if videos:
+                    save_rollout_gif(res, gif, target=run.seek[0] if run.seek else None)
+    finally:
+        if env is not None:
+            env.close()
+    if summary:
+        from ...atomic import atomic_write_bytes
+
+        rows = {r.name: results.get(r.name) for r in runs if results.has(r.name)}
+        bar_plot(rows, out_dir / "distribution.png", title="play table: first behaviour")
+        atomic_write_bytes(out_dir / "results.md", (markdown_table(rows) + "\n").encode())
     return out_dir / "results.json"
+
+
+def _plan(models, run, results, earlier, seeds, compact, video_runs, video_rollouts):
+    """What ``evaluate`` must do for ``run``: ``(action, provenance, videos, reusable row)``, the action one of
+    "done", "video" (a finished row without its GIF), "reuse" (an equal row under another name), "rollout"."""
+    provenance = {
+        "settings": run.settings(),
+        "seeds": [seeds[0], seeds[-1], len(seeds)],
+        "max_steps": models.config.max_steps,
+        "models": models.fingerprints(run.method, run.goal_kind, run.dynamics),
+    }
+    videos = video_rollouts if video_runs is None or run.name in video_runs else 0
+    done = results.has(run.name, provenance)
+    if not done and compact:  # recorded only when on, so full-batch rows keep their provenance (and serve here)
+        provenance["compact"] = True
+        done = results.has(run.name, provenance)
+    if done:
+        gif = results.path.parent / "videos" / f"{run.name}.gif"
+        return ("video" if videos and not gif.exists() else "done"), provenance, videos, None
+    same = [row for row in earlier if _unnamed(row.get("provenance")) == _unnamed(provenance)]
+    if same:
+        return "reuse", provenance, videos, same[0]
+    return "rollout", provenance, videos, None
