@@ -6,7 +6,7 @@ Talks to environments and policies only through the ``VecEnv`` / ``ChunkPolicy``
 """
 
 from .report import add_commands, bar_plot, grouped_bars, markdown_table, pivot_plot, pivot_table, success_stderr
-from .results import ResultsFile, make_row
+from .results import ResultsFile, make_row, rollout_row
 from .rollout import ChunkPolicy, EpisodeStart, RolloutResult, RolloutVideo, VecEnv, rollout
 from .stats import NO_BEHAVIOUR, summarize
 from .video import save_rollout_gif, tile_rollouts, write_gif
@@ -22,6 +22,7 @@ __all__ = [
     "add_commands",
     "bar_plot",
     "make_row",
+    "rollout_row",
     "grouped_bars",
     "markdown_table",
     "pivot_plot",

@@ -96,6 +96,28 @@ def make_row(
     return row
 
 
+def rollout_row(
+    run, result, behaviours: Sequence[str], provenance: Mapping[str, Any], seeds, command: str, wall_s: float
+):
+    """The row of one harness run (a dataclass with ``method``, ``target``, ``target_labels``) rolled out once
+    on ``seeds``: its labels, settings, provenance, resets, command, wall time and per-stage timings."""
+    import dataclasses
+
+    return make_row(
+        run.method,
+        run.target,
+        [result.labels],
+        behaviours,
+        target_labels=run.target_labels,
+        provenance=provenance,
+        config=dataclasses.asdict(run),
+        seeds=[seeds[0], seeds[-1]],
+        command=command,
+        wall_s=wall_s,
+        timings=result.timings(),
+    )
+
+
 class ResultsFile:
     """A ``results.json`` of named runs. Every :meth:`put` rewrites the file atomically.
 

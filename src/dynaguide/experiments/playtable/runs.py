@@ -330,7 +330,7 @@ def evaluate(
     weights); their rows land in the one results file under its lock. ``summary``: write the table
     and plot of ``runs`` (``results.md``, ``distribution.png``).
     """
-    from ...eval import ResultsFile, bar_plot, make_row, markdown_table, rollout, save_rollout_gif
+    from ...eval import ResultsFile, bar_plot, markdown_table, rollout, rollout_row, save_rollout_gif
 
     out_dir = Path(out_dir)
     results = ResultsFile(out_dir / "results.json")
@@ -375,19 +375,7 @@ def evaluate(
                 env.set_targets(run.reset_target)  # the harness's resets then make this run's target possible
                 t0 = time.time()
                 res = rollout(env, runner, seeds, record_video=videos, progress=progress, compact=compact)
-                row = make_row(
-                    run.method,
-                    run.target,
-                    [res.labels],
-                    BEHAVIOURS,
-                    target_labels=run.target_labels,
-                    config=dataclasses.asdict(run),
-                    provenance=provenance,
-                    seeds=[seeds[0], seeds[-1]],
-                    command=command,
-                    wall_s=time.time() - t0,
-                    timings=res.timings(),
-                )
+                row = rollout_row(run, res, BEHAVIOURS, provenance, seeds, command, time.time() - t0)
                 results.put(run.name, row)
                 if videos:
                     save_rollout_gif(res, gif, target=run.seek[0] if run.seek else None)

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -471,7 +470,7 @@ def evaluate(
     ``compact``: the policy plans only for the scenes still running (``rollout(compact=True)``), recorded
     in the rows' provenance; a row computed on full batches also serves such a request.
     """
-    from ...eval import ResultsFile, bar_plot, make_row, markdown_table, rollout, save_rollout_gif
+    from ...eval import ResultsFile, bar_plot, markdown_table, rollout, rollout_row, save_rollout_gif
 
     for name, value, low in (
         ("n_rollouts", n_rollouts, 1),
@@ -507,19 +506,7 @@ def evaluate(
         t0 = time.time()
         videos = video_rollouts if video_runs is None or run.name in video_runs else 0
         res = rollout(env, runner, seeds, record_video=videos, progress=progress, compact=compact)
-        row = make_row(
-            run.method,
-            run.target,
-            [res.labels],
-            BEHAVIOURS,
-            target_labels=run.target_labels,
-            provenance=provenance,
-            config=dataclasses.asdict(run),
-            seeds=[seeds[0], seeds[-1]],
-            command=command,
-            wall_s=time.time() - t0,
-            **{"timings": res.timings()},
-        )
+        row = rollout_row(run, res, BEHAVIOURS, provenance, seeds, command, time.time() - t0)
         if run.scene_target is not None:
             row.update(scene_target_success(env, seeds, res.labels, run.scene_target))
         results.put(run.name, row)
