@@ -685,6 +685,7 @@ def test_exp5_retrains_only_the_base_policy_per_level_and_resumes(tiny_root, tmp
     assert "| 50 |" in (out / "results.md").read_text() and (out / "plot.png").stat().st_size > 0
     timed = json.loads((out / "switch_on-50" / "training.json").read_text())
     assert timed["policy_steps"] == 3 and {"collect", "policy"} <= set(timed["seconds"])
+    assert "| 50 | 3 steps, [8, 16] |" in (out / "results.md").read_text()  # the budget and its cost, reported
     videos = out / "switch_on-50" / "videos"
     assert sorted(g.name for g in videos.glob("*.gif")) == ["dynaguide-switch_on-50.gif"]
     assert "videos/dynaguide-switch_on-50.gif" in (out / "results.md").read_text()

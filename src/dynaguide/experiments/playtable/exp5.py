@@ -217,6 +217,31 @@ def _level_worker(models, out: Path, percent: float, job: dict) -> None:
         run_level(models, out, percent, progress=True, **job)
 
 
+def cost_table(out: Path, behaviour: str, levels: list[float]) -> list[str]:
+    """Markdown lines: each level's base-policy budget and wall time per stage (``training.json``, the rows' ``wall_s``)."""
+    from ...eval import ResultsFile
+
+    lines = [
+        "",
+        "| % kept | policy budget | collect | features | policy | cells | level |",
+        "|--:|--|--:|--:|--:|--:|--:|",
+    ]
+    minutes = lambda s: f"{s / 60:.1f} min" if s else "–"
+    for percent in levels:
+        level_out = out / level_name(behaviour, percent)
+        record = json.loads((level_out / "training.json").read_text()) if (level_out / "training.json").exists() else {}
+        seconds = record.get("seconds", {})
+        cells = sum(r.get("wall_s") or 0.0 for r in ResultsFile(level_out / "results.json").rows.values())
+        stages = [seconds.get(k, 0.0) for k in ("collect", "features", "policy")]
+        budget = f"{record.get('policy_steps', '?')} steps, {record.get('policy_down_dims', '?')}"
+        row = [minutes(x) for x in (*stages, cells, (sum(stages) + cells) * all(stages))]
+        lines.append(f"| {percent:g} | {budget} | " + " | ".join(row) + " |")
+    return lines + [
+        "",
+        "(wall time in one worker process; – where a stage's time was not recorded, e.g. run before it was)",
+    ]
+
+
 def write_report(out: Path, behaviour: str, settings: dict) -> None:
     """results.md (success per level and method ± s.e.) and plot.png (success against p) of every level run."""
     import matplotlib
@@ -260,6 +285,7 @@ def write_report(out: Path, behaviour: str, settings: dict) -> None:
             ratio = f"{dg['distribution'].get(behaviour, 0.0) / r:.2f}×" if r > 0 else "∞"
         lines.append(f"| {percent:g} | " + " | ".join(cells) + f" | {ratio} |")
     lines += ["", "Settings: " + json.dumps({k: settings[k] for k in ("scale", "sigma", "repeats")})]
+    lines += cost_table(out, behaviour, sorted(found))
     gifs = [g for p in sorted(found) for g in sorted((out / level_name(behaviour, p) / "videos").glob("*.gif"))]
     if gifs:
         lines += [
