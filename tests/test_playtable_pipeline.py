@@ -39,6 +39,7 @@ def test_train_writes_every_stage_and_a_rerun_is_a_no_op(tiny_root):
     assert (tiny_root / "policy/model/model.safetensors").read_bytes() == before
     times = json.loads((tiny_root / "train_times.json").read_text())
     assert "policy" in times[0] and "policy" not in times[1]  # the second run trained nothing
+    assert {"collect", "features"} <= set(times[0]) and not {"collect", "features"} & set(times[1])  # nor collected
 
 
 def test_train_refuses_a_root_with_other_settings_or_foreign_files(tiny_root, tmp_path):

@@ -28,6 +28,7 @@ Typical loop::
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import math
 import os
@@ -101,8 +102,6 @@ def rollout_row(
 ):
     """The row of one harness run (a dataclass with ``method``, ``target``, ``target_labels``) rolled out once
     on ``seeds``: its labels, settings, provenance, resets, command, wall time and per-stage timings."""
-    import dataclasses
-
     return make_row(
         run.method,
         run.target,

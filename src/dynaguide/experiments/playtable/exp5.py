@@ -63,8 +63,7 @@ def train_level(
     Returns the root and the seconds of each stage that had work to do now (a cached stage is not timed)."""
     import time
 
-    from ...data.store import EpisodeReader
-    from .pipeline import collect, run_pipeline, stage_done
+    from .pipeline import collect, run_pipeline
 
     cfg = level_config(models.config, behaviour, percent, policy_steps, down_dims)
     root = Path(cfg.root)
@@ -75,17 +74,11 @@ def train_level(
             Path(models.config.root) / "encoder", root / "encoder", ignore=shutil.ignore_patterns("*.train")
         )
     cfg.save()
-    data = cfg.path("train.hdf5")
-    todo = {
-        "collect": not (data.exists() and len(EpisodeReader(data)) >= cfg.train_episodes),
-        "features": not (cfg.path("features") / "train.safetensors").exists(),
-        "policy": not stage_done(cfg, "policy"),
-    }
     t0 = time.time()
-    collect(cfg, progress, heldout=False)
-    seconds = {"collect": time.time() - t0}
+    collected = collect(cfg, progress, heldout=False)
+    seconds = {"collect": time.time() - t0} if collected else {}
     seconds.update(run_pipeline(cfg, progress=progress, stages=("features", "policy")))
-    return root, {k: v for k, v in seconds.items() if todo[k]}
+    return root, seconds
 
 
 def level_models(models, root: Path):
@@ -155,11 +148,16 @@ def run_exp5(
     return out / "results.md"
 
 
+def budget_record(policy_steps: int, down_dims) -> dict:
+    """A level's policy budget as ``training.json`` records it."""
+    return {"policy_steps": int(policy_steps), "policy_down_dims": [int(d) for d in down_dims]}
+
+
 def check_level_out(out: Path, behaviour: str, percent: float, policy_steps: int, down_dims) -> None:
     """Refuse to put a level's rows beside rows of a base policy trained with another budget."""
     level_out = Path(out) / level_name(behaviour, percent)
     record = level_out / "training.json"
-    budget = {"policy_steps": int(policy_steps), "policy_down_dims": [int(d) for d in down_dims]}
+    budget = budget_record(policy_steps, down_dims)
     if record.exists():
         saved = json.loads(record.read_text())
         found = {k: saved.get(k) for k in budget}
@@ -176,11 +174,11 @@ def check_level_out(out: Path, behaviour: str, percent: float, policy_steps: int
 
 def run_level(models, out: Path, percent: float, *, settings, behaviour, rollouts, num_envs, command, compact,
               policy_steps, policy_down_dims, progress=True) -> None:  # fmt: skip
-    """One level: train its base policy (resumable), record the stage times, evaluate its three cells."""
+    """One level: train its base policy (resumable), record the stage times, evaluate its three cells
+    (``run_exp5`` has checked every level's ``out`` against the budget first)."""
     from ...atomic import atomic_write_bytes
     from .runs import evaluate
 
-    check_level_out(out, behaviour, percent, policy_steps, policy_down_dims)
     root, seconds = train_level(models, behaviour, percent, policy_steps, policy_down_dims, progress)
     level_out = Path(out) / level_name(behaviour, percent)
     level_out.mkdir(parents=True, exist_ok=True)
@@ -189,8 +187,8 @@ def run_level(models, out: Path, percent: float, *, settings, behaviour, rollout
     if seconds or not record.exists():
         # the calls that finished work: a stage killed and resumed counts only its resumed part
         merged = {k: earlier.get(k, 0.0) + seconds.get(k, 0.0) for k in {*earlier, *seconds}}
-        budget = {"policy_steps": policy_steps, "policy_down_dims": list(policy_down_dims)}
-        text = json.dumps({**budget, "seconds": merged, "command": command}, indent=1)
+        entry = {**budget_record(policy_steps, policy_down_dims), "seconds": merged, "command": command}
+        text = json.dumps(entry, indent=1)
         atomic_write_bytes(record, (text + "\n").encode())
     evaluate(
         level_models(models, root),

@@ -47,14 +47,16 @@ def env_config(cfg: PlayTablePipelineConfig, **overrides: Any) -> PlayTableConfi
     return PlayTableConfig(image_size=cfg.image_size, **{"max_steps": cfg.max_steps, **overrides})
 
 
-def collect(cfg: PlayTablePipelineConfig, progress: bool = True, heldout: bool = True) -> None:
+def collect(cfg: PlayTablePipelineConfig, progress: bool = True, heldout: bool = True) -> bool:
     """Scripted episodes for training (``cfg.seed``) and, unless ``heldout=False``, held out (goal sets,
-    diagnostics; a root that only trains a policy, like Exp 5's levels, needs none)."""
+    diagnostics; a root that only trains a policy, like Exp 5's levels, needs none). Returns whether
+    any episode was collected now (False: everything was there)."""
     from ...envs.playtable.collect import collect_episodes
 
     splits = [("train.hdf5", cfg.train_episodes, cfg.seed, cfg.underrepresent)]
     if heldout:
         splits.append(("heldout.hdf5", cfg.heldout_episodes, cfg.seed + HELDOUT_SEED_OFFSET, {}))
+    collected = False
     for name, n, seed, under in splits:
         path = cfg.path(name)
         if path.exists() and len(EpisodeReader(path)) >= n:
@@ -63,6 +65,8 @@ def collect(cfg: PlayTablePipelineConfig, progress: bool = True, heldout: bool =
         collect_episodes(
             path, n, seed=seed, config=env_config(cfg), underrepresent=under, resume=path.exists(), progress=progress
         )
+        collected = True
+    return collected
 
 
 def windows(
@@ -128,22 +132,40 @@ def frame_tokens(
     cfg: PlayTablePipelineConfig, encoder, name: str = "train.hdf5", progress: bool = True
 ) -> torch.Tensor:
     """φ of every frame of ``name`` in WindowIndex order, (F, N, D); cached on disk per encoder + data."""
-    from safetensors import safe_open
-    from safetensors.torch import load_file, save
+    from safetensors.torch import save
 
     from ...atomic import atomic_write_bytes
 
-    key = f"{dataset_fingerprint(cfg.path(name))}-{encoder_fingerprint(cfg)}"
-    path = cfg.path("features") / f"{Path(name).stem}.safetensors"
-    if path.exists():
-        with safe_open(str(path), "pt") as f:
-            fresh = (f.metadata() or {}).get("key") == key
-        if fresh:
-            return load_file(str(path))["tokens"]
+    cached = cached_tokens(cfg, name)
+    if cached is not None:
+        return cached
+    key = _feature_key(cfg, name)
+    path = _feature_path(cfg, name)
     frames = windows(cfg, name).load()["image"]
     tokens = torch.from_numpy(encoder.encode_numpy(frames, batch_size=256, progress=progress, desc=f"features {name}"))
     atomic_write_bytes(path, save({"tokens": tokens.contiguous()}, metadata={"key": key}))
     return tokens
+
+
+def cached_tokens(cfg: PlayTablePipelineConfig, name: str = "train.hdf5") -> torch.Tensor | None:
+    """The features :func:`frame_tokens` cached for ``name`` with the current encoder and data, else None."""
+    from safetensors import safe_open
+    from safetensors.torch import load_file
+
+    path = _feature_path(cfg, name)
+    if not path.exists():
+        return None
+    with safe_open(str(path), "pt") as f:
+        fresh = (f.metadata() or {}).get("key") == _feature_key(cfg, name)
+    return load_file(str(path))["tokens"] if fresh else None
+
+
+def _feature_path(cfg: PlayTablePipelineConfig, name: str) -> Path:
+    return cfg.path("features") / f"{Path(name).stem}.safetensors"
+
+
+def _feature_key(cfg: PlayTablePipelineConfig, name: str) -> str:
+    return f"{dataset_fingerprint(cfg.path(name))}-{encoder_fingerprint(cfg)}"
 
 
 def encoder_fingerprint(cfg: PlayTablePipelineConfig) -> str:
@@ -471,7 +493,8 @@ class PlayTableModels:
 
 
 def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tuple[str, ...] = DEFAULT_STAGES) -> dict:
-    """Run ``stages`` in order, skipping finished ones; returns the seconds of each stage run now.
+    """Run ``stages`` in order, skipping finished ones; returns the seconds of each stage that had work
+    to do now (a complete collection, cached features or a finished model is not timed).
 
     The encoder and features are built whenever a later stage needs them. The dynamics stage needs
     only the policy's action normalisation (fixed from the data before its first step), so it can run
@@ -493,7 +516,9 @@ def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tu
         return out
 
     if "collect" in stages:
-        timed("collect", collect, cfg, progress)
+        t0 = time.time()
+        if collect(cfg, progress):
+            seconds["collect"] = time.time() - t0
     if "goals" in stages and not cfg.path("goals.npz").exists():
         timed("goals", build_goal_images, cfg)
     if "goals" in stages and not cfg.path("underspecified.npz").exists():
@@ -503,7 +528,9 @@ def run_pipeline(cfg: PlayTablePipelineConfig, progress: bool = True, stages: tu
     if not stage_done(cfg, "encoder"):
         timed("encoder", train_encoder, cfg, progress)
     encoder = load_encoder(cfg)
-    tokens = timed("features", frame_tokens, cfg, encoder, "train.hdf5", progress)
+    tokens = cached_tokens(cfg, "train.hdf5")
+    if tokens is None:
+        tokens = timed("features", frame_tokens, cfg, encoder, "train.hdf5", progress)
     if "policy" in stages and not stage_done(cfg, "policy"):
         timed("policy", train_base_policy, cfg, tokens, progress)
     for stage in DYNAMICS_VARIANTS:
