@@ -1,0 +1,23 @@
+"""Sum of the recorded wall time of every cell an experiment computed (its rows' ``wall_s``, validation included).
+
+    python scripts/playtable/cell_wall_sums.py > results/bench/cell_wall_sums_playtable.txt
+
+Rows reused from another results file are skipped (they were computed once, elsewhere). The rows were
+measured under whatever else ran on the cores at the time, so a sum is that experiment's serial cost
+as it happened, not an idle-machine figure.
+"""
+
+import json
+from pathlib import Path
+
+RESULTS = Path("results/playtable")
+for name in ("exp1", "exp2", "exp3", "exp4", "ablations", "exp5_2h"):
+    total, cells, compacted = 0.0, 0, 0
+    for path in sorted((RESULTS / name).rglob("results.json")):
+        for row in json.loads(path.read_text())["runs"].values():
+            if "reused_from" in row:
+                continue
+            total += row.get("wall_s") or 0.0
+            cells += 1
+            compacted += bool(row.get("provenance", {}).get("compact"))
+    print(f"{name}: {cells} cells ({compacted} compacted), {total / 60:.1f} min of cell wall time summed")
