@@ -55,6 +55,11 @@ def test_exp5_only_options_are_refused_elsewhere_before_any_work(tmp_path):
     from dynaguide.cli import main
 
     out = tmp_path / "out"
-    for extra in (["--policy-steps", "100"], ["--policy-down-dims", "8", "16"], ["--levels", "1"]):
+    for extra in (
+        ["--policy-steps", "100"],
+        ["--policy-down-dims", "8", "16"],
+        ["--levels", "1"],
+        ["--policy-seeds", "1"],
+    ):
         assert main(["experiment", "exp1", "--root", str(tmp_path / "none"), "--out", str(out), *extra]) != 0
     assert not out.exists()  # refused before the out dir or the stack is touched

@@ -686,7 +686,7 @@ def test_exp5_retrains_only_the_base_policy_per_level_and_resumes(tiny_root, tmp
     assert "| 50 |" in (out / "results.md").read_text() and (out / "plot.png").stat().st_size > 0
     timed = json.loads((out / "switch_on-50" / "training.json").read_text())
     assert timed["policy_steps"] == 3 and {"collect", "policy"} <= set(timed["seconds"])
-    assert "| 50 | 3 steps, [8, 16] |" in (out / "results.md").read_text()  # the budget and its cost, reported
+    assert "| 50 | 0 | 3 steps, [8, 16] |" in (out / "results.md").read_text()  # the budget and its cost, reported
     videos = out / "switch_on-50" / "videos"
     assert sorted(g.name for g in videos.glob("*.gif")) == ["dynaguide-switch_on-50.gif"]
     assert "videos/dynaguide-switch_on-50.gif" in (out / "results.md").read_text()
@@ -732,6 +732,37 @@ def test_exp5_runs_levels_in_worker_processes_each_with_its_own_policy(tiny_root
         exp5.run_exp5(models, out, settings, (50.0,), policy_steps=0)
     with pytest.raises(ValueError, match="another budget"):  # never a table mixing two budgets' policies
         exp5.run_exp5(models, out, settings, (50.0,), policy_steps=3, policy_down_dims=(8, 16))
+
+
+def test_exp5_policy_seeds_train_on_the_levels_data_and_report_the_spread(tiny_root, tmp_path):
+    from dynaguide.experiments.playtable import exp5
+
+    models = P.PlayTableModels.load(tiny_root)
+    settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1}
+    out = tmp_path / "exp5"
+    run = lambda seeds: exp5.run_exp5(
+        models, out, settings, (50.0,), rollouts=2, num_envs=2, progress=False, policy_steps=2,
+        policy_down_dims=(8, 16), policy_seeds=seeds,
+    )  # fmt: skip
+    run((0,))
+    run((0, 1, 2))
+    for k in (1, 2):  # seed 0's collection and features copied, not made again
+        assert set(json.loads((out / f"switch_on-50-seed{k}" / "training.json").read_text())["seconds"]) == {"policy"}
+    budget = tiny_root / "exp5" / "policy2-8-16"
+    first, second = (exp5.level_models(models, budget / n) for n in ("switch_on-50", "switch_on-50-seed1"))
+    assert (budget / "switch_on-50-seed1" / "train.hdf5").read_bytes() == (
+        budget / "switch_on-50" / "train.hdf5"
+    ).read_bytes()
+    assert P.PlayTablePipelineConfig.load(budget / "switch_on-50-seed2").policy.seed == models.config.policy.seed + 2
+    assert first.fingerprints()["policy"] != second.fingerprints()["policy"]  # trained again, from another seed
+    assert all(not (out / f"switch_on-50-seed{k}" / "videos").exists() for k in (1, 2))  # numbers only
+    rows = json.loads((out / "switch_on-50-seed2" / "results.json").read_text())["runs"]
+    assert set(rows) == {f"{c}-switch_on-50-seed2" for c in exp5.COLUMNS}
+    report = (out / "results.md").read_text()
+    assert "| 50 | 3 |" in report  # the level's three policies in the spread table
+    assert report.count("| 50 | 0 |") == 1 and "| 50 | 2 |" in report  # a cost line per policy
+    assert exp5.parse_level_name("switch_on-50-seed2") == ("switch_on", 50.0, 2)
+    assert exp5.parse_level_name("switch_on-1") == ("switch_on", 1.0, 0)
 
 
 def test_distill_records_steered_rollouts_and_fine_tunes_on_the_stacks_features(tiny_root, tmp_path):

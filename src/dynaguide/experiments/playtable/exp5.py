@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 import shutil
 from pathlib import Path
 
@@ -39,25 +40,42 @@ COLUMNS = ("base", "rank4", "dynaguide")
 VIDEO_COLUMNS = ("dynaguide",)  # each level's GIF: what steering makes of the deprived policy (≈ 1.2 MB each)
 
 
-def level_name(behaviour: str, percent: float) -> str:
-    return f"{behaviour}-{percent:g}"
+def level_name(behaviour: str, percent: float, seed: int = 0) -> str:
+    """``switch_on-1``; a base policy trained with another seed on the same data: ``switch_on-1-seed2``."""
+    return f"{behaviour}-{percent:g}" + (f"-seed{seed}" if seed else "")
 
 
-def level_config(main, behaviour: str, percent: float, policy_steps: int = POLICY_STEPS, down_dims=POLICY_DOWN_DIMS):
-    """The level's pipeline settings: the main ones, its data deprived, its own policy budget and root."""
+_LEVEL_NAME = re.compile(r"(?P<behaviour>.+)-(?P<percent>[0-9.]+)(?:-seed(?P<seed>[0-9]+))?")
+
+
+def parse_level_name(name: str) -> tuple[str, float, int]:
+    """The inverse of :func:`level_name`: (behaviour, percent, seed)."""
+    m = _LEVEL_NAME.fullmatch(name)
+    if m is None:
+        raise ValueError(f"{name!r} is not a level name (<behaviour>-<percent>[-seed<k>]).")
+    return m["behaviour"], float(m["percent"]), int(m["seed"] or 0)
+
+
+def level_config(
+    main, behaviour: str, percent: float, policy_steps: int = POLICY_STEPS, down_dims=POLICY_DOWN_DIMS, seed: int = 0
+):  # fmt: skip
+    """The level's pipeline settings: the main ones, its data deprived, its own policy budget, policy seed and root.
+
+    The data depend on the level alone (the collection's seed is the main one), so the policies of one
+    level's seeds differ only in their initialisation and batch order: independently trained on the same data."""
     budget = "policy" + "-".join(str(d) for d in (policy_steps, *down_dims))
     return dataclasses.replace(
         main,
-        root=str(Path(main.root) / "exp5" / budget / level_name(behaviour, percent)),
+        root=str(Path(main.root) / "exp5" / budget / level_name(behaviour, percent, seed)),
         underrepresent={behaviour: float(percent)},
         policy_down_dims=tuple(int(d) for d in down_dims),
-        policy=dataclasses.replace(main.policy, steps=int(policy_steps)),
+        policy=dataclasses.replace(main.policy, steps=int(policy_steps), seed=main.policy.seed + int(seed)),
     )
 
 
 def train_level(
     models, behaviour: str, percent: float, policy_steps: int = POLICY_STEPS, down_dims=POLICY_DOWN_DIMS,
-    progress: bool = True,
+    progress: bool = True, seed: int = 0,
 ) -> tuple[Path, dict[str, float]]:  # fmt: skip
     """The level's root: its data and base policy (resumable); the main root's encoder copied in.
     Returns the root and the seconds of each stage that had work to do now (a cached stage is not timed)."""
@@ -65,7 +83,7 @@ def train_level(
 
     from .pipeline import collect, run_pipeline
 
-    cfg = level_config(models.config, behaviour, percent, policy_steps, down_dims)
+    cfg = level_config(models.config, behaviour, percent, policy_steps, down_dims, seed)
     root = Path(cfg.root)
     if cfg.differs_from_saved():
         raise ValueError(f"{root} was built with other settings (pipeline.json); move it away or pass another --root.")
@@ -73,12 +91,34 @@ def train_level(
         shutil.copytree(
             Path(models.config.root) / "encoder", root / "encoder", ignore=shutil.ignore_patterns("*.train")
         )
+    if seed:
+        _copy_level_data(level_config(models.config, behaviour, percent, policy_steps, down_dims), cfg)
     cfg.save()
     t0 = time.time()
     collected = collect(cfg, progress, heldout=False)
     seconds = {"collect": time.time() - t0} if collected else {}
     seconds.update(run_pipeline(cfg, progress=progress, stages=("features", "policy")))
     return root, seconds
+
+
+def _copy_level_data(source, cfg) -> None:
+    """Seed k of a level trains on seed 0's data: copy its collection and feature cache when they are
+    complete (the same files collect and features would write; checked again by both), else collect here."""
+    from ...data.store import EpisodeReader
+    from .pipeline import _feature_path, cached_tokens
+
+    src, dst = Path(source.root) / "train.hdf5", Path(cfg.root) / "train.hdf5"
+    if dst.exists() or not src.exists() or len(EpisodeReader(src)) < source.train_episodes:
+        return
+    dst.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(src, dst.with_suffix(".hdf5.part"))
+    dst.with_suffix(".hdf5.part").replace(dst)
+    features = _feature_path(source, "train.hdf5")
+    if cached_tokens(source) is not None and not _feature_path(cfg, "train.hdf5").exists():
+        target = _feature_path(cfg, "train.hdf5")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(features, target.with_suffix(".part"))
+        target.with_suffix(".part").replace(target)
 
 
 def level_models(models, root: Path):
@@ -91,8 +131,8 @@ def level_models(models, root: Path):
     return dataclasses.replace(models, config=cfg, policy=load_policy(root / "policy" / "model"))
 
 
-def level_runs(settings: dict, behaviour: str, percent: float) -> list[PlayTableRun]:
-    tag = level_name(behaviour, percent)
+def level_runs(settings: dict, behaviour: str, percent: float, seed: int = 0) -> list[PlayTableRun]:
+    tag = level_name(behaviour, percent, seed)
     return [
         PlayTableRun(f"base-{tag}", reset_target=behaviour),
         PlayTableRun.validated(f"rank4-{tag}", "rank", behaviour, settings),
@@ -114,10 +154,13 @@ def run_exp5(
     policy_steps: int = POLICY_STEPS,
     policy_down_dims: tuple[int, ...] = POLICY_DOWN_DIMS,
     workers: int = 1,
+    policy_seeds: tuple[int, ...] = (0,),
 ) -> Path:
     """Train (resumable) and evaluate every level; the report covers every level finished under ``out``.
 
-    ``workers`` > 1 runs levels in that many one-thread processes (each reloads the stack from
+    ``policy_seeds``: a base policy per seed at every level (seed 0 is the level's main one; the others
+    train on the same data and are reported as the spread over independently trained policies).
+    ``workers`` > 1 runs (level, seed) jobs in that many one-thread processes (each reloads the stack from
     ``models.config.root`` and logs its progress bars to ``log.txt`` in the level's root)."""
     out = Path(out)
     for percent in levels:
@@ -128,20 +171,23 @@ def run_exp5(
         raise ValueError(f"policy_steps must be >= 1, got {policy_steps!r}.")
     if not policy_down_dims or min(policy_down_dims) < 1:
         raise ValueError(f"policy_down_dims must be positive widths, got {policy_down_dims!r}.")
+    if not policy_seeds or min(policy_seeds) < 0:
+        raise ValueError(f"policy_seeds must be seeds >= 0, got {policy_seeds!r}.")
+    jobs = [(p, int(k)) for p in levels for k in dict.fromkeys(policy_seeds)]
     job = dict(
         settings=settings, behaviour=behaviour, rollouts=rollouts, num_envs=num_envs, command=command,
         compact=compact, policy_steps=policy_steps, policy_down_dims=tuple(policy_down_dims),
     )  # fmt: skip
-    for percent in levels:
-        check_level_out(out, behaviour, percent, policy_steps, policy_down_dims)
+    for percent, seed in jobs:
+        check_level_out(out, behaviour, percent, policy_steps, policy_down_dims, seed)
     try:
         if workers <= 1:
-            for percent in levels:
-                run_level(models, out, percent, progress=progress, **job)
+            for percent, seed in jobs:
+                run_level(models, out, percent, progress=progress, seed=seed, **job)
         else:
             from .workers import run_in_workers
 
-            tasks = [(_level_worker, level_runs(settings, behaviour, p), (out, p, job)) for p in levels]
+            tasks = [(_level_worker, level_runs(settings, behaviour, p, k), (out, p, k, job)) for p, k in jobs]
             run_in_workers(models, tasks, workers, progress, desc="exp5 levels")
     finally:  # the levels finished so far are reported even when one fails or is interrupted
         write_report(out, behaviour, settings)
@@ -153,9 +199,9 @@ def budget_record(policy_steps: int, down_dims) -> dict:
     return {"policy_steps": int(policy_steps), "policy_down_dims": [int(d) for d in down_dims]}
 
 
-def check_level_out(out: Path, behaviour: str, percent: float, policy_steps: int, down_dims) -> None:
+def check_level_out(out: Path, behaviour: str, percent: float, policy_steps: int, down_dims, seed: int = 0) -> None:
     """Refuse to put a level's rows beside rows of a base policy trained with another budget."""
-    level_out = Path(out) / level_name(behaviour, percent)
+    level_out = Path(out) / level_name(behaviour, percent, seed)
     record = level_out / "training.json"
     budget = budget_record(policy_steps, down_dims)
     if record.exists():
@@ -173,14 +219,15 @@ def check_level_out(out: Path, behaviour: str, percent: float, policy_steps: int
 
 
 def run_level(models, out: Path, percent: float, *, settings, behaviour, rollouts, num_envs, command, compact,
-              policy_steps, policy_down_dims, progress=True) -> None:  # fmt: skip
-    """One level: train its base policy (resumable), record the stage times, evaluate its three cells
-    (``run_exp5`` has checked every level's ``out`` against the budget first)."""
+              policy_steps, policy_down_dims, progress=True, seed=0) -> None:  # fmt: skip
+    """One level (one policy seed): train its base policy (resumable), record the stage times, evaluate its
+    three cells (``run_exp5`` has checked every level's ``out`` against the budget first)."""
     from ...atomic import atomic_write_bytes
     from .runs import evaluate
 
-    root, seconds = train_level(models, behaviour, percent, policy_steps, policy_down_dims, progress)
-    level_out = Path(out) / level_name(behaviour, percent)
+    root, seconds = train_level(models, behaviour, percent, policy_steps, policy_down_dims, progress, seed)
+    tag = level_name(behaviour, percent, seed)
+    level_out = Path(out) / tag
     level_out.mkdir(parents=True, exist_ok=True)
     record = level_out / "training.json"
     earlier = json.loads(record.read_text())["seconds"] if record.exists() else {}
@@ -192,52 +239,87 @@ def run_level(models, out: Path, percent: float, *, settings, behaviour, rollout
         atomic_write_bytes(record, (text + "\n").encode())
     evaluate(
         level_models(models, root),
-        level_runs(settings, behaviour, percent),
+        level_runs(settings, behaviour, percent, seed),
         level_out,
         rollouts,
         EVALUATION_SEEDS,
         num_envs,
-        video_runs={f"{c}-{level_name(behaviour, percent)}" for c in VIDEO_COLUMNS},
+        video_runs=set() if seed else {f"{c}-{tag}" for c in VIDEO_COLUMNS},  # the other seeds: numbers only
         command=command,
         progress=progress,
         compact=compact,
     )
 
 
-def _level_worker(models, out: Path, percent: float, job: dict) -> None:
+def _level_worker(models, out: Path, percent: float, seed: int, job: dict) -> None:
     """One level in a worker process (``workers.run_in_workers``), its progress bars in the level's log."""
     import contextlib
 
-    cfg = level_config(models.config, job["behaviour"], percent, job["policy_steps"], job["policy_down_dims"])
+    cfg = level_config(models.config, job["behaviour"], percent, job["policy_steps"], job["policy_down_dims"], seed)
     log = Path(cfg.root) / "log.txt"
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as f, contextlib.redirect_stderr(f), contextlib.redirect_stdout(f):
-        run_level(models, out, percent, progress=True, **job)
+        run_level(models, out, percent, progress=True, seed=seed, **job)
 
 
-def cost_table(out: Path, behaviour: str, levels: list[float]) -> list[str]:
-    """Markdown lines: each level's base-policy budget and wall time per stage (``training.json``, the rows' ``wall_s``)."""
+def cost_table(out: Path, behaviour: str, jobs: list[tuple[float, int]]) -> list[str]:
+    """Markdown lines: each (level, policy seed)'s base-policy budget and wall time per stage
+    (``training.json``, the rows' ``wall_s``)."""
     from ...eval import ResultsFile
 
     lines = [
         "",
-        "| % kept | policy budget | collect | features | policy | cells | level |",
-        "|--:|--|--:|--:|--:|--:|--:|",
+        "| % kept | policy seed | policy budget | collect | features | policy | cells | level |",
+        "|--:|--:|--|--:|--:|--:|--:|--:|",
     ]
     minutes = lambda s: f"{s / 60:.1f} min" if s else "–"
-    for percent in levels:
-        level_out = out / level_name(behaviour, percent)
+    for percent, seed in jobs:
+        level_out = out / level_name(behaviour, percent, seed)
         record = json.loads((level_out / "training.json").read_text()) if (level_out / "training.json").exists() else {}
         seconds = record.get("seconds", {})
         cells = sum(r.get("wall_s") or 0.0 for r in ResultsFile(level_out / "results.json").rows.values())
         stages = [seconds.get(k, 0.0) for k in ("collect", "features", "policy")]
         budget = f"{record.get('policy_steps', '?')} steps, {record.get('policy_down_dims', '?')}"
         row = [minutes(x) for x in (*stages, cells, (sum(stages) + cells) * all(stages))]
-        lines.append(f"| {percent:g} | {budget} | " + " | ".join(row) + " |")
+        lines.append(f"| {percent:g} | {seed} | {budget} | " + " | ".join(row) + " |")
     return lines + [
         "",
-        "(wall time in one worker process; – where a stage's time was not recorded, e.g. run before it was)",
+        "(wall time in one worker process; – where a stage's time was not recorded, e.g. run before it was, "
+        "or not done: a later seed copies its level's data and features)",
     ]
+
+
+def _success(row: dict | None, behaviour: str) -> float | None:
+    return None if row is None else row["distribution"].get(behaviour, 0.0)
+
+
+def seed_table(found: dict[tuple[float, int], dict], behaviour: str) -> list[str]:
+    """Markdown lines for the levels with several base policies: each column's mean ± sample standard
+    deviation over the policies (the spread between training runs, not a standard error), and each value."""
+    levels = sorted({p for p, k in found if sum(q == p for q, _ in found) > 1})
+    if not levels:
+        return []
+    lines = [
+        "",
+        "Levels with several independently trained base policies (same data, policy seeds differ): "
+        "mean ± standard deviation over the policies [each policy's success, seed 0 first]",
+        "",
+        "| % kept | policies | " + " | ".join(COLUMNS) + " |",
+        "|--:|--:|" + "|".join("--:" for _ in COLUMNS) + "|",
+    ]
+    for percent in levels:
+        seeds = sorted(k for p, k in found if p == percent)
+        cells = []
+        for c in COLUMNS:
+            values = [v for k in seeds if (v := _success(found[percent, k][c], behaviour)) is not None]
+            if not values:
+                cells.append("–")
+                continue
+            mean = sum(values) / len(values)
+            sd = (sum((v - mean) ** 2 for v in values) / (len(values) - 1)) ** 0.5 if len(values) > 1 else 0.0
+            cells.append(f"{mean:.2f} ± {sd:.2f} [" + ", ".join(f"{v:.2f}" for v in values) + "]")
+        lines.append(f"| {percent:g} | {len(seeds)} | " + " | ".join(cells) + " |")
+    return lines
 
 
 def write_report(out: Path, behaviour: str, settings: dict) -> None:
@@ -250,11 +332,12 @@ def write_report(out: Path, behaviour: str, settings: dict) -> None:
     from ...atomic import atomic_write_bytes
     from ...eval import ResultsFile
 
-    found = {}
+    found: dict[tuple[float, int], dict] = {}  # (percent, policy seed) -> column -> row
     for path in sorted(out.glob(f"{behaviour}-*/results.json")):
-        percent = float(path.parent.name.rsplit("-", 1)[1])
+        _, percent, seed = parse_level_name(path.parent.name)
         rows = ResultsFile(path).rows
-        found[percent] = {c: rows.get(f"{c}-{path.parent.name}") for c in COLUMNS}
+        found[percent, seed] = {c: rows.get(f"{c}-{path.parent.name}") for c in COLUMNS}
+    main = {p: cells for (p, k), cells in found.items() if k == 0}  # the table and plot: seed 0, as before
     lines = [
         f"# Exp 5 — {behaviour} under-represented in the base policy's data",
         "",
@@ -265,10 +348,10 @@ def write_report(out: Path, behaviour: str, settings: dict) -> None:
         "|--:|" + "|".join("--:" for _ in COLUMNS) + "|--:|",
     ]
     curves: dict[str, list[tuple[float, float, float]]] = {c: [] for c in COLUMNS}
-    for percent in sorted(found):
+    for percent in sorted(main):
         cells = []
         for c in COLUMNS:
-            row = found[percent][c]
+            row = main[percent][c]
             if row is None:
                 cells.append("–")
                 continue
@@ -276,15 +359,16 @@ def write_report(out: Path, behaviour: str, settings: dict) -> None:
             se = (p * (1 - p) / n) ** 0.5
             curves[c].append((percent, p, se))
             cells.append(f"{p:.2f} ± {se:.2f}")
-        dg, rank = (found[percent][c] for c in ("dynaguide", "rank4"))
+        dg, rank = (main[percent][c] for c in ("dynaguide", "rank4"))
         ratio = "–"
         if dg is not None and rank is not None:
             r = rank["distribution"].get(behaviour, 0.0)
             ratio = f"{dg['distribution'].get(behaviour, 0.0) / r:.2f}×" if r > 0 else "∞"
         lines.append(f"| {percent:g} | " + " | ".join(cells) + f" | {ratio} |")
     lines += ["", "Settings: " + json.dumps({k: settings[k] for k in ("scale", "sigma", "repeats")})]
+    lines += seed_table(found, behaviour)
     lines += cost_table(out, behaviour, sorted(found))
-    gifs = [g for p in sorted(found) for g in sorted((out / level_name(behaviour, p) / "videos").glob("*.gif"))]
+    gifs = [g for p in sorted(main) for g in sorted((out / level_name(behaviour, p) / "videos").glob("*.gif"))]
     if gifs:
         lines += [
             "",

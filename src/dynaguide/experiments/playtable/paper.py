@@ -575,9 +575,10 @@ def cmd_experiment(args) -> int:
 
     if args.name == "exp5" and args.dynamics != "dynamics":
         raise ValueError("--dynamics applies to exp1-exp4 and the ablations; exp5 steers with the main model.")
-    if args.name != "exp5" and (args.policy_steps or args.policy_down_dims or args.levels):
+    if args.name != "exp5" and (args.policy_steps or args.policy_down_dims or args.levels or args.policy_seeds):
         raise ValueError(
-            "--levels, --policy-steps and --policy-down-dims apply to exp5 only (it retrains a base policy per level)."
+            "--levels, --policy-steps, --policy-down-dims and --policy-seeds apply to exp5 only "
+            "(it retrains a base policy per level)."
         )
     set_threads(args.threads)
     out = Path(args.out or f"results/playtable/{args.name}")
@@ -600,6 +601,7 @@ def cmd_experiment(args) -> int:
             policy_steps=args.policy_steps or POLICY_STEPS,
             policy_down_dims=tuple(args.policy_down_dims or POLICY_DOWN_DIMS),
             workers=args.workers,
+            policy_seeds=tuple(args.policy_seeds or (0,)),
         )
         print((out / "results.md").read_text())
         return 0
@@ -629,7 +631,7 @@ def cmd_experiment(args) -> int:
 
 
 def add_commands(subparsers) -> None:
-    from ...argtypes import positive_int, threads
+    from ...argtypes import nonneg_int, positive_int, threads
 
     p = subparsers.add_parser(
         "experiment", help="one of the paper's experiments on the play table (validated, resumable)"
@@ -690,6 +692,14 @@ def add_commands(subparsers) -> None:
         type=positive_int,
         default=None,
         help="exp5: the UNet widths of each level's base policy (default: exp5.POLICY_DOWN_DIMS; the main one is 64 128 256)",
+    )
+    p.add_argument(
+        "--policy-seeds",
+        nargs="+",
+        type=nonneg_int,
+        default=None,
+        help="exp5: a base policy per seed at each level, all on the level's data (default: 0; e.g. 0 1 2 "
+        "for the spread over three independently trained policies)",
     )
     p.add_argument(
         "--workers",
