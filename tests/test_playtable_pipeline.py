@@ -449,6 +449,12 @@ def test_experiment_runner_validates_evaluates_and_resumes_without_repeating_cel
     before = (out / "results.json").read_bytes()
     paper.run_experiment(exp, models, out, settings, rollouts=4, validation_rollouts=2, num_envs=4, progress=False)
     assert not calls and (out / "results.json").read_bytes() == before
+    # every invocation's wall time is kept, the interrupted one too, with the cells it finished
+    timed = json.loads((out / "wall_time.json").read_text())
+    assert [e["interrupted"] for e in timed] == [True, False, False]
+    assert [e["cells_written"] for e in timed] == [5, len(rows_now) - 1, 0]
+    assert all(set(e["seconds"]) <= {"validation", "evaluation"} and e["total_s"] > 0 for e in timed)
+    assert "over 3 invocations" in (out / "results.md").read_text()
     # reuse: another directory takes equal-provenance rows from this one (under its own names) without rolling out
     again = tmp_path / "again"
     paper.run_experiment(

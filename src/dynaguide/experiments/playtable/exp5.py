@@ -156,7 +156,8 @@ def run_exp5(
     workers: int = 1,
     policy_seeds: tuple[int, ...] = (0,),
 ) -> Path:
-    """Train (resumable) and evaluate every level; the report covers every level finished under ``out``.
+    """Train (resumable) and evaluate every level; the report covers every level finished under ``out``
+    (its wall time: every invocation's, ``wall_time.json``).
 
     ``policy_seeds``: a base policy per seed at every level (seed 0 is the level's main one; the others
     train on the same data and are reported as the spread over independently trained policies).
@@ -180,15 +181,20 @@ def run_exp5(
     )  # fmt: skip
     for percent, seed in jobs:
         check_level_out(out, behaviour, percent, policy_steps, policy_down_dims, seed)
-    try:
-        if workers <= 1:
-            for percent, seed in jobs:
-                run_level(models, out, percent, progress=progress, seed=seed, **job)
-        else:
-            from .workers import run_in_workers
+    from ...eval import ResultsFile
+    from .wall_time import recorded
 
-            tasks = [(_level_worker, level_runs(settings, behaviour, p, k), (out, p, k, job)) for p, k in jobs]
-            run_in_workers(models, tasks, workers, progress, desc="exp5 levels")
+    count = lambda: sum(len(ResultsFile(p).rows) for p in out.glob(f"{behaviour}-*/results.json"))
+    try:
+        with recorded(out, command, count, workers=workers, compact=compact) as phase, phase("levels"):
+            if workers <= 1:
+                for percent, seed in jobs:
+                    run_level(models, out, percent, progress=progress, seed=seed, **job)
+            else:
+                from .workers import run_in_workers
+
+                tasks = [(_level_worker, level_runs(settings, behaviour, p, k), (out, p, k, job)) for p, k in jobs]
+                run_in_workers(models, tasks, workers, progress, desc="exp5 levels")
     finally:  # the levels finished so far are reported even when one fails or is interrupted
         write_report(out, behaviour, settings)
     return out / "results.md"
@@ -331,6 +337,7 @@ def write_report(out: Path, behaviour: str, settings: dict) -> None:
 
     from ...atomic import atomic_write_bytes
     from ...eval import ResultsFile
+    from .wall_time import total_line
 
     found: dict[tuple[float, int], dict] = {}  # (percent, policy seed) -> column -> row
     for path in sorted(out.glob(f"{behaviour}-*/results.json")):
@@ -366,6 +373,8 @@ def write_report(out: Path, behaviour: str, settings: dict) -> None:
             ratio = f"{dg['distribution'].get(behaviour, 0.0) / r:.2f}×" if r > 0 else "∞"
         lines.append(f"| {percent:g} | " + " | ".join(cells) + f" | {ratio} |")
     lines += ["", "Settings: " + json.dumps({k: settings[k] for k in ("scale", "sigma", "repeats")})]
+    timing = total_line(out)
+    lines += ["", timing] if timing else []
     lines += seed_table(found, behaviour)
     lines += cost_table(out, behaviour, sorted(found))
     gifs = [g for p in sorted(main) for g in sorted((out / level_name(behaviour, p) / "videos").glob("*.gif"))]

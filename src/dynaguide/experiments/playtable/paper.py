@@ -364,51 +364,63 @@ def run_experiment(
 
     ``columns`` / ``targets``: only these method columns / targets now (the report shows every finished
     cell; run again for the rest). ``compact``: plan only for running envs; ``workers``: cells in that
-    many one-thread processes (both ``runs.evaluate``).
+    many one-thread processes (both ``runs.evaluate``). Each call's wall time, by phase, is appended to
+    ``out/wall_time.json`` (``wall_time.recorded``) and its sum is reported in results.md.
     """
     from .runs import evaluate
+    from .wall_time import recorded
 
     out = Path(out)
     if columns is not None:
         unknown = sorted(set(columns) - {c.key for c in exp.columns})
         if unknown:
             raise ValueError(f"unknown columns {unknown} for {exp.name}; choose from {[c.key for c in exp.columns]}.")
-    todo = [c for c in exp.columns if columns is None or c.key in columns]
-    chosen = validate(
-        dataclasses.replace(exp, columns=todo),
-        models,
-        out,
-        settings,
-        validation_rollouts,
-        min(num_envs, validation_rollouts),
-        command,
-        progress,
-        reuse,
-        compact,
-        workers,
-    )
     if targets is not None:
         unknown = sorted(set(targets) - {t.name for t in exp.targets})
         if unknown:
             raise ValueError(f"unknown targets {unknown} for {exp.name}; choose from {[t.name for t in exp.targets]}.")
+    todo = [c for c in exp.columns if columns is None or c.key in columns]
     cells = [t for t in exp.targets if targets is None or t.name in targets]
-    runs = [exp.run(c, t, chosen) for c in todo for t in cells]  # method by method: each column finishes early
-    evaluate(
-        models,
-        runs,
-        out,
-        rollouts,
-        EVALUATION_SEEDS,
-        num_envs,
-        video_runs=set(exp.videos),
-        command=command,
-        progress=progress,
-        reuse=list(reuse),
-        compact=compact,
-        workers=workers,
-    )
+    with recorded(out, command, lambda: _cells_finished(out), workers=workers, compact=compact) as phase:
+        with phase("validation"):
+            chosen = validate(
+                dataclasses.replace(exp, columns=todo),
+                models,
+                out,
+                settings,
+                validation_rollouts,
+                min(num_envs, validation_rollouts),
+                command,
+                progress,
+                reuse,
+                compact,
+                workers,
+            )
+        runs = [exp.run(c, t, chosen) for c in todo for t in cells]  # method by method: each column finishes early
+        with phase("evaluation"):
+            evaluate(
+                models,
+                runs,
+                out,
+                rollouts,
+                EVALUATION_SEEDS,
+                num_envs,
+                video_runs=set(exp.videos),
+                command=command,
+                progress=progress,
+                reuse=list(reuse),
+                compact=compact,
+                workers=workers,
+            )
     write_report(exp, out, chosen)
     return out / "results.json"
+
+
+def _cells_finished(out: Path) -> int:
+    """Rows in the experiment's results files (evaluation and validation)."""
+    from ...eval import ResultsFile
+
+    return sum(len(ResultsFile(p).rows) for p in (out / "results.json", out / "validation" / "results.json"))
 
 
 def write_report(exp: Experiment, out: Path, settings: dict) -> None:
@@ -416,6 +428,7 @@ def write_report(exp: Experiment, out: Path, settings: dict) -> None:
     per column for ``by_column`` experiments) and plot.png."""
     from ...atomic import atomic_write_bytes
     from ...eval import ResultsFile, grouped_bars
+    from .wall_time import total_line
 
     rows = ResultsFile(out / "results.json").rows
     cells = {(t.name, c.key): rows.get(exp.cell_name(c, t)) for t in exp.targets for c in exp.columns}
@@ -443,6 +456,8 @@ def write_report(exp: Experiment, out: Path, settings: dict) -> None:
         "",
         "Full distributions per cell: results.json (`dynaguide eval-report results.json`).",
     ]
+    timing = total_line(out)
+    lines += ["", timing] if timing else []
     atomic_write_bytes(out / "results.md", ("\n".join(lines) + "\n").encode())
     values = {(t, label[c]): (p, stderr[(t, c)]) for (t, c), p in scores.items() for label in [_labels(exp)]}
     grouped_bars([t.name for t in exp.targets], [c.label for c in exp.columns], values, out / "plot.png", exp.title)
