@@ -393,6 +393,33 @@ def test_shipped_models_load_and_steer_one_chunk():
     assert runner.last_outcome_image.shape[0] == 1
 
 
+def test_to_change_goals_keep_per_episode_the_direction_the_first_frame_does_not_show():
+    from dynaguide.eval.rollout import EpisodeStart
+    from dynaguide.experiments.playtable import runs
+    from dynaguide.experiments.playtable.commands import SHIPPED
+
+    models = P.PlayTableModels.load(SHIPPED)
+    images = models.goal_images
+    seek = ("button_on", "button_off", "door_left")
+    source = runs.to_change_goals(models, seek, avoid=("drawer_open",), per_behaviour=5)
+    frames = np.stack([images["button_off"][0], images["button_on"][0]])  # each already shows one direction
+    source.start_episodes(EpisodeStart((0, 1), {"image": frames}))
+    assert source.chosen == [["button_on", "door_left"], ["button_off", "door_left"]]  # a lone direction stays
+    goals = source.goals
+    assert goals.per_sample and goals.positives.shape[:2] == (2, 10) and goals.negatives.shape[:2] == (2, 5)
+    only = lambda b: runs.goal_set(models, (b,), per_behaviour=5).positives
+    assert torch.equal(goals.positives[0, :5], only("button_on")) and torch.equal(
+        goals.positives[1, :5], only("button_off")
+    )
+    source.keep_envs([1])  # a compacted batch keeps its envs' own goals
+    assert torch.equal(source.goals.positives[0, :5], only("button_off"))
+    assert runs.opposite("door_left") == "door_right" and runs.opposite("lift_red") is None
+    with pytest.raises(ValueError, match="dynaguide and rank only"):
+        runs.PlayTableRun("x", "gc", ("button_on",), directions="to_change")
+    with pytest.raises(ValueError, match="directions must be one of"):
+        runs.PlayTableRun("x", "dynaguide", ("button_on",), directions="sideways")
+
+
 def test_experiment_runner_validates_evaluates_and_resumes_without_repeating_cells(tiny_root, tmp_path, monkeypatch):
     """A tiny experiment (2 targets, 4 rollouts): tuned knobs on validation resets, every cell, report, resume."""
     from dynaguide.experiments.playtable import paper

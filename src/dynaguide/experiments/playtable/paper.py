@@ -51,7 +51,9 @@ class Column:
 
     ``scale`` / ``sigma`` / ``repeats`` / ``goals_per_behaviour`` / ``num_inference_steps``: fixed values
     that replace the validated ones (the ablations' variants); None keeps the validated setting.
-    ``dynamics``: the stage whose dynamics model steers (``pipeline.DYNAMICS_VARIANTS``)."""
+    ``dynamics``: the stage whose dynamics model steers (``pipeline.DYNAMICS_VARIANTS``); ``directions``:
+    both goal sets of a part whose two directions are sought, or per episode the one to change
+    (``runs.to_change_goals``)."""
 
     key: str  # run-name prefix, e.g. "rank4"
     label: str  # the column's title in results.md
@@ -65,6 +67,7 @@ class Column:
     goals_per_behaviour: int | None = None
     num_inference_steps: int | None = None
     dynamics: str = "dynamics"
+    directions: str = "both"
 
 
 @dataclass
@@ -116,6 +119,7 @@ class Experiment:
             goals_per_behaviour=column.goals_per_behaviour,
             num_inference_steps=column.num_inference_steps,
             dynamics=column.dynamics,
+            directions=column.directions,
         )
 
 
@@ -130,6 +134,11 @@ CFG = Column("cfg", "CFG", "cfg", tuned="scale")
 DYNAGUIDE_TUNED = Column(
     "dynaguide", "DynaGuide", "dynaguide", tuned="scale"
 )  # s chosen on this experiment's validation
+# Exp 4's seek-any-of targets with, per reset, only the direction of each part its first frame does not show
+DYNAGUIDE_TO_CHANGE = Column(
+    "dynaguide-to-change", "DynaGuide, the change only", "dynaguide", tuned="scale", directions="to_change"
+)
+RANK_TO_CHANGE = Column("rank4-to-change", "rank N=4, the change only", "rank", num_samples=4, directions="to_change")
 
 _exp1_paper = {
     ("button_on", "dynaguide"): "0.70",
@@ -230,9 +239,13 @@ EXPERIMENTS: dict[str, Experiment] = {
             Target("no-door", avoid=_part("door")),
             Target("no-drawer-no-door", avoid=_part("drawer") + _part("door")),
         ],
-        [BASE, DYNAGUIDE_TUNED, RANK, CFG],
+        [BASE, DYNAGUIDE_TUNED, RANK, CFG, DYNAGUIDE_TO_CHANGE, RANK_TO_CHANGE],
         [Target("button-or-switch", _part("button") + _part("switch"))],
-        grids={"dynaguide": (16.0, 32.0, 64.0, 128.0), "cfg": (1.0, 2.0, 4.0)},
+        grids={
+            "dynaguide": (16.0, 32.0, 64.0, 128.0),
+            "cfg": (1.0, 2.0, 4.0),
+            "dynaguide-to-change": (16.0, 32.0, 64.0, 128.0),
+        },
         paper={
             ("button-or-switch", "dynaguide"): "≈0.80",
             ("button-or-door", "dynaguide"): "≈0.80",

@@ -20,13 +20,15 @@ import numpy as np
 import torch
 
 from ...dynamics.encoded import EncodedDynamics
+from ...envs.playtable.behaviours import PART_OF_BEHAVIOUR
 from ...envs.playtable.config import BEHAVIOURS
-from ...guidance import DynaGuide, GoalSet, GuidanceConfig, latest_context
+from ...guidance import DynaGuide, EpisodeGoals, GoalSet, GuidanceConfig, latest_context
 from ...baselines.gc import goal_policy_of
 from ...baselines import PositionConfig, build_method, check_run_knobs, run_sampler, run_settings
 from .config import METHODS
 from .pipeline import DYNAMICS_VARIANTS, FEATURE_KEY, GOAL_KINDS, PlayTableModels, env_config
 
+DIRECTIONS = ("both", "to_change")
 VALIDATION_SEEDS = 7_000_000
 EVALUATION_SEEDS = 9_000_000
 
@@ -37,7 +39,9 @@ class PlayTableRun:
     ``repeats`` M of Algorithm 1, ``num_samples`` N of rank; ``goal_kind`` which goal images
     (``pipeline.GOAL_KINDS``), ``goals_per_behaviour`` how many of each behaviour's (None: all),
     ``num_inference_steps`` K (None: the policy's own); ``dynamics`` the stage whose dynamics model
-    steers (``pipeline.DYNAMICS_VARIANTS``: the main one or an ablation's)."""
+    steers (``pipeline.DYNAMICS_VARIANTS``: the main one or an ablation's); ``directions``: where both
+    directions of a part are sought, ``"both"`` keeps both goal sets, ``"to_change"`` keeps per episode
+    the one its first frame does not already show (:func:`to_change_goals`)."""
 
     name: str
     method: str = "base"
@@ -53,6 +57,7 @@ class PlayTableRun:
     goals_per_behaviour: int | None = None
     num_inference_steps: int | None = None
     dynamics: str = "dynamics"
+    directions: str = "both"
 
     def __post_init__(self) -> None:
         self.seek, self.avoid = tuple(self.seek), tuple(self.avoid)
@@ -68,6 +73,10 @@ class PlayTableRun:
             raise ValueError(
                 f"run {self.name!r}: dynamics must be one of {list(DYNAMICS_VARIANTS)}, got {self.dynamics!r}."
             )
+        if self.directions not in DIRECTIONS:
+            raise ValueError(f"run {self.name!r}: directions must be one of {DIRECTIONS}, got {self.directions!r}.")
+        if self.directions != "both" and self.method not in ("dynaguide", "rank"):
+            raise ValueError(f"run {self.name!r}: directions={self.directions!r} applies to dynaguide and rank only.")
         if self.goal_kind not in GOAL_KINDS:
             raise ValueError(f"run {self.name!r}: goal_kind must be one of {list(GOAL_KINDS)}, got {self.goal_kind!r}.")
         for knob in ("goals_per_behaviour", "num_inference_steps"):
@@ -117,6 +126,7 @@ _LATER_KNOBS = {
     "goals_per_behaviour": None,
     "num_inference_steps": None,
     "dynamics": "dynamics",
+    "directions": "both",
 }
 
 
@@ -160,6 +170,52 @@ def goal_set(
         return GoalSet(bank(seek), bank(avoid), sigma=sigma)
 
 
+def opposite(behaviour: str) -> str | None:
+    """The behaviour that moves the same part the other way (button_on -> button_off); None for lifts."""
+    if behaviour not in PART_OF_BEHAVIOUR:
+        return None
+    part, _, direction = PART_OF_BEHAVIOUR[behaviour]
+    return next(b for b, (p, _, d) in PART_OF_BEHAVIOUR.items() if p == part and d == -direction)
+
+
+def to_change_goals(
+    models: PlayTableModels,
+    seek=(),
+    avoid=(),
+    sigma: float = GoalSet.sigma,
+    per_behaviour: int | None = None,
+    kind: str = "demo_final",
+) -> EpisodeGoals:
+    """Eq. 2 conditions that seek a change: where both directions of a part are sought, each episode keeps
+    the direction its first frame does not already show.
+
+    A part's two directions end in its two states, and one of them is the state the scene starts in: the
+    goal frames of that direction look like the current scene, so "do nothing" is near a positive goal
+    and Eq. 2's soft-min pulls toward staying put. Which one the frame shows is read from the frame
+    alone, by Eq. 2's own measure: the direction whose goal set is nearer (higher soft-min score) to
+    φ(first frame) is dropped. Sought behaviours without their opposite, and the avoided ones, stay."""
+    whole = goal_set(models, seek, avoid, sigma, per_behaviour, kind)
+    n = len(whole.positives) // len(seek)  # each behaviour's goals, in seek order (goal_set's layout)
+    banks = {b: whole.positives[i * n : (i + 1) * n] for i, b in enumerate(seek)}
+    if any(len(bank) != n for bank in banks.values()) or n * len(seek) != len(whole.positives):
+        raise ValueError("to_change goals need the same number of goal images for every sought behaviour.")
+    pairs = [(b, opposite(b)) for b in seek if opposite(b) in seek and seek.index(b) < seek.index(opposite(b))]
+
+    def build(episodes):
+        with torch.no_grad():
+            z = models.encoder(episodes.obs["image"])
+        near = {b: GoalSet(bank, sigma=sigma).score(z) for b, bank in banks.items()}  # (B,) each
+        kept = []
+        for i in range(len(episodes.seeds)):
+            drop = {a if near[a][i] > near[o][i] else o for a, o in pairs}
+            kept.append([b for b in seek if b not in drop])
+        positives = torch.stack([torch.cat([banks[b] for b in env]) for env in kept])
+        negatives = None if whole.negatives is None else whole.negatives.expand(len(kept), *whole.negatives.shape)
+        return GoalSet(positives, negatives, sigma=sigma, per_sample=True), kept
+
+    return EpisodeGoals(build)
+
+
 # CFG evaluates one UNet branch per goal image: all 20 per behaviour would make a six-behaviour set
 # 121 branches per denoiser call. It averages the first few per behaviour instead (equal weights).
 CFG_GOALS_PER_BEHAVIOUR = 4
@@ -181,8 +237,9 @@ def _dynamics(models: PlayTableModels, run: PlayTableRun) -> EncodedDynamics:
     return EncodedDynamics(models.encoder, model)
 
 
-def _latent_goals(models: PlayTableModels, run: PlayTableRun) -> GoalSet:
-    return goal_set(models, run.seek, run.avoid, run.sigma, run.goals_per_behaviour, run.goal_kind)
+def _latent_goals(models: PlayTableModels, run: PlayTableRun) -> GoalSet | EpisodeGoals:
+    build = to_change_goals if run.directions == "to_change" else goal_set
+    return build(models, run.seek, run.avoid, run.sigma, run.goals_per_behaviour, run.goal_kind)
 
 
 def _base_arguments(models: PlayTableModels, run: PlayTableRun) -> dict:
