@@ -26,8 +26,8 @@ from dynaguide.envs.playtable.behaviours import PART_OF_BEHAVIOUR, field
 from dynaguide.envs.playtable.vec_env import PlayTableVecEnv
 from dynaguide.experiments.playtable.paper import EXPERIMENTS
 from dynaguide.experiments.playtable.pipeline import PlayTableModels, env_config
-from dynaguide.experiments.playtable.runs import EVALUATION_SEEDS
-from dynaguide.guidance.goals import pairwise_distance
+from dynaguide.experiments.playtable.runs import EVALUATION_SEEDS, opposite
+from dynaguide.guidance.goals import GoalSet, pairwise_distance
 
 OUT = Path("results/playtable/analysis/seek_any_trap.txt")
 RESULTS = Path("results/playtable/exp4/results.json")
@@ -76,6 +76,22 @@ def main() -> None:
         lines.append(
             f"| {target.name} | {trapped.mean():.2f} | {none.mean():.2f} | {share(trapped)} | {share(~trapped)} |"
         )
+    # the "change only" goal sets (runs.to_change_goals) read the state off the frame the same way: per part,
+    # the direction whose goals are nearer by Eq. 2's soft-min is taken as shown; how often is it the true one?
+    lines += [
+        "",
+        "to_change_goals' reading of the reset frame: the direction it drops (the one whose goal set scores",
+        "nearer by Eq. 2's soft-min, sigma 1) is the one already true at the reset, per part:",
+        "",
+        "| part | dropped = already true |",
+        "|---|--:|",
+    ]
+    for a in ("button_on", "switch_on", "door_left", "drawer_open"):
+        o = opposite(a)
+        score = lambda b: GoalSet(goals[b].reshape(len(goals[b]), *z.shape[1:]), sigma=1.0).score(z).numpy()
+        dropped_a = score(a) > score(o)
+        right = np.where(dropped_a, already_true(a, obs["state"]), already_true(o, obs["state"]))
+        lines.append(f"| {PART_OF_BEHAVIOUR[a][0]} | {right.mean():.2f} ({right.sum()}/{len(right)}) |")
     text = "\n".join(lines) + "\n"
     OUT.write_text(text)
     print(text)
