@@ -51,7 +51,7 @@ def main() -> None:
     for run in runs:
         d, n = rows[run.name]["distribution"], rows[run.name]["n_rollouts"]
         p = d.get(TARGET, 0.0)
-        other = 1.0 - p - d.get("none", 0.0)
+        other = max(0.0, 1.0 - p - d.get("none", 0.0))  # (no -0.00 from rounding)
         lines.append(
             f"| {run.mode} | {run.scale:g} | {p:.2f} ± {(p * (1 - p) / n) ** 0.5:.2f} | {d.get('none', 0.0):.2f} | {other:.2f} |"
         )
