@@ -26,8 +26,9 @@ from dynaguide.envs.playtable.behaviours import PART_OF_BEHAVIOUR, field
 from dynaguide.envs.playtable.vec_env import PlayTableVecEnv
 from dynaguide.experiments.playtable.paper import EXPERIMENTS
 from dynaguide.experiments.playtable.pipeline import PlayTableModels, env_config
-from dynaguide.experiments.playtable.runs import EVALUATION_SEEDS, opposite
-from dynaguide.guidance.goals import GoalSet, pairwise_distance
+from dynaguide.eval.rollout import EpisodeStart
+from dynaguide.experiments.playtable.runs import EVALUATION_SEEDS, opposite, to_change_goals
+from dynaguide.guidance.goals import pairwise_distance
 
 OUT = Path("results/playtable/analysis/seek_any_trap.txt")
 RESULTS = Path("results/playtable/exp4/results.json")
@@ -76,8 +77,8 @@ def main() -> None:
         lines.append(
             f"| {target.name} | {trapped.mean():.2f} | {none.mean():.2f} | {share(trapped)} | {share(~trapped)} |"
         )
-    # the "change only" goal sets (runs.to_change_goals) read the state off the frame the same way: per part,
-    # the direction whose goals are nearer by Eq. 2's soft-min is taken as shown; how often is it the true one?
+    # the "change only" goal sets read the state off the same frame: how often do they keep the direction
+    # that is still to do (drop the one already true)? Measured by calling runs.to_change_goals itself.
     lines += [
         "",
         "to_change_goals' reading of the reset frame: the direction it drops (the one whose goal set scores",
@@ -87,10 +88,10 @@ def main() -> None:
         "|---|--:|",
     ]
     for a in ("button_on", "switch_on", "door_left", "drawer_open"):
-        o = opposite(a)
-        score = lambda b: GoalSet(goals[b].reshape(len(goals[b]), *z.shape[1:]), sigma=1.0).score(z).numpy()
-        dropped_a = score(a) > score(o)
-        right = np.where(dropped_a, already_true(a, obs["state"]), already_true(o, obs["state"]))
+        source = to_change_goals(models, (a, opposite(a)), sigma=1.0)
+        source.start_episodes(EpisodeStart(tuple(seeds), obs))
+        (kept,) = zip(*source.chosen)  # one direction kept per reset
+        right = np.array([not already_true(b, obs["state"][i : i + 1])[0] for i, b in enumerate(kept)])
         lines.append(f"| {PART_OF_BEHAVIOUR[a][0]} | {right.mean():.2f} ({right.sum()}/{len(right)}) |")
     text = "\n".join(lines) + "\n"
     OUT.write_text(text)

@@ -102,23 +102,27 @@ def train_level(
 
 
 def _copy_level_data(source, cfg) -> None:
-    """Seed k of a level trains on seed 0's data: copy its collection and feature cache when they are
-    complete (the same files collect and features would write; checked again by both), else collect here."""
+    """Seed k of a level trains on seed 0's data: copy its collection when it is complete, and its feature
+    cache (the same files collect and features would write; both check them again: a cache keyed to other
+    data or another encoder is rebuilt), else collect here."""
     from ...data.store import EpisodeReader
-    from .pipeline import _feature_path, cached_tokens
+    from .pipeline import feature_path
 
     src, dst = Path(source.root) / "train.hdf5", Path(cfg.root) / "train.hdf5"
     if dst.exists() or not src.exists() or len(EpisodeReader(src)) < source.train_episodes:
         return
+    _copy_file(src, dst)
+    features = feature_path(source, "train.hdf5")
+    if features.exists() and not feature_path(cfg, "train.hdf5").exists():
+        _copy_file(features, feature_path(cfg, "train.hdf5"))
+
+
+def _copy_file(src: Path, dst: Path) -> None:
+    """Copy through a temporary sibling, so an interrupted copy never leaves a complete-looking ``dst``."""
     dst.parent.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(src, dst.with_suffix(".hdf5.part"))
-    dst.with_suffix(".hdf5.part").replace(dst)
-    features = _feature_path(source, "train.hdf5")
-    if cached_tokens(source) is not None and not _feature_path(cfg, "train.hdf5").exists():
-        target = _feature_path(cfg, "train.hdf5")
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(features, target.with_suffix(".part"))
-        target.with_suffix(".part").replace(target)
+    part = dst.with_name(dst.name + ".part")
+    shutil.copyfile(src, part)
+    part.replace(dst)
 
 
 def level_models(models, root: Path):

@@ -140,7 +140,7 @@ def frame_tokens(
     if cached is not None:
         return cached
     key = _feature_key(cfg, name)
-    path = _feature_path(cfg, name)
+    path = feature_path(cfg, name)
     frames = windows(cfg, name).load()["image"]
     tokens = torch.from_numpy(encoder.encode_numpy(frames, batch_size=256, progress=progress, desc=f"features {name}"))
     atomic_write_bytes(path, save({"tokens": tokens.contiguous()}, metadata={"key": key}))
@@ -152,7 +152,7 @@ def cached_tokens(cfg: PlayTablePipelineConfig, name: str = "train.hdf5") -> tor
     from safetensors import safe_open
     from safetensors.torch import load_file
 
-    path = _feature_path(cfg, name)
+    path = feature_path(cfg, name)
     if not path.exists():
         return None
     with safe_open(str(path), "pt") as f:
@@ -160,7 +160,8 @@ def cached_tokens(cfg: PlayTablePipelineConfig, name: str = "train.hdf5") -> tor
     return load_file(str(path))["tokens"] if fresh else None
 
 
-def _feature_path(cfg: PlayTablePipelineConfig, name: str) -> Path:
+def feature_path(cfg: PlayTablePipelineConfig, name: str) -> Path:
+    """Where :func:`frame_tokens` caches the features of ``name`` (keyed inside by data and encoder)."""
     return cfg.path("features") / f"{Path(name).stem}.safetensors"
 
 

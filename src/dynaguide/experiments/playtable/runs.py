@@ -194,11 +194,10 @@ def to_change_goals(
     and Eq. 2's soft-min pulls toward staying put. Which one the frame shows is read from the frame
     alone, by Eq. 2's own measure: the direction whose goal set is nearer (higher soft-min score) to
     φ(first frame) is dropped. Sought behaviours without their opposite, and the avoided ones, stay."""
-    whole = goal_set(models, seek, avoid, sigma, per_behaviour, kind)
-    n = len(whole.positives) // len(seek)  # each behaviour's goals, in seek order (goal_set's layout)
-    banks = {b: whole.positives[i * n : (i + 1) * n] for i, b in enumerate(seek)}
-    if any(len(bank) != n for bank in banks.values()) or n * len(seek) != len(whole.positives):
+    banks = {b: goal_set(models, (b,), (), sigma, per_behaviour, kind).positives for b in seek}
+    if len({len(bank) for bank in banks.values()}) > 1:  # every env's bank must stack to one (B, P, ...) tensor
         raise ValueError("to_change goals need the same number of goal images for every sought behaviour.")
+    negatives = goal_set(models, (), avoid, sigma, per_behaviour, kind).negatives if avoid else None
     pairs = [(b, opposite(b)) for b in seek if opposite(b) in seek and seek.index(b) < seek.index(opposite(b))]
 
     def build(episodes):
@@ -210,8 +209,8 @@ def to_change_goals(
             drop = {a if near[a][i] > near[o][i] else o for a, o in pairs}
             kept.append([b for b in seek if b not in drop])
         positives = torch.stack([torch.cat([banks[b] for b in env]) for env in kept])
-        negatives = None if whole.negatives is None else whole.negatives.expand(len(kept), *whole.negatives.shape)
-        return GoalSet(positives, negatives, sigma=sigma, per_sample=True), kept
+        per_env = None if negatives is None else negatives.expand(len(kept), *negatives.shape)
+        return GoalSet(positives, per_env, sigma=sigma, per_sample=True), kept
 
     return EpisodeGoals(build)
 
