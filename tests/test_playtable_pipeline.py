@@ -172,6 +172,38 @@ def test_policy_on_cached_features_standardises_and_projects():
         policy.global_cond({"agent_pos": torch.zeros(3, 2, 4), "f": torch.zeros(3, 2, 9)})
 
 
+def test_keypoint_head_reads_the_encoders_token_grid_and_is_opt_in():
+    from dynaguide.policy.modeling_policy import FeatureKeypoints, SpatialSoftmax
+
+    # a latent (B, C, g, g) flattened the way the encoders emit tokens: (B, g·g, C), token-major
+    latent = torch.randn(2, 3, 4, 4)
+    flat = latent.flatten(2).transpose(1, 2).reshape(2, -1)
+    head = FeatureKeypoints(channels=3, keypoints=3, out_dim=5)
+    head.conv = torch.nn.Identity()
+    head.out = torch.nn.Identity()
+    assert torch.allclose(head(flat[:, None]), SpatialSoftmax()(latent)[:, None])
+
+    kw = dict(
+        action_dim=4, horizon=8, n_obs_steps=2, n_action_steps=4, image_keys=(), lowdim_keys=("agent_pos",),
+        lowdim_dims=(4,), feature_keys=("f",), feature_dims=(48,), image_feature_dim=6, down_dims=(8, 16),
+    )  # fmt: skip
+    plain = ReferencePolicy(PolicyConfig(**kw))
+    spatial = ReferencePolicy(PolicyConfig(**kw, feature_channels=3, feature_keypoints=4))
+    assert not any("keypoints" in k for k in plain.state_dict())  # shipped policies load unchanged
+    assert set(plain.state_dict()) < set(spatial.state_dict())
+    # the branch's coordinates enter the conditioning
+    o = {"agent_pos": torch.zeros(1, 2, 4), "f": torch.randn(1, 2, 48)}
+    with_branch = spatial.global_cond(o)
+    with torch.no_grad():
+        spatial.feature_keypoints["f"].out.weight.zero_()
+        spatial.feature_keypoints["f"].out.bias.zero_()
+    assert not torch.allclose(with_branch, spatial.global_cond(o))
+    with pytest.raises(ValueError, match="square grid"):
+        PolicyConfig(**{**kw, "feature_dims": (45,)}, feature_channels=3, feature_keypoints=4)
+    with pytest.raises(ValueError, match="feature_channels"):
+        PolicyConfig(**kw, feature_keypoints=4)
+
+
 def test_eval_and_diagnose_commands_end_to_end(tiny_root, tmp_path):
     out = tmp_path / "eval"
     argv = [
@@ -418,6 +450,38 @@ def test_to_change_goals_keep_per_episode_the_direction_the_first_frame_does_not
         runs.PlayTableRun("x", "gc", ("button_on",), directions="to_change")
     with pytest.raises(ValueError, match="directions must be one of"):
         runs.PlayTableRun("x", "dynaguide", ("button_on",), directions="sideways")
+
+
+def test_scene_goals_show_the_outcome_in_each_resets_own_layout():
+    from dynaguide.envs.playtable.behaviours import STATE_SLICES
+    from dynaguide.envs.playtable.env import PlayTableEnv
+    from dynaguide.envs.playtable.goals import _pose_outcome
+    from dynaguide.eval.rollout import EpisodeStart
+    from dynaguide.experiments.playtable import runs
+    from dynaguide.experiments.playtable.commands import SHIPPED
+
+    models = P.PlayTableModels.load(SHIPPED)
+    env = PlayTableEnv(P.env_config(models.config))
+    obs, _ = env.reset(seed=5, options={"target": "lift_red"})
+    before = env.scene_state()
+    _pose_outcome(env, "lift_red", np.random.default_rng(0), block=(*before[STATE_SLICES["block_red"]][:2], 0.0))
+    after = env.scene_state()
+    red, blue = STATE_SLICES["block_red"], STATE_SLICES["block_blue"]
+    assert np.allclose(after[red][:2], before[red][:2]) and after[red][2] > before[red][2] + 0.05  # lifted in place
+    assert np.allclose(after[blue], before[blue]) and after[STATE_SLICES["door"]] == before[STATE_SLICES["door"]]
+
+    source = runs.scene_goals(models, ("lift_red",), avoid=("door_left",), per_behaviour=3, reset_target="lift_red")
+    first = {k: np.stack([obs[k], env.reset(seed=6, options={"target": "lift_red"})[0][k]]) for k in ("image", "state")}
+    source.start_episodes(EpisodeStart((5, 6), first))
+    goals = source.goals
+    assert goals.per_sample and goals.positives.shape[:2] == (2, 3) and goals.negatives.shape[:2] == (2, 3)
+    assert not torch.allclose(goals.positives[0], goals.positives[1])  # each episode its own scene
+    source.start_episodes(EpisodeStart((5, 6), first))
+    assert torch.equal(source.goals.positives, goals.positives)  # a function of the reset alone
+    with pytest.raises(RuntimeError, match="differs from the episode's"):
+        source.start_episodes(EpisodeStart((6, 5), first))
+    with pytest.raises(ValueError, match="scene goals"):
+        runs.PlayTableRun("x", "gc", ("lift_red",), goal_kind="scene")
 
 
 def test_experiment_runner_validates_evaluates_and_resumes_without_repeating_cells(tiny_root, tmp_path, monkeypatch):

@@ -22,6 +22,13 @@ class PolicyConfig:
             with training statistics and projected per frame to ``image_feature_dim`` by a learned
             linear layer + LayerNorm (the same output head as the CNN image encoder), so a policy on
             cached features trains at low-dimensional cost.
+        feature_channels / feature_keypoints: opt-in spatial head on cached features. With
+            ``feature_keypoints = K > 0``, each feature vector is read as a square grid of tokens of
+            ``feature_channels`` values each (token-major, as the encoders flatten them), and two 3×3
+            convolutions to K channels + a spatial softmax (the CNN encoder's head) add the expected
+            (x, y) of each channel, linearly projected, to the linear projection before its LayerNorm:
+            where something is (a block to grasp) becomes a coordinate instead of a pattern spread
+            over many inputs of a linear map. 0 (default) builds exactly the linear projection.
         image_channels: widths of the small GroupNorm CNN, one per stride-2 stage.
         image_feature_dim: image embedding size per frame.
         down_dims: UNet widths per resolution level (Chi et al. use 256/512/1024; 64/128/256 ≈ 5 M params).
@@ -49,6 +56,8 @@ class PolicyConfig:
     lowdim_dims: tuple[int, ...] = ()
     feature_keys: tuple[str, ...] = ()
     feature_dims: tuple[int, ...] = ()
+    feature_channels: int = 0
+    feature_keypoints: int = 0
     image_channels: tuple[int, ...] = (32, 64, 128, 256)
     image_feature_dim: int = 128
     down_dims: tuple[int, ...] = (64, 128, 256)
@@ -71,6 +80,7 @@ class PolicyConfig:
             raise ValueError("lowdim_keys and lowdim_dims must have the same length (one size per key).")
         if len(self.feature_keys) != len(self.feature_dims):
             raise ValueError("feature_keys and feature_dims must have the same length (one size per key).")
+        self._check_feature_grid()
         if not self.image_keys and not self.lowdim_keys and not self.feature_keys:
             raise ValueError("the policy needs at least one observation key (image_keys, lowdim_keys or feature_keys).")
         if self.horizon % (2 ** (len(self.down_dims) - 1)):
@@ -83,6 +93,24 @@ class PolicyConfig:
         if self.scheduler not in ("ddim", "ddpm"):
             raise ValueError(f"scheduler must be 'ddim' or 'ddpm', got {self.scheduler!r}.")
         self._check_goal()
+
+    def _check_feature_grid(self) -> None:
+        if not self.feature_keypoints:
+            return
+        if self.feature_keypoints < 0 or self.feature_channels < 1:
+            raise ValueError(
+                f"feature_keypoints={self.feature_keypoints} needs feature_channels >= 1 (the values per token "
+                f"of the cached features, e.g. the autoencoder's latent channels), got {self.feature_channels}."
+            )
+        for key, dim in zip(self.feature_keys, self.feature_dims):
+            tokens = dim // self.feature_channels
+            side = round(tokens**0.5)
+            if dim % self.feature_channels or side * side != tokens:
+                raise ValueError(
+                    f"feature {key!r} has {dim} values, which is not a square grid of tokens of "
+                    f"feature_channels={self.feature_channels} values each; set feature_channels to the "
+                    "encoder's values per token, or feature_keypoints=0."
+                )
 
     def _check_goal(self) -> None:
         if self.goal_key is None:

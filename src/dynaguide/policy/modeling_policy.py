@@ -55,6 +55,30 @@ class ImageEncoder(nn.Module):
         return self.out(self.pool(self.conv(x)))
 
 
+class FeatureKeypoints(nn.Module):
+    """Cached features (…, g·g·C) read as a g×g grid of C-channel tokens -> (…, out_dim): two 3×3
+    convolutions, a spatial softmax (the expected x, y of each of K channels) and a linear map."""
+
+    def __init__(self, channels: int, keypoints: int, out_dim: int, groups: int = 8) -> None:
+        super().__init__()
+        self.channels = channels
+        self.conv = nn.Sequential(
+            nn.Conv2d(channels, keypoints, 3, 1, 1),
+            nn.GroupNorm(min(groups, keypoints), keypoints),
+            nn.Mish(),
+            nn.Conv2d(keypoints, keypoints, 3, 1, 1),
+        )
+        self.pool = SpatialSoftmax()
+        self.out = nn.Linear(2 * keypoints, out_dim)
+
+    def forward(self, v: torch.Tensor) -> torch.Tensor:
+        lead, c = v.shape[:-1], self.channels
+        side = round((v.shape[-1] // c) ** 0.5)
+        # token-major (g·g, C) -> (C, g, g), the layout the autoencoder's latent had before flattening
+        grid = v.reshape(-1, side * side, c).transpose(1, 2).reshape(-1, c, side, side)
+        return self.out(self.pool(self.conv(grid))).reshape(*lead, -1)
+
+
 class ReferencePolicy(nn.Module):
     def __init__(self, config: PolicyConfig) -> None:
         super().__init__()
@@ -69,6 +93,16 @@ class ReferencePolicy(nn.Module):
                 for k, d in zip(c.feature_keys, c.feature_dims)
             }
         )
+        if c.feature_keypoints:
+            # opt-in: created only here, so a policy without it keeps its exact state-dict keys
+            self.feature_keypoints = nn.ModuleDict(
+                {
+                    k.replace(".", "_"): FeatureKeypoints(
+                        c.feature_channels, c.feature_keypoints, c.image_feature_dim, c.n_groups
+                    )
+                    for k in c.feature_keys
+                }
+            )
         self.unet = ConditionalUnet1D(
             c.action_dim, c.cond_dim, c.down_dims, c.kernel_size, c.n_groups, c.diffusion_step_embed_dim
         )
@@ -206,9 +240,12 @@ class ReferencePolicy(nn.Module):
             if v.shape[-1] != dim:
                 raise ValueError(f"feature {key!r} has {v.shape[-1]} values per step; the policy was built for {dim}.")
             v = (v - self.feature_mean[offset : offset + dim]) / self.feature_std[offset : offset + dim]
-            feats.append(
-                self.feature_projections[key.replace(".", "_")](v).flatten(1)
-            )  # (B, n_obs · image_feature_dim)
+            name = key.replace(".", "_")
+            linear, norm = self.feature_projections[name]
+            h = linear(v)
+            if c.feature_keypoints:
+                h = h + self.feature_keypoints[name](v)
+            feats.append(norm(h).flatten(1))  # (B, n_obs · image_feature_dim)
             offset += dim
         return torch.cat(feats, dim=-1)
 

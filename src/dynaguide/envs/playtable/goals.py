@@ -11,6 +11,9 @@ Two kinds, as in the paper:
   touching anything and always inside the static camera's picture (a goal image without the
   gripper would be out of distribution). For lifts the block is shown held in the air at a random
   spot, the gripper around it.
+
+Beside them, ``scene_outcome_frames``: the outcome rendered in a given reset's own layout (privileged:
+the simulator's state), built per episode rather than stored.
 """
 
 from __future__ import annotations
@@ -95,31 +98,71 @@ def _hand_touches_something(env: PlayTableEnv) -> bool:
     return False
 
 
+def _pose_outcome(env: PlayTableEnv, behaviour: str, rng: np.random.Generator, block: tuple | None = None) -> None:
+    """Put ``behaviour``'s outcome into the current scene, the rest kept: an articulated part at its goal
+    value with the gripper somewhere in the upper workspace, or a block held in the air, the gripper
+    closed around it — above ``block`` = (x, y, yaw) where given, else at a random spot."""
+    if behaviour in GOAL_VALUE:
+        part, value = GOAL_VALUE[behaviour]
+        low, high = np.array(scene.WORKSPACE_LOW), np.array(scene.WORKSPACE_HIGH)
+        tcp = rng.uniform(low + [0.05, 0.05, 0.14], high - [0.05, 0.05, 0.0])  # the upper workspace
+        env.set_layout({part: value}, {}, tcp)
+        return
+    colour = behaviour.removeprefix("lift_")
+    x, y, yaw = (
+        block if block is not None else (rng.uniform(*scene.BLOCK_REGION_X), rng.uniform(*scene.BLOCK_REGION_Y), 0.0)
+    )
+    z = scene.BLOCK_HALF + rng.uniform(0.06, 0.12)
+    # Gripper closed around the block (its TCP sits 1.2 cm below the block centre in a grasp).
+    env.set_layout({}, {colour: (x, y, z, yaw)}, np.array([x, y, z - 0.012]), gripper_open=False)
+    for name in ("finger_left", "finger_right"):
+        env.data.qpos[env.model.joint(name).qposadr[0]] = scene.BLOCK_HALF - 0.001
+    mujoco.mj_forward(env.model, env.data)
+
+
+def _clear_view(env: PlayTableEnv) -> bool:
+    """A goal picture's condition: the gripper touches nothing (but a block it holds) and lies wholly inside it."""
+    return gripper_in_view(env) and not _hand_touches_something(env)
+
+
 def underspecified_frame(
     env: PlayTableEnv, behaviour: str, rng: np.random.Generator, max_tries: int = 200
 ) -> np.ndarray:
     """One picture with ``behaviour``'s outcome and everything else random; the gripper touches
     nothing (but a lifted block it holds) and lies wholly inside the picture."""
     env.reset(seed=int(rng.integers(2**62)))
-    low, high = np.array(scene.WORKSPACE_LOW), np.array(scene.WORKSPACE_HIGH)
     for _ in range(max_tries):
-        if behaviour in GOAL_VALUE:
-            part, value = GOAL_VALUE[behaviour]
-            tcp = rng.uniform(low + [0.05, 0.05, 0.14], high - [0.05, 0.05, 0.0])  # the upper workspace
-            env.set_layout({part: value}, {}, tcp)
-        else:
-            colour = behaviour.removeprefix("lift_")
-            x = rng.uniform(*scene.BLOCK_REGION_X)
-            y = rng.uniform(*scene.BLOCK_REGION_Y)
-            z = scene.BLOCK_HALF + rng.uniform(0.06, 0.12)
-            # Gripper closed around the block (its TCP sits 1.2 cm below the block centre in a grasp).
-            env.set_layout({}, {colour: (x, y, z, 0.0)}, np.array([x, y, z - 0.012]), gripper_open=False)
-            for name in ("finger_left", "finger_right"):
-                env.data.qpos[env.model.joint(name).qposadr[0]] = scene.BLOCK_HALF - 0.001
-            mujoco.mj_forward(env.model, env.data)
-        if gripper_in_view(env) and not _hand_touches_something(env):
+        _pose_outcome(env, behaviour, rng)
+        if _clear_view(env):
             return env.render()
     raise RuntimeError(f"no gripper pose in view and touching nothing after {max_tries} tries for {behaviour}")
+
+
+def scene_outcome_frames(
+    env: PlayTableEnv, behaviour: str, count: int, rng: np.random.Generator, max_tries: int = 200
+) -> np.ndarray:
+    """(count, H, W, 3): ``behaviour``'s outcome in the scene ``env`` is in now — its parts, its blocks
+    where they stand; only the outcome and the gripper's pose differ (a block is lifted straight up from
+    its own spot). Goal images of the reset itself, as a user would photograph the wanted outcome in
+    their own scene; rendering them needs the simulator's state (privileged). ``env`` is left as it was."""
+    start = env.get_sim_state()
+    block = None
+    if behaviour not in GOAL_VALUE:
+        adr = env.model.joint(f"block_{behaviour.removeprefix('lift_')}").qposadr[0]
+        x, y, _, qw, _, _, qz = env.data.qpos[adr : adr + 7]
+        block = (float(x), float(y), float(2 * np.arctan2(qz, qw)))  # the block's yaw about z
+    frames = []
+    for _ in range(count):
+        for _ in range(max_tries):
+            env.set_sim_state(start)
+            _pose_outcome(env, behaviour, rng, block)
+            if _clear_view(env):
+                frames.append(env.render())
+                break
+        else:
+            raise RuntimeError(f"no gripper pose in view and touching nothing after {max_tries} tries for {behaviour}")
+    env.set_sim_state(start)
+    return np.stack(frames)
 
 
 def underspecified_frames(env: PlayTableEnv, behaviour: str, count: int, seed: int = 0) -> np.ndarray:

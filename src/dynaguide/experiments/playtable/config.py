@@ -88,6 +88,7 @@ class PlayTablePipelineConfig:
     encoder: EncoderSettings = field(default_factory=EncoderSettings)
     policy_down_dims: tuple[int, ...] = (64, 128, 256)
     policy_feature_dim: int = 128  # the learned per-frame projection of the cached image features
+    policy_keypoints: int = 0  # > 0: a spatial-softmax head of this many channels on the token grid (PolicyConfig)
     policy: TrainConfig = field(
         default_factory=lambda: TrainConfig(
             steps=8000, batch_size=128, lr=1e-3, warmup_steps=300, checkpoint_every=500, log_every=100

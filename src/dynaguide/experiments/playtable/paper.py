@@ -53,7 +53,7 @@ class Column:
     that replace the validated ones (the ablations' variants); None keeps the validated setting.
     ``dynamics``: the stage whose dynamics model steers (``pipeline.DYNAMICS_VARIANTS``); ``directions``:
     both goal sets of a part whose two directions are sought, or per episode the one to change
-    (``runs.to_change_goals``)."""
+    (``runs.to_change_goals``); ``goal_kind``: other goal images than the target's (``runs.scene_goals``)."""
 
     key: str  # run-name prefix, e.g. "rank4"
     label: str  # the column's title in results.md
@@ -68,6 +68,7 @@ class Column:
     num_inference_steps: int | None = None
     dynamics: str = "dynamics"
     directions: str = "both"
+    goal_kind: str | None = None  # replaces the target's goal images (``"scene"``: rendered per reset)
 
 
 @dataclass
@@ -115,7 +116,7 @@ class Experiment:
             mode=column.mode,
             reset_target=target.reset_target,
             num_samples=column.num_samples,
-            goal_kind=target.goal_kind,
+            goal_kind=column.goal_kind or target.goal_kind,
             goals_per_behaviour=column.goals_per_behaviour,
             num_inference_steps=column.num_inference_steps,
             dynamics=column.dynamics,
@@ -139,6 +140,9 @@ DYNAGUIDE_TO_CHANGE = Column(
     "dynaguide-to-change", "DynaGuide, the change only", "dynaguide", tuned="scale", directions="to_change"
 )
 RANK_TO_CHANGE = Column("rank4-to-change", "rank N=4, the change only", "rank", num_samples=4, directions="to_change")
+# Exp 2's lifts with goal images of each reset's own scene (privileged: rendered by the simulator)
+DYNAGUIDE_SCENE = Column("dynaguide-scene", "DynaGuide, scene goals", "dynaguide", tuned="scale", goal_kind="scene")
+RANK_SCENE = Column("rank4-scene", "rank N=4, scene goals", "rank", num_samples=4, goal_kind="scene")
 
 _exp1_paper = {
     ("button_on", "dynaguide"): "0.70",
@@ -213,10 +217,10 @@ EXPERIMENTS: dict[str, Experiment] = {
         "exp2",
         "Exp 2 — movable objects: lift a block (goal set: 20 held-out demo finals of the lift)",
         [Target(b, (b,), reset_target=b) for b in LIFTS],
-        [BASE, DYNAGUIDE, REPEAT, RANK, GC, ITPS],
-        [Target("lift_red", ("lift_red",), reset_target="lift_red")],  # ITPS's λ: its own grid, on lifts
-        grids={"itps": (10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0)},
-        videos=("dynaguide-lift_red", "rank4-lift_red"),
+        [BASE, DYNAGUIDE, REPEAT, RANK, GC, ITPS, DYNAGUIDE_SCENE, RANK_SCENE],
+        [Target("lift_red", ("lift_red",), reset_target="lift_red")],  # λ of ITPS, s of scene goals: on lifts
+        grids={"itps": (10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0), "dynaguide-scene": (16.0, 32.0, 64.0, 128.0)},
+        videos=("dynaguide-lift_red", "rank4-lift_red", "dynaguide-scene-lift_red"),
     ),
     "exp3": Experiment(
         "exp3",

@@ -181,7 +181,9 @@ def image_features(tokens: torch.Tensor | np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------- base policy
-def policy_config(cfg: PlayTablePipelineConfig, feature_dim: int) -> PolicyConfig:
+def policy_config(cfg: PlayTablePipelineConfig, feature_dim: int, token_channels: int = 0) -> PolicyConfig:
+    """The base policy on ``feature_dim`` cached values per frame (``token_channels`` per token, for
+    the keypoint head of ``cfg.policy_keypoints``)."""
     return PolicyConfig(
         action_dim=4,
         horizon=cfg.horizon,
@@ -192,6 +194,8 @@ def policy_config(cfg: PlayTablePipelineConfig, feature_dim: int) -> PolicyConfi
         lowdim_dims=(4,),
         feature_keys=(FEATURE_KEY,),
         feature_dims=(feature_dim,),
+        feature_channels=token_channels if cfg.policy_keypoints else 0,
+        feature_keypoints=cfg.policy_keypoints,
         image_feature_dim=cfg.policy_feature_dim,
         down_dims=cfg.policy_down_dims,
     )
@@ -205,7 +209,7 @@ def feature_windows(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, name: st
 
 def train_base_policy(cfg: PlayTablePipelineConfig, tokens: torch.Tensor, progress: bool = True) -> ReferencePolicy:
     w = feature_windows(cfg, tokens)
-    config = policy_config(cfg, tokens.shape[1] * tokens.shape[2])
+    config = policy_config(cfg, tokens.shape[1] * tokens.shape[2], token_channels=tokens.shape[2])
     return train_policy(
         config,
         w,
@@ -244,7 +248,10 @@ def train_goal_policy(
         w, frame_goals, GoalWindowsConfig(GOAL_KEY, GOAL_MODES[stage], seed=cfg.seed), base_transform=drop_pixels
     )
     config = goal_conditioned_config(
-        policy_config(cfg, frame_goals.shape[1]), goals.goal_dim, GOAL_KEY, goal_dropout=cfg.gc_goal_dropout
+        policy_config(cfg, frame_goals.shape[1], token_channels=tokens.shape[2]),
+        goals.goal_dim,
+        GOAL_KEY,
+        goal_dropout=cfg.gc_goal_dropout,
     )
     return train_policy(
         config,
@@ -460,7 +467,9 @@ class PlayTableModels:
         }
         if method in ("dynaguide", "rank"):
             out["dynamics"] = fingerprint_state(self.dynamics_of(dynamics).state_dict())
-        if method not in ("base", "itps"):
+        if method not in ("base", "itps") and goal_kind == "scene":
+            out["goals"] = "scene: rendered from each reset"  # no stored images; the rendering code decides
+        elif method not in ("base", "itps"):
             images = self.goal_images_of(goal_kind)
             out["goals"] = fingerprint_arrays(*[x for k, v in sorted(images.items()) for x in (k, v)])
         return out

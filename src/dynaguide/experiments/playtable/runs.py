@@ -37,7 +37,7 @@ EVALUATION_SEEDS = 9_000_000
 class PlayTableRun:
     """One evaluated setting. ``scale`` is s of Eq. 3 (λ for itps, w for cfg), ``sigma`` σ of Eq. 2,
     ``repeats`` M of Algorithm 1, ``num_samples`` N of rank; ``goal_kind`` which goal images
-    (``pipeline.GOAL_KINDS``), ``goals_per_behaviour`` how many of each behaviour's (None: all),
+    (``pipeline.GOAL_KINDS``, or ``"scene"``: rendered per reset, :func:`scene_goals`), ``goals_per_behaviour`` how many of each behaviour's (None: all),
     ``num_inference_steps`` K (None: the policy's own); ``dynamics`` the stage whose dynamics model
     steers (``pipeline.DYNAMICS_VARIANTS``: the main one or an ablation's); ``directions``: where both
     directions of a part are sought, ``"both"`` keeps both goal sets, ``"to_change"`` keeps per episode
@@ -77,8 +77,14 @@ class PlayTableRun:
             raise ValueError(f"run {self.name!r}: directions must be one of {DIRECTIONS}, got {self.directions!r}.")
         if self.directions != "both" and self.method not in ("dynaguide", "rank"):
             raise ValueError(f"run {self.name!r}: directions={self.directions!r} applies to dynaguide and rank only.")
-        if self.goal_kind not in GOAL_KINDS:
-            raise ValueError(f"run {self.name!r}: goal_kind must be one of {list(GOAL_KINDS)}, got {self.goal_kind!r}.")
+        if self.goal_kind not in (*GOAL_KINDS, SCENE_GOALS):
+            raise ValueError(
+                f"run {self.name!r}: goal_kind must be one of {[*GOAL_KINDS, SCENE_GOALS]}, got {self.goal_kind!r}."
+            )
+        if self.goal_kind == SCENE_GOALS and (self.method not in ("dynaguide", "rank") or self.directions != "both"):
+            raise ValueError(
+                f"run {self.name!r}: scene goals (rendered per reset) serve dynaguide and rank, with directions='both'."
+            )
         for knob in ("goals_per_behaviour", "num_inference_steps"):
             value = getattr(self, knob)
             if value is not None and (int(value) != value or value < 1):
@@ -133,10 +139,12 @@ _LATER_KNOBS = {
 def obs_transform(models: PlayTableModels):
     """Raw observation history -> the policy's features (the map it was trained with)."""
 
+    lowdim = models.policy.config.lowdim_keys  # agent_pos (a diagnostic policy may also read the state)
+
     def transform(obs_history: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         # φ(frame) flattened, as image_features flattened the cached tokens the policy trained on
         return {
-            "agent_pos": obs_history["agent_pos"],
+            **{key: obs_history[key] for key in lowdim},
             FEATURE_KEY: models.encoder.history_features(obs_history["image"]),
         }
 
@@ -215,6 +223,57 @@ def to_change_goals(
     return EpisodeGoals(build)
 
 
+SCENE_GOALS = "scene"  # goal_kind of goals rendered per reset (scene_goals), beside the stored GOAL_KINDS
+
+
+def scene_goals(
+    models: PlayTableModels,
+    seek=(),
+    avoid=(),
+    sigma: float = GoalSet.sigma,
+    per_behaviour: int | None = None,
+    reset_target: str | None = None,
+) -> EpisodeGoals:
+    """Eq. 2 conditions from goal images of each episode's own scene: the sought / avoided outcomes
+    rendered in the layout its reset drew (``envs.playtable.goals.scene_outcome_frames``;
+    ``per_behaviour`` each, None: the pipeline's goals_per_behaviour).
+
+    Demo finals show a block lifted somewhere in another layout, so no goal frame says which colour
+    is wanted (goal retrieval is at chance for the lifts); these do — at the price of the
+    simulator's state, which a deployed robot's user would replace with a photograph of the outcome in
+    their own scene. Each reset is rebuilt from its seed (and ``reset_target``, the run's CALVIN
+    protocol) in a local env and checked against the episode's first state."""
+    from ...envs.playtable.env import PlayTableEnv
+    from ...envs.playtable.goals import scene_outcome_frames
+
+    count = per_behaviour or models.config.goals_per_behaviour
+    env = PlayTableEnv(env_config(models.config))
+
+    def bank(seed: int, names) -> torch.Tensor | None:
+        if not names:
+            return None
+        rng = np.random.default_rng([int(seed), 1])  # the goal poses: a function of the reset alone
+        frames = np.concatenate([scene_outcome_frames(env, b, count, rng) for b in names])
+        return models.encoder(frames)
+
+    def build(episodes):
+        positives, negatives = [], []
+        for i, seed in enumerate(episodes.seeds):
+            env.reset(seed=int(seed), options={"target": reset_target})
+            if not np.allclose(env.scene_state(), episodes.obs["state"][i], atol=1e-5):
+                raise RuntimeError(
+                    f"reset {seed} rebuilt for its scene goals differs from the episode's: the evaluation env "
+                    "and the stack's env config (image size, max_steps) or the run's reset_target disagree."
+                )
+            with torch.no_grad():
+                positives.append(bank(seed, seek))
+                negatives.append(bank(seed, avoid))
+        stack = lambda banks: None if banks[0] is None else torch.stack(banks)
+        return GoalSet(stack(positives), stack(negatives), sigma=sigma, per_sample=True)
+
+    return EpisodeGoals(build)
+
+
 # CFG evaluates one UNet branch per goal image: all 20 per behaviour would make a six-behaviour set
 # 121 branches per denoiser call. It averages the first few per behaviour instead (equal weights).
 CFG_GOALS_PER_BEHAVIOUR = 4
@@ -237,6 +296,8 @@ def _dynamics(models: PlayTableModels, run: PlayTableRun) -> EncodedDynamics:
 
 
 def _latent_goals(models: PlayTableModels, run: PlayTableRun) -> GoalSet | EpisodeGoals:
+    if run.goal_kind == SCENE_GOALS:
+        return scene_goals(models, run.seek, run.avoid, run.sigma, run.goals_per_behaviour, run.reset_target)
     build = to_change_goals if run.directions == "to_change" else goal_set
     return build(models, run.seek, run.avoid, run.sigma, run.goals_per_behaviour, run.goal_kind)
 

@@ -1,0 +1,105 @@
+"""Why the base policy rarely lifts a block: perception, or the policy itself?
+
+Trains base policies that differ only in what they see, on one root's play data (the balanced
+collection), with that root's encoder, features, budget and seed:
+
+    keypoints   the shipped view (cached φ of the camera + agent_pos) with a spatial-softmax head on
+                φ's 8×8 token grid (``policy_keypoints``): the blocks' positions as coordinates
+    privileged  a diagnostic only, never a base policy of an experiment: the same view plus the
+                privileged scene state (every part and block position), i.e. perfect perception
+
+Each lands in ``<out>/<variant>/`` as a pipeline root (data and features hard-linked from
+``--source``); measure each with the same command as the shipped policy:
+
+    python scripts/playtable/lift_perception.py --source runs/playtable/exp5/policy3000-32-64-128/switch_on-100 \\
+        --out runs/lift_perception --variant keypoints
+    dynaguide playtable-eval --root runs/lift_perception/keypoints --out results/playtable/analysis/lift_perception/keypoints \\
+        --rollouts 200 --num-envs 100 --threads 1
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+from pathlib import Path
+
+VARIANTS = ("keypoints", "privileged")
+
+
+def link_tree(src: Path, dst: Path) -> None:
+    """Hard-link ``src``'s files into ``dst`` (the copies are never written: the pipeline replaces files atomically)."""
+    for path in src.rglob("*"):
+        if path.is_file():
+            target = dst / path.relative_to(src)
+            target.parent.mkdir(parents=True, exist_ok=True)
+            if not target.exists():
+                os.link(path, target)
+
+
+def main() -> None:
+    from dynaguide.experiments.playtable import pipeline as P
+    from dynaguide.experiments.playtable.config import PlayTablePipelineConfig
+    from dynaguide.threads import set_threads
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--source", required=True, help="a pipeline root with train.hdf5, encoder/ and features/")
+    parser.add_argument("--out", required=True)
+    parser.add_argument("--variant", choices=VARIANTS, required=True)
+    parser.add_argument("--keypoints", type=int, default=32)
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args()
+    set_threads(args.threads)
+
+    source = PlayTablePipelineConfig.load(args.source)
+    root = Path(args.out) / args.variant
+    if root.exists() and not (root / "pipeline.json").exists():
+        raise SystemExit(f"{root} exists and is not a pipeline root; pass another --out.")
+    for name in ("train.hdf5", "encoder", "features"):
+        src = Path(args.source) / name
+        if src.is_dir():
+            link_tree(src, root / name)
+        elif not (root / name).exists():
+            root.mkdir(parents=True, exist_ok=True)
+            os.link(src, root / name)
+    cfg = dataclasses.replace(source, root=str(root))
+    if args.variant == "keypoints":
+        cfg = dataclasses.replace(cfg, policy_keypoints=args.keypoints)
+        if cfg.differs_from_saved():
+            raise SystemExit(f"{root} was built with other settings; pass another --out.")
+        print(P.run_pipeline(cfg, stages=("policy",)))
+        return
+    train_privileged(cfg)
+
+
+def train_privileged(cfg) -> None:
+    """The shipped view plus obs["state"] as a second low-dimensional input (a diagnostic policy)."""
+    from dynaguide.envs.playtable.behaviours import STATE_DIM
+    from dynaguide.policy.training import train_policy
+
+    from dynaguide.experiments.playtable import pipeline as P
+
+    cfg.save()
+    tokens = P.cached_tokens(cfg, "train.hdf5")
+    if tokens is None:
+        raise SystemExit(f"no feature cache under {cfg.root} for its encoder; run the features stage on --source.")
+    w = P.windows(cfg, keys=("image", "agent_pos", "state"))
+    w.attach(P.FEATURE_KEY, P.image_features(tokens))
+    config = dataclasses.replace(
+        P.policy_config(cfg, tokens.shape[1] * tokens.shape[2]),
+        lowdim_keys=("agent_pos", "state"),
+        lowdim_dims=(4, STATE_DIM),
+    )
+    train_policy(
+        config,
+        w,
+        cfg.policy,
+        cfg.path("policy"),
+        window_transform=P.drop_pixels,
+        data_fingerprint=P.dataset_fingerprint(cfg.path("train.hdf5")),
+        extra={"encoder": P.encoder_fingerprint(cfg), "diagnostic": "privileged state"},
+    )
+
+
+if __name__ == "__main__":
+    main()
