@@ -215,11 +215,15 @@ EXPERIMENTS: dict[str, Experiment] = {
     ),
     "exp2": Experiment(
         "exp2",
-        "Exp 2 — movable objects: lift a block (goal set: 20 held-out demo finals of the lift)",
+        "Exp 2 — movable objects: lift a block (goal set: 20 held-out demo finals of the lift; scene goals: 20 "
+        "renders of the lift in the reset's own scene)",
         [Target(b, (b,), reset_target=b) for b in LIFTS],
         [BASE, DYNAGUIDE, REPEAT, RANK, GC, ITPS, DYNAGUIDE_SCENE, RANK_SCENE],
         [Target("lift_red", ("lift_red",), reset_target="lift_red")],  # λ of ITPS, s of scene goals: on lifts
-        grids={"itps": (10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0), "dynaguide-scene": (16.0, 32.0, 64.0, 128.0)},
+        grids={
+            "itps": (10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0),
+            "dynaguide-scene": (4.0, 8.0, 16.0, 32.0, 64.0, 128.0),
+        },  # widened below 16: 16 won on 16 … 128
         videos=("dynaguide-lift_red", "rank4-lift_red", "dynaguide-scene-lift_red"),
     ),
     "exp3": Experiment(
