@@ -247,9 +247,9 @@ def scene_goals(
     from ...envs.playtable.goals import scene_outcome_frames
 
     count = per_behaviour or models.config.goals_per_behaviour
-    env = PlayTableEnv(env_config(models.config))
+    envs: list[PlayTableEnv] = []  # one renderer, made when the first episodes start
 
-    def bank(seed: int, names) -> torch.Tensor | None:
+    def bank(env: PlayTableEnv, seed: int, names) -> torch.Tensor | None:
         if not names:
             return None
         rng = np.random.default_rng([int(seed), 1])  # the goal poses: a function of the reset alone
@@ -257,7 +257,9 @@ def scene_goals(
         return models.encoder(frames)
 
     def build(episodes):
-        positives, negatives = [], []
+        if not envs:
+            envs.append(PlayTableEnv(env_config(models.config)))
+        env, positives, negatives = envs[0], [], []
         for i, seed in enumerate(episodes.seeds):
             env.reset(seed=int(seed), options={"target": reset_target})
             if not np.allclose(env.scene_state(), episodes.obs["state"][i], atol=1e-5):
@@ -266,8 +268,8 @@ def scene_goals(
                     "and the stack's env config (image size, max_steps) or the run's reset_target disagree."
                 )
             with torch.no_grad():
-                positives.append(bank(seed, seek))
-                negatives.append(bank(seed, avoid))
+                positives.append(bank(env, seed, seek))
+                negatives.append(bank(env, seed, avoid))
         stack = lambda banks: None if banks[0] is None else torch.stack(banks)
         return GoalSet(stack(positives), stack(negatives), sigma=sigma, per_sample=True)
 
