@@ -7,6 +7,9 @@ collection), with that root's encoder, features, budget and seed:
                 φ's 8×8 token grid (``policy_keypoints``): the blocks' positions as coordinates
     privileged  a diagnostic only, never a base policy of an experiment: the same view plus the
                 privileged scene state (every part and block position), i.e. perfect perception
+    lifts_only  a diagnostic only: the shipped view, trained on the lift episodes alone (the same
+                steps, so about 4× the passes over each lift demonstration): can this policy class
+                learn a lift at all?
 
 Each lands in ``<out>/<variant>/`` as a pipeline root (data and features hard-linked from
 ``--source``); measure each with the same command as the shipped policy:
@@ -24,7 +27,7 @@ import dataclasses
 import os
 from pathlib import Path
 
-VARIANTS = ("keypoints", "privileged")
+VARIANTS = ("keypoints", "privileged", "lifts_only")
 
 
 def link_tree(src: Path, dst: Path) -> None:
@@ -69,7 +72,37 @@ def main() -> None:
             raise SystemExit(f"{root} was built with other settings; pass another --out.")
         print(P.run_pipeline(cfg, stages=("policy",)))
         return
-    train_privileged(cfg)
+    if args.variant == "privileged":
+        train_privileged(cfg)
+    else:
+        train_lifts_only(cfg)
+
+
+def train_lifts_only(cfg) -> None:
+    """The shipped view and budget, on the windows of the lift episodes only."""
+    import numpy as np
+
+    from dynaguide.data.store import EpisodeReader
+    from dynaguide.policy.training import train_policy
+
+    from dynaguide.experiments.playtable import pipeline as P
+
+    cfg.save()
+    tokens = P.cached_tokens(cfg, "train.hdf5")
+    if tokens is None:
+        raise SystemExit(f"no feature cache under {cfg.root} for its encoder; run the features stage on --source.")
+    reader = EpisodeReader(cfg.path("train.hdf5"))
+    lifts = np.array([i for i in range(len(reader)) if reader.commanded[i].startswith("lift_")])
+    train_policy(
+        P.policy_config(cfg, tokens.shape[1] * tokens.shape[2]),
+        P.feature_windows(cfg, tokens),
+        cfg.policy,
+        cfg.path("policy"),
+        episodes=lifts,
+        window_transform=P.drop_pixels,
+        data_fingerprint=P.dataset_fingerprint(cfg.path("train.hdf5")),
+        extra={"encoder": P.encoder_fingerprint(cfg), "diagnostic": f"lift episodes only ({len(lifts)})"},
+    )
 
 
 def train_privileged(cfg) -> None:
