@@ -20,13 +20,12 @@ import numpy as np
 
 
 def main() -> None:
-    from dynaguide.baselines import build_method
+    from dynaguide.baselines import build_method, run_sampler
     from dynaguide.envs.playtable.config import BEHAVIOURS
     from dynaguide.envs.playtable.vec_env import PlayTableVecEnv
     from dynaguide.eval import rollout
     from dynaguide.experiments.playtable.pipeline import PlayTableModels, env_config
     from dynaguide.experiments.playtable.runs import VALIDATION_SEEDS, PlayTableRun, obs_transform
-    from dynaguide.baselines import run_sampler
     from dynaguide.threads import set_threads
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -51,15 +50,12 @@ def main() -> None:
             obs_transform=obs_transform(models),
             n_action_steps=executed,
         )
-        found = []
         t0 = time.time()
-        for start in range(0, len(seeds), args.num_envs):
-            batch = seeds[start : start + args.num_envs]
-            env = PlayTableVecEnv(len(batch), env_config(models.config))
-            try:
-                found += list(rollout(env, runner, batch, progress=False, compact=True).labels)
-            finally:
-                env.close()
+        env = PlayTableVecEnv(min(args.num_envs, len(seeds)), env_config(models.config))
+        try:  # rollout runs the seeds num_envs at a time
+            found = list(rollout(env, runner, seeds, progress=False, compact=True).labels)
+        finally:
+            env.close()
         share = {b: np.mean([f == b for f in found]) for b in labels}
         cells = " | ".join(f"{share[b]:.2f}" for b in labels)
         print(f"| {executed} | {cells} | {time.time() - t0:.0f} |", flush=True)

@@ -38,7 +38,7 @@ def main() -> None:
     tokens = P.cached_tokens(cfg, "train.hdf5")
     features = P.image_features(tokens)
     reader = EpisodeReader(cfg.path("train.hdf5"))
-    offsets = np.cumsum([0] + [len(reader.episode(i, obs_keys=["agent_pos"]).actions) for i in range(len(reader))])
+    first_frame = np.concatenate([[0], np.cumsum(reader.lengths)[:-1]])  # each episode's row in the cache
     ta = policy.config.n_action_steps
     print(f"policy of {args.root}; first chunk at each training episode's first frame, {ta} executed actions")
     print(
@@ -49,11 +49,12 @@ def main() -> None:
     generator = torch.Generator().manual_seed(0)
     for b in args.behaviours:
         picks = [i for i in range(len(reader)) if reader.commanded[i] == b][: args.per_behaviour]
-        demo = np.stack([reader.episode(i, obs_keys=["agent_pos"]).actions[:ta] for i in picks])
-        pos = np.stack([reader.episode(i, obs_keys=["agent_pos"]).obs["agent_pos"][0] for i in picks])
+        episodes = [reader.episode(i, obs_keys=["agent_pos"]) for i in picks]
+        demo = np.stack([e.actions[:ta] for e in episodes])
+        pos = np.stack([e.obs["agent_pos"][0] for e in episodes])
         obs = {
             "agent_pos": torch.as_tensor(np.repeat(pos[:, None], 2, 1)),
-            P.FEATURE_KEY: torch.as_tensor(np.repeat(features[offsets[picks]][:, None], 2, 1)),
+            P.FEATURE_KEY: torch.as_tensor(np.repeat(features[first_frame[picks]][:, None], 2, 1)),
         }
         with torch.no_grad():
             chunk = policy.unnormalize_actions(policy.sample(obs, generator=generator)).numpy()[:, :ta]

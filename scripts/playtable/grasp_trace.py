@@ -37,7 +37,6 @@ def main() -> None:
     print("grip: -0.8 open, +1 closed; touch: a finger touches a block at the window's end")
     for c in range(args.chunks):
         chunk = runner.predict_chunk({k: np.stack([history[-2][k], history[-1][k]], 1) for k in obs})
-        touched = np.zeros(len(seeds), bool)
         for t in range(ta):
             obs, _, _ = env.step(np.clip(chunk[:, t], -1, 1))
             history.append(obs)

@@ -72,65 +72,44 @@ def main() -> None:
             raise SystemExit(f"{root} was built with other settings; pass another --out.")
         print(P.run_pipeline(cfg, stages=("policy",)))
         return
-    if args.variant == "privileged":
-        train_privileged(cfg)
-    else:
-        train_lifts_only(cfg)
+    train_diagnostic(cfg, args.variant)
 
 
-def train_lifts_only(cfg) -> None:
-    """The shipped view and budget, on the windows of the lift episodes only."""
+def train_diagnostic(cfg, variant: str) -> None:
+    """The shipped view and budget with one change: ``privileged`` adds obs["state"] as a second
+    low-dimensional input; ``lifts_only`` trains on the windows of the lift episodes alone."""
     import numpy as np
 
     from dynaguide.data.store import EpisodeReader
-    from dynaguide.policy.training import train_policy
-
-    from dynaguide.experiments.playtable import pipeline as P
-
-    cfg.save()
-    tokens = P.cached_tokens(cfg, "train.hdf5")
-    if tokens is None:
-        raise SystemExit(f"no feature cache under {cfg.root} for its encoder; run the features stage on --source.")
-    reader = EpisodeReader(cfg.path("train.hdf5"))
-    lifts = np.array([i for i in range(len(reader)) if reader.commanded[i].startswith("lift_")])
-    train_policy(
-        P.policy_config(cfg, tokens.shape[1] * tokens.shape[2]),
-        P.feature_windows(cfg, tokens),
-        cfg.policy,
-        cfg.path("policy"),
-        episodes=lifts,
-        window_transform=P.drop_pixels,
-        data_fingerprint=P.dataset_fingerprint(cfg.path("train.hdf5")),
-        extra={"encoder": P.encoder_fingerprint(cfg), "diagnostic": f"lift episodes only ({len(lifts)})"},
-    )
-
-
-def train_privileged(cfg) -> None:
-    """The shipped view plus obs["state"] as a second low-dimensional input (a diagnostic policy)."""
     from dynaguide.envs.playtable.behaviours import STATE_DIM
-    from dynaguide.policy.training import train_policy
-
     from dynaguide.experiments.playtable import pipeline as P
+    from dynaguide.policy.training import train_policy
 
     cfg.save()
     tokens = P.cached_tokens(cfg, "train.hdf5")
     if tokens is None:
         raise SystemExit(f"no feature cache under {cfg.root} for its encoder; run the features stage on --source.")
-    w = P.windows(cfg, keys=("image", "agent_pos", "state"))
-    w.attach(P.FEATURE_KEY, P.image_features(tokens))
-    config = dataclasses.replace(
-        P.policy_config(cfg, tokens.shape[1] * tokens.shape[2]),
-        lowdim_keys=("agent_pos", "state"),
-        lowdim_dims=(4, STATE_DIM),
-    )
+    config = P.policy_config(cfg, tokens.shape[1] * tokens.shape[2])
+    episodes = None
+    if variant == "privileged":
+        windows = P.windows(cfg, keys=("image", "agent_pos", "state"))
+        windows.attach(P.FEATURE_KEY, P.image_features(tokens))
+        config = dataclasses.replace(config, lowdim_keys=("agent_pos", "state"), lowdim_dims=(4, STATE_DIM))
+        diagnostic = "privileged state"
+    else:
+        windows = P.feature_windows(cfg, tokens)
+        reader = EpisodeReader(cfg.path("train.hdf5"))
+        episodes = np.array([i for i in range(len(reader)) if reader.commanded[i].startswith("lift_")])
+        diagnostic = f"lift episodes only ({len(episodes)})"
     train_policy(
         config,
-        w,
+        windows,
         cfg.policy,
         cfg.path("policy"),
+        episodes=episodes,
         window_transform=P.drop_pixels,
         data_fingerprint=P.dataset_fingerprint(cfg.path("train.hdf5")),
-        extra={"encoder": P.encoder_fingerprint(cfg), "diagnostic": "privileged state"},
+        extra={"encoder": P.encoder_fingerprint(cfg), "diagnostic": diagnostic},
     )
 
 

@@ -120,9 +120,19 @@ def _pose_outcome(env: PlayTableEnv, behaviour: str, rng: np.random.Generator, b
     mujoco.mj_forward(env.model, env.data)
 
 
-def _clear_view(env: PlayTableEnv) -> bool:
-    """A goal picture's condition: the gripper touches nothing (but a block it holds) and lies wholly inside it."""
-    return gripper_in_view(env) and not _hand_touches_something(env)
+def _outcome_frame(
+    env: PlayTableEnv, behaviour: str, rng: np.random.Generator, max_tries: int, block: tuple | None = None
+) -> np.ndarray:
+    """One picture of ``behaviour``'s outcome posed into the current scene (``_pose_outcome``), drawn
+    again from that scene until the gripper touches nothing (but a block it holds) and lies wholly inside
+    the picture. ``env`` is left posed."""
+    start = env.get_sim_state()
+    for _ in range(max_tries):
+        env.set_sim_state(start)
+        _pose_outcome(env, behaviour, rng, block)
+        if gripper_in_view(env) and not _hand_touches_something(env):
+            return env.render()
+    raise RuntimeError(f"no gripper pose in view and touching nothing after {max_tries} tries for {behaviour}")
 
 
 def underspecified_frame(
@@ -131,11 +141,7 @@ def underspecified_frame(
     """One picture with ``behaviour``'s outcome and everything else random; the gripper touches
     nothing (but a lifted block it holds) and lies wholly inside the picture."""
     env.reset(seed=int(rng.integers(2**62)))
-    for _ in range(max_tries):
-        _pose_outcome(env, behaviour, rng)
-        if _clear_view(env):
-            return env.render()
-    raise RuntimeError(f"no gripper pose in view and touching nothing after {max_tries} tries for {behaviour}")
+    return _outcome_frame(env, behaviour, rng, max_tries)
 
 
 def scene_outcome_frames(
@@ -153,14 +159,8 @@ def scene_outcome_frames(
         block = (float(x), float(y), float(2 * np.arctan2(qz, qw)))  # the block's yaw about z
     frames = []
     for _ in range(count):
-        for _ in range(max_tries):
-            env.set_sim_state(start)
-            _pose_outcome(env, behaviour, rng, block)
-            if _clear_view(env):
-                frames.append(env.render())
-                break
-        else:
-            raise RuntimeError(f"no gripper pose in view and touching nothing after {max_tries} tries for {behaviour}")
+        env.set_sim_state(start)
+        frames.append(_outcome_frame(env, behaviour, rng, max_tries, block))
     env.set_sim_state(start)
     return np.stack(frames)
 

@@ -27,6 +27,7 @@ from pathlib import Path
 
 from ...envs.playtable.config import BEHAVIOURS
 from .config import DYNAMICS_STAGES
+from .pipeline import SCENE_GOALS
 from .runs import EVALUATION_SEEDS, VALIDATION_SEEDS, PlayTableRun
 
 ARTICULATED = BEHAVIOURS[:8]
@@ -141,8 +142,8 @@ DYNAGUIDE_TO_CHANGE = Column(
 )
 RANK_TO_CHANGE = Column("rank4-to-change", "rank N=4, the change only", "rank", num_samples=4, directions="to_change")
 # Exp 2's lifts with goal images of each reset's own scene (privileged: rendered by the simulator)
-DYNAGUIDE_SCENE = Column("dynaguide-scene", "DynaGuide, scene goals", "dynaguide", tuned="scale", goal_kind="scene")
-RANK_SCENE = Column("rank4-scene", "rank N=4, scene goals", "rank", num_samples=4, goal_kind="scene")
+DYNAGUIDE_SCENE = Column("dynaguide-scene", "DynaGuide, scene goals", "dynaguide", tuned="scale", goal_kind=SCENE_GOALS)
+RANK_SCENE = Column("rank4-scene", "rank N=4, scene goals", "rank", num_samples=4, goal_kind=SCENE_GOALS)
 
 _exp1_paper = {
     ("button_on", "dynaguide"): "0.70",

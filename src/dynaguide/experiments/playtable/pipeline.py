@@ -409,6 +409,7 @@ def write_npz(path: Path, arrays: dict[str, np.ndarray]) -> None:
 
 
 GOAL_KINDS = {"demo_final": "goals.npz", "underspecified": "underspecified.npz"}  # goal-image kind -> its file
+SCENE_GOALS = "scene"  # the goal kind rendered per reset instead of stored (runs.scene_goals)
 
 
 def load_goal_images(path: str | Path, kind: str = "demo_final") -> dict[str, np.ndarray]:
@@ -467,7 +468,7 @@ class PlayTableModels:
         }
         if method in ("dynaguide", "rank"):
             out["dynamics"] = fingerprint_state(self.dynamics_of(dynamics).state_dict())
-        if method not in ("base", "itps") and goal_kind == "scene":
+        if method not in ("base", "itps") and goal_kind == SCENE_GOALS:
             out["goals"] = "scene: rendered from each reset"  # no stored images; the rendering code decides
         elif method not in ("base", "itps"):
             images = self.goal_images_of(goal_kind)

@@ -26,7 +26,7 @@ from ...guidance import DynaGuide, EpisodeGoals, GoalSet, GuidanceConfig, latest
 from ...baselines.gc import goal_policy_of
 from ...baselines import PositionConfig, build_method, check_run_knobs, run_sampler, run_settings
 from .config import METHODS
-from .pipeline import DYNAMICS_VARIANTS, FEATURE_KEY, GOAL_KINDS, PlayTableModels, env_config
+from .pipeline import DYNAMICS_VARIANTS, FEATURE_KEY, GOAL_KINDS, SCENE_GOALS, PlayTableModels, env_config
 
 DIRECTIONS = ("both", "to_change")
 VALIDATION_SEEDS = 7_000_000
@@ -37,9 +37,10 @@ EVALUATION_SEEDS = 9_000_000
 class PlayTableRun:
     """One evaluated setting. ``scale`` is s of Eq. 3 (λ for itps, w for cfg), ``sigma`` σ of Eq. 2,
     ``repeats`` M of Algorithm 1, ``num_samples`` N of rank; ``goal_kind`` which goal images
-    (``pipeline.GOAL_KINDS``, or ``"scene"``: rendered per reset, :func:`scene_goals`), ``goals_per_behaviour`` how many of each behaviour's (None: all),
-    ``num_inference_steps`` K (None: the policy's own); ``dynamics`` the stage whose dynamics model
-    steers (``pipeline.DYNAMICS_VARIANTS``: the main one or an ablation's); ``directions``: where both
+    (``pipeline.GOAL_KINDS``, or ``pipeline.SCENE_GOALS``: rendered per reset, :func:`scene_goals`),
+    ``goals_per_behaviour`` how many of each behaviour's (None: all), ``num_inference_steps`` K (None: the
+    policy's own); ``dynamics`` the stage whose dynamics model steers (``pipeline.DYNAMICS_VARIANTS``: the
+    main one or an ablation's); ``directions``: where both
     directions of a part are sought, ``"both"`` keeps both goal sets, ``"to_change"`` keeps per episode
     the one its first frame does not already show (:func:`to_change_goals`)."""
 
@@ -223,9 +224,6 @@ def to_change_goals(
     return EpisodeGoals(build)
 
 
-SCENE_GOALS = "scene"  # goal_kind of goals rendered per reset (scene_goals), beside the stored GOAL_KINDS
-
-
 def scene_goals(
     models: PlayTableModels,
     seek=(),
@@ -247,9 +245,9 @@ def scene_goals(
     from ...envs.playtable.goals import scene_outcome_frames
 
     count = per_behaviour or models.config.goals_per_behaviour
-    envs: list[PlayTableEnv] = []  # one renderer, made when the first episodes start
+    env: PlayTableEnv | None = None  # one renderer, made when the first episodes start
 
-    def bank(env: PlayTableEnv, seed: int, names) -> torch.Tensor | None:
+    def bank(seed: int, names) -> torch.Tensor | None:
         if not names:
             return None
         rng = np.random.default_rng([int(seed), 1])  # the goal poses: a function of the reset alone
@@ -257,9 +255,9 @@ def scene_goals(
         return models.encoder(frames)
 
     def build(episodes):
-        if not envs:
-            envs.append(PlayTableEnv(env_config(models.config)))
-        env, positives, negatives = envs[0], [], []
+        nonlocal env
+        env = env or PlayTableEnv(env_config(models.config))
+        positives, negatives = [], []
         for i, seed in enumerate(episodes.seeds):
             env.reset(seed=int(seed), options={"target": reset_target})
             if not np.allclose(env.scene_state(), episodes.obs["state"][i], atol=1e-5):
@@ -268,8 +266,8 @@ def scene_goals(
                     "and the stack's env config (image size, max_steps) or the run's reset_target disagree."
                 )
             with torch.no_grad():
-                positives.append(bank(env, seed, seek))
-                negatives.append(bank(env, seed, avoid))
+                positives.append(bank(seed, seek))
+                negatives.append(bank(seed, avoid))
         stack = lambda banks: None if banks[0] is None else torch.stack(banks)
         return GoalSet(stack(positives), stack(negatives), sigma=sigma, per_sample=True)
 
