@@ -15,7 +15,7 @@ results/playtable/analysis/drawer_close_modes.txt (the table below).
 
 from pathlib import Path
 
-from dynaguide.eval import ResultsFile
+from dynaguide.eval import ResultsFile, binomial_stderr
 from dynaguide.experiments.playtable.pipeline import PlayTableModels
 from dynaguide.experiments.playtable.runs import VALIDATION_SEEDS, PlayTableRun, evaluate
 from dynaguide.threads import set_threads
@@ -53,7 +53,7 @@ def main() -> None:
         p = d.get(TARGET, 0.0)
         other = max(0.0, 1.0 - p - d.get("none", 0.0))  # (no -0.00 from rounding)
         lines.append(
-            f"| {run.mode} | {run.scale:g} | {p:.2f} ± {(p * (1 - p) / n) ** 0.5:.2f} | {d.get('none', 0.0):.2f} | {other:.2f} |"
+            f"| {run.mode} | {run.scale:g} | {p:.2f} ± {binomial_stderr(p, n):.2f} | {d.get('none', 0.0):.2f} | {other:.2f} |"
         )
     text = "\n".join(lines) + "\n"
     Path("results/playtable/analysis/drawer_close_modes.txt").write_text(text)

@@ -16,7 +16,7 @@ Output: results/playtable/exp4_fresh/ (results.json, results.md) and results/pla
 import json
 from pathlib import Path
 
-from dynaguide.eval import ResultsFile
+from dynaguide.eval import ResultsFile, binomial_stderr
 from dynaguide.experiments.playtable.paper import DYNAGUIDE_TO_CHANGE, DYNAGUIDE_TUNED, EXPERIMENTS, success
 from dynaguide.experiments.playtable.pipeline import PlayTableModels
 from dynaguide.experiments.playtable.runs import evaluate
@@ -48,7 +48,7 @@ def main() -> None:
         for c in columns:
             row = rows[exp.cell_name(c, t)]
             p, none = success(row, t), row["distribution"].get("none", 0.0)
-            cells.append(f"{p:.2f} ± {(p * (1 - p) / row['n_rollouts']) ** 0.5:.2f} (none {none:.2f})")
+            cells.append(f"{p:.2f} ± {binomial_stderr(p, row['n_rollouts']):.2f} (none {none:.2f})")
         lines.append(f"| {t.name} | " + " | ".join(cells) + " |")
     text = "\n".join(lines) + "\n"
     Path("results/playtable/exp4_fresh.txt").write_text(text)

@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 from .results import ResultsFile, validate_row
-from .stats import NO_BEHAVIOUR
+from .stats import NO_BEHAVIOUR, binomial_stderr
 
 
 Rows = ResultsFile | Mapping[str, Mapping[str, Any]] | Sequence[Mapping[str, Any]]
@@ -143,8 +143,7 @@ def bar_plot(
 
 def success_stderr(row: Mapping[str, Any]) -> float:
     """Standard error of a row's success rate (binomial over its rollouts)."""
-    p, n = float(row["success"]), int(row["n_rollouts"])
-    return (p * (1 - p) / max(n, 1)) ** 0.5
+    return binomial_stderr(float(row["success"]), int(row["n_rollouts"]))
 
 
 def pivot(rows: Rows, column_of) -> tuple[list[str], list[str], dict[tuple[str, str], Mapping[str, Any]]]:

@@ -21,6 +21,11 @@ NO_BEHAVIOUR = "none"
 INVALID = "invalid"
 
 
+def binomial_stderr(p: float, n: int) -> float:
+    """Standard error of a success rate ``p`` over ``n`` rollouts: sqrt(p (1 - p) / n)."""
+    return (p * (1 - p) / max(n, 1)) ** 0.5
+
+
 def label_order(behaviours: Sequence[str], invalid: bool = False) -> list[str]:
     """The behaviours in the given order, then ``"invalid"`` (when ``invalid``, or when it is among
     ``behaviours``), then ``"none"`` (once, last)."""

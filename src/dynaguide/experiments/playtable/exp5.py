@@ -340,7 +340,7 @@ def write_report(out: Path, behaviour: str, settings: dict) -> None:
     import matplotlib.pyplot as plt
 
     from ...atomic import atomic_write_bytes
-    from ...eval import ResultsFile
+    from ...eval import ResultsFile, binomial_stderr
     from .wall_time import total_line
 
     found: dict[tuple[float, int], dict] = {}  # (percent, policy seed) -> column -> row
@@ -367,7 +367,7 @@ def write_report(out: Path, behaviour: str, settings: dict) -> None:
                 cells.append("–")
                 continue
             p, n = row["distribution"].get(behaviour, 0.0), row["n_rollouts"]
-            se = (p * (1 - p) / n) ** 0.5
+            se = binomial_stderr(p, n)
             curves[c].append((percent, p, se))
             cells.append(f"{p:.2f} ± {se:.2f}")
         dg, rank = (main[percent][c] for c in ("dynaguide", "rank4"))

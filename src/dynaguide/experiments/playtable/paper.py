@@ -298,10 +298,6 @@ def _ratio(scores: dict[str, float], columns: list[Column]) -> str:
     return f"{scores['dynaguide'] / best:.2f}×" if best > 0 else "∞"
 
 
-def _stderr(p: float, n: int) -> float:
-    return (p * (1 - p) / max(n, 1)) ** 0.5
-
-
 def validate(
     exp: Experiment,
     models,
@@ -449,13 +445,13 @@ def write_report(exp: Experiment, out: Path, settings: dict) -> None:
     """results.md (one line per target, one column per method, the paper's number in brackets; one line
     per column for ``by_column`` experiments) and plot.png."""
     from ...atomic import atomic_write_bytes
-    from ...eval import ResultsFile, grouped_bars
+    from ...eval import ResultsFile, binomial_stderr, grouped_bars
     from .wall_time import total_line
 
     rows = ResultsFile(out / "results.json").rows
     cells = {(t.name, c.key): rows.get(exp.cell_name(c, t)) for t in exp.targets for c in exp.columns}
     scores = {k: success(r, t) for t in exp.targets for k, r in cells.items() if k[0] == t.name and r is not None}
-    stderr = {k: _stderr(p, cells[k]["n_rollouts"]) for k, p in scores.items()}
+    stderr = {k: binomial_stderr(p, cells[k]["n_rollouts"]) for k, p in scores.items()}
     lines = [
         f"# {exp.title}",
         "",
