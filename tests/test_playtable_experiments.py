@@ -63,3 +63,14 @@ def test_exp5_only_options_are_refused_elsewhere_before_any_work(tmp_path):
     ):
         assert main(["experiment", "exp1", "--root", str(tmp_path / "none"), "--out", str(out), *extra]) != 0
     assert not out.exists()  # refused before the out dir or the stack is touched
+
+
+def test_a_sampling_mode_variant_steers_at_the_scale_validated_for_its_column():
+    exp = paper.EXPERIMENTS["exp2"]
+    settings = {"scale": 32.0, "sigma": 1.0, "repeats": 4, "itps": 300.0, "dynaguide-scene": 16.0}
+    target = exp.targets[0]
+    renoise = exp.run(paper.DYNAGUIDE_SCENE, target, settings)
+    repeat = exp.run(paper.REPEAT_SCENE, target, settings)
+    assert (renoise.scale, renoise.mode) == (16.0, "renoise")
+    assert (repeat.scale, repeat.mode, repeat.goal_kind) == (16.0, "repeat", "scene")
+    assert exp.run(paper.REPEAT, target, settings).scale == 32.0  # the demo-final repeat keeps DynaGuide's s

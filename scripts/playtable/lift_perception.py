@@ -10,6 +10,11 @@ collection), with that root's encoder, features, budget and seed:
     lifts_only  a diagnostic only: the shipped view, trained on the lift episodes alone (the same
                 steps, so about 4× the passes over each lift demonstration): can this policy class
                 learn a lift at all?
+    lifts_only_privileged
+                both diagnostics at once: the lift episodes alone, with the privileged scene state.
+                If this grasps where lifts_only does not, reading the block's position is the limit.
+
+``--steps`` overrides the source's policy steps (does the training budget explain it?).
 
 Each lands in ``<out>/<variant>/`` as a pipeline root (data and features hard-linked from
 ``--source``); measure each with the same command as the shipped policy:
@@ -27,7 +32,7 @@ import dataclasses
 import os
 from pathlib import Path
 
-VARIANTS = ("keypoints", "privileged", "lifts_only")
+VARIANTS = ("keypoints", "privileged", "lifts_only", "lifts_only_privileged")
 
 
 def link_tree(src: Path, dst: Path) -> None:
@@ -50,6 +55,7 @@ def main() -> None:
     parser.add_argument("--out", required=True)
     parser.add_argument("--variant", choices=VARIANTS, required=True)
     parser.add_argument("--keypoints", type=int, default=32)
+    parser.add_argument("--steps", type=int, default=None, help="policy training steps (default: the source's)")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     set_threads(args.threads)
@@ -66,6 +72,8 @@ def main() -> None:
             root.mkdir(parents=True, exist_ok=True)
             os.link(src, root / name)
     cfg = dataclasses.replace(source, root=str(root))
+    if args.steps is not None:
+        cfg = dataclasses.replace(cfg, policy=dataclasses.replace(cfg.policy, steps=args.steps))
     if args.variant == "keypoints":
         cfg = dataclasses.replace(cfg, policy_keypoints=args.keypoints)
         if cfg.differs_from_saved():
@@ -76,7 +84,7 @@ def main() -> None:
 
 
 def train_diagnostic(cfg, variant: str) -> None:
-    """The shipped view and budget with one change: ``privileged`` adds obs["state"] as a second
+    """The shipped view and budget with up to two changes: ``privileged`` adds obs["state"] as a second
     low-dimensional input; ``lifts_only`` trains on the windows of the lift episodes alone."""
     import numpy as np
 
@@ -90,17 +98,18 @@ def train_diagnostic(cfg, variant: str) -> None:
     if tokens is None:
         raise SystemExit(f"no feature cache under {cfg.root} for its encoder; run the features stage on --source.")
     config = P.policy_config(cfg, tokens.shape[1] * tokens.shape[2])
-    episodes = None
-    if variant == "privileged":
+    episodes, diagnostic = None, []
+    if "privileged" in variant:
         windows = P.windows(cfg, keys=("image", "agent_pos", "state"))
         windows.attach(P.FEATURE_KEY, P.image_features(tokens))
         config = dataclasses.replace(config, lowdim_keys=("agent_pos", "state"), lowdim_dims=(4, STATE_DIM))
-        diagnostic = "privileged state"
+        diagnostic.append("privileged state")
     else:
         windows = P.feature_windows(cfg, tokens)
+    if variant.startswith("lifts_only"):
         reader = EpisodeReader(cfg.path("train.hdf5"))
         episodes = np.array([i for i in range(len(reader)) if reader.commanded[i].startswith("lift_")])
-        diagnostic = f"lift episodes only ({len(episodes)})"
+        diagnostic.append(f"lift episodes only ({len(episodes)})")
     train_policy(
         config,
         windows,
@@ -109,7 +118,7 @@ def train_diagnostic(cfg, variant: str) -> None:
         episodes=episodes,
         window_transform=P.drop_pixels,
         data_fingerprint=P.dataset_fingerprint(cfg.path("train.hdf5")),
-        extra={"encoder": P.encoder_fingerprint(cfg), "diagnostic": diagnostic},
+        extra={"encoder": P.encoder_fingerprint(cfg), "diagnostic": ", ".join(diagnostic)},
     )
 
 

@@ -52,6 +52,8 @@ class Column:
 
     ``scale`` / ``sigma`` / ``repeats`` / ``goals_per_behaviour`` / ``num_inference_steps``: fixed values
     that replace the validated ones (the ablations' variants); None keeps the validated setting.
+    ``scale_of``: steer with the scale validated for another column (a sampling-mode variant of a tuned
+    column runs at that column's s, as the authors' ``repeat`` runs at DynaGuide's).
     ``dynamics``: the stage whose dynamics model steers (``pipeline.DYNAMICS_VARIANTS``); ``directions``:
     both goal sets of a part whose two directions are sought, or per episode the one to change
     (``runs.to_change_goals``); ``goal_kind``: other goal images than the target's (``runs.scene_goals``)."""
@@ -62,6 +64,7 @@ class Column:
     mode: str = "renoise"
     num_samples: int = 4
     tuned: str | None = None  # "scale" for itps / cfg
+    scale_of: str | None = None  # the key of the column whose validated scale this one uses
     scale: float | None = None
     sigma: float | None = None
     repeats: int | None = None
@@ -101,6 +104,8 @@ class Experiment:
             repeats = settings["repeats"]
         if column.tuned:
             scale = settings[column.key]
+        elif column.scale_of:
+            scale = settings[column.scale_of]
         elif column.method == "dynaguide":
             scale = settings["scale"]
         pick = lambda fixed, validated: validated if fixed is None else fixed
@@ -144,6 +149,14 @@ RANK_TO_CHANGE = Column("rank4-to-change", "rank N=4, the change only", "rank", 
 # Exp 2's lifts with goal images of each reset's own scene (privileged: rendered by the simulator)
 DYNAGUIDE_SCENE = Column("dynaguide-scene", "DynaGuide, scene goals", "dynaguide", tuned="scale", goal_kind=SCENE_GOALS)
 RANK_SCENE = Column("rank4-scene", "rank N=4, scene goals", "rank", num_samples=4, goal_kind=SCENE_GOALS)
+REPEAT_SCENE = Column(
+    "dynaguide-scene-repeat",
+    "DynaGuide (authors' repeat), scene goals",
+    "dynaguide",
+    mode="repeat",
+    scale_of=DYNAGUIDE_SCENE.key,
+    goal_kind=SCENE_GOALS,
+)
 
 _exp1_paper = {
     ("button_on", "dynaguide"): "0.70",
@@ -219,7 +232,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         "Exp 2 — movable objects: lift a block (goal set: 20 held-out demo finals of the lift; scene goals: 20 "
         "renders of the lift in the reset's own scene)",
         [Target(b, (b,), reset_target=b) for b in LIFTS],
-        [BASE, DYNAGUIDE, REPEAT, RANK, GC, ITPS, DYNAGUIDE_SCENE, RANK_SCENE],
+        [BASE, DYNAGUIDE, REPEAT, RANK, GC, ITPS, DYNAGUIDE_SCENE, REPEAT_SCENE, RANK_SCENE],
         [Target("lift_red", ("lift_red",), reset_target="lift_red")],  # λ of ITPS, s of scene goals: on lifts
         grids={
             "itps": (10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0),
