@@ -158,6 +158,31 @@ def test_expert_success_rate_at_least_95_percent(env, behaviour):
     assert _expert_successes(env, behaviour, range(100, 120)) >= 19  # >= 95% of 20
 
 
+def test_a_decoy_lift_lines_up_beside_the_block_then_corrects_and_still_lifts(env):
+    """``lift_decoy_probability``: recovery demonstrations. At 1 every lift first hovers 3–7 cm beside its
+    block, then over it, and still lifts it; at 0 the demonstration is exactly the default one."""
+    from dynaguide.envs.playtable.experts import ExpertConfig, ScriptedExpert
+
+    decoy = ExpertConfig(lift_decoy_probability=1.0)
+    lifted = 0
+    for seed, colour in enumerate(("red", "blue", "pink", "red", "blue", "pink")):
+        env.reset(seed=20_000 + seed, options={"target": f"lift_{colour}"})
+        plan = ScriptedExpert(f"lift_{colour}", np.random.default_rng(seed), decoy)._plan(env)
+        block = env.block_position(colour)
+        above = next(i for i, w in enumerate(plan) if np.linalg.norm(w.position[:2] - block[:2]) < 0.01)
+        beside, over = plan[above - 1].position, plan[above].position
+        assert 0.03 <= np.linalg.norm(beside[:2] - over[:2]) <= 0.07 and beside[2] == over[2] > block[2] + 0.05
+        result = run_expert(env, f"lift_{colour}", np.random.default_rng(seed), config=decoy)
+        lifted += result["detected"] == f"lift_{colour}"
+    assert lifted >= 5
+    for config in (None, ExpertConfig(lift_decoy_probability=0.0)):
+        env.reset(seed=20_000, options={"target": "lift_red"})
+        actions = run_expert(env, "lift_red", np.random.default_rng(0), record=True, config=config)["actions"]
+        if config is None:
+            default = actions
+    np.testing.assert_array_equal(actions, default)
+
+
 # ---------------------------------------------------------------- segmenter
 def test_segmenter_cuts_a_constructed_stream():
     away = dict(tcp=(0.0, -0.1, 0.2), opening=0.09)  # hand far from every handle, fingers open

@@ -14,6 +14,12 @@ collection), with that root's encoder, features, budget and seed:
                 both diagnostics at once: the lift episodes alone, with the privileged scene state.
                 If this grasps where lifts_only does not, reading the block's position is the limit.
 
+    lifts_recovery
+                a diagnostic only: like lifts_only, but on ``--episodes`` lift demonstrations collected
+                anew, a ``--decoy`` fraction of which first line up over a wrong spot beside the block and
+                then correct (``ExpertConfig.lift_decoy_probability``): does the policy miss because the
+                demos never show a recovery from a misaligned approach?
+
 ``--steps`` overrides the source's policy steps (does the training budget explain it?).
 
 Each lands in ``<out>/<variant>/`` as a pipeline root (data and features hard-linked from
@@ -32,7 +38,10 @@ import dataclasses
 import os
 from pathlib import Path
 
-VARIANTS = ("keypoints", "privileged", "lifts_only", "lifts_only_privileged")
+from dynaguide.envs.playtable.config import BEHAVIOURS
+
+LIFTS_ONLY = {b: 0.0 for b in BEHAVIOURS if not b.startswith("lift_")}  # collect_episodes' schedule
+VARIANTS = ("keypoints", "privileged", "lifts_only", "lifts_only_privileged", "lifts_recovery")
 
 
 def link_tree(src: Path, dst: Path) -> None:
@@ -56,6 +65,8 @@ def main() -> None:
     parser.add_argument("--variant", choices=VARIANTS, required=True)
     parser.add_argument("--keypoints", type=int, default=32)
     parser.add_argument("--steps", type=int, default=None, help="policy training steps (default: the source's)")
+    parser.add_argument("--episodes", type=int, default=300, help="lifts_recovery: lift demonstrations to collect")
+    parser.add_argument("--decoy", type=float, default=0.5, help="lifts_recovery: the fraction that first misaligns")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     set_threads(args.threads)
@@ -64,7 +75,8 @@ def main() -> None:
     root = Path(args.out) / args.variant
     if root.exists() and not (root / "pipeline.json").exists():
         raise SystemExit(f"{root} exists and is not a pipeline root; pass another --out.")
-    for name in ("train.hdf5", "encoder", "features"):
+    shared = ("encoder",) if args.variant == "lifts_recovery" else ("train.hdf5", "encoder", "features")
+    for name in shared:
         src = Path(args.source) / name
         if src.is_dir():
             link_tree(src, root / name)
@@ -80,12 +92,35 @@ def main() -> None:
             raise SystemExit(f"{root} was built with other settings; pass another --out.")
         print(P.run_pipeline(cfg, stages=("policy",)))
         return
+    if args.variant == "lifts_recovery":
+        collect_lifts(cfg, args.episodes, args.decoy)
+        cfg = dataclasses.replace(cfg, train_episodes=args.episodes, underrepresent=LIFTS_ONLY)
     train_diagnostic(cfg, args.variant)
+
+
+def collect_lifts(cfg, episodes: int, decoy: float) -> None:
+    """``episodes`` lift demonstrations (the three colours in turn) into ``cfg.root``'s train.hdf5, a
+    ``decoy`` fraction recovering from a misaligned approach; then their features with the root's encoder."""
+    from dynaguide.envs.playtable.collect import collect_episodes
+    from dynaguide.envs.playtable.experts import ExpertConfig
+    from dynaguide.experiments.playtable import pipeline as P
+
+    path = cfg.path("train.hdf5")
+    collect_episodes(
+        path,
+        episodes,
+        seed=cfg.seed,
+        config=P.env_config(cfg),
+        underrepresent=LIFTS_ONLY,
+        resume=path.exists(),
+        expert=ExpertConfig(lift_decoy_probability=decoy),
+    )
+    P.frame_tokens(cfg, P.load_encoder(cfg))
 
 
 def train_diagnostic(cfg, variant: str) -> None:
     """The shipped view and budget with up to two changes: ``privileged`` adds obs["state"] as a second
-    low-dimensional input; ``lifts_only`` trains on the windows of the lift episodes alone."""
+    low-dimensional input; ``lifts_…`` trains on the windows of the lift episodes alone."""
     import numpy as np
 
     from dynaguide.data.store import EpisodeReader
@@ -106,7 +141,7 @@ def train_diagnostic(cfg, variant: str) -> None:
         diagnostic.append("privileged state")
     else:
         windows = P.feature_windows(cfg, tokens)
-    if variant.startswith("lifts_only"):
+    if variant.startswith("lifts_"):
         reader = EpisodeReader(cfg.path("train.hdf5"))
         episodes = np.array([i for i in range(len(reader)) if reader.commanded[i].startswith("lift_")])
         diagnostic.append(f"lift episodes only ({len(episodes)})")

@@ -22,7 +22,7 @@ import numpy as np
 
 from .config import BEHAVIOURS, PlayTableConfig
 from .env import PlayTableEnv
-from .experts import run_expert
+from .experts import ExpertConfig, run_expert
 from .streams import SegmenterConfig, run_stream, segment_stream
 
 ENV_NAME = "playtable"
@@ -83,10 +83,10 @@ def behaviour_schedule(num_episodes: int, seed: int, underrepresent: dict[str, f
     return schedule[:num_episodes]
 
 
-def record_demo(env: PlayTableEnv, behaviour: str, seed: int) -> dict:
+def record_demo(env: PlayTableEnv, behaviour: str, seed: int, expert: ExpertConfig | None = None) -> dict:
     """Reset for ``behaviour`` with ``seed`` and record one scripted demonstration."""
     env.reset(seed=seed, options={"target": behaviour})
-    return run_expert(env, behaviour, np.random.default_rng([seed, 1]), record=True)
+    return run_expert(env, behaviour, np.random.default_rng([seed, 1]), record=True, config=expert)
 
 
 def _env_config_dict(config: PlayTableConfig, extra: dict) -> dict:
@@ -101,14 +101,21 @@ def collect_episodes(
     underrepresent: dict[str, float] | None = None,
     resume: bool = False,
     progress: bool = True,
+    expert: ExpertConfig | None = None,
 ) -> dict:
-    """Write ``num_episodes`` scripted single-behaviour episodes to ``out``; returns a summary."""
+    """Write ``num_episodes`` scripted single-behaviour episodes to ``out``; returns a summary.
+
+    ``expert``: the scripted experts' settings (None: the defaults, and nothing about them is recorded, so
+    a default collection's file stays what it always was)."""
     from dynaguide.data.store import EpisodeWriter
 
     config = config or PlayTableConfig()
     schedule = behaviour_schedule(num_episodes, seed, underrepresent)
     env = PlayTableEnv(config)
-    env_config = _env_config_dict(config, {"kind": "episodes", "seed": seed, "underrepresent": underrepresent or {}})
+    extra = {"kind": "episodes", "seed": seed, "underrepresent": underrepresent or {}}
+    if expert is not None:
+        extra["expert"] = dataclasses.asdict(expert)
+    env_config = _env_config_dict(config, extra)
     matched = 0
     with EpisodeWriter(out, ENV_NAME, env_config, resume=resume) as writer:
         start = len(writer)
@@ -118,7 +125,7 @@ def collect_episodes(
 
             iterator = tqdm(iterator, total=num_episodes, initial=start, desc="playtable episodes")
         for i in iterator:
-            demo = record_demo(env, schedule[i], episode_seed(seed, i))
+            demo = record_demo(env, schedule[i], episode_seed(seed, i), expert)
             matched += demo["detected"] == schedule[i]
             writer.add_episode(demo["actions"], demo["obs"], demo["states"], schedule[i], demo["detected"])
     env.close()

@@ -54,6 +54,11 @@ class ExpertConfig:
     """Chance of a random detour waypoint before the approach (trajectory diversity)."""
     retreat_steps: int = 3
     """Idle steps after the script so the final frame shows the settled outcome."""
+    lift_decoy_probability: float = 0.0
+    """Chance that a lift first lines up over a wrong spot, 3–7 cm beside the block at hover height, and
+    then corrects sideways before descending: demonstrations of recovering from a misaligned approach,
+    which the plain demos never show (their approach is aligned before the hand comes low; the DART
+    argument). 0 (default) draws nothing, so the default demonstrations are unchanged."""
 
 
 class ScriptedExpert:
@@ -149,7 +154,13 @@ class ScriptedExpert:
         )
         hover = grasp + np.array([0, 0, rng.uniform(0.08, 0.12)])
         lifted = grasp + np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(0.08, 0.12)])
-        legs = [
+        legs = []
+        p = self.config.lift_decoy_probability
+        if p and rng.random() < p:
+            angle, offset = rng.uniform(0, 2 * np.pi), rng.uniform(0.03, 0.07)
+            decoy = hover + offset * np.array([np.cos(angle), np.sin(angle), 0.0])
+            legs.append(Waypoint(decoy, PREGRASP, tolerance=0.012))
+        legs += [
             Waypoint(hover, PREGRASP, tolerance=0.012),
             Waypoint(grasp, PREGRASP, tolerance=0.006, noise=0.2),
             Waypoint(grasp, CLOSED, tolerance=0.01, hold=4, noise=0.0),
