@@ -4,7 +4,9 @@ Rolls the unguided policy out on the first evaluation resets and records the han
 it commands the gripper closed. Prints the horizontal distance from there to the nearest block, and how well
 the closing point follows the blocks across resets (per-axis correlation with the nearest block's position).
 A policy that reads where the blocks are closes within the fingers' reach (≈ 1.3 cm) and follows them
-(correlation near 1); one that does not closes where blocks usually are.
+(correlation near 1); one that does not closes where blocks usually are. Two references: the hand's distance
+at the reset, and chance (each reset's closing point measured against the next reset's blocks).
+``--colour``: measure against that block instead of the nearest (a policy trained on one colour's lifts).
 
     python scripts/playtable/grasp_aim.py --root runs/lift_perception/lifts_only
 """
@@ -27,6 +29,7 @@ def main() -> None:
     parser.add_argument("--root", required=True)
     parser.add_argument("--resets", type=int, default=60)
     parser.add_argument("--chunks", type=int, default=6, help="windows to wait for the gripper to close")
+    parser.add_argument("--colour", choices=["red", "blue", "pink"], default=None, help="this block, not the nearest")
     parser.add_argument("--num-inference-steps", type=int, default=None, help="DDIM steps K (default: the policy's)")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
@@ -37,6 +40,7 @@ def main() -> None:
     n = args.resets
     env = PlayTableVecEnv(n, env_config(models.config))
     obs = env.reset([EVALUATION_SEEDS + i for i in range(n)])
+    start = obs["state"][:, STATE_SLICES["tcp"]].copy()
     runner.reset(n)
     history = [obs, obs]
     closed_at = np.full((n, 3), np.nan)  # the hand's position at the first closing command
@@ -56,21 +60,32 @@ def main() -> None:
     env.close()
 
     closed = ~np.isnan(closed_at[:, 0])
-    hand, blocks = closed_at[closed], blocks[closed]
-    xy = np.linalg.norm(hand[:, None, :2] - blocks[:, :, :2], axis=-1)  # (closed, colours)
+    hand, blocks, start = closed_at[closed], blocks[closed], start[closed]
+    if args.colour is not None:
+        blocks = blocks[:, [BLOCK_COLOURS.index(args.colour)]]
+
+    def miss(points: np.ndarray) -> np.ndarray:  # xy distance to the nearest (or the chosen) block, cm
+        return np.linalg.norm(points[:, None, :2] - blocks[:, :, :2], axis=-1).min(1) * 100
+
+    xy = np.linalg.norm(hand[:, None, :2] - blocks[:, :, :2], axis=-1)
     nearest = blocks[np.arange(len(hand)), xy.argmin(1)]
-    distance = xy.min(1) * 100
+    distance = miss(hand)
+    which = f"the {args.colour} block" if args.colour else "the nearest block"
     k = args.num_inference_steps or models.policy.config.num_inference_steps
     print(f"policy of {args.root}, unguided, K = {k}, evaluation resets {EVALUATION_SEEDS}..{EVALUATION_SEEDS + n - 1}")
     print(f"closed the gripper within {args.chunks} windows: {closed.sum()} of {n}")
     print(
-        "xy distance from the closing point to the nearest block (cm): "
+        f"xy distance from the closing point to {which} (cm): "
         f"median {np.median(distance):.1f}, quartiles {np.percentile(distance, 25):.1f} / {np.percentile(distance, 75):.1f}, "
         f"within 1.3 cm: {(distance < 1.3).mean():.2f}"
     )
+    print(
+        f"references (median cm): the hand at the reset {np.median(miss(start)):.1f}, "
+        f"chance (the next reset's closing point) {np.median(miss(np.roll(hand, 1, axis=0))):.1f}"
+    )
     print(f"hand z − that block's z at closing (cm): median {np.median((hand[:, 2] - nearest[:, 2]) * 100):.1f}")
     corr = [np.corrcoef(nearest[:, k], hand[:, k])[0, 1] for k in range(2)]
-    print(f"correlation of the closing point with the nearest block, x / y: {corr[0]:.2f} / {corr[1]:.2f}")
+    print(f"correlation of the closing point with {which}, x / y: {corr[0]:.2f} / {corr[1]:.2f}")
     print(
         "spread across resets (cm, std x / y): closing point "
         f"{hand[:, 0].std() * 100:.1f} / {hand[:, 1].std() * 100:.1f}, blocks "

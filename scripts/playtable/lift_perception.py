@@ -14,13 +14,18 @@ collection), with that root's encoder, features, budget and seed:
                 both diagnostics at once: the lift episodes alone, with the privileged scene state.
                 If this grasps where lifts_only does not, reading the block's position is the limit.
 
+    lifts_only_state
+                the lift episodes alone, seen through agent_pos and the privileged scene state only (no
+                camera): a policy that cannot fall back on φ, so the test of perfect perception.
     lifts_recovery
                 a diagnostic only: like lifts_only, but on ``--episodes`` lift demonstrations collected
                 anew, a ``--decoy`` fraction of which first line up over a wrong spot beside the block and
                 then correct (``ExpertConfig.lift_decoy_probability``): does the policy miss because the
                 demos never show a recovery from a misaligned approach?
 
-``--steps`` overrides the source's policy steps (does the training budget explain it?).
+``--steps`` overrides the source's policy steps (does the training budget explain it?); ``--colours`` keeps
+the lifts of those blocks only in the ``lifts_…`` variants (with one colour, the demonstrations no longer
+choose between blocks: does the policy blend the three choices?).
 
 Each lands in ``<out>/<variant>/`` as a pipeline root (data and features hard-linked from
 ``--source``); measure each with the same command as the shipped policy:
@@ -41,7 +46,7 @@ from pathlib import Path
 from dynaguide.envs.playtable.config import BEHAVIOURS
 
 LIFTS_ONLY = {b: 0.0 for b in BEHAVIOURS if not b.startswith("lift_")}  # collect_episodes' schedule
-VARIANTS = ("keypoints", "privileged", "lifts_only", "lifts_only_privileged", "lifts_recovery")
+VARIANTS = ("keypoints", "privileged", "lifts_only", "lifts_only_privileged", "lifts_only_state", "lifts_recovery")
 
 
 def link_tree(src: Path, dst: Path) -> None:
@@ -67,6 +72,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=None, help="policy training steps (default: the source's)")
     parser.add_argument("--episodes", type=int, default=300, help="lifts_recovery: lift demonstrations to collect")
     parser.add_argument("--decoy", type=float, default=0.5, help="lifts_recovery: the fraction that first misaligns")
+    parser.add_argument("--colours", nargs="+", default=["red", "blue", "pink"], help="lifts_…: these blocks' lifts")
     parser.add_argument("--threads", type=int, default=1)
     args = parser.parse_args()
     set_threads(args.threads)
@@ -95,7 +101,7 @@ def main() -> None:
     if args.variant == "lifts_recovery":
         collect_lifts(cfg, args.episodes, args.decoy)
         cfg = dataclasses.replace(cfg, train_episodes=args.episodes, underrepresent=LIFTS_ONLY)
-    train_diagnostic(cfg, args.variant)
+    train_diagnostic(cfg, args.variant, tuple(f"lift_{c}" for c in args.colours))
 
 
 def collect_lifts(cfg, episodes: int, decoy: float) -> None:
@@ -118,7 +124,7 @@ def collect_lifts(cfg, episodes: int, decoy: float) -> None:
     P.frame_tokens(cfg, P.load_encoder(cfg))
 
 
-def train_diagnostic(cfg, variant: str) -> None:
+def train_diagnostic(cfg, variant: str, lifts: tuple[str, ...] = ("lift_red", "lift_blue", "lift_pink")) -> None:
     """The shipped view and budget with up to two changes: ``privileged`` adds obs["state"] as a second
     low-dimensional input; ``lifts_…`` trains on the windows of the lift episodes alone."""
     import numpy as np
@@ -134,7 +140,13 @@ def train_diagnostic(cfg, variant: str) -> None:
         raise SystemExit(f"no feature cache under {cfg.root} for its encoder; run the features stage on --source.")
     config = P.policy_config(cfg, tokens.shape[1] * tokens.shape[2])
     episodes, diagnostic = None, []
-    if "privileged" in variant:
+    if variant.endswith("_state"):
+        windows = P.windows(cfg, keys=("image", "agent_pos", "state"))
+        config = dataclasses.replace(
+            config, lowdim_keys=("agent_pos", "state"), lowdim_dims=(4, STATE_DIM), feature_keys=(), feature_dims=()
+        )
+        diagnostic.append("privileged state, no camera")
+    elif "privileged" in variant:
         windows = P.windows(cfg, keys=("image", "agent_pos", "state"))
         windows.attach(P.FEATURE_KEY, P.image_features(tokens))
         config = dataclasses.replace(config, lowdim_keys=("agent_pos", "state"), lowdim_dims=(4, STATE_DIM))
@@ -143,7 +155,7 @@ def train_diagnostic(cfg, variant: str) -> None:
         windows = P.feature_windows(cfg, tokens)
     if variant.startswith("lifts_"):
         reader = EpisodeReader(cfg.path("train.hdf5"))
-        episodes = np.array([i for i in range(len(reader)) if reader.commanded[i].startswith("lift_")])
+        episodes = np.array([i for i in range(len(reader)) if reader.commanded[i] in lifts])
         diagnostic.append(f"lift episodes only ({len(episodes)})")
     train_policy(
         config,
