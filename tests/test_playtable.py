@@ -319,6 +319,23 @@ def test_collect_writes_and_resumes(tmp_path):
         assert len(ep.actions) == len(ep.obs["state"]) == len(ep.states)
 
 
+def test_collect_records_the_expert_settings_only_when_given(tmp_path):
+    from dynaguide.data.store import EpisodeReader
+    from dynaguide.envs.playtable.collect import collect_episodes
+    from dynaguide.envs.playtable.experts import ExpertConfig
+
+    cfg = PlayTableConfig(image_size=64)
+    lifts = {b: 0.0 for b in BEHAVIOURS if not b.startswith("lift_")}
+    collect_episodes(tmp_path / "plain.hdf5", 1, config=cfg, underrepresent=lifts, progress=False)
+    expert = ExpertConfig(lift_decoy_probability=1.0)
+    collect_episodes(tmp_path / "decoy.hdf5", 1, config=cfg, underrepresent=lifts, progress=False, expert=expert)
+    plain, decoy = EpisodeReader(tmp_path / "plain.hdf5"), EpisodeReader(tmp_path / "decoy.hdf5")
+    assert "expert" not in plain.env_config  # a default collection's file is what it always was
+    assert decoy.env_config["expert"]["lift_decoy_probability"] == 1.0
+    assert decoy.commanded[0] == plain.commanded[0] and decoy.commanded[0].startswith("lift_")
+    assert len(decoy.episode(0).actions) > len(plain.episode(0).actions)  # the detour beside the block
+
+
 def test_stream_collection_writes_labelled_segments(tmp_path):
     from dynaguide.data.store import EpisodeReader
     from dynaguide.envs.playtable.collect import collect_streams
