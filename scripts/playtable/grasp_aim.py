@@ -64,15 +64,19 @@ def main() -> None:
     if args.colour is not None:
         blocks = blocks[:, [BLOCK_COLOURS.index(args.colour)]]
 
-    def miss(points: np.ndarray) -> np.ndarray:  # xy distance to the nearest (or the chosen) block, cm
-        return np.linalg.norm(points[:, None, :2] - blocks[:, :, :2], axis=-1).min(1) * 100
+    def to_blocks(points: np.ndarray) -> np.ndarray:  # (closed, blocks): horizontal distance to each block, m
+        return np.linalg.norm(points[:, None, :2] - blocks[:, :, :2], axis=-1)
 
-    xy = np.linalg.norm(hand[:, None, :2] - blocks[:, :, :2], axis=-1)
-    nearest = blocks[np.arange(len(hand)), xy.argmin(1)]
+    def miss(points: np.ndarray) -> np.ndarray:  # xy distance to the nearest (or the chosen) block, cm
+        return to_blocks(points).min(1) * 100
+
+    nearest = blocks[np.arange(len(hand)), to_blocks(hand).argmin(1)]
     distance = miss(hand)
     which = f"the {args.colour} block" if args.colour else "the nearest block"
-    k = args.num_inference_steps or models.policy.config.num_inference_steps
-    print(f"policy of {args.root}, unguided, K = {k}, evaluation resets {EVALUATION_SEEDS}..{EVALUATION_SEEDS + n - 1}")
+    ddim_steps = args.num_inference_steps or models.policy.config.num_inference_steps
+    print(
+        f"policy of {args.root}, unguided, K = {ddim_steps}, evaluation resets {EVALUATION_SEEDS}..{EVALUATION_SEEDS + n - 1}"
+    )
     print(f"closed the gripper within {args.chunks} windows: {closed.sum()} of {n}")
     print(
         f"xy distance from the closing point to {which} (cm): "
@@ -84,14 +88,14 @@ def main() -> None:
         f"chance (the next reset's closing point) {np.median(miss(np.roll(hand, 1, axis=0))):.1f}"
     )
     print(f"hand z − that block's z at closing (cm): median {np.median((hand[:, 2] - nearest[:, 2]) * 100):.1f}")
-    corr = [np.corrcoef(nearest[:, k], hand[:, k])[0, 1] for k in range(2)]
+    corr = [np.corrcoef(nearest[:, axis], hand[:, axis])[0, 1] for axis in range(2)]
     print(f"correlation of the closing point with {which}, x / y: {corr[0]:.2f} / {corr[1]:.2f}")
     print(
         "spread across resets (cm, std x / y): closing point "
         f"{hand[:, 0].std() * 100:.1f} / {hand[:, 1].std() * 100:.1f}, blocks "
         f"{blocks[..., 0].std() * 100:.1f} / {blocks[..., 1].std() * 100:.1f}"
     )
-    print(f"first behaviours within those {args.chunks * ta} steps:", {str(k): int(v) for k, v in first.items()})
+    print(f"first behaviours within those {args.chunks * ta} steps:", {str(b): int(c) for b, c in first.items()})
 
 
 if __name__ == "__main__":

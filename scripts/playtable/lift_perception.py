@@ -13,7 +13,6 @@ collection), with that root's encoder, features, budget and seed:
     lifts_only_privileged
                 both diagnostics at once: the lift episodes alone, with the privileged scene state.
                 If this grasps where lifts_only does not, reading the block's position is the limit.
-
     lifts_only_state
                 the lift episodes alone, seen through agent_pos and the privileged scene state only (no
                 camera): a policy that cannot fall back on φ, so the test of perfect perception.
@@ -46,7 +45,16 @@ from pathlib import Path
 from dynaguide.envs.playtable.config import BEHAVIOURS
 
 LIFTS_ONLY = {b: 0.0 for b in BEHAVIOURS if not b.startswith("lift_")}  # collect_episodes' schedule
-VARIANTS = ("keypoints", "privileged", "lifts_only", "lifts_only_privileged", "lifts_only_state", "lifts_recovery")
+# each diagnostic: what the policy sees ("camera": cached φ + agent_pos; "+ state": the privileged scene state
+# too; "state": agent_pos + the scene state, no camera) and whether it trains on the lift episodes alone
+DIAGNOSTICS = {
+    "privileged": ("camera + state", False),
+    "lifts_only": ("camera", True),
+    "lifts_only_privileged": ("camera + state", True),
+    "lifts_only_state": ("state", True),
+    "lifts_recovery": ("camera", True),
+}
+VARIANTS = ("keypoints", *DIAGNOSTICS)
 
 
 def link_tree(src: Path, dst: Path) -> None:
@@ -101,7 +109,8 @@ def main() -> None:
     if args.variant == "lifts_recovery":
         collect_lifts(cfg, args.episodes, args.decoy)
         cfg = dataclasses.replace(cfg, train_episodes=args.episodes, underrepresent=LIFTS_ONLY)
-    train_diagnostic(cfg, args.variant, tuple(f"lift_{c}" for c in args.colours))
+    sees, lifts_only = DIAGNOSTICS[args.variant]
+    train_diagnostic(cfg, sees, tuple(f"lift_{c}" for c in args.colours) if lifts_only else None)
 
 
 def collect_lifts(cfg, episodes: int, decoy: float) -> None:
@@ -124,9 +133,9 @@ def collect_lifts(cfg, episodes: int, decoy: float) -> None:
     P.frame_tokens(cfg, P.load_encoder(cfg))
 
 
-def train_diagnostic(cfg, variant: str, lifts: tuple[str, ...] = ("lift_red", "lift_blue", "lift_pink")) -> None:
-    """The shipped view and budget with up to two changes: ``privileged`` adds obs["state"] as a second
-    low-dimensional input; ``lifts_…`` trains on the windows of the lift episodes alone."""
+def train_diagnostic(cfg, sees: str, lifts: tuple[str, ...] | None) -> None:
+    """The shipped view and budget with up to two changes: ``sees`` (``DIAGNOSTICS``) adds obs["state"] as a
+    low-dimensional input, or replaces the camera by it; ``lifts`` trains on those lift episodes alone."""
     import numpy as np
 
     from dynaguide.data.store import EpisodeReader
@@ -140,20 +149,18 @@ def train_diagnostic(cfg, variant: str, lifts: tuple[str, ...] = ("lift_red", "l
         raise SystemExit(f"no feature cache under {cfg.root} for its encoder; run the features stage on --source.")
     config = P.policy_config(cfg, tokens.shape[1] * tokens.shape[2])
     episodes, diagnostic = None, []
-    if variant.endswith("_state"):
-        windows = P.windows(cfg, keys=("image", "agent_pos", "state"))
-        config = dataclasses.replace(
-            config, lowdim_keys=("agent_pos", "state"), lowdim_dims=(4, STATE_DIM), feature_keys=(), feature_dims=()
-        )
-        diagnostic.append("privileged state, no camera")
-    elif "privileged" in variant:
-        windows = P.windows(cfg, keys=("image", "agent_pos", "state"))
-        windows.attach(P.FEATURE_KEY, P.image_features(tokens))
-        config = dataclasses.replace(config, lowdim_keys=("agent_pos", "state"), lowdim_dims=(4, STATE_DIM))
-        diagnostic.append("privileged state")
-    else:
+    if sees == "camera":
         windows = P.feature_windows(cfg, tokens)
-    if variant.startswith("lifts_"):
+    else:
+        windows = P.windows(cfg, keys=("image", "agent_pos", "state"))
+        config = dataclasses.replace(config, lowdim_keys=("agent_pos", "state"), lowdim_dims=(4, STATE_DIM))
+        if sees == "state":
+            config = dataclasses.replace(config, feature_keys=(), feature_dims=())
+            diagnostic.append("privileged state, no camera")
+        else:
+            windows.attach(P.FEATURE_KEY, P.image_features(tokens))
+            diagnostic.append("privileged state")
+    if lifts is not None:
         reader = EpisodeReader(cfg.path("train.hdf5"))
         episodes = np.array([i for i in range(len(reader)) if reader.commanded[i] in lifts])
         diagnostic.append(f"lift episodes only ({len(episodes)})")
