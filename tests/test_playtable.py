@@ -19,7 +19,7 @@ from dynaguide.envs.playtable import (
     behaviour_schedule,
     detect_behaviour,
     detect_behaviours,
-    parse_underrepresent,
+    parse_behaviour_share,
     run_expert,
     segment_stream,
 )
@@ -290,15 +290,19 @@ def test_vec_env_protocol_and_first_behaviour_stop():
     venv.close()
 
 
-def test_schedule_is_balanced_and_underrepresents():
+def test_schedule_is_balanced_and_follows_the_behaviour_share():
     schedule = behaviour_schedule(110, seed=0)
     assert all(schedule.count(b) == 10 for b in BEHAVIOURS)
-    under = behaviour_schedule(1000, seed=0, underrepresent=parse_underrepresent("switch_on=10"))
+    under = behaviour_schedule(1000, seed=0, behaviour_share=parse_behaviour_share("switch_on=10"))
     others = [under.count(b) for b in BEHAVIOURS if b != "switch_on"]
     assert len(under) == 1000 and abs(under.count("switch_on") - 0.1 * np.mean(others)) <= 1
+    over = behaviour_schedule(130, seed=0, behaviour_share=parse_behaviour_share("lift_red=300"))
+    assert over.count("lift_red") == 30 and all(over.count(b) == 10 for b in BEHAVIOURS if b != "lift_red")
+    with pytest.raises(ValueError, match="0, 1000"):
+        parse_behaviour_share("lift_red=5000")
     assert behaviour_schedule(30, seed=4) == behaviour_schedule(50, seed=4)[:30]  # resume-safe prefix
     with pytest.raises(ValueError, match="BEHAVIOUR=PCT"):
-        parse_underrepresent("switch_on")
+        parse_behaviour_share("switch_on")
 
 
 def test_collect_writes_and_resumes(tmp_path):
@@ -326,9 +330,9 @@ def test_collect_records_the_expert_settings_only_when_given(tmp_path):
 
     cfg = PlayTableConfig(image_size=64)
     lifts = {b: 0.0 for b in BEHAVIOURS if not b.startswith("lift_")}
-    collect_episodes(tmp_path / "plain.hdf5", 1, config=cfg, underrepresent=lifts, progress=False)
+    collect_episodes(tmp_path / "plain.hdf5", 1, config=cfg, behaviour_share=lifts, progress=False)
     expert = ExpertConfig(lift_decoy_probability=1.0)
-    collect_episodes(tmp_path / "decoy.hdf5", 1, config=cfg, underrepresent=lifts, progress=False, expert=expert)
+    collect_episodes(tmp_path / "decoy.hdf5", 1, config=cfg, behaviour_share=lifts, progress=False, expert=expert)
     plain, decoy = EpisodeReader(tmp_path / "plain.hdf5"), EpisodeReader(tmp_path / "decoy.hdf5")
     assert "expert" not in plain.env_config  # a default collection's file is what it always was
     assert decoy.env_config["expert"]["lift_decoy_probability"] == 1.0

@@ -51,6 +51,13 @@ def test_train_refuses_a_root_with_other_settings_or_foreign_files(tiny_root, tm
     assert (tmp_path / "mine.txt").read_text() == "keep me"
 
 
+def test_a_pipeline_json_from_before_the_behaviour_share_loads_with_the_same_meaning(tmp_path):
+    cfg = PlayTablePipelineConfig.tiny(str(tmp_path))
+    legacy = {k: v for k, v in cfg.to_dict().items() if k != "behaviour_share"}
+    (tmp_path / "pipeline.json").write_text(json.dumps({**legacy, "underrepresent": {"switch_on": 10.0}}))
+    assert PlayTablePipelineConfig.load(tmp_path).behaviour_share == {"switch_on": 10.0}
+
+
 def main_raising(argv):
     import os
 

@@ -108,7 +108,7 @@ def main() -> None:
         return
     if args.variant == "lifts_recovery":
         collect_lifts(cfg, args.episodes, args.decoy)
-        cfg = dataclasses.replace(cfg, train_episodes=args.episodes, underrepresent=LIFTS_ONLY)
+        cfg = dataclasses.replace(cfg, train_episodes=args.episodes, behaviour_share=LIFTS_ONLY)
     sees, lifts_only = DIAGNOSTICS[args.variant]
     train_diagnostic(cfg, sees, tuple(f"lift_{c}" for c in args.colours) if lifts_only else None)
 
@@ -126,7 +126,7 @@ def collect_lifts(cfg, episodes: int, decoy: float) -> None:
         episodes,
         seed=cfg.seed,
         config=P.env_config(cfg),
-        underrepresent=LIFTS_ONLY,
+        behaviour_share=LIFTS_ONLY,
         resume=path.exists(),
         expert=ExpertConfig(lift_decoy_probability=decoy),
     )

@@ -6,7 +6,7 @@ Importing this package never imports torch. Rendering is headless: ``dynaguide/_
 """
 
 from .behaviours import STATE_DIM, STATE_FIELDS, behaviour_events, detect_behaviour, detect_behaviours
-from .collect import behaviour_schedule, collect_episodes, collect_streams, parse_underrepresent
+from .collect import behaviour_schedule, collect_episodes, collect_streams, parse_behaviour_share
 from .config import ARTICULATED_BEHAVIOURS, BEHAVIOURS, BLOCK_COLOURS, NONE, PlayTableConfig
 from .env import ACTION_DIM, PlayTableEnv
 from .experts import ExpertConfig, ScriptedExpert, run_expert
@@ -34,7 +34,7 @@ __all__ = [
     "collect_streams",
     "detect_behaviour",
     "detect_behaviours",
-    "parse_underrepresent",
+    "parse_behaviour_share",
     "run_expert",
     "run_stream",
     "segment_stream",

@@ -1,9 +1,9 @@
 """Scripted play data into the episode store (``dynaguide.data.store``).
 
 Episodes: one scripted behaviour per episode, reset with that behaviour as the target (so it is
-possible), recorded until the script has released and retreated. Behaviours are balanced; one may
-be under-represented (the paper's Exp 5: the base policy sees only a percentage of switch_on
-demos). Each episode stores its ``commanded`` behaviour and the ``detected`` first behaviour.
+possible), recorded until the script has released and retreated. Behaviours are balanced unless
+given another share: under-represented (the paper's Exp 5: the base policy sees only a percentage
+of switch_on demos) or over-represented (more lift demos than demos of each articulated part). Each episode stores its ``commanded`` behaviour and the ``detected`` first behaviour.
 
 Streams: continuous multi-behaviour play without resets, stored raw (one stream per store entry,
 labels joined by "+") and cut by ``segment_stream`` into a second store of labelled segments.
@@ -33,7 +33,7 @@ def episode_seed(seed: int, index: int) -> int:
     return int(seed) * 1_000_003 + int(index)
 
 
-def parse_underrepresent(spec: str | None) -> dict[str, float]:
+def parse_behaviour_share(spec: str | None) -> dict[str, float]:
     """ "switch_on=10" -> {"switch_on": 10.0} (percent of the share every other behaviour gets)."""
     if not spec:
         return {}
@@ -41,42 +41,42 @@ def parse_underrepresent(spec: str | None) -> dict[str, float]:
     for item in spec.split(","):
         name, sep, pct = item.partition("=")
         if not sep:
-            raise ValueError(f"--underrepresent expects BEHAVIOUR=PCT (e.g. switch_on=10), got {item!r}")
+            raise ValueError(f"--behaviour-share expects BEHAVIOUR=PCT (e.g. switch_on=10), got {item!r}")
         name = name.strip()
         if name not in BEHAVIOURS:
-            raise ValueError(f"--underrepresent: unknown behaviour {name!r}; expected one of {BEHAVIOURS}")
+            raise ValueError(f"--behaviour-share: unknown behaviour {name!r}; expected one of {BEHAVIOURS}")
         try:
             value = float(pct)
         except ValueError as exc:
-            raise ValueError(f"--underrepresent: {pct!r} is not a percentage") from exc
-        if not 0 <= value <= 100:
-            raise ValueError(f"--underrepresent: percentage must be in [0, 100], got {value}")
+            raise ValueError(f"--behaviour-share: {pct!r} is not a percentage") from exc
+        if not 0 <= value <= 1000:
+            raise ValueError(f"--behaviour-share: percentage must be in [0, 1000], got {value}")
         result[name] = value
     return result
 
 
-def behaviour_schedule(num_episodes: int, seed: int, underrepresent: dict[str, float] | None = None) -> list[str]:
+def behaviour_schedule(num_episodes: int, seed: int, behaviour_share: dict[str, float] | None = None) -> list[str]:
     """Commanded behaviour of each episode.
 
     Episodes come in rounds; each round holds every behaviour once, in a seeded random order,
-    except that a behaviour under-represented to p % joins round r only when floor((r+1) p / 100)
-    > floor(r p / 100), i.e. in p % of the rounds. The schedule is therefore balanced to within one
-    round and prefix-stable: the first n episodes are the same whatever the total, which is what
-    lets ``resume`` extend a collection.
+    except that a behaviour given p % of the common share joins round r floor((r+1) p / 100) -
+    floor(r p / 100) times: below 100 in p % of the rounds (Exp 5's under-represented behaviour),
+    above 100 more than once per round (p = 300: three times). The schedule is therefore balanced
+    to within one round and prefix-stable: the first n episodes are the same whatever the total,
+    which is what lets ``resume`` extend a collection.
     """
     if num_episodes < 0:
         raise ValueError(f"num_episodes must be >= 0, got {num_episodes}")
-    underrepresent = underrepresent or {}
-    if all(underrepresent.get(b, 100.0) <= 0 for b in BEHAVIOURS):
-        raise ValueError("every behaviour is under-represented to 0%; nothing to collect")
+    behaviour_share = behaviour_share or {}
+    if all(behaviour_share.get(b, 100.0) <= 0 for b in BEHAVIOURS):
+        raise ValueError("every behaviour has a share of 0%; nothing to collect")
     schedule: list[str] = []
     r = 0
     while len(schedule) < num_episodes:
         members = []
         for b in BEHAVIOURS:
-            p = underrepresent.get(b, 100.0)
-            if np.floor((r + 1) * p / 100.0 + 1e-9) > np.floor(r * p / 100.0 + 1e-9):
-                members.append(b)
+            p = behaviour_share.get(b, 100.0)
+            members += [b] * int(np.floor((r + 1) * p / 100.0 + 1e-9) - np.floor(r * p / 100.0 + 1e-9))
         np.random.default_rng([int(seed), r]).shuffle(members)
         schedule += members
         r += 1
@@ -98,7 +98,7 @@ def collect_episodes(
     num_episodes: int,
     seed: int = 0,
     config: PlayTableConfig | None = None,
-    underrepresent: dict[str, float] | None = None,
+    behaviour_share: dict[str, float] | None = None,
     resume: bool = False,
     progress: bool = True,
     expert: ExpertConfig | None = None,
@@ -110,9 +110,9 @@ def collect_episodes(
     from dynaguide.data.store import EpisodeWriter
 
     config = config or PlayTableConfig()
-    schedule = behaviour_schedule(num_episodes, seed, underrepresent)
+    schedule = behaviour_schedule(num_episodes, seed, behaviour_share)
     env = PlayTableEnv(config)
-    extra = {"kind": "episodes", "seed": seed, "underrepresent": underrepresent or {}}
+    extra = {"kind": "episodes", "seed": seed, "behaviour_share": behaviour_share or {}}
     if expert is not None:
         extra["expert"] = dataclasses.asdict(expert)
     env_config = _env_config_dict(config, extra)

@@ -22,10 +22,10 @@ def _config(args):
 
 
 def cmd_collect(args: argparse.Namespace) -> int:
-    from .collect import collect_episodes, collect_streams, parse_underrepresent
+    from .collect import collect_episodes, collect_streams, parse_behaviour_share
 
     config = _config(args)
-    under = parse_underrepresent(args.underrepresent)
+    under = parse_behaviour_share(args.behaviour_share)
     summary = {}
     if args.episodes > 0:
         summary["episodes"] = collect_episodes(
@@ -97,7 +97,9 @@ def add_commands(subparsers) -> None:
     p.add_argument("--episodes", type=nonneg_int, default=1000, help="single-behaviour episodes (balanced)")
     p.add_argument("--seed", type=nonneg_int, default=0)
     p.add_argument(
-        "--underrepresent", default=None, help="BEHAVIOUR=PCT[,...]: keep only PCT%% of that behaviour's share"
+        "--behaviour-share",
+        default=None,
+        help="BEHAVIOUR=PCT[,...]: that behaviour gets PCT%% of the common share (10: under-represented, 300: three times)",
     )
     p.add_argument(
         "--streams", type=nonneg_int, default=0, help="continuous multi-behaviour streams (segmented automatically)"

@@ -84,7 +84,9 @@ class PlayTablePipelineConfig:
     horizon: int = 16
     n_obs_steps: int = 2
     n_action_steps: int = 8
-    underrepresent: dict[str, float] = field(default_factory=dict)  # e.g. {"switch_on": 10} (Exp 5)
+    # percent of the common share per behaviour (collect.behaviour_schedule): {"switch_on": 10} is Exp 5's
+    # under-represented behaviour, {"lift_red": 300} three lift_red episodes per round
+    behaviour_share: dict[str, float] = field(default_factory=dict)
     encoder: EncoderSettings = field(default_factory=EncoderSettings)
     policy_down_dims: tuple[int, ...] = (64, 128, 256)
     policy_feature_dim: int = 128  # the learned per-frame projection of the cached image features
@@ -142,6 +144,8 @@ class PlayTablePipelineConfig:
         """From ``to_dict`` output (pipeline.json): nested configs rebuilt, field names and types checked."""
         from ...artifact import config_from_dict
 
+        if "underrepresent" in d:  # written before a share could exceed 100 % (the same meaning)
+            d = {**{k: v for k, v in d.items() if k != "underrepresent"}, "behaviour_share": d["underrepresent"]}
         return config_from_dict(cls, d)
 
     def save(self) -> None:

@@ -67,7 +67,7 @@ def level_config(
     return dataclasses.replace(
         main,
         root=str(Path(main.root) / "exp5" / budget / level_name(behaviour, percent, seed)),
-        underrepresent={behaviour: float(percent)},
+        behaviour_share={behaviour: float(percent)},
         policy_down_dims=tuple(int(d) for d in down_dims),
         policy=dataclasses.replace(main.policy, steps=int(policy_steps), seed=main.policy.seed + int(seed)),
     )

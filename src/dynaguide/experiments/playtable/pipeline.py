@@ -53,7 +53,7 @@ def collect(cfg: PlayTablePipelineConfig, progress: bool = True, heldout: bool =
     any episode was collected now (False: everything was there)."""
     from ...envs.playtable.collect import collect_episodes
 
-    splits = [("train.hdf5", cfg.train_episodes, cfg.seed, cfg.underrepresent)]
+    splits = [("train.hdf5", cfg.train_episodes, cfg.seed, cfg.behaviour_share)]
     if heldout:
         splits.append(("heldout.hdf5", cfg.heldout_episodes, cfg.seed + HELDOUT_SEED_OFFSET, {}))
     collected = False
@@ -63,7 +63,7 @@ def collect(cfg: PlayTablePipelineConfig, progress: bool = True, heldout: bool =
             continue
         path.parent.mkdir(parents=True, exist_ok=True)
         collect_episodes(
-            path, n, seed=seed, config=env_config(cfg), underrepresent=under, resume=path.exists(), progress=progress
+            path, n, seed=seed, config=env_config(cfg), behaviour_share=under, resume=path.exists(), progress=progress
         )
         collected = True
     return collected
