@@ -306,12 +306,20 @@ def test_schedule_is_balanced_and_follows_the_behaviour_share():
 
 
 def test_collect_writes_and_resumes(tmp_path):
+    import json
+
+    import h5py
+
     from dynaguide.data.store import EpisodeReader
     from dynaguide.envs.playtable.collect import collect_episodes
 
     path = tmp_path / "play.hdf5"
     cfg = PlayTableConfig(image_size=64)
     collect_episodes(path, 1, seed=3, config=cfg, progress=False)
+    with h5py.File(path, "r+") as f:  # as a collection begun before the share was renamed recorded it
+        recorded = json.loads(f["data"].attrs["env_config"])
+        recorded["underrepresent"] = recorded.pop("behaviour_share")
+        f["data"].attrs["env_config"] = json.dumps(recorded)
     collect_episodes(path, 2, seed=3, config=cfg, resume=True, progress=False)
     reader = EpisodeReader(path)
     assert len(reader) == 2 and reader.env_name == "playtable"

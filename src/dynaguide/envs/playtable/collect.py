@@ -3,7 +3,8 @@
 Episodes: one scripted behaviour per episode, reset with that behaviour as the target (so it is
 possible), recorded until the script has released and retreated. Behaviours are balanced unless
 given another share: under-represented (the paper's Exp 5: the base policy sees only a percentage
-of switch_on demos) or over-represented (more lift demos than demos of each articulated part). Each episode stores its ``commanded`` behaviour and the ``detected`` first behaviour.
+of switch_on demos) or over-represented (more lift demos than demos of each articulated part).
+Each episode stores its ``commanded`` behaviour and the ``detected`` first behaviour.
 
 Streams: continuous multi-behaviour play without resets, stored raw (one stream per store entry,
 labels joined by "+") and cut by ``segment_stream`` into a second store of labelled segments.
@@ -107,12 +108,15 @@ def collect_episodes(
 
     ``expert``: the scripted experts' settings (None: the defaults, and nothing about them is recorded, so
     a default collection's file stays what it always was)."""
-    from dynaguide.data.store import EpisodeWriter
+    from dynaguide.data.store import EpisodeReader, EpisodeWriter
 
     config = config or PlayTableConfig()
     schedule = behaviour_schedule(num_episodes, seed, behaviour_share)
     env = PlayTableEnv(config)
-    extra = {"kind": "episodes", "seed": seed, "behaviour_share": behaviour_share or {}}
+    share_key = "behaviour_share"
+    if resume and Path(out).exists() and "underrepresent" in EpisodeReader(out).env_config:
+        share_key = "underrepresent"  # a collection begun before the share could exceed 100 %: the same meaning
+    extra = {"kind": "episodes", "seed": seed, share_key: behaviour_share or {}}
     if expert is not None:
         extra["expert"] = dataclasses.asdict(expert)
     env_config = _env_config_dict(config, extra)

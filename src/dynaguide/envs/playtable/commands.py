@@ -25,11 +25,11 @@ def cmd_collect(args: argparse.Namespace) -> int:
     from .collect import collect_episodes, collect_streams, parse_behaviour_share
 
     config = _config(args)
-    under = parse_behaviour_share(args.behaviour_share)
+    share = parse_behaviour_share(args.behaviour_share)
     summary = {}
     if args.episodes > 0:
         summary["episodes"] = collect_episodes(
-            args.out, args.episodes, args.seed, config, under, resume=args.resume, progress=not args.no_progress
+            args.out, args.episodes, args.seed, config, share, resume=args.resume, progress=not args.no_progress
         )
     if args.streams > 0:
         out = Path(args.out)

@@ -57,13 +57,13 @@ def collect(cfg: PlayTablePipelineConfig, progress: bool = True, heldout: bool =
     if heldout:
         splits.append(("heldout.hdf5", cfg.heldout_episodes, cfg.seed + HELDOUT_SEED_OFFSET, {}))
     collected = False
-    for name, n, seed, under in splits:
+    for name, n, seed, share in splits:
         path = cfg.path(name)
         if path.exists() and len(EpisodeReader(path)) >= n:
             continue
         path.parent.mkdir(parents=True, exist_ok=True)
         collect_episodes(
-            path, n, seed=seed, config=env_config(cfg), behaviour_share=under, resume=path.exists(), progress=progress
+            path, n, seed=seed, config=env_config(cfg), behaviour_share=share, resume=path.exists(), progress=progress
         )
         collected = True
     return collected
