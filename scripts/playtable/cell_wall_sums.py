@@ -4,14 +4,15 @@
 
 Rows reused from another results file are skipped (they were computed once, elsewhere). The rows were
 measured under whatever else ran on the cores at the time, so a sum is that experiment's serial cost
-as it happened, not an idle-machine figure.
+as it happened, not an idle-machine figure. The ``*_e2e`` directories were run end to end in two workers on an
+idle machine: their sum beside their ``wall_time.json`` shows what the two workers saved.
 """
 
 import json
 from pathlib import Path
 
 RESULTS = Path("results/playtable")
-for name in ("exp1", "exp2", "exp3", "exp4", "ablations", "exp5_2h"):
+for name in ("exp1", "exp2", "exp3", "exp4", "ablations", "exp5_2h", "exp1_e2e", "exp3_e2e"):
     total, cells, compacted = 0.0, 0, 0
     for path in sorted((RESULTS / name).rglob("results.json")):
         for row in json.loads(path.read_text())["runs"].values():
