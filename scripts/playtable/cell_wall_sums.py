@@ -6,6 +6,9 @@ Rows reused from another results file are skipped (they were computed once, else
 measured under whatever else ran on the cores at the time, so a sum is that experiment's serial cost
 as it happened, not an idle-machine figure. The ``*_e2e`` directories were run end to end in two workers on an
 idle machine: their sum beside their ``wall_time.json`` shows what the two workers saved.
+
+Then, for the goal-conditioned baselines (whose networks are not shipped), the evaluation cells of each
+experiment by method, reused rows included (their wall time where they were computed).
 """
 
 import json
@@ -22,3 +25,11 @@ for name in ("exp1", "exp2", "exp3", "exp4", "ablations", "exp5_2h", "exp1_e2e",
             cells += 1
             compacted += bool(row.get("provenance", {}).get("compact"))
     print(f"{name}: {cells} cells ({compacted} compacted), {total / 60:.1f} min of cell wall time summed")
+
+GOAL_CONDITIONED = ("gc", "gc-her", "cfg")
+for name in ("exp1", "exp2", "exp3", "exp4"):
+    rows = json.loads((RESULTS / name / "results.json").read_text())["runs"].values()
+    for method in GOAL_CONDITIONED:
+        walls = [row.get("wall_s") or 0.0 for row in rows if row["method"] == method]
+        if walls:
+            print(f"{name} {method}: {len(walls)} cells, {sum(walls) / 60:.1f} min of cell wall time summed")
