@@ -8,14 +8,16 @@ as it happened, not an idle-machine figure. The ``*_e2e`` directories were run e
 idle machine: their sum beside their ``wall_time.json`` shows what the two workers saved.
 
 Then, for the goal-conditioned baselines (whose networks are not shipped), the evaluation cells of each
-experiment by method, reused rows included (their wall time where they were computed).
+experiment by method, reused rows included (their wall time where they were computed). Last, each end-to-end
+run's evaluation cells by column (a cell's name less its ``-<target>``), so a column's share of the cost is read
+off.
 """
 
 import json
 from pathlib import Path
 
 RESULTS = Path("results/playtable")
-for name in ("exp1", "exp2", "exp3", "exp4", "ablations", "exp5_2h", "exp1_e2e", "exp3_e2e"):
+for name in ("exp1", "exp2", "exp3", "exp4", "ablations", "exp5_2h", "exp1_e2e", "exp2_e2e", "exp3_e2e"):
     total, cells, compacted = 0.0, 0, 0
     for path in sorted((RESULTS / name).rglob("results.json")):
         for row in json.loads(path.read_text())["runs"].values():
@@ -33,3 +35,11 @@ for name in ("exp1", "exp2", "exp3", "exp4"):
         walls = [row.get("wall_s") or 0.0 for row in rows if row["method"] == method]
         if walls:
             print(f"{name} {method}: {len(walls)} cells, {sum(walls) / 60:.1f} min of cell wall time summed")
+
+for name in ("exp1_e2e", "exp2_e2e", "exp3_e2e"):
+    by_column: dict[str, list[float]] = {}
+    for cell, row in json.loads((RESULTS / name / "results.json").read_text())["runs"].items():
+        if "reused_from" not in row:
+            by_column.setdefault(cell.removesuffix("-" + row["target"]), []).append(row.get("wall_s") or 0.0)
+    for column, walls in by_column.items():
+        print(f"{name} {column}: {len(walls)} cells, {sum(walls) / 60:.1f} min of cell wall time summed")
