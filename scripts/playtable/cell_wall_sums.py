@@ -17,7 +17,19 @@ import json
 from pathlib import Path
 
 RESULTS = Path("results/playtable")
-for name in ("exp1", "exp2", "exp3", "exp4", "ablations", "exp5_2h", "exp1_e2e", "exp2_e2e", "exp3_e2e"):
+END_TO_END = ("exp1_e2e", "exp2_e2e", "exp3_e2e")
+
+
+def runs(name: str) -> dict:
+    return json.loads((RESULTS / name / "results.json").read_text())["runs"]
+
+
+def print_groups(name: str, groups: dict[str, list[float]]) -> None:
+    for group, walls in groups.items():
+        print(f"{name} {group}: {len(walls)} cells, {sum(walls) / 60:.1f} min of cell wall time summed")
+
+
+for name in ("exp1", "exp2", "exp3", "exp4", "ablations", "exp5_2h", *END_TO_END):
     total, cells, compacted = 0.0, 0, 0
     for path in sorted((RESULTS / name).rglob("results.json")):
         for row in json.loads(path.read_text())["runs"].values():
@@ -30,16 +42,15 @@ for name in ("exp1", "exp2", "exp3", "exp4", "ablations", "exp5_2h", "exp1_e2e",
 
 GOAL_CONDITIONED = ("gc", "gc-her", "cfg")
 for name in ("exp1", "exp2", "exp3", "exp4"):
-    rows = json.loads((RESULTS / name / "results.json").read_text())["runs"].values()
-    for method in GOAL_CONDITIONED:
-        walls = [row.get("wall_s") or 0.0 for row in rows if row["method"] == method]
-        if walls:
-            print(f"{name} {method}: {len(walls)} cells, {sum(walls) / 60:.1f} min of cell wall time summed")
+    by_method: dict[str, list[float]] = {}
+    for row in runs(name).values():
+        if row["method"] in GOAL_CONDITIONED:
+            by_method.setdefault(row["method"], []).append(row.get("wall_s") or 0.0)
+    print_groups(name, {m: by_method[m] for m in GOAL_CONDITIONED if m in by_method})
 
-for name in ("exp1_e2e", "exp2_e2e", "exp3_e2e"):
+for name in END_TO_END:
     by_column: dict[str, list[float]] = {}
-    for cell, row in json.loads((RESULTS / name / "results.json").read_text())["runs"].items():
+    for cell, row in runs(name).items():
         if "reused_from" not in row:
             by_column.setdefault(cell.removesuffix("-" + row["target"]), []).append(row.get("wall_s") or 0.0)
-    for column, walls in by_column.items():
-        print(f"{name} {column}: {len(walls)} cells, {sum(walls) / 60:.1f} min of cell wall time summed")
+    print_groups(name, by_column)

@@ -13,6 +13,7 @@ import math
 import sys
 from pathlib import Path
 
+from dynaguide.eval import binomial_stderr
 from dynaguide.experiments.playtable import paper
 
 
@@ -33,12 +34,12 @@ def main(name: str, committed_dir: str, rerun_dir: str) -> None:
             if a is None or b is None or "reused_from" in b:
                 continue
             pa, pb = paper.success(a, target), paper.success(b, target)
-            se = math.sqrt(pa * (1 - pa) / a["n_rollouts"] + pb * (1 - pb) / b["n_rollouts"])
+            se = math.hypot(binomial_stderr(pa, a["n_rollouts"]), binomial_stderr(pb, b["n_rollouts"]))
             z = abs(pb - pa) / se if se else 0.0
             print(f"{cell} | {pa:.2f} | {pb:.2f} | {pb - pa:+.2f} | {z:.2f}")
-            means.setdefault(column.key, ([], []))
-            means[column.key][0].append(pa)
-            means[column.key][1].append(pb)
+            committed_means, rerun_means = means.setdefault(column.key, ([], []))
+            committed_means.append(pa)
+            rerun_means.append(pb)
     print("column | targets | committed mean | re-run mean")
     for key, (pa, pb) in means.items():
         print(f"{key} | {len(pa)} | {sum(pa) / len(pa):.4f} | {sum(pb) / len(pb):.4f}")
