@@ -74,3 +74,17 @@ def test_a_sampling_mode_variant_steers_at_the_scale_validated_for_its_column():
     assert (renoise.scale, renoise.mode) == (16.0, "renoise")
     assert (repeat.scale, repeat.mode, repeat.goal_kind) == (16.0, "repeat", "scene")
     assert exp.run(paper.REPEAT, target, settings).scale == 32.0  # the demo-final repeat keeps DynaGuide's s
+
+
+def test_the_change_only_columns_have_no_cell_on_avoid_only_targets():
+    """An avoid-only target seeks no change, so Exp 4's change-only columns skip it (results.md shows "–")
+    instead of building an empty goal set; every other column has all six cells."""
+    exp = paper.EXPERIMENTS["exp4"]
+    settings = {"sigma": 1.0, "repeats": 4, "scale": 32.0, "dynaguide": 64.0, "cfg": 1.0, "dynaguide-to-change": 64.0}
+    names = {r.name for r in exp.runs(exp.columns, exp.targets, settings)}
+    seek_only = [t for t in exp.targets if t.seek]
+    assert len(seek_only) == 3
+    for column in exp.columns:
+        cells = {exp.cell_name(column, t) for t in exp.targets} & names
+        expected = seek_only if column.directions == "to_change" else exp.targets
+        assert cells == {exp.cell_name(column, t) for t in expected}, column.key

@@ -453,6 +453,8 @@ def test_to_change_goals_keep_per_episode_the_direction_the_first_frame_does_not
     source.keep_envs([1])  # a compacted batch keeps its envs' own goals
     assert torch.equal(source.goals.positives[0, :5], only("button_off"))
     assert runs.opposite("door_left") == "door_right" and runs.opposite("lift_red") is None
+    with pytest.raises(ValueError, match="needs sought behaviours"):  # an avoid-only target has no change
+        runs.to_change_goals(models, (), avoid=("drawer_open",))
     with pytest.raises(ValueError, match="dynaguide and rank only"):
         runs.PlayTableRun("x", "gc", ("button_on",), directions="to_change")
     with pytest.raises(ValueError, match="directions must be one of"):

@@ -9,15 +9,17 @@ idle machine: their sum beside their ``wall_time.json`` shows what the two worke
 
 Then, for the goal-conditioned baselines (whose networks are not shipped), the evaluation cells of each
 experiment by method, reused rows included (their wall time where they were computed). Last, each end-to-end
-run's evaluation cells by column (a cell's name less its ``-<target>``), so a column's share of the cost is read
+run's evaluation cells by column (the experiment's column of each cell), so a column's share of the cost is read
 off.
 """
 
 import json
 from pathlib import Path
 
+from dynaguide.experiments.playtable.paper import EXPERIMENTS
+
 RESULTS = Path("results/playtable")
-END_TO_END = ("exp1_e2e", "exp2_e2e", "exp3_e2e")
+END_TO_END = ("exp1_e2e", "exp2_e2e", "exp3_e2e", "exp4_e2e")
 
 
 def runs(name: str) -> dict:
@@ -49,8 +51,10 @@ for name in ("exp1", "exp2", "exp3", "exp4"):
     print_groups(name, {m: by_method[m] for m in GOAL_CONDITIONED if m in by_method})
 
 for name in END_TO_END:
+    exp = EXPERIMENTS[name.removesuffix("_e2e")]
+    column_of = {exp.cell_name(c, t): c.key for c in exp.columns for t in exp.targets}
     by_column: dict[str, list[float]] = {}
     for cell, row in runs(name).items():
         if "reused_from" not in row:
-            by_column.setdefault(cell.removesuffix("-" + row["target"]), []).append(row.get("wall_s") or 0.0)
+            by_column.setdefault(column_of[cell], []).append(row.get("wall_s") or 0.0)
     print_groups(name, by_column)

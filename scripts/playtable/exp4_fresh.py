@@ -32,7 +32,7 @@ def main() -> None:
     settings = json.loads(Path("results/playtable/exp4/validation/settings.json").read_text())["settings"]
     targets = [t for t in exp.targets if t.seek]
     columns = [DYNAGUIDE_TUNED, DYNAGUIDE_TO_CHANGE]
-    runs = [exp.run(c, t, settings) for c in columns for t in targets]
+    runs = exp.runs(columns, targets, settings)
     models = PlayTableModels.load("runs/playtable")
     command = "python scripts/playtable/exp4_fresh.py"
     evaluate(models, runs, OUT, 100, FRESH_SEEDS, 100, video_runs=set(), command=command, compact=True, workers=2)

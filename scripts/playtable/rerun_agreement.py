@@ -36,7 +36,8 @@ def main(name: str, committed_dir: str, rerun_dir: str) -> None:
             pa, pb = paper.success(a, target), paper.success(b, target)
             se = math.hypot(binomial_stderr(pa, a["n_rollouts"]), binomial_stderr(pb, b["n_rollouts"]))
             z = abs(pb - pa) / se if se else 0.0
-            print(f"{cell} | {pa:.2f} | {pb:.2f} | {pb - pa:+.2f} | {z:.2f}")
+            label = cell if cell.endswith(target.name) else f"{cell} ({target.name})"  # a shared base cell
+            print(f"{label} | {pa:.2f} | {pb:.2f} | {pb - pa:+.2f} | {z:.2f}")
             committed_means, rerun_means = means.setdefault(column.key, ([], []))
             committed_means.append(pa)
             rerun_means.append(pb)

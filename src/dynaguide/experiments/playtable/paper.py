@@ -74,6 +74,11 @@ class Column:
     directions: str = "both"
     goal_kind: str | None = None  # replaces the target's goal images (``"scene"``: rendered per reset)
 
+    def applies_to(self, target: Target) -> bool:
+        """Whether the column has a cell for ``target``: a goal set of the change only needs something sought
+        (an avoid-only target has no direction to change; its cell is "–" in results.md)."""
+        return self.directions != "to_change" or bool(target.seek)
+
 
 @dataclass
 class Experiment:
@@ -91,6 +96,13 @@ class Experiment:
         if column.method == "base":
             return f"base-{target.reset_target}" if target.reset_target else "base"
         return f"{column.key}-{target.name}"
+
+    def runs(
+        self, columns: list[Column], targets: list[Target], settings: dict, seeds: str = "evaluation"
+    ) -> list[PlayTableRun]:
+        """The runs of every cell the columns have on the targets, column by column (so each column finishes
+        early); a column skips the targets it does not apply to (``Column.applies_to``)."""
+        return [self.run(c, t, settings, seeds) for c in columns for t in targets if c.applies_to(t)]
 
     def run(self, column: Column, target: Target, settings: dict, seeds: str = "evaluation") -> PlayTableRun:
         """The PlayTableRun of one cell, named ``<column key>-<target>`` (validation runs add the knob).
@@ -337,10 +349,7 @@ def validate(
         if not column.tuned:
             continue
         grid = exp.grids[column.key]
-        runs = {
-            v: [exp.run(column, t, {**settings, column.key: v}, "validation") for t in exp.validation_targets]
-            for v in grid
-        }
+        runs = {v: exp.runs([column], exp.validation_targets, {**settings, column.key: v}, "validation") for v in grid}
         evaluate(
             models,
             [r for rs in runs.values() for r in rs],
@@ -427,7 +436,7 @@ def run_experiment(
                 compact,
                 workers,
             )
-        runs = [exp.run(c, t, chosen) for c in todo for t in cells]  # method by method: each column finishes early
+        runs = exp.runs(todo, cells, chosen)
         with phase("evaluation"):
             evaluate(
                 models,

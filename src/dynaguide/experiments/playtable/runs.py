@@ -203,6 +203,11 @@ def to_change_goals(
     and Eq. 2's soft-min pulls toward staying put. Which one the frame shows is read from the frame
     alone, by Eq. 2's own measure: the direction whose goal set is nearer (higher soft-min score) to
     φ(first frame) is dropped. Sought behaviours without their opposite, and the avoided ones, stay."""
+    if not seek:
+        raise ValueError(
+            f"a goal set of the change only needs sought behaviours (seek), got none (avoid={tuple(avoid)}); "
+            'steer avoid-only targets with directions="both".'
+        )
     banks = {b: goal_set(models, (b,), (), sigma, per_behaviour, kind).positives for b in seek}
     if len({len(bank) for bank in banks.values()}) > 1:  # every env's bank must stack to one (B, P, ...) tensor
         raise ValueError("to_change goals need the same number of goal images for every sought behaviour.")
