@@ -588,6 +588,42 @@ def test_experiment_runner_validates_evaluates_and_resumes_without_repeating_cel
     assert all(sum(r["distribution"].values()) == pytest.approx(1) for r in new_rows.values())
 
 
+def test_a_change_only_column_is_validated_and_evaluated_on_the_targets_that_seek_something(
+    tiny_root, tmp_path, monkeypatch
+):
+    """An avoid-only target has no change to seek: the change-only column gets no cell there, and its knob is
+    chosen on the validation targets it applies to, each cell scored against its own target."""
+    from dynaguide.experiments.playtable import paper, runs
+
+    seek = paper.Target("button", ("button_on", "button_off"))
+    avoid = paper.Target("no-door", avoid=("door_left", "door_right"))
+    exp = paper.Experiment(
+        "tiny", "tiny", [seek, avoid], [paper.BASE, paper.DYNAGUIDE_TO_CHANGE], [avoid, seek],
+        grids={"dynaguide-to-change": (1.0, 2.0)},
+    )  # fmt: skip
+    settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1}
+    out = tmp_path / "exp"
+    real_evaluate = runs.evaluate
+
+    def drawer_first(models, todo, directory, *args, **kwargs):  # as if every rollout opened the drawer first:
+        real_evaluate(models, todo, directory, *args, **kwargs)  # a success for no-door, a failure for button
+        path = directory / "results.json"
+        data = json.loads(path.read_text())
+        for row in data["runs"].values():
+            row["distribution"] = {**dict.fromkeys(row["distribution"], 0.0), "drawer_open": 1.0}
+        path.write_text(json.dumps(data))
+
+    monkeypatch.setattr(runs, "evaluate", drawer_first)
+    models = P.PlayTableModels.load(tiny_root)
+    paper.run_experiment(exp, models, out, settings, rollouts=2, validation_rollouts=2, num_envs=2, progress=False)
+    assert set(json.loads((out / "results.json").read_text())["runs"]) == {"base", "dynaguide-to-change-button"}
+    validation = json.loads((out / "validation" / "results.json").read_text())["runs"]
+    assert set(validation) == {"dynaguide-to-change-button-s1", "dynaguide-to-change-button-s2"}
+    grid = json.loads((out / "validation" / "settings.json").read_text())["grids"]["dynaguide-to-change"]
+    assert grid["mean_success"] == {"1": 0.0, "2": 0.0}  # scored against the button, not against no-door
+    assert "| no-door |" in (out / "results.md").read_text()
+
+
 def test_underspecified_goals_are_built_and_steer_with_their_own_fingerprint(tiny_root):
     """The goals stage also renders underspecified goals; a run names its goal kind only when it is not the
     default (so rows recorded before the knob existed keep their provenance)."""

@@ -349,7 +349,13 @@ def validate(
         if not column.tuned:
             continue
         grid = exp.grids[column.key]
-        runs = {v: exp.runs([column], exp.validation_targets, {**settings, column.key: v}, "validation") for v in grid}
+        targets = [t for t in exp.validation_targets if column.applies_to(t)]
+        if not targets:
+            raise ValueError(
+                f"{exp.name}: the tuned column {column.key!r} applies to none of the validation targets "
+                f"{[t.name for t in exp.validation_targets]}; give the experiment a validation target it applies to."
+            )
+        runs = {v: exp.runs([column], targets, {**settings, column.key: v}, "validation") for v in grid}
         evaluate(
             models,
             [r for rs in runs.values() for r in rs],
@@ -365,10 +371,7 @@ def validate(
             workers=workers,
         )
         rows = ResultsFile(out / "validation" / "results.json").rows
-        mean = {
-            v: sum(success(rows[r.name], t) for r, t in zip(rs, exp.validation_targets)) / len(rs)
-            for v, rs in runs.items()
-        }
+        mean = {v: sum(success(rows[r.name], t) for r, t in zip(rs, targets)) / len(rs) for v, rs in runs.items()}
         chosen[column.key] = max(grid, key=lambda v: (mean[v], -v))
         report[column.key] = {"chosen": chosen[column.key], "mean_success": {f"{v:g}": m for v, m in mean.items()}}
     atomic_write_json(
