@@ -355,7 +355,7 @@ def validate(
                 f"{exp.name}: the tuned column {column.key!r} applies to none of the validation targets "
                 f"{[t.name for t in exp.validation_targets]}; give the experiment a validation target it applies to."
             )
-        runs = {v: exp.runs([column], targets, {**settings, column.key: v}, "validation") for v in grid}
+        runs = {v: [exp.run(column, t, {**settings, column.key: v}, "validation") for t in targets] for v in grid}
         evaluate(
             models,
             [r for rs in runs.values() for r in rs],
