@@ -291,3 +291,20 @@ def test_fingerprint_is_stable_and_changes_with_content(tmp_path):
     eps[2]["actions"] = eps[2]["actions"] + 1
     assert a != dataset_fingerprint(write(tmp_path / "c.hdf5", eps))
     assert a != dataset_fingerprint(write(tmp_path / "d.hdf5", eps[:2]))
+
+
+def test_fingerprint_can_read_an_env_config_key_under_its_old_name(tmp_path):
+    rng = np.random.default_rng(6)
+    eps = [make_episode(3, rng) for _ in range(2)]
+
+    def collection(name, env_config):
+        with EpisodeWriter(tmp_path / name, "playtable", env_config) as w:
+            for ep in eps:
+                w.add_episode(**ep)
+        return tmp_path / name
+
+    old = collection("old.hdf5", {"underrepresent": {}, "seed": 0})
+    new = collection("new.hdf5", {"behaviour_share": {}, "seed": 0})
+    assert dataset_fingerprint(new) != dataset_fingerprint(old)  # the key's name is part of the hash
+    assert dataset_fingerprint(new, {"behaviour_share": "underrepresent"}) == dataset_fingerprint(old)
+    assert dataset_fingerprint(new, {"seed": "other"}) != dataset_fingerprint(old)

@@ -495,17 +495,22 @@ class EpisodeReader:
 # --------------------------------------------------------------------------------------------
 
 
-def dataset_fingerprint(path: str | os.PathLike, num_sampled_episodes: int = 8) -> str:
+def dataset_fingerprint(
+    path: str | os.PathLike, renamed_keys: Mapping[str, str] | None = None, num_sampled_episodes: int = 8
+) -> str:
     """Short hash identifying a dataset without reading its images.
 
     Hashes the env attrs, every episode's name, labels and dataset shapes/dtypes, and the actions
     of ``num_sampled_episodes`` evenly spaced episodes. Cheap (metadata + a few KB of actions) yet it
     changes when episodes are added, removed, relabelled or regenerated with another seed.
+    ``renamed_keys`` (new -> old) hashes those env-config keys under their old names, to tell whether a
+    collection matches one recorded before a key was renamed.
     """
     reader = EpisodeReader(path)
     try:
         h = hashlib.sha256()
-        h.update(json.dumps([reader.env_name, reader.env_config], sort_keys=True).encode())
+        env_config = {(renamed_keys or {}).get(k, k): v for k, v in reader.env_config.items()}
+        h.update(json.dumps([reader.env_name, env_config], sort_keys=True).encode())
         data = reader._file()["data"]
         for i, name in enumerate(reader.names):
             parts = [name, reader.commanded[i], reader.detected[i], str(int(reader.lengths[i]))]
