@@ -5,7 +5,8 @@
 Rows reused from another results file are skipped (they were computed once, elsewhere). The rows were
 measured under whatever else ran on the cores at the time, so a sum is that experiment's serial cost
 as it happened, not an idle-machine figure. The ``*_e2e`` directories were run end to end in two workers on an
-idle machine: their sum beside their ``wall_time.json`` shows what the two workers saved.
+idle machine (``ablations_e2e`` in part in one worker beside a training job; its ``wall_time.json`` records each
+invocation's workers): their sum beside their ``wall_time.json`` shows what the workers saved.
 
 Then, for the goal-conditioned baselines (whose networks are not shipped), the evaluation cells of each
 experiment by method, reused rows included (their wall time where they were computed). Last, each end-to-end
@@ -19,7 +20,7 @@ from pathlib import Path
 from dynaguide.experiments.playtable.paper import EXPERIMENTS
 
 RESULTS = Path("results/playtable")
-END_TO_END = ("exp1_e2e", "exp2_e2e", "exp3_e2e", "exp4_e2e")
+END_TO_END = ("exp1_e2e", "exp2_e2e", "exp3_e2e", "exp4_e2e", "ablations_e2e")
 
 
 def runs(name: str) -> dict:
