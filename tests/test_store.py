@@ -24,8 +24,8 @@ def make_episode(T, rng, action_dim=2, image=8):
     }
 
 
-def write(path, episodes, **kw):
-    with EpisodeWriter(path, "touchcubes", {"image_size": 8}, **kw) as w:
+def write(path, episodes, env="touchcubes", env_config=None, **kw):
+    with EpisodeWriter(path, env, env_config or {"image_size": 8}, **kw) as w:
         for ep in episodes:
             w.add_episode(**ep)
     return path
@@ -296,15 +296,8 @@ def test_fingerprint_is_stable_and_changes_with_content(tmp_path):
 def test_fingerprint_can_read_an_env_config_key_under_its_old_name(tmp_path):
     rng = np.random.default_rng(6)
     eps = [make_episode(3, rng) for _ in range(2)]
-
-    def collection(name, env_config):
-        with EpisodeWriter(tmp_path / name, "playtable", env_config) as w:
-            for ep in eps:
-                w.add_episode(**ep)
-        return tmp_path / name
-
-    old = collection("old.hdf5", {"underrepresent": {}, "seed": 0})
-    new = collection("new.hdf5", {"behaviour_share": {}, "seed": 0})
+    old = write(tmp_path / "old.hdf5", eps, "playtable", {"underrepresent": {}, "seed": 0})
+    new = write(tmp_path / "new.hdf5", eps, "playtable", {"behaviour_share": {}, "seed": 0})
     assert dataset_fingerprint(new) != dataset_fingerprint(old)  # the key's name is part of the hash
     assert dataset_fingerprint(new, {"behaviour_share": "underrepresent"}) == dataset_fingerprint(old)
     assert dataset_fingerprint(new, {"seed": "other"}) != dataset_fingerprint(old)

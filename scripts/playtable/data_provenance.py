@@ -83,6 +83,7 @@ def compare(labelled: list[str]) -> None:
     weights = load_file(SHIPPED_POLICY / "model.safetensors")
     lo, hi = weights["lowdim_min"], weights["lowdim_max"]
     print(f"shipped policy: data fingerprint {meta['data_fingerprint']}, agent_pos bounds {fmt(lo)} .. {fmt(hi)}")
+    first_label, _, first = labelled[0].partition("=")
     for item in labelled:
         label, _, path = item.partition("=")
         episodes, frames, pos_min, pos_max = agent_pos_range(path)
@@ -96,7 +97,6 @@ def compare(labelled: list[str]) -> None:
             f"outside this collection's range in dims {outside}: other episodes" if outside else "inside its range"
         )
         print(f"  the shipped policy's bounds: {verdict}")
-        first_label, _, first = labelled[0].partition("=")
         if path != first:
             print(f"  episodes identical to {first_label}'s (actions, every observation): {same_episodes(path, first)}")
 
