@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .config import BEHAVIOURS, PlayTableConfig
+from .config import BEHAVIOUR_SHARE_KEY, BEHAVIOUR_SHARE_OLD_KEY, BEHAVIOURS, PlayTableConfig
 from .env import PlayTableEnv
 from .experts import ExpertConfig, run_expert
 from .streams import SegmenterConfig, run_stream, segment_stream
@@ -113,9 +113,9 @@ def collect_episodes(
     config = config or PlayTableConfig()
     schedule = behaviour_schedule(num_episodes, seed, behaviour_share)
     env = PlayTableEnv(config)
-    share_key = "behaviour_share"
-    if resume and Path(out).exists() and "underrepresent" in EpisodeReader(out).env_config:
-        share_key = "underrepresent"  # a collection begun before the share could exceed 100 %: the same meaning
+    share_key = BEHAVIOUR_SHARE_KEY
+    if resume and Path(out).exists() and BEHAVIOUR_SHARE_OLD_KEY in EpisodeReader(out).env_config:
+        share_key = BEHAVIOUR_SHARE_OLD_KEY  # resuming a collection begun under the old name: keep its key
     extra = {"kind": "episodes", "seed": seed, share_key: behaviour_share or {}}
     if expert is not None:
         extra["expert"] = dataclasses.asdict(expert)

@@ -22,6 +22,10 @@ ARTICULATED_BEHAVIOURS: tuple[str, ...] = BEHAVIOURS[:8]
 BLOCK_COLOURS: tuple[str, ...] = ("red", "blue", "pink")
 NONE = "none"
 INVALID = "invalid"  # label of a rollout that entered a broken state (env.valid False); never a success
+# The key under which collections and pipeline.json record the behaviour share was "underrepresent" before a
+# share could exceed 100 % (the same meaning); files written then still carry it.
+BEHAVIOUR_SHARE_KEY = "behaviour_share"
+BEHAVIOUR_SHARE_OLD_KEY = "underrepresent"
 
 
 @dataclasses.dataclass

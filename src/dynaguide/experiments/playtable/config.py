@@ -144,8 +144,11 @@ class PlayTablePipelineConfig:
         """From ``to_dict`` output (pipeline.json): nested configs rebuilt, field names and types checked."""
         from ...artifact import config_from_dict
 
-        if "underrepresent" in d:  # written before a share could exceed 100 % (the same meaning)
-            d = {**{k: v for k, v in d.items() if k != "underrepresent"}, "behaviour_share": d["underrepresent"]}
+        from ...envs.playtable.config import BEHAVIOUR_SHARE_KEY as KEY
+        from ...envs.playtable.config import BEHAVIOUR_SHARE_OLD_KEY as OLD_KEY
+
+        if OLD_KEY in d:  # a pipeline.json written under the old name
+            d = {k: v for k, v in d.items() if k != OLD_KEY} | {KEY: d[OLD_KEY]}
         return config_from_dict(cls, d)
 
     def save(self) -> None:
