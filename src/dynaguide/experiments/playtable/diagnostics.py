@@ -52,13 +52,7 @@ def dynamics_report(
             "error_by_progress": error_by_progress(dynamics, sub),
         }
     for p in progress_points:
-        idx, labels = [], []
-        for b, eps in diagnostic.items():
-            for e in eps:
-                t = int(round(p * (w.lengths[e] - 1)))
-                idx.append(int(w.indices_of_episodes([e])[t]))
-                labels.append(b)
-        idx = torch.as_tensor(idx)
+        idx, labels = demo_points(w, diagnostic, p)
         batch = data.batch(idx)
         predicted = dynamics(batch["tokens"], batch["proprio"], batch["actions"])
         key = f"progress_{p:.2f}"
@@ -85,6 +79,18 @@ def dynamics_report(
                     }
                 )
     return report
+
+
+def demo_points(w, demos: dict[str, list[int]], progress: float) -> tuple[torch.Tensor, list[str]]:
+    """The window index at ``progress`` through each demo (0: its first frame, 1: its last) of ``demos``
+    (behaviour -> held-out episode indices), and the behaviour of each."""
+    idx, labels = [], []
+    for b, eps in demos.items():
+        for e in eps:
+            t = int(round(progress * (w.lengths[e] - 1)))
+            idx.append(int(w.indices_of_episodes([e])[t]))
+            labels.append(b)
+    return torch.as_tensor(idx), labels
 
 
 def confusion_markdown(retrieval: dict) -> str:
