@@ -76,6 +76,9 @@ def test_checkpoint_round_trip_and_runner(tmp_path):
     b = runner.predict_chunk({k: v.numpy() for k, v in obs().items()})
     assert a.shape == (3, 8, 2) and np.array_equal(a, b)  # seeded: reproducible
     assert a[..., 0].min() >= -1e-4 and a[..., 0].max() <= 4 + 1e-4  # un-normalised into [min, max]
+    # the sampled chunk as the policy normalises it (what a dynamics model reads), before un-normalising
+    assert torch.allclose(loaded.unnormalize_actions(runner.last_chunk), torch.as_tensor(b))
+    assert PolicyRunner(loaded).last_chunk is None  # no chunk sampled yet
 
 
 def test_bad_inputs_name_the_problem(tmp_path):

@@ -32,9 +32,8 @@ from dynaguide.data.store import dataset_fingerprint
 from dynaguide.envs.playtable.config import BEHAVIOUR_SHARE_KEY, BEHAVIOUR_SHARE_OLD_KEY
 
 SHIPPED_POLICY = Path(__file__).resolve().parents[2] / "src/dynaguide/assets/playtable/policy/model"
-PRE_RENAME = {
-    BEHAVIOUR_SHARE_KEY: BEHAVIOUR_SHARE_OLD_KEY
-}  # the env-config key as collections before 53f129b recorded it
+# the env-config key as collections before 53f129b recorded it
+PRE_RENAME = {BEHAVIOUR_SHARE_KEY: BEHAVIOUR_SHARE_OLD_KEY}
 
 # Runs inside the old commit's tree; only arguments every commit since the play table's pipeline accepts.
 COLLECT = """

@@ -68,6 +68,12 @@ class PolicyRunner:
             self._outcome_image = self.outcome_image(*self._outcome_of)
         return self._outcome_image
 
+    @property
+    def last_chunk(self) -> torch.Tensor | None:
+        """The last ``predict_chunk``'s sampled chunk, normalised as the policy samples it ``(B, H, A)``
+        (what a dynamics model reads), or None before the first."""
+        return None if self._outcome_of is None else self._outcome_of[1]
+
     def reset(self, num_envs: int, episodes: Any = None) -> None:
         """A new batch of ``num_envs`` rollouts: the sampling noise starts again from ``seed``; ``episodes``
         (the harness's ``EpisodeStart``: seeds and first observations) goes to the guide factory and
