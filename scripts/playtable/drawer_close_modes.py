@@ -31,14 +31,19 @@ CELLS = [  # (mode, s): the validated s = 32, its M-fold, and repeat at s/M
 OUT = Path("results/playtable/analysis/drawer_close_modes")
 
 
-def main() -> None:
-    set_threads(1)
-    models = PlayTableModels.load("runs/playtable")
-    runs = [
+def guided_runs() -> list[PlayTableRun]:
+    """DynaGuide on TARGET in each (mode, s) of CELLS, M = 4, σ = 1 (drawer_close_spread.py reads the same cells)."""
+    return [
         PlayTableRun(f"{mode}-s{s:g}", "dynaguide", (TARGET,), scale=s, sigma=1.0, repeats=4, mode=mode,
                      reset_target=TARGET)
         for mode, s in CELLS
     ]  # fmt: skip
+
+
+def main() -> None:
+    set_threads(1)
+    models = PlayTableModels.load("runs/playtable")
+    runs = guided_runs()
     command = "python scripts/playtable/drawer_close_modes.py"
     evaluate(models, runs, OUT, 40, VALIDATION_SEEDS, 40, video_runs=set(), command=command, compact=True, workers=2)
     rows = ResultsFile(OUT / "results.json").rows

@@ -23,10 +23,10 @@ Run from the repo root with the shipped stack in runs/playtable:
 """
 
 import json
-from pathlib import Path
 
 import numpy as np
 import torch
+from drawer_close_modes import OUT, TARGET, guided_runs  # the sibling script: the same cells and results
 
 from dynaguide.dynamics import EncodedDynamics
 from dynaguide.envs.playtable.vec_env import PlayTableVecEnv
@@ -36,11 +36,7 @@ from dynaguide.guidance.dynaguide import latest_context
 from dynaguide.guidance.goals import pairwise_distance
 from dynaguide.threads import set_threads
 
-TARGET = "drawer_close"
 RESETS, DRAWS = 40, 16
-CELLS = [("base", "renoise", 0.0), *(("dynaguide", m, s) for m, s in
-         [("renoise", 32.0), ("repeat", 32.0), ("renoise", 128.0), ("repeat", 8.0), ("renoise", 64.0)])]  # fmt: skip
-MODES_RESULTS = Path("results/playtable/analysis/drawer_close_modes/results.json")
 
 
 @torch.no_grad()
@@ -56,15 +52,12 @@ def main() -> None:
     dynamics = EncodedDynamics(models.encoder, models.dynamics)
     context = latest_context(dynamics, history)
 
-    successes = json.loads(MODES_RESULTS.read_text())["runs"]
+    successes = json.loads((OUT / "results.json").read_text())["runs"]
     print(f"{TARGET}: the first chunk of validation resets {VALIDATION_SEEDS}–{VALIDATION_SEEDS + RESETS - 1}, "
           f"{DRAWS} draws each, DynaGuide at M = 4, σ = 1 (python scripts/playtable/drawer_close_spread.py)\n")  # fmt: skip
     print("| cell | spread (normalised actions) | distance to the nearest goal | validation success |")
     print("|---|--:|--:|--:|")
-    for method, mode, scale in CELLS:
-        name = "base" if method == "base" else f"{mode}-s{scale:g}"
-        run = PlayTableRun(name, method, (TARGET,) if method != "base" else (), scale=scale, sigma=1.0,
-                           repeats=4 if method != "base" else 1, mode=mode, reset_target=TARGET)  # fmt: skip
+    for run in [PlayTableRun("base", reset_target=TARGET), *guided_runs()]:
         runner = make_runner(models, run, seed=0)
         runner.reset(RESETS)
         chunks, distances = [], []
@@ -76,9 +69,9 @@ def main() -> None:
             chunks.append(chunk)
         spread = torch.stack(chunks).std(dim=0).mean(dim=(1, 2))  # (resets,): over draws, then steps and dims
         distance = torch.stack(distances).mean(dim=0)  # (resets,)
-        row = successes.get(name)
+        row = successes.get(run.name)
         success = f"{row['distribution'].get(TARGET, 0.0):.2f}" if row else "–"
-        print(f"| {name} | {mean_se(spread, 3)} | {mean_se(distance, 2)} | {success} |")
+        print(f"| {run.name} | {mean_se(spread, 3)} | {mean_se(distance, 2)} | {success} |")
 
 
 def mean_se(per_reset: torch.Tensor, digits: int) -> str:
