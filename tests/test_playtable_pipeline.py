@@ -211,6 +211,23 @@ def test_keypoint_head_reads_the_encoders_token_grid_and_is_opt_in():
         PolicyConfig(**kw, feature_keypoints=4)
 
 
+def test_heldout_demos_points_are_each_diagnostic_demos_own_window(tiny_root):
+    from dynaguide.experiments.playtable.diagnostics import heldout_demos
+
+    demos = heldout_demos(P.PlayTableModels.load(tiny_root))
+    behaviour = next(b for b, eps in demos.diagnostic.items() if eps)
+    episodes = demos.diagnostic[behaviour]
+    assert not set(episodes) & set(P.split_heldout(P.PlayTablePipelineConfig.load(tiny_root))[behaviour]["goals"])
+    for progress in (0.0, 1.0):
+        idx, labels = demos.points(progress, [behaviour])
+        assert labels == [behaviour] * len(episodes)
+        # progress 0 is each demo's first window, 1 its last: the window's episode and step say so
+        assert demos.windows.window_episode[idx.numpy()].tolist() == episodes
+        steps = demos.windows.window_t[idx.numpy()].tolist()
+        assert steps == ([0] * len(episodes) if progress == 0 else [demos.windows.lengths[e] - 1 for e in episodes])
+    assert set(demos.goal_sets) == set(demos.diagnostic)  # one goal set per behaviour, every behaviour
+
+
 def test_eval_and_diagnose_commands_end_to_end(tiny_root, tmp_path):
     out = tmp_path / "eval"
     argv = [

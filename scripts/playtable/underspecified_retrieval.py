@@ -19,14 +19,8 @@ import torch
 
 from dynaguide.dynamics.diagnostics import goal_retrieval
 from dynaguide.envs.playtable.config import ARTICULATED_BEHAVIOURS
-from dynaguide.experiments.playtable.diagnostics import confusion_markdown, demo_points
-from dynaguide.experiments.playtable.pipeline import (
-    PlayTableModels,
-    dynamics_data,
-    frame_tokens,
-    split_heldout,
-    windows,
-)
+from dynaguide.experiments.playtable.diagnostics import confusion_markdown, heldout_demos
+from dynaguide.experiments.playtable.pipeline import PlayTableModels
 from dynaguide.threads import set_threads
 
 SIGMA = 1.0  # the validated σ of every play-table experiment
@@ -36,26 +30,21 @@ SIGMA = 1.0  # the validated σ of every play-table experiment
 def main(root: str) -> None:
     set_threads(1)
     models = PlayTableModels.load(root)
-    cfg = models.config
-    tokens = frame_tokens(cfg, models.encoder, "heldout.hdf5", progress=False)
-    data = dynamics_data(cfg, models.policy, tokens, "heldout.hdf5")
-    split, w = split_heldout(cfg), windows(cfg, "heldout.hdf5")
-    last = w.starts + w.lengths - 1
+    heldout = heldout_demos(models)
+    renders = models.goal_images_of("underspecified")
     goal_sets = {
-        "demo finals": {b: tokens[last[split[b]["goals"]]] for b in ARTICULATED_BEHAVIOURS},
-        "underspecified renders": {
-            b: models.encoder(models.goal_images_of("underspecified")[b]) for b in ARTICULATED_BEHAVIOURS
-        },
+        "demo finals": {b: heldout.goal_sets[b] for b in ARTICULATED_BEHAVIOURS},
+        "underspecified renders": {b: models.encoder(renders[b]) for b in ARTICULATED_BEHAVIOURS},
     }
-    demos = {b: split[b]["diagnostic"] for b in ARTICULATED_BEHAVIOURS}
+    demos = {b: heldout.diagnostic[b] for b in ARTICULATED_BEHAVIOURS}
     print(f"Gain retrieval over the eight articulated behaviours, σ = {SIGMA:g}, held-out diagnostic demos")
     print(
         f"({', '.join(f'{b} {len(e)}' for b, e in demos.items())}); python scripts/playtable/underspecified_retrieval.py\n"
     )
     results = {}
     for progress in (0.0, 0.5):
-        idx, labels = demo_points(w, demos, progress)
-        batch = data.batch(idx)
+        idx, labels = heldout.points(progress, ARTICULATED_BEHAVIOURS)
+        batch = heldout.data.batch(idx)
         predicted = models.dynamics(batch["tokens"], batch["proprio"], batch["actions"])
         for kind, sets in goal_sets.items():
             results[kind, progress] = goal_retrieval(predicted, labels, sets, SIGMA, current=batch["tokens"])

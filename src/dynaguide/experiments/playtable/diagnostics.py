@@ -9,13 +9,49 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import torch
 
+from ...data.windows import WindowIndex
 from ...dynamics.diagnostics import action_sensitivity, error_by_progress, goal_retrieval
+from ...dynamics.training import DynamicsData
 from ...envs.playtable.config import BEHAVIOURS
 from .config import PlayTablePipelineConfig
 from .pipeline import PlayTableModels, dynamics_data, frame_tokens, split_heldout, windows
+
+
+@dataclass
+class HeldoutDemos:
+    """The held-out collection as the diagnostics read it: every frame's φ, the dynamics windows, and per
+    behaviour the demo-final goal set and the disjoint diagnostic demos (``split_heldout``)."""
+
+    tokens: torch.Tensor  # φ of every held-out frame, (F, N, D), in window order
+    data: DynamicsData  # the windows: (φ(o_t), agent_pos, chunk) -> φ(final frame)
+    windows: WindowIndex
+    goal_sets: dict[str, torch.Tensor]  # behaviour -> φ of its goal demos' last frames
+    diagnostic: dict[str, list[int]]  # behaviour -> its held-out demos outside the goal set
+
+    def points(self, progress: float, behaviours=None) -> tuple[torch.Tensor, list[str]]:
+        """The window at ``progress`` through each diagnostic demo (of ``behaviours``; default all), and the
+        behaviour of each."""
+        demos = self.diagnostic if behaviours is None else {b: self.diagnostic[b] for b in behaviours}
+        return demo_points(self.windows, demos, progress)
+
+
+def heldout_demos(models: PlayTableModels, progress: bool = False) -> HeldoutDemos:
+    cfg: PlayTablePipelineConfig = models.config
+    tokens = frame_tokens(cfg, models.encoder, "heldout.hdf5", progress)
+    split, w = split_heldout(cfg), windows(cfg, "heldout.hdf5")
+    last = w.starts + w.lengths - 1
+    return HeldoutDemos(
+        tokens=tokens,
+        data=dynamics_data(cfg, models.policy, tokens, "heldout.hdf5"),
+        windows=w,
+        goal_sets={b: tokens[last[split[b]["goals"]]] for b in BEHAVIOURS},
+        diagnostic={b: split[b]["diagnostic"] for b in BEHAVIOURS},
+    )
 
 
 @torch.no_grad()
@@ -31,15 +67,9 @@ def dynamics_report(
     """Per-behaviour checks and retrieval at ``sigma``; ``grid`` adds the mean gain-retrieval accuracy at
     progress 0 for each (distance, σ, goals per behaviour) — the measurement behind the metric's settings.
     ``stage``: which dynamics model (``pipeline.DYNAMICS_VARIANTS``: the main one or an ablation's)."""
-    cfg: PlayTablePipelineConfig = models.config
     dynamics = models.dynamics_of(stage)
-    tokens = frame_tokens(cfg, models.encoder, "heldout.hdf5", progress)
-    data = dynamics_data(cfg, models.policy, tokens, "heldout.hdf5")
-    split = split_heldout(cfg)
-    w = windows(cfg, "heldout.hdf5")
-    last = w.starts + w.lengths - 1
-    goal_sets = {b: tokens[last[split[b]["goals"]]] for b in BEHAVIOURS}
-    diagnostic = {b: split[b]["diagnostic"] for b in BEHAVIOURS}
+    demos = heldout_demos(models, progress)
+    data, goal_sets, diagnostic = demos.data, demos.goal_sets, demos.diagnostic
 
     report: dict = {"sigma": sigma, "distance": distance, "per_behaviour": {}, "retrieval": {}, "grid": []}
     if stage != "dynamics":
@@ -52,7 +82,7 @@ def dynamics_report(
             "error_by_progress": error_by_progress(dynamics, sub),
         }
     for p in progress_points:
-        idx, labels = demo_points(w, diagnostic, p)
+        idx, labels = demos.points(p)
         batch = data.batch(idx)
         predicted = dynamics(batch["tokens"], batch["proprio"], batch["actions"])
         key = f"progress_{p:.2f}"
