@@ -24,10 +24,9 @@ from .pipeline import PlayTableModels, dynamics_data, frame_tokens, split_heldou
 
 @dataclass
 class HeldoutDemos:
-    """The held-out collection as the diagnostics read it: every frame's φ, the dynamics windows, and per
-    behaviour the demo-final goal set and the disjoint diagnostic demos (``split_heldout``)."""
+    """The held-out collection as the diagnostics read it: the dynamics windows, and per behaviour the
+    demo-final goal set and the disjoint diagnostic demos (``split_heldout``)."""
 
-    tokens: torch.Tensor  # φ of every held-out frame, (F, N, D), in window order
     data: DynamicsData  # the windows: (φ(o_t), agent_pos, chunk) -> φ(final frame)
     windows: WindowIndex
     goal_sets: dict[str, torch.Tensor]  # behaviour -> φ of its goal demos' last frames
@@ -46,7 +45,6 @@ def heldout_demos(models: PlayTableModels, progress: bool = False) -> HeldoutDem
     split, w = split_heldout(cfg), windows(cfg, "heldout.hdf5")
     last = w.starts + w.lengths - 1
     return HeldoutDemos(
-        tokens=tokens,
         data=dynamics_data(cfg, models.policy, tokens, "heldout.hdf5"),
         windows=w,
         goal_sets={b: tokens[last[split[b]["goals"]]] for b in BEHAVIOURS},
