@@ -5,7 +5,8 @@
 One thread. DynaGuide at the validated settings toward lift_blue on 25 evaluation resets (100000+), compacted,
 under cProfile: the seconds in the UNet (denoiser), in the guide's dynamics forward and backward, and in the
 envs. Then the UNet alone at batch 25: eager, under ``torch.compile``, and the cost of its FiLM and step
-embedding (what caching them across the M repeats of one level could save). Timings are noisy on a shared CPU.
+embedding (what caching them across the M repeats of one level could save), as medians of calls timed
+round-robin (``bench.interleaved_medians``), so a passing load moves every variant alike.
 """
 
 import cProfile
@@ -15,6 +16,7 @@ import time
 
 import torch
 
+from dynaguide.bench import interleaved_medians
 from dynaguide.envs.playtable.vec_env import PlayTableVecEnv
 from dynaguide.eval import rollout
 from dynaguide.experiments.playtable.commands import SHIPPED, read_settings
@@ -28,15 +30,6 @@ def cumulative(stats: pstats.Stats, file_part: str, function: str) -> float:
     return sum(v[3] for (f, _, name), v in stats.stats.items() if file_part in f and name == function)
 
 
-def per_call_ms(f, n=60) -> float:
-    for _ in range(5):
-        f()
-    t0 = time.perf_counter()
-    for _ in range(n):
-        f()
-    return (time.perf_counter() - t0) / n * 1000
-
-
 @torch.no_grad()
 def unet_costs(policy) -> None:
     unet = policy.unet.eval()
@@ -44,13 +37,21 @@ def unet_costs(policy) -> None:
     cond_dim = unet.down[0][0].film[1].in_features
     x, t = torch.randn(RESETS, c.horizon, c.action_dim), torch.full((RESETS,), 50, dtype=torch.long)
     g = torch.randn(RESETS, cond_dim - unet.step_embed[1].in_features)
-    eager = per_call_ms(lambda: unet(x, t, g))
     films = [m.film for m in unet.modules() if hasattr(m, "film")]
     cond = torch.randn(RESETS, cond_dim)
-    film = per_call_ms(lambda: [f(cond) for f in films]) + per_call_ms(lambda: unet.step_embed(t))
-    compiled_unet = torch.compile(unet)
-    compiled_unet(x, t, g)
-    compiled = per_call_ms(lambda: compiled_unet(x, t, g))
+    compiled_unet = torch.compile(unet)  # compiled in the timer's warm-up call
+    ms = {
+        name: 1000 * seconds
+        for name, seconds in interleaved_medians(
+            {
+                "eager": lambda: unet(x, t, g),
+                "compiled": lambda: compiled_unet(x, t, g),
+                "film": lambda: ([f(cond) for f in films], unet.step_embed(t)),
+            },
+            repeats=60,
+        ).items()
+    }
+    eager, compiled, film = ms["eager"], ms["compiled"], ms["film"]
     print(f"UNet at batch {RESETS}: eager {eager:.1f} ms, torch.compile {compiled:.1f} ms ({compiled / eager:.2f}x)")
     print(f"its FiLM and step embedding: {film:.1f} ms a call ({film / eager:.1%} of the eager call)")
 

@@ -35,7 +35,7 @@ from .guidance import DynaGuide, GoalSet, GuidanceConfig, ObjectiveGuide, Sample
 from .policy import ReferencePolicy, PolicyConfig
 
 
-def _interleaved_medians(fns: dict, repeats: int, device: torch.device = torch.device("cpu")) -> dict:
+def interleaved_medians(fns: dict, repeats: int, device: torch.device = torch.device("cpu")) -> dict:
     """Median seconds of each function, timed round-robin (one call of each per round): a load that
     comes and goes during the run then moves every variant alike, and the ratios stay comparable.
     On a GPU each call is timed to its last kernel (synchronised)."""
@@ -220,7 +220,7 @@ def run_bench(
             for m in (1, 4):
                 arithmetic = m * (1 + c.num_inference_steps * grad_flops / base_flops)
                 results[f"arithmetic_m{m}_{arch}_b{b}_ratio"] = arithmetic
-        medians = _interleaved_medians(fns, repeats, device)
+        medians = interleaved_medians(fns, repeats, device)
         base_s = results[f"base_b{b}"] = medians.pop("base")
         for name, seconds in medians.items():
             results[f"{name}_b{b}"] = seconds
@@ -310,7 +310,7 @@ def bench_methods(
             runner = builders[name]()
             runner.reset(b)
             fns[name] = lambda runner=runner: runner.predict_chunk(obs)
-        for name, seconds in _interleaved_medians(fns, repeats, device).items():
+        for name, seconds in interleaved_medians(fns, repeats, device).items():
             results[f"{name}_b{b}"] = seconds
         for name in fns:
             results[f"{name}_b{b}_ratio"] = results[f"{name}_b{b}"] / results[f"base_b{b}"]
