@@ -56,10 +56,10 @@ def test_exp5_only_options_are_refused_elsewhere_before_any_work(tmp_path):
 
     out = tmp_path / "out"
     for extra in (
-        ["--policy-steps", "100"],
+        ["--policy-steps", "100"],  # a budget, but no --policy-seeds to train with it
         ["--policy-down-dims", "8", "16"],
         ["--levels", "1"],
-        ["--policy-seeds", "1"],
+        ["--levels", "1", "--policy-seeds", "1"],
     ):
         assert main(["experiment", "exp1", "--root", str(tmp_path / "none"), "--out", str(out), *extra]) != 0
     assert not out.exists()  # refused before the out dir or the stack is touched

@@ -899,12 +899,12 @@ def test_exp5_policy_seeds_train_on_the_levels_data_and_report_the_spread(tiny_r
     models = P.PlayTableModels.load(tiny_root)
     settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1}
     out = tmp_path / "exp5"
-    run = lambda seeds: exp5.run_exp5(
+    run = lambda seeds, workers=1: exp5.run_exp5(
         models, out, settings, (50.0,), rollouts=2, num_envs=2, progress=False, policy_steps=2,
-        policy_down_dims=(8, 16), policy_seeds=seeds,
+        policy_down_dims=(8, 16), policy_seeds=seeds, workers=workers,
     )  # fmt: skip
     run((0,))
-    run((0, 1, 2))
+    run((0, 1, 2), workers=2)  # seed 0's data made ready first, then the seeds in parallel copy them
     for k in (1, 2):  # seed 0's collection and features copied, not made again
         assert set(json.loads((out / f"switch_on-50-seed{k}" / "training.json").read_text())["seconds"]) == {"policy"}
     budget = tiny_root / "exp5" / "policy2-8-16"
@@ -922,6 +922,62 @@ def test_exp5_policy_seeds_train_on_the_levels_data_and_report_the_spread(tiny_r
     assert report.count("| 50 | 0 |") == 1 and "| 50 | 2 |" in report  # a cost line per policy
     assert exp5.parse_level_name("switch_on-50-seed2") == ("switch_on", 50.0, 2)
     assert exp5.parse_level_name("switch_on-1") == ("switch_on", 1.0, 0)
+
+
+def test_an_experiment_over_policy_seeds_steers_each_seeds_own_policy_and_reports_the_spread(
+    tiny_root, tmp_path, monkeypatch
+):
+    """``--policy-seeds``: every cell again with each seed's base policy (Exp 5's level-100 roots), the rows
+    computed in workers with that policy's weights; the spread table; a resume repeats nothing."""
+    from dynaguide.experiments.playtable import exp5, paper, policy_seeds
+
+    exp = paper.Experiment(
+        "tiny-seeds",
+        "tiny",
+        [paper.Target(b, (b,), reset_target=b) for b in ("drawer_open", "button_on")],
+        [paper.BASE, paper.DYNAGUIDE, paper.ITPS],
+        [],
+    )
+    settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1}
+    models = P.PlayTableModels.load(tiny_root)
+    out = tmp_path / "seeds"
+    run = lambda workers, **kw: policy_seeds.run_over_policies(
+        exp, models, out, settings, (0, 1), policy_steps=3, policy_down_dims=(8, 16), rollouts=2, num_envs=2,
+        progress=False, columns=["base", "dynaguide"], workers=workers, **kw,
+    )  # fmt: skip
+    run(2)
+    budget = tiny_root / "exp5" / "policy3-8-16"
+    fingerprints = {k: exp5.level_models(models, budget / exp5.level_name("switch_on", 100, k)) for k in (0, 1)}
+    fingerprints = {k: m.fingerprints()["policy"] for k, m in fingerprints.items()}
+    assert fingerprints[0] != fingerprints[1] != models.fingerprints()["policy"]
+    for k in (0, 1):
+        rows = json.loads((policy_seeds.seed_dir(out, k) / "results.json").read_text())["runs"]
+        assert set(rows) == {f"{c}-{t}" for c in ("base", "dynaguide") for t in ("drawer_open", "button_on")}
+        assert all(r["provenance"]["models"]["policy"] == fingerprints[k] for r in rows.values())  # its own policy
+        assert "policy" in json.loads((policy_seeds.seed_dir(out, k) / "training.json").read_text())["seconds"]
+    report = (out / "results.md").read_text()
+    assert "over 2 independently trained base policies" in report and "| **mean** |" in report
+    line = next(x for x in report.splitlines() if x.startswith("| drawer_open |"))
+    assert line.count("[") == 2 and line.count(",") == 2  # base and DynaGuide: two policies' values each
+    assert (out / "plot.png").stat().st_size > 0 and (policy_seeds.seed_dir(out, 1) / "results.md").exists()
+    import dynaguide.eval as ev
+
+    calls = []
+    monkeypatch.setattr(ev, "rollout", lambda *a, **k: calls.append(1))
+    run(1)
+    assert not calls  # every cell of every policy finished: nothing again
+    policy_seeds.run_over_policies(  # rows of the same policy and settings elsewhere serve a new out
+        exp, models, tmp_path / "again", settings, (0,), policy_steps=3, policy_down_dims=(8, 16), rollouts=2,
+        num_envs=2, progress=False, columns=["base", "dynaguide"], reuse=[policy_seeds.seed_dir(out, 0) / "results.json"],
+    )  # fmt: skip
+    again = json.loads((policy_seeds.seed_dir(tmp_path / "again", 0) / "results.json").read_text())["runs"]
+    assert not calls and all(r["reused_from"] == name for name, r in again.items())
+    with pytest.raises(ValueError, match="choose a knob on validation"):
+        policy_seeds.run_over_policies(exp, models, out, settings, (0,), policy_steps=3, columns=["itps"])
+    with pytest.raises(ValueError, match="another budget"):  # never one table of two budgets' policies
+        policy_seeds.run_over_policies(
+            exp, models, out, settings, (0,), policy_steps=2, policy_down_dims=(8, 16), columns=["base"]
+        )
 
 
 def test_distill_records_steered_rollouts_and_fine_tunes_on_the_stacks_features(tiny_root, tmp_path):

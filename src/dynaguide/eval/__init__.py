@@ -8,7 +8,7 @@ Talks to environments and policies only through the ``VecEnv`` / ``ChunkPolicy``
 from .report import add_commands, bar_plot, grouped_bars, markdown_table, pivot_plot, pivot_table, success_stderr
 from .results import ResultsFile, make_row, rollout_row
 from .rollout import ChunkPolicy, EpisodeStart, RolloutResult, RolloutVideo, VecEnv, rollout
-from .stats import NO_BEHAVIOUR, binomial_stderr, summarize
+from .stats import NO_BEHAVIOUR, binomial_stderr, mean_sd, summarize
 from .video import save_rollout_gif, tile_rollouts, write_gif
 
 __all__ = [
@@ -23,6 +23,7 @@ __all__ = [
     "bar_plot",
     "binomial_stderr",
     "make_row",
+    "mean_sd",
     "rollout_row",
     "grouped_bars",
     "markdown_table",

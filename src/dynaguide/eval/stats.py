@@ -26,6 +26,14 @@ def binomial_stderr(p: float, n: int) -> float:
     return (p * (1 - p) / max(n, 1)) ** 0.5
 
 
+def mean_sd(values: Sequence[float]) -> tuple[float, float]:
+    """Mean and sample standard deviation (0 for a single value) of one cell over independently trained
+    policies: the spread between training runs, not a standard error."""
+    mean = sum(values) / len(values)
+    sd = (sum((v - mean) ** 2 for v in values) / (len(values) - 1)) ** 0.5 if len(values) > 1 else 0.0
+    return mean, sd
+
+
 def label_order(behaviours: Sequence[str], invalid: bool = False) -> list[str]:
     """The behaviours in the given order, then ``"invalid"`` (when ``invalid``, or when it is among
     ``behaviours``), then ``"none"`` (once, last)."""

@@ -21,6 +21,7 @@ which also records the budget: an ``out`` refuses levels of another budget.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import re
@@ -79,6 +80,16 @@ def train_level(
 ) -> tuple[Path, dict[str, float]]:  # fmt: skip
     """The level's root: its data and base policy (resumable); the main root's encoder copied in.
     Returns the root and the seconds of each stage that had work to do now (a cached stage is not timed)."""
+    return prepare_level(models, behaviour, percent, policy_steps, down_dims, progress, seed, ("features", "policy"))
+
+
+def prepare_level(
+    models, behaviour: str, percent: float, policy_steps: int = POLICY_STEPS, down_dims=POLICY_DOWN_DIMS,
+    progress: bool = True, seed: int = 0, stages: tuple[str, ...] = ("features",),
+) -> tuple[Path, dict[str, float]]:  # fmt: skip
+    """The level's root with its data collected and ``stages`` run (by default its features only: what
+    a later seed copies, so preparing seed 0 first keeps parallel seeds from collecting the same data).
+    Returns the root and the seconds of each stage that had work to do now."""
     import time
 
     from .pipeline import collect, run_pipeline
@@ -97,7 +108,7 @@ def train_level(
     t0 = time.time()
     collected = collect(cfg, progress, heldout=False)
     seconds = {"collect": time.time() - t0} if collected else {}
-    seconds.update(run_pipeline(cfg, progress=progress, stages=("features", "policy")))
+    seconds.update(run_pipeline(cfg, progress=progress, stages=stages))
     return root, seconds
 
 
@@ -197,6 +208,10 @@ def run_exp5(
             else:
                 from .workers import run_in_workers
 
+                # seed 0's data first where later seeds will copy them (else two workers would collect them)
+                shared = [p for p in levels if any(k for q, k in jobs if q == p)]
+                prepare = [(_prepare_worker, [], (behaviour, p, policy_steps, tuple(policy_down_dims))) for p in shared]
+                run_in_workers(models, prepare, workers, progress, desc="exp5 data")
                 tasks = [(_level_worker, level_runs(settings, behaviour, p, k), (out, p, k, job)) for p, k in jobs]
                 run_in_workers(models, tasks, workers, progress, desc="exp5 levels")
     finally:  # the levels finished so far are reported even when one fails or is interrupted
@@ -211,7 +226,11 @@ def budget_record(policy_steps: int, down_dims) -> dict:
 
 def check_level_out(out: Path, behaviour: str, percent: float, policy_steps: int, down_dims, seed: int = 0) -> None:
     """Refuse to put a level's rows beside rows of a base policy trained with another budget."""
-    level_out = Path(out) / level_name(behaviour, percent, seed)
+    check_budget(Path(out) / level_name(behaviour, percent, seed), policy_steps, down_dims)
+
+
+def check_budget(level_out: Path, policy_steps: int, down_dims) -> None:
+    """Refuse ``level_out`` when its rows (``training.json``) come from a base policy of another budget."""
     record = level_out / "training.json"
     budget = budget_record(policy_steps, down_dims)
     if record.exists():
@@ -232,21 +251,12 @@ def run_level(models, out: Path, percent: float, *, settings, behaviour, rollout
               policy_steps, policy_down_dims, progress=True, seed=0) -> None:  # fmt: skip
     """One level (one policy seed): train its base policy (resumable), record the stage times, evaluate its
     three cells (``run_exp5`` has checked every level's ``out`` against the budget first)."""
-    from ...atomic import atomic_write_bytes
     from .runs import evaluate
 
     root, seconds = train_level(models, behaviour, percent, policy_steps, policy_down_dims, progress, seed)
     tag = level_name(behaviour, percent, seed)
     level_out = Path(out) / tag
-    level_out.mkdir(parents=True, exist_ok=True)
-    record = level_out / "training.json"
-    earlier = json.loads(record.read_text())["seconds"] if record.exists() else {}
-    if seconds or not record.exists():
-        # the calls that finished work: a stage killed and resumed counts only its resumed part
-        merged = {k: earlier.get(k, 0.0) + seconds.get(k, 0.0) for k in {*earlier, *seconds}}
-        entry = {**budget_record(policy_steps, policy_down_dims), "seconds": merged, "command": command}
-        text = json.dumps(entry, indent=1)
-        atomic_write_bytes(record, (text + "\n").encode())
+    record_training(level_out, seconds, policy_steps, policy_down_dims, command)
     evaluate(
         level_models(models, root),
         level_runs(settings, behaviour, percent, seed),
@@ -261,15 +271,40 @@ def run_level(models, out: Path, percent: float, *, settings, behaviour, rollout
     )
 
 
+def record_training(level_out: Path, seconds: dict[str, float], policy_steps: int, down_dims, command: str) -> None:
+    """Add this call's stage seconds to ``level_out/training.json`` beside the policy's budget."""
+    from ...atomic import atomic_write_bytes
+
+    level_out.mkdir(parents=True, exist_ok=True)
+    record = level_out / "training.json"
+    earlier = json.loads(record.read_text())["seconds"] if record.exists() else {}
+    if seconds or not record.exists():
+        # the calls that finished work: a stage killed and resumed counts only its resumed part
+        merged = {k: earlier.get(k, 0.0) + seconds.get(k, 0.0) for k in {*earlier, *seconds}}
+        entry = {**budget_record(policy_steps, down_dims), "seconds": merged, "command": command}
+        atomic_write_bytes(record, (json.dumps(entry, indent=1) + "\n").encode())
+
+
 def _level_worker(models, out: Path, percent: float, seed: int, job: dict) -> None:
     """One level in a worker process (``workers.run_in_workers``), its progress bars in the level's log."""
-    import contextlib
+    with level_log(models, job["behaviour"], percent, job["policy_steps"], job["policy_down_dims"], seed):
+        run_level(models, out, percent, progress=True, seed=seed, **job)
 
-    cfg = level_config(models.config, job["behaviour"], percent, job["policy_steps"], job["policy_down_dims"], seed)
+
+def _prepare_worker(models, behaviour: str, percent: float, policy_steps: int, down_dims) -> None:
+    """Seed 0's data of one level in a worker process, logged like ``_level_worker``."""
+    with level_log(models, behaviour, percent, policy_steps, down_dims):
+        prepare_level(models, behaviour, percent, policy_steps, down_dims)
+
+
+@contextlib.contextmanager
+def level_log(models, behaviour: str, percent: float, policy_steps: int, down_dims, seed: int = 0):
+    """Send stdout and stderr (the progress bars) to ``log.txt`` in the level's root while the block runs."""
+    cfg = level_config(models.config, behaviour, percent, policy_steps, down_dims, seed)
     log = Path(cfg.root) / "log.txt"
     log.parent.mkdir(parents=True, exist_ok=True)
     with open(log, "a") as f, contextlib.redirect_stderr(f), contextlib.redirect_stdout(f):
-        run_level(models, out, percent, progress=True, seed=seed, **job)
+        yield
 
 
 def cost_table(out: Path, behaviour: str, jobs: list[tuple[float, int]]) -> list[str]:
@@ -306,6 +341,8 @@ def _success(row: dict | None, behaviour: str) -> float | None:
 def seed_table(found: dict[tuple[float, int], dict], behaviour: str) -> list[str]:
     """Markdown lines for the levels with several base policies: each column's mean ± sample standard
     deviation over the policies (the spread between training runs, not a standard error), and each value."""
+    from ...eval import mean_sd
+
     levels = sorted({p for p, k in found if sum(q == p for q, _ in found) > 1})
     if not levels:
         return []
@@ -325,8 +362,7 @@ def seed_table(found: dict[tuple[float, int], dict], behaviour: str) -> list[str
             if not values:
                 cells.append("–")
                 continue
-            mean = sum(values) / len(values)
-            sd = (sum((v - mean) ** 2 for v in values) / (len(values) - 1)) ** 0.5 if len(values) > 1 else 0.0
+            mean, sd = mean_sd(values)
             cells.append(f"{mean:.2f} ± {sd:.2f} [" + ", ".join(f"{v:.2f}" for v in values) + "]")
         lines.append(f"| {percent:g} | {len(seeds)} | " + " | ".join(cells) + " |")
     return lines

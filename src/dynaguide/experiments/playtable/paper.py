@@ -414,16 +414,7 @@ def run_experiment(
     from .wall_time import recorded
 
     out = Path(out)
-    if columns is not None:
-        unknown = sorted(set(columns) - {c.key for c in exp.columns})
-        if unknown:
-            raise ValueError(f"unknown columns {unknown} for {exp.name}; choose from {[c.key for c in exp.columns]}.")
-    if targets is not None:
-        unknown = sorted(set(targets) - {t.name for t in exp.targets})
-        if unknown:
-            raise ValueError(f"unknown targets {unknown} for {exp.name}; choose from {[t.name for t in exp.targets]}.")
-    todo = [c for c in exp.columns if columns is None or c.key in columns]
-    cells = [t for t in exp.targets if targets is None or t.name in targets]
+    todo, cells = select(exp, columns, targets)
     with recorded(out, command, lambda: _cells_finished(out), workers=workers, compact=compact) as phase:
         with phase("validation"):
             chosen = validate(
@@ -457,6 +448,20 @@ def run_experiment(
             )
     write_report(exp, out, chosen)
     return out / "results.json"
+
+
+def select(exp: Experiment, columns: list[str] | None, targets: list[str] | None) -> tuple[list[Column], list[Target]]:
+    """The columns and targets asked for (None: all), in the experiment's order; unknown names are refused."""
+    if columns is not None:
+        unknown = sorted(set(columns) - {c.key for c in exp.columns})
+        if unknown:
+            raise ValueError(f"unknown columns {unknown} for {exp.name}; choose from {[c.key for c in exp.columns]}.")
+    if targets is not None:
+        unknown = sorted(set(targets) - {t.name for t in exp.targets})
+        if unknown:
+            raise ValueError(f"unknown targets {unknown} for {exp.name}; choose from {[t.name for t in exp.targets]}.")
+    todo = [c for c in exp.columns if columns is None or c.key in columns]
+    return todo, [t for t in exp.targets if targets is None or t.name in targets]
 
 
 def _cells_finished(out: Path) -> int:
@@ -633,10 +638,12 @@ def cmd_experiment(args) -> int:
 
     if args.name == "exp5" and args.dynamics != "dynamics":
         raise ValueError("--dynamics applies to exp1-exp4 and the ablations; exp5 steers with the main model.")
-    if args.name != "exp5" and (args.policy_steps or args.policy_down_dims or args.levels or args.policy_seeds):
+    if args.name != "exp5" and args.levels:
+        raise ValueError("--levels applies to exp5 only (it retrains a base policy per level).")
+    if args.name != "exp5" and (args.policy_steps or args.policy_down_dims) and not args.policy_seeds:
         raise ValueError(
-            "--levels, --policy-steps, --policy-down-dims and --policy-seeds apply to exp5 only "
-            "(it retrains a base policy per level)."
+            "--policy-steps and --policy-down-dims set the budget of exp5's base policies, or of the ones "
+            "--policy-seeds trains; pass --policy-seeds too (e.g. --policy-seeds 0 1 2)."
         )
     set_threads(args.threads)
     out = Path(args.out or f"results/playtable/{args.name}")
@@ -669,6 +676,29 @@ def cmd_experiment(args) -> int:
     for path in args.reuse:
         if not Path(path).is_file():
             raise FileNotFoundError(f"--reuse {path}: no such results file.")
+    if args.policy_seeds:  # the cells again with base policies trained per seed (policy_seeds.py)
+        from .exp5 import POLICY_DOWN_DIMS, POLICY_STEPS
+        from .policy_seeds import run_over_policies
+
+        run_over_policies(
+            exp,
+            models,
+            out,
+            settings,
+            tuple(args.policy_seeds),
+            args.policy_steps or POLICY_STEPS,
+            tuple(args.policy_down_dims or POLICY_DOWN_DIMS),
+            args.rollouts,
+            args.num_envs,
+            command,
+            columns=args.columns,
+            targets=args.targets,
+            compact=args.compact,
+            workers=args.workers,
+            reuse=[Path(p) for p in args.reuse],
+        )
+        print((out / "results.md").read_text())
+        return 0
     run_experiment(
         exp,
         models,
@@ -742,14 +772,16 @@ def add_commands(subparsers) -> None:
         "--policy-steps",
         type=positive_int,
         default=None,
-        help="exp5: optimiser steps of each level's base policy (default: exp5.POLICY_STEPS; the main pipeline's is 8000)",
+        help="exp5 and --policy-seeds: optimiser steps of each base policy trained (default: exp5.POLICY_STEPS; "
+        "the main pipeline's is 8000)",
     )
     p.add_argument(
         "--policy-down-dims",
         nargs="+",
         type=positive_int,
         default=None,
-        help="exp5: the UNet widths of each level's base policy (default: exp5.POLICY_DOWN_DIMS; the main one is 64 128 256)",
+        help="exp5 and --policy-seeds: the UNet widths of each base policy trained (default: exp5.POLICY_DOWN_DIMS; "
+        "the main one is 64 128 256)",
     )
     p.add_argument(
         "--policy-seeds",
@@ -757,7 +789,9 @@ def add_commands(subparsers) -> None:
         type=nonneg_int,
         default=None,
         help="exp5: a base policy per seed at each level, all on the level's data (default: 0; e.g. 0 1 2 "
-        "for the spread over three independently trained policies)",
+        "for the spread over three independently trained policies). exp1-exp4: evaluate the cells with a base "
+        "policy per seed, trained by exp5's recipe on all the data, instead of the main one "
+        "(dynaguide.experiments.playtable.policy_seeds)",
     )
     p.add_argument(
         "--workers",

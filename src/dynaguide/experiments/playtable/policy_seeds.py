@@ -1,0 +1,222 @@
+"""An experiment over several independently trained base policies: how much of a result is one policy's luck.
+
+    dynaguide experiment exp1 --policy-seeds 0 1 2 --columns base dynaguide [--targets ...] \\
+        --out results/playtable/exp1_policies [--workers 2]
+
+Exp 1–4 evaluate the main base policy. With ``--policy-seeds`` an experiment's cells are evaluated
+instead with base policies trained by Exp 5's recipe on all the play data. They *are* Exp 5's
+level-100 policies (``exp5.train_level(…, 100)``, the same roots, so each is trained once for both),
+one per seed, at the budget ``--policy-steps`` / ``--policy-down-dims``. Exp 5's budget is the default
+because three trainings of the main policy (8000 steps, widths 64 128 256) do not fit the CPU budget.
+The encoder, dynamics model, goal sets and DynaGuide's settings (validated with the main policy) are
+the main stack's; only the base policy changes.
+
+Each policy's cells go to ``<out>/policy-seed<k>/`` (``results.json``, the experiment's ``results.md``,
+``training.json``). ``<out>/results.md`` gives per cell the mean ± standard deviation over the
+policies and each policy's value; ``<out>/plot.png`` shows the same as bars. Columns whose knob is
+chosen on validation (``Column.tuned``) are refused: that knob would have to be chosen again per policy.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .exp5 import (
+    BEHAVIOUR,
+    POLICY_DOWN_DIMS,
+    POLICY_STEPS,
+    check_budget,
+    level_config,
+    level_log,
+    level_models,
+    prepare_level,
+    record_training,
+    train_level,
+)
+from .paper import Column, Experiment, Target, select, success, write_report
+from .runs import EVALUATION_SEEDS
+
+ALL_DATA = 100.0  # Exp 5's level with switch_on at its full share: the main collection's schedule
+
+
+def seed_dir(out: Path, seed: int) -> Path:
+    """Where the cells of the base policy of ``seed`` go."""
+    return Path(out) / f"policy-seed{seed}"
+
+
+def run_over_policies(
+    exp: Experiment,
+    models,
+    out: Path,
+    settings: dict,
+    seeds: tuple[int, ...],
+    policy_steps: int = POLICY_STEPS,
+    policy_down_dims: tuple[int, ...] = POLICY_DOWN_DIMS,
+    rollouts: int = 100,
+    num_envs: int = 100,
+    command: str = "",
+    progress: bool = True,
+    columns: list[str] | None = None,
+    targets: list[str] | None = None,
+    compact: bool = False,
+    workers: int = 1,
+    reuse: list[Path] = (),
+) -> Path:
+    """Train (resumable) a base policy per seed, evaluate the chosen cells with each, report the spread.
+
+    Resumable at every cell. ``workers`` > 1: the trainings, then every (policy, cell), in that many
+    one-thread processes. ``reuse``: results files whose rows serve a cell when their provenance (its
+    policy's weights included) equals the cell's, e.g. Exp 5's level-100 rows for switch_on. Each call's
+    wall time, by phase, is appended to ``out/wall_time.json``."""
+    from ...eval import ResultsFile
+    from .runs import evaluate
+    from .wall_time import recorded
+
+    out = Path(out)
+    todo, cells = select(exp, columns, targets)
+    tuned = [c.key for c in todo if c.tuned]
+    if tuned:
+        raise ValueError(
+            f"--policy-seeds: the columns {tuned} of {exp.name} choose a knob on validation, which would have "
+            "to be chosen again for every policy; pass --columns without them (e.g. --columns base dynaguide)."
+        )
+    if not seeds or min(seeds) < 0:
+        raise ValueError(f"policy seeds must be seeds >= 0, got {seeds!r}.")
+    seeds = tuple(dict.fromkeys(int(k) for k in seeds))
+    for k in seeds:  # never one table of policies trained with two budgets
+        check_budget(seed_dir(out, k), policy_steps, policy_down_dims)
+    runs = exp.runs(todo, cells, settings)
+    job = dict(
+        n_rollouts=rollouts, seed_base=EVALUATION_SEEDS, num_envs=num_envs, video_runs=set(), command=command,
+        compact=compact, reuse=list(reuse),
+    )  # fmt: skip
+    count = lambda: sum(len(ResultsFile(seed_dir(out, k) / "results.json").rows) for k in seeds)
+    try:
+        with recorded(out, command, count, workers=workers, compact=compact) as phase:
+            with phase("policies"):
+                roots = train_policies(models, out, seeds, policy_steps, policy_down_dims, command, workers, progress)
+            with phase("evaluation"):
+                if workers > 1:
+                    from .workers import run_in_workers
+
+                    tasks = [
+                        (_cell_worker, [r], (roots[k], r, {**job, "out_dir": seed_dir(out, k)}))
+                        for k in seeds
+                        for r in runs
+                    ]
+                    run_in_workers(models, tasks, workers, progress)
+                for k in seeds:  # here: what no worker did (everything, with one worker) and each table
+                    evaluate(level_models(models, roots[k]), runs, seed_dir(out, k), progress=progress, **job)
+    finally:  # the cells finished so far are reported even when a call fails or is interrupted
+        for k in seeds:
+            if (seed_dir(out, k) / "results.json").exists():
+                write_report(exp, seed_dir(out, k), settings)
+        write_spread(exp, todo, cells, out, settings, policy_steps, policy_down_dims)
+    return out / "results.md"
+
+
+def train_policies(
+    models, out: Path, seeds: tuple[int, ...], policy_steps: int, down_dims, command: str, workers: int, progress: bool
+) -> dict[int, Path]:
+    """Each seed's base policy on all the data (finished ones are kept), its stage times in its
+    ``training.json``; returns each seed's root."""
+    if any(seeds):  # seed 0's data first: the later seeds copy them rather than collect them each
+        prepare_level(models, BEHAVIOUR, ALL_DATA, policy_steps, down_dims, progress)
+    if workers > 1 and len(seeds) > 1:
+        from .workers import run_in_workers
+
+        tasks = [(_train_worker, [], (out, k, policy_steps, tuple(down_dims), command)) for k in seeds]
+        run_in_workers(models, tasks, workers, progress, desc="base policies")
+    else:
+        for k in seeds:
+            _train(models, out, k, policy_steps, down_dims, command, progress)
+    return {k: Path(level_config(models.config, BEHAVIOUR, ALL_DATA, policy_steps, down_dims, k).root) for k in seeds}
+
+
+def _train(models, out: Path, seed: int, policy_steps: int, down_dims, command: str, progress: bool) -> None:
+    _, seconds = train_level(models, BEHAVIOUR, ALL_DATA, policy_steps, down_dims, progress, seed)
+    record_training(seed_dir(out, seed), seconds, policy_steps, down_dims, command)
+
+
+def _train_worker(models, out: Path, seed: int, policy_steps: int, down_dims, command: str) -> None:
+    """One seed's training in a worker process, its progress bars in its root's ``log.txt``."""
+    with level_log(models, BEHAVIOUR, ALL_DATA, policy_steps, down_dims, seed):
+        _train(models, out, seed, policy_steps, down_dims, command, progress=True)
+
+
+def _cell_worker(models, policy_root: Path, run, job: dict) -> None:
+    """One cell with the base policy of ``policy_root`` in a worker process (no table: the parent writes it)."""
+    from .runs import evaluate
+
+    evaluate(level_models(models, policy_root), [run], progress=False, summary=False, **job)
+
+
+def write_spread(
+    exp: Experiment, columns: list[Column], targets: list[Target], out: Path, settings: dict, policy_steps: int,
+    down_dims,
+) -> None:  # fmt: skip
+    """results.md: per target and column, the mean ± standard deviation over the policies that finished the
+    cell, with each policy's value; the mean row averages each policy's mean over every target. plot.png: the
+    same as bars."""
+    from ...atomic import atomic_write_bytes
+    from ...eval import ResultsFile, grouped_bars, mean_sd
+    from .wall_time import total_line
+
+    found = sorted(int(p.name.removeprefix("policy-seed")) for p in out.glob("policy-seed*") if p.is_dir())
+    rows = {k: ResultsFile(seed_dir(out, k) / "results.json").rows for k in found}
+    value = lambda k, c, t: success(r, t) if (r := rows[k].get(exp.cell_name(c, t))) else None
+    cell = lambda vs: f"{mean_sd(vs)[0]:.2f} ± {mean_sd(vs)[1]:.2f} [" + ", ".join(f"{v:.2f}" for v in vs) + "]"
+    lines = [
+        f"# {exp.title} — over {len(found)} independently trained base policies",
+        "",
+        f"Base policies: Exp 5's recipe on all the play data ({policy_steps} steps, UNet widths "
+        f"{list(down_dims)}), policy seeds {found}; the encoder, dynamics model, goal sets and DynaGuide's "
+        "settings are the main stack's. Per cell: mean ± standard deviation over the policies (the spread "
+        "between training runs, not a standard error) [each policy's success, seeds in order]. Each policy's "
+        "own table, with standard errors: policy-seed<k>/results.md.",
+        "",
+        "| target | " + " | ".join(c.label for c in columns) + " |",
+        "|---|" + "|".join("--:" for _ in columns) + "|",
+    ]
+    bars = {}
+    for t in targets:
+        line = []
+        for c in columns:
+            vs = [v for k in found if (v := value(k, c, t)) is not None]
+            line.append(cell(vs) if vs else "–")
+            if vs:
+                bars[(t.name, c.label)] = mean_sd(vs)
+        lines.append(f"| {t.name} | " + " | ".join(line) + " |")
+    means = []
+    for c in columns:  # each policy's mean over the targets, then their spread (policies missing a cell: left out)
+        per_policy = [[value(k, c, t) for t in targets if c.applies_to(t)] for k in found]
+        vs = [sum(v) / len(v) for v in per_policy if v and None not in v]
+        means.append(cell(vs) if vs else "–")
+    lines.append("| **mean** | " + " | ".join(means) + " |")
+    settings_line = {k: settings[k] for k in ("scale", "sigma", "repeats") if k in settings}
+    every = [r for rs in rows.values() for r in rs.values()]
+    n = sorted({r["n_rollouts"] for r in every})
+    invalid = sum(round(r["distribution"].get("invalid", 0.0) * r["n_rollouts"]) for r in every)
+    lines += [
+        "",
+        f"{', '.join(map(str, n))} rollouts per cell and policy at the evaluation resets ({EVALUATION_SEEDS}+); "
+        f"invalid rollouts in the whole table: {invalid} (never counted as success). "
+        f"DynaGuide's settings: {json.dumps(settings_line)}.",
+    ]
+    cost = []
+    for k in found:
+        record = seed_dir(out, k) / "training.json"
+        seconds = json.loads(record.read_text())["seconds"] if record.exists() else {}
+        cost.append(f"seed {k}: " + (f"{seconds['policy'] / 60:.1f} min" if "policy" in seconds else "not timed here"))
+    lines += ["", "Base policy training (one worker): " + "; ".join(cost) + "."]
+    timing = total_line(out)
+    lines += ["", timing] if timing else []
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(out / "results.md", ("\n".join(lines) + "\n").encode())
+    if bars:
+        title = f"{exp.name} over {len(found)} base policies (mean ± s.d.)"
+        grouped_bars([t.name for t in targets], [c.label for c in columns], bars, out / "plot.png", title)
+
+
+__all__ = ["run_over_policies", "seed_dir", "write_spread"]
