@@ -956,7 +956,7 @@ def test_an_experiment_over_policy_seeds_steers_each_seeds_own_policy_and_report
         assert all(r["provenance"]["models"]["policy"] == fingerprints[k] for r in rows.values())  # its own policy
         assert "policy" in json.loads((policy_seeds.seed_dir(out, k) / "training.json").read_text())["seconds"]
     report = (out / "results.md").read_text()
-    assert "over 2 independently trained base policies" in report and "| **mean** |" in report
+    assert "over 2 independently trained base policies" in report and "| **mean** (2 targets) |" in report
     line = next(x for x in report.splitlines() if x.startswith("| drawer_open |"))
     assert line.count("[") == 2 and line.count(",") == 2  # base and DynaGuide: two policies' values each
     assert (out / "plot.png").stat().st_size > 0 and (policy_seeds.seed_dir(out, 1) / "results.md").exists()
@@ -964,8 +964,9 @@ def test_an_experiment_over_policy_seeds_steers_each_seeds_own_policy_and_report
 
     calls = []
     monkeypatch.setattr(ev, "rollout", lambda *a, **k: calls.append(1))
-    run(1)
+    run(1, targets=["drawer_open"])
     assert not calls  # every cell of every policy finished: nothing again
+    assert "| button_on |" in (out / "results.md").read_text()  # the table: every finished cell, not this call's
     policy_seeds.run_over_policies(  # rows of the same policy and settings elsewhere serve a new out
         exp, models, tmp_path / "again", settings, (0,), policy_steps=3, policy_down_dims=(8, 16), rollouts=2,
         num_envs=2, progress=False, columns=["base", "dynaguide"], reuse=[policy_seeds.seed_dir(out, 0) / "results.json"],
@@ -974,6 +975,8 @@ def test_an_experiment_over_policy_seeds_steers_each_seeds_own_policy_and_report
     assert not calls and all(r["reused_from"] == name for name, r in again.items())
     with pytest.raises(ValueError, match="choose a knob on validation"):
         policy_seeds.run_over_policies(exp, models, out, settings, (0,), policy_steps=3, columns=["itps"])
+    exp1 = paper.EXPERIMENTS["exp1"]  # GC samples its own network, not the base policy: nothing to spread
+    assert [c.key for c in policy_seeds.spread_columns(exp1)] == ["base", "dynaguide", "dynaguide-repeat", "rank4"]
     with pytest.raises(ValueError, match="another budget"):  # never one table of two budgets' policies
         policy_seeds.run_over_policies(
             exp, models, out, settings, (0,), policy_steps=2, policy_down_dims=(8, 16), columns=["base"]

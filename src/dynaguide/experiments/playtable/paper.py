@@ -646,7 +646,8 @@ def cmd_experiment(args) -> int:
             "--policy-seeds trains; pass --policy-seeds too (e.g. --policy-seeds 0 1 2)."
         )
     set_threads(args.threads)
-    out = Path(args.out or f"results/playtable/{args.name}")
+    over_policies = args.policy_seeds and args.name != "exp5"  # never into the main policy's results
+    out = Path(args.out or f"results/playtable/{args.name}" + ("_policies" if over_policies else ""))
     check_out_dir(out, resume=args.resume, overwrite=args.overwrite)
     settings = read_settings(Path(args.settings or SHIPPED / "settings.json"))
     models = PlayTableModels.load(args.root)
@@ -731,7 +732,11 @@ def add_commands(subparsers) -> None:
         + "; exp5: an under-represented behaviour (a base policy retrained per level, dynaguide.experiments.playtable.exp5)",
     )
     p.add_argument("--root", default="runs/playtable", help="trained play-table stack (with `--stages gc` for GC/CFG)")
-    p.add_argument("--out", default=None, help="results directory (default: results/playtable/<name>)")
+    p.add_argument(
+        "--out",
+        default=None,
+        help="results directory (default: results/playtable/<name>, with --policy-seeds <name>_policies)",
+    )
     p.add_argument("--settings", default=None, help="DynaGuide's validated settings.json (default: the shipped one)")
     p.add_argument("--rollouts", type=positive_int, default=100, help="rollouts per cell (evaluation resets)")
     p.add_argument("--validation-rollouts", type=positive_int, default=40, help="rollouts per validation cell")

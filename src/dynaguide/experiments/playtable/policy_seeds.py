@@ -20,8 +20,10 @@ chosen on validation (``Column.tuned``) are refused: that knob would have to be 
 from __future__ import annotations
 
 import json
+import re
 from pathlib import Path
 
+from ...baselines.gc import GOAL_POLICIES
 from .exp5 import (
     BEHAVIOUR,
     POLICY_DOWN_DIMS,
@@ -34,7 +36,7 @@ from .exp5 import (
     record_training,
     train_level,
 )
-from .paper import Column, Experiment, Target, select, success, write_report
+from .paper import Column, Experiment, select, success, write_report
 from .runs import EVALUATION_SEEDS
 
 ALL_DATA = 100.0  # Exp 5's level with switch_on at its full share: the main collection's schedule
@@ -43,6 +45,18 @@ ALL_DATA = 100.0  # Exp 5's level with switch_on at its full share: the main col
 def seed_dir(out: Path, seed: int) -> Path:
     """Where the cells of the base policy of ``seed`` go."""
     return Path(out) / f"policy-seed{seed}"
+
+
+def seeds_found(out: Path) -> list[int]:
+    """The seeds with a directory under ``out``."""
+    names = (p.name for p in Path(out).glob("policy-seed*") if p.is_dir())
+    return sorted(int(m[1]) for n in names if (m := re.fullmatch(r"policy-seed([0-9]+)", n)))
+
+
+def spread_columns(exp: Experiment) -> list[Column]:
+    """The columns that can be run per policy: fixed knobs (no ``tuned`` / ``scale_of``: those come from a
+    validation with the main policy), and sampling the base policy (not a goal-conditioned network)."""
+    return [c for c in exp.columns if not (c.tuned or c.scale_of or c.method in GOAL_POLICIES)]
 
 
 def run_over_policies(
@@ -75,16 +89,19 @@ def run_over_policies(
 
     out = Path(out)
     todo, cells = select(exp, columns, targets)
-    tuned = [c.key for c in todo if c.tuned]
-    if tuned:
+    refused = [c.key for c in todo if c not in spread_columns(exp)]
+    if refused:
         raise ValueError(
-            f"--policy-seeds: the columns {tuned} of {exp.name} choose a knob on validation, which would have "
-            "to be chosen again for every policy; pass --columns without them (e.g. --columns base dynaguide)."
+            f"--policy-seeds: the columns {refused} of {exp.name} either choose a knob on validation (which would "
+            "have to be chosen again for every policy) or do not sample the base policy; pass --columns from "
+            f"{[c.key for c in spread_columns(exp)]}."
         )
     if not seeds or min(seeds) < 0:
         raise ValueError(f"policy seeds must be seeds >= 0, got {seeds!r}.")
+    if (out / "results.json").exists():
+        raise ValueError(f"{out} holds an experiment run with the main base policy; pass another --out.")
     seeds = tuple(dict.fromkeys(int(k) for k in seeds))
-    for k in seeds:  # never one table of policies trained with two budgets
+    for k in sorted({*seeds, *seeds_found(out)}):  # never one table of policies trained with two budgets
         check_budget(seed_dir(out, k), policy_steps, policy_down_dims)
     runs = exp.runs(todo, cells, settings)
     job = dict(
@@ -112,7 +129,7 @@ def run_over_policies(
         for k in seeds:
             if (seed_dir(out, k) / "results.json").exists():
                 write_report(exp, seed_dir(out, k), settings)
-        write_spread(exp, todo, cells, out, settings, policy_steps, policy_down_dims)
+        write_spread(exp, out, settings, policy_steps, policy_down_dims)
     return out / "results.md"
 
 
@@ -152,21 +169,22 @@ def _cell_worker(models, policy_root: Path, run, job: dict) -> None:
     evaluate(level_models(models, policy_root), [run], progress=False, summary=False, **job)
 
 
-def write_spread(
-    exp: Experiment, columns: list[Column], targets: list[Target], out: Path, settings: dict, policy_steps: int,
-    down_dims,
-) -> None:  # fmt: skip
-    """results.md: per target and column, the mean ± standard deviation over the policies that finished the
-    cell, with each policy's value; the mean row averages each policy's mean over every target. plot.png: the
-    same as bars."""
+def write_spread(exp: Experiment, out: Path, settings: dict, policy_steps: int, down_dims) -> None:
+    """results.md: every cell any policy under ``out`` finished, the mean ± standard deviation over the
+    policies that finished it, with each policy's value ("–": not finished); the mean row averages each
+    policy's mean over the table's targets (a policy missing one is left out). plot.png: the same as bars."""
     from ...atomic import atomic_write_bytes
     from ...eval import ResultsFile, grouped_bars, mean_sd
     from .wall_time import total_line
 
-    found = sorted(int(p.name.removeprefix("policy-seed")) for p in out.glob("policy-seed*") if p.is_dir())
+    found = seeds_found(out)
     rows = {k: ResultsFile(seed_dir(out, k) / "results.json").rows for k in found}
     value = lambda k, c, t: success(r, t) if (r := rows[k].get(exp.cell_name(c, t))) else None
-    cell = lambda vs: f"{mean_sd(vs)[0]:.2f} ± {mean_sd(vs)[1]:.2f} [" + ", ".join(f"{v:.2f}" for v in vs) + "]"
+    done = lambda c, t: [v for k in found if (v := value(k, c, t)) is not None]
+    columns = [c for c in spread_columns(exp) if any(done(c, t) for t in exp.targets)]
+    targets = [t for t in exp.targets if any(done(c, t) for c in columns)]
+    each = lambda vs: ", ".join("–" if v is None else f"{v:.2f}" for v in vs)
+    cell = lambda vs, shown: f"{mean_sd(vs)[0]:.2f} ± {mean_sd(vs)[1]:.2f} [{each(shown)}]"
     lines = [
         f"# {exp.title} — over {len(found)} independently trained base policies",
         "",
@@ -183,17 +201,18 @@ def write_spread(
     for t in targets:
         line = []
         for c in columns:
-            vs = [v for k in found if (v := value(k, c, t)) is not None]
-            line.append(cell(vs) if vs else "–")
+            vs = done(c, t)
+            line.append(cell(vs, [value(k, c, t) for k in found]) if vs else "–")
             if vs:
                 bars[(t.name, c.label)] = mean_sd(vs)
         lines.append(f"| {t.name} | " + " | ".join(line) + " |")
     means = []
     for c in columns:  # each policy's mean over the targets, then their spread (policies missing a cell: left out)
         per_policy = [[value(k, c, t) for t in targets if c.applies_to(t)] for k in found]
-        vs = [sum(v) / len(v) for v in per_policy if v and None not in v]
-        means.append(cell(vs) if vs else "–")
-    lines.append("| **mean** | " + " | ".join(means) + " |")
+        shown = [sum(v) / len(v) if v and None not in v else None for v in per_policy]
+        vs = [v for v in shown if v is not None]
+        means.append(cell(vs, shown) if vs else "–")
+    lines.append(f"| **mean** ({len(targets)} targets) | " + " | ".join(means) + " |")
     settings_line = {k: settings[k] for k in ("scale", "sigma", "repeats") if k in settings}
     every = [r for rs in rows.values() for r in rs.values()]
     n = sorted({r["n_rollouts"] for r in every})
