@@ -310,6 +310,11 @@ def success(row: dict, target: Target) -> float:
     return float(1.0 - sum(d.get(b, 0.0) for b in target.avoid) - d.get("none", 0.0) - d.get("invalid", 0.0))
 
 
+def invalid_rollouts(rows) -> int:
+    """How many of the rows' rollouts were invalid (the validity flag), summed over the rows."""
+    return sum(round(r["distribution"].get("invalid", 0.0) * r["n_rollouts"]) for r in rows)
+
+
 BASELINES = ("rank", "gc", "gc-her", "itps", "cfg")  # methods DynaGuide is compared against (not base, not itself)
 
 
@@ -491,7 +496,7 @@ def write_report(exp: Experiment, out: Path, settings: dict) -> None:
     ]
     lines += _variant_table(exp, cells, scores, stderr) if exp.by_column else _method_table(exp, scores, stderr)
     n = sorted({r["n_rollouts"] for r in rows.values()})
-    invalid = sum(round(r["distribution"].get("invalid", 0.0) * r["n_rollouts"]) for r in rows.values())
+    invalid = invalid_rollouts(rows.values())
     lines += [
         "",
         f"{', '.join(map(str, n))} rollouts per cell at the evaluation resets ({EVALUATION_SEEDS}+); "

@@ -36,7 +36,7 @@ from .exp5 import (
     record_training,
     train_level,
 )
-from .paper import Column, Experiment, select, success, write_report
+from .paper import Column, Experiment, invalid_rollouts, select, success, write_report
 from .runs import EVALUATION_SEEDS
 
 ALL_DATA = 100.0  # Exp 5's level with switch_on at its full share: the main collection's schedule
@@ -164,9 +164,9 @@ def _train_worker(models, out: Path, seed: int, policy_steps: int, down_dims, co
 
 def _cell_worker(models, policy_root: Path, run, job: dict) -> None:
     """One cell with the base policy of ``policy_root`` in a worker process (no table: the parent writes it)."""
-    from .runs import evaluate
+    from .runs import _evaluate_alone
 
-    evaluate(level_models(models, policy_root), [run], progress=False, summary=False, **job)
+    _evaluate_alone(level_models(models, policy_root), run, job)
 
 
 def write_spread(exp: Experiment, out: Path, settings: dict, policy_steps: int, down_dims) -> None:
@@ -216,7 +216,7 @@ def write_spread(exp: Experiment, out: Path, settings: dict, policy_steps: int, 
     settings_line = {k: settings[k] for k in ("scale", "sigma", "repeats") if k in settings}
     every = [r for rs in rows.values() for r in rs.values()]
     n = sorted({r["n_rollouts"] for r in every})
-    invalid = sum(round(r["distribution"].get("invalid", 0.0) * r["n_rollouts"]) for r in every)
+    invalid = invalid_rollouts(every)
     lines += [
         "",
         f"{', '.join(map(str, n))} rollouts per cell and policy at the evaluation resets ({EVALUATION_SEEDS}+); "
