@@ -65,6 +65,19 @@ def test_exp5_only_options_are_refused_elsewhere_before_any_work(tmp_path):
     assert not out.exists()  # refused before the out dir or the stack is touched
 
 
+def test_a_training_record_keeps_each_stage_once_with_its_latest_time(tmp_path):
+    from dynaguide.experiments.playtable.exp5 import record_training
+
+    seconds = lambda: json.loads((tmp_path / "training.json").read_text())["seconds"]
+    record_training(tmp_path, {"collect": 5.0, "features": 3.0}, 3, (8, 16), "first")
+    record_training(tmp_path, {"policy": 60.0}, 3, (8, 16), "second")  # a later call finishing another stage
+    assert seconds() == {"collect": 5.0, "features": 3.0, "policy": 60.0}
+    record_training(tmp_path, {}, 3, (8, 16), "nothing to do")  # everything cached: the record stands
+    assert seconds() == {"collect": 5.0, "features": 3.0, "policy": 60.0}
+    record_training(tmp_path, {"policy": 10.0}, 3, (8, 16), "root rebuilt")  # trained again from scratch
+    assert seconds() == {"collect": 5.0, "features": 3.0, "policy": 10.0}  # not the 70 s of two trainings
+
+
 def test_a_sampling_mode_variant_steers_at_the_scale_validated_for_its_column():
     exp = paper.EXPERIMENTS["exp2"]
     settings = {"scale": 32.0, "sigma": 1.0, "repeats": 4, "itps": 300.0, "dynaguide-scene": 16.0}

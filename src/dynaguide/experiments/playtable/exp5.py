@@ -272,15 +272,17 @@ def run_level(models, out: Path, percent: float, *, settings, behaviour, rollout
 
 
 def record_training(level_out: Path, seconds: dict[str, float], policy_steps: int, down_dims, command: str) -> None:
-    """Add this call's stage seconds to ``level_out/training.json`` beside the policy's budget."""
+    """Record this call's stage seconds in ``level_out/training.json`` beside the policy's budget, keeping
+    the earlier calls' stages. A stage timed again replaces its earlier time: it finished before (only a
+    finished call records), so it was run again from scratch (its root rebuilt), not resumed. A stage killed
+    and resumed counts only its resumed part."""
     from ...atomic import atomic_write_bytes
 
     level_out.mkdir(parents=True, exist_ok=True)
     record = level_out / "training.json"
     earlier = json.loads(record.read_text())["seconds"] if record.exists() else {}
     if seconds or not record.exists():
-        # the calls that finished work: a stage killed and resumed counts only its resumed part
-        merged = {k: earlier.get(k, 0.0) + seconds.get(k, 0.0) for k in {*earlier, *seconds}}
+        merged = {**earlier, **seconds}
         entry = {**budget_record(policy_steps, down_dims), "seconds": merged, "command": command}
         atomic_write_bytes(record, (json.dumps(entry, indent=1) + "\n").encode())
 

@@ -139,7 +139,9 @@ def train_policies(
     """Each seed's base policy on all the data (finished ones are kept), its stage times in its
     ``training.json``; returns each seed's root."""
     if any(seeds):  # seed 0's data first: the later seeds copy them rather than collect them each
-        prepare_level(models, BEHAVIOUR, ALL_DATA, policy_steps, down_dims, progress)
+        _, seconds = prepare_level(models, BEHAVIOUR, ALL_DATA, policy_steps, down_dims, progress)
+        if 0 in seeds:
+            record_training(seed_dir(out, 0), seconds, policy_steps, down_dims, command)
     if workers > 1 and len(seeds) > 1:
         from .workers import run_in_workers
 
