@@ -166,9 +166,9 @@ def _train_worker(models, out: Path, seed: int, policy_steps: int, down_dims, co
 
 def _cell_worker(models, policy_root: Path, run, job: dict) -> None:
     """One cell with the base policy of ``policy_root`` in a worker process (no table: the parent writes it)."""
-    from .runs import _evaluate_alone
+    from .runs import evaluate_in_worker
 
-    _evaluate_alone(level_models(models, policy_root), run, job)
+    evaluate_in_worker(level_models(models, policy_root), run, job)
 
 
 def write_spread(exp: Experiment, out: Path, settings: dict, policy_steps: int, down_dims) -> None:

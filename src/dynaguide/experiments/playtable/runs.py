@@ -400,7 +400,7 @@ def _unnamed(provenance: dict | None) -> str | None:
     return json.dumps(p, sort_keys=True)
 
 
-def _evaluate_alone(stack: PlayTableModels, run: PlayTableRun, job: dict) -> None:
+def evaluate_in_worker(stack: PlayTableModels, run: PlayTableRun, job: dict) -> None:
     """A worker's share of ``evaluate``: one run, no summary (the parent writes it)."""
     evaluate(stack, [run], progress=False, summary=False, **job)
 
@@ -468,7 +468,7 @@ def evaluate(
             out_dir=out_dir, n_rollouts=n_rollouts, seed_base=seed_base, num_envs=num_envs,
             video_runs=video_runs, video_rollouts=video_rollouts, command=command, compact=compact,
         )  # fmt: skip
-        run_in_workers(models, [(_evaluate_alone, [r], (r, job)) for r in work], workers, progress)
+        run_in_workers(models, [(evaluate_in_worker, [r], (r, job)) for r in work], workers, progress)
         results = ResultsFile(out_dir / "results.json")
         plans = {r.name: _plan(models, r, results, earlier, seeds, compact, video_runs, video_rollouts) for r in runs}
     env = None
