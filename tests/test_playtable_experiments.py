@@ -60,6 +60,7 @@ def test_exp5_only_options_are_refused_elsewhere_before_any_work(tmp_path):
         ["--policy-down-dims", "8", "16"],
         ["--levels", "1"],
         ["--levels", "1", "--policy-seeds", "1"],
+        ["--validated-from", str(tmp_path)],  # a main validation's knobs, but no policies to steer with them
     ):
         assert main(["experiment", "exp1", "--root", str(tmp_path / "none"), "--out", str(out), *extra]) != 0
     assert not out.exists()  # refused before the out dir or the stack is touched

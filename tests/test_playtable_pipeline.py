@@ -1,6 +1,7 @@
 """The play-table pipeline at test size: data -> encoder -> cached features -> policy -> dynamics -> eval."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -981,6 +982,47 @@ def test_an_experiment_over_policy_seeds_steers_each_seeds_own_policy_and_report
         policy_seeds.run_over_policies(
             exp, models, out, settings, (0,), policy_steps=2, policy_down_dims=(8, 16), columns=["base"]
         )
+
+
+def test_a_tuned_column_over_policy_seeds_steers_with_the_knob_the_main_experiment_chose(tiny_root, tmp_path):
+    """``--validated-from``: a tuned column runs per policy with the main validation's choice, never its own;
+    a validation made with another main policy, or another choice into the same out, is refused."""
+    from dynaguide.experiments.playtable import paper, policy_seeds
+
+    target = paper.Target("drawer_open", ("drawer_open",), reset_target="drawer_open")
+    exp = paper.Experiment("tiny-tuned", "tiny", [target], [paper.BASE, paper.ITPS], [target], {"itps": (3.0, 7.0)})
+    settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1}
+    models = P.PlayTableModels.load(tiny_root)
+    main = tmp_path / "main"
+    chosen = paper.validate(exp, models, main, settings, rollouts=2, num_envs=2, command="", progress=False)["itps"]
+    out = tmp_path / "seeds"
+    run = lambda validated, to=out: policy_seeds.run_over_policies(
+        exp, models, to, settings, (0,), policy_steps=3, policy_down_dims=(8, 16), rollouts=2, num_envs=2,
+        progress=False, columns=["itps"], validated_from=validated,
+    )  # fmt: skip
+    with pytest.raises(ValueError, match="validated-from"):
+        run(None)  # a tuned knob is never chosen per policy, nor silently defaulted
+    run(main)
+    row = json.loads((policy_seeds.seed_dir(out, 0) / "results.json").read_text())["runs"]["itps-drawer_open"]
+    assert row["provenance"]["settings"]["scale"] == chosen  # the main experiment's choice
+    assert (
+        "taken as given" in (out / "results.md").read_text() and "| drawer_open |" in (out / "results.md").read_text()
+    )
+    run(None)  # a resume finds the knob the out was started with
+    other = tmp_path / "other"  # the same validation, but made with another main policy
+    shutil.copytree(main, other)
+    results = other / "validation" / "results.json"
+    record = json.loads(results.read_text())
+    next(iter(record["runs"].values()))["provenance"]["models"]["policy"] = "0" * 16
+    results.write_text(json.dumps(record))
+    with pytest.raises(ValueError, match="main base policy"):
+        run(other, tmp_path / "elsewhere")
+    record = json.loads((main / "validation" / "settings.json").read_text())
+    record["settings"]["itps"] = 11.0
+    (other / "validation" / "settings.json").write_text(json.dumps(record))
+    shutil.copy(main / "validation" / "results.json", results)
+    with pytest.raises(ValueError, match="steered with the knobs"):  # never one table of two choices
+        run(other)
 
 
 def test_distill_records_steered_rollouts_and_fine_tunes_on_the_stacks_features(tiny_root, tmp_path):

@@ -650,6 +650,8 @@ def cmd_experiment(args) -> int:
             "--policy-steps and --policy-down-dims set the budget of exp5's base policies, or of the ones "
             "--policy-seeds trains; pass --policy-seeds too (e.g. --policy-seeds 0 1 2)."
         )
+    if args.validated_from and not (args.policy_seeds and args.name != "exp5"):
+        raise ValueError("--validated-from applies to exp1-exp4 with --policy-seeds; pass --policy-seeds too.")
     set_threads(args.threads)
     over_policies = args.policy_seeds and args.name != "exp5"  # never into the main policy's results
     out = Path(args.out or f"results/playtable/{args.name}" + ("_policies" if over_policies else ""))
@@ -702,6 +704,7 @@ def cmd_experiment(args) -> int:
             compact=args.compact,
             workers=args.workers,
             reuse=[Path(p) for p in args.reuse],
+            validated_from=Path(args.validated_from) if args.validated_from else None,
         )
         print((out / "results.md").read_text())
         return 0
@@ -802,6 +805,12 @@ def add_commands(subparsers) -> None:
         "for the spread over three independently trained policies). exp1-exp4: evaluate the cells with a base "
         "policy per seed, trained by exp5's recipe on all the data, instead of the main one "
         "(dynaguide.experiments.playtable.policy_seeds)",
+    )
+    p.add_argument(
+        "--validated-from",
+        default=None,
+        help="with --policy-seeds: the main experiment's results directory (e.g. results/playtable/exp3); its "
+        "tuned columns then steer with the knob it chose on validation with the main policy",
     )
     p.add_argument(
         "--workers",

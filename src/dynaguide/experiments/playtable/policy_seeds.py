@@ -14,7 +14,9 @@ the main stack's; only the base policy changes.
 Each policy's cells go to ``<out>/policy-seed<k>/`` (``results.json``, the experiment's ``results.md``,
 ``training.json``). ``<out>/results.md`` gives per cell the mean ± standard deviation over the
 policies and each policy's value; ``<out>/plot.png`` shows the same as bars. Columns whose knob is
-chosen on validation (``Column.tuned``) are refused: that knob would have to be chosen again per policy.
+chosen on validation (``Column.tuned``, ``Column.scale_of``) are refused unless ``--validated-from`` names
+the main experiment's results: then they steer with the knob that experiment chose with the main policy
+(``<dir>/validation/settings.json``), taken as given the way DynaGuide's s is, and not chosen again.
 """
 
 from __future__ import annotations
@@ -53,10 +55,29 @@ def seeds_found(out: Path) -> list[int]:
     return sorted(int(m[1]) for n in names if (m := re.fullmatch(r"policy-seed([0-9]+)", n)))
 
 
-def spread_columns(exp: Experiment) -> list[Column]:
-    """The columns that can be run per policy: fixed knobs (no ``tuned`` / ``scale_of``: those come from a
-    validation with the main policy), and sampling the base policy (not a goal-conditioned network)."""
-    return [c for c in exp.columns if not (c.tuned or c.scale_of or c.method in GOAL_POLICIES)]
+def spread_columns(exp: Experiment, chosen: dict | None = None) -> list[Column]:
+    """The columns that can be run per policy: sampling the base policy (not a goal-conditioned network),
+    with fixed knobs, or with a knob in ``chosen`` (the main experiment's validation, ``main_choices``)."""
+    known = lambda key: key is None or key in (chosen or {})
+    return [c for c in exp.columns if c.method not in GOAL_POLICIES and known(c.tuned and c.key) and known(c.scale_of)]
+
+
+def main_choices(main_out: Path, models) -> dict[str, float]:
+    """The knobs the main experiment chose on validation (``<main_out>/validation/settings.json``); refused
+    unless every validation row was rolled out with this stack's main base policy and encoder."""
+    from ...eval import ResultsFile
+
+    path = Path(main_out) / "validation"
+    if not (path / "settings.json").is_file():
+        raise FileNotFoundError(
+            f"--validated-from {main_out}: no validation/settings.json (run the experiment there first)."
+        )
+    record = json.loads((path / "settings.json").read_text())
+    main = {k: models.fingerprints()[k] for k in ("policy", "encoder")}
+    rows = ResultsFile(path / "results.json").rows.values() if (path / "results.json").is_file() else []
+    if not rows or any({k: r["provenance"]["models"].get(k) for k in main} != main for r in rows):
+        raise ValueError(f"--validated-from {main_out}: its validation was not run with this stack's main base policy.")
+    return {k: record["settings"][k] for k in record["grids"]}
 
 
 def run_over_policies(
@@ -76,6 +97,7 @@ def run_over_policies(
     compact: bool = False,
     workers: int = 1,
     reuse: list[Path] = (),
+    validated_from: Path | None = None,
 ) -> Path:
     """Train (resumable) a base policy per seed, evaluate the chosen cells with each, report the spread.
 
@@ -88,13 +110,20 @@ def run_over_policies(
     from .wall_time import recorded
 
     out = Path(out)
+    chosen = main_choices(validated_from, models) if validated_from else {}
+    earlier = read_chosen(out)
+    if earlier is not None and chosen and earlier != chosen:
+        raise ValueError(
+            f"{out} steered with the knobs {earlier}; --validated-from gives {chosen}. Pass another --out."
+        )
+    chosen = earlier if earlier is not None and not chosen else chosen
     todo, cells = select(exp, columns, targets)
-    refused = [c.key for c in todo if c not in spread_columns(exp)]
+    refused = [c.key for c in todo if c not in spread_columns(exp, chosen)]
     if refused:
         raise ValueError(
-            f"--policy-seeds: the columns {refused} of {exp.name} either choose a knob on validation (which would "
-            "have to be chosen again for every policy) or do not sample the base policy; pass --columns from "
-            f"{[c.key for c in spread_columns(exp)]}."
+            f"--policy-seeds: the columns {refused} of {exp.name} either choose a knob on validation (pass "
+            "--validated-from with the main experiment's results to take the knob it chose) or do not sample "
+            f"the base policy; pass --columns from {[c.key for c in spread_columns(exp, chosen)]}."
         )
     if not seeds or min(seeds) < 0:
         raise ValueError(f"policy seeds must be seeds >= 0, got {seeds!r}.")
@@ -103,6 +132,11 @@ def run_over_policies(
     seeds = tuple(dict.fromkeys(int(k) for k in seeds))
     for k in sorted({*seeds, *seeds_found(out)}):  # never one table of policies trained with two budgets
         check_budget(seed_dir(out, k), policy_steps, policy_down_dims)
+    if chosen and earlier is None:
+        from ...atomic import atomic_write_json
+
+        atomic_write_json(out / CHOSEN, {"from": str(validated_from), "settings": chosen})
+    settings = {**settings, **chosen}
     runs = exp.runs(todo, cells, settings)
     job = dict(
         n_rollouts=rollouts, seed_base=EVALUATION_SEEDS, num_envs=num_envs, video_runs=set(), command=command,
@@ -131,6 +165,15 @@ def run_over_policies(
                 write_report(exp, seed_dir(out, k), settings)
         write_spread(exp, out, settings, policy_steps, policy_down_dims)
     return out / "results.md"
+
+
+CHOSEN = "validated_from.json"  # in out: the main experiment's chosen knobs its tuned columns steer with
+
+
+def read_chosen(out: Path) -> dict | None:
+    """The knobs an earlier call on ``out`` took from the main experiment's validation (None: none taken)."""
+    path = Path(out) / CHOSEN
+    return json.loads(path.read_text())["settings"] if path.is_file() else None
 
 
 def train_policies(
@@ -183,7 +226,8 @@ def write_spread(exp: Experiment, out: Path, settings: dict, policy_steps: int, 
     rows = {k: ResultsFile(seed_dir(out, k) / "results.json").rows for k in found}
     value = lambda k, c, t: success(r, t) if (r := rows[k].get(exp.cell_name(c, t))) else None
     done = lambda c, t: [v for k in found if (v := value(k, c, t)) is not None]
-    columns = [c for c in spread_columns(exp) if any(done(c, t) for t in exp.targets)]
+    chosen = read_chosen(out) or {}
+    columns = [c for c in spread_columns(exp, chosen) if any(done(c, t) for t in exp.targets)]
     targets = [t for t in exp.targets if any(done(c, t) for c in columns)]
     each = lambda vs: ", ".join("–" if v is None else f"{v:.2f}" for v in vs)
     cell = lambda vs, shown: f"{mean_sd(vs)[0]:.2f} ± {mean_sd(vs)[1]:.2f} [{each(shown)}]"
@@ -223,7 +267,12 @@ def write_spread(exp: Experiment, out: Path, settings: dict, policy_steps: int, 
         "",
         f"{', '.join(map(str, n))} rollouts per cell and policy at the evaluation resets ({EVALUATION_SEEDS}+); "
         f"invalid rollouts in the whole table: {invalid} (never counted as success). "
-        f"DynaGuide's settings: {json.dumps(settings_line)}.",
+        f"DynaGuide's settings: {json.dumps(settings_line)}."
+        + (
+            f" Knobs chosen on validation with the main base policy, taken as given: {json.dumps(chosen)}."
+            if chosen
+            else ""
+        ),
     ]
     cost = []
     for k in found:
