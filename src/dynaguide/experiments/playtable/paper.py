@@ -650,10 +650,10 @@ def cmd_experiment(args) -> int:
             "--policy-steps and --policy-down-dims set the budget of exp5's base policies, or of the ones "
             "--policy-seeds trains; pass --policy-seeds too (e.g. --policy-seeds 0 1 2)."
         )
-    if args.validated_from and not (args.policy_seeds and args.name != "exp5"):
+    over_policies = args.policy_seeds and args.name != "exp5"  # never into the main policy's results
+    if args.validated_from and not over_policies:
         raise ValueError("--validated-from applies to exp1-exp4 with --policy-seeds; pass --policy-seeds too.")
     set_threads(args.threads)
-    over_policies = args.policy_seeds and args.name != "exp5"  # never into the main policy's results
     out = Path(args.out or f"results/playtable/{args.name}" + ("_policies" if over_policies else ""))
     check_out_dir(out, resume=args.resume, overwrite=args.overwrite)
     settings = read_settings(Path(args.settings or SHIPPED / "settings.json"))

@@ -59,7 +59,11 @@ def spread_columns(exp: Experiment, chosen: dict | None = None) -> list[Column]:
     """The columns that can be run per policy: sampling the base policy (not a goal-conditioned network),
     with fixed knobs, or with a knob in ``chosen`` (the main experiment's validation, ``main_choices``)."""
     known = lambda key: key is None or key in (chosen or {})
-    return [c for c in exp.columns if c.method not in GOAL_POLICIES and known(c.tuned and c.key) and known(c.scale_of)]
+    return [
+        c
+        for c in exp.columns
+        if c.method not in GOAL_POLICIES and known(c.key if c.tuned else None) and known(c.scale_of)
+    ]
 
 
 def main_choices(main_out: Path, models) -> dict[str, float]:
@@ -110,13 +114,12 @@ def run_over_policies(
     from .wall_time import recorded
 
     out = Path(out)
-    chosen = main_choices(validated_from, models) if validated_from else {}
-    earlier = read_chosen(out)
-    if earlier is not None and chosen and earlier != chosen:
+    earlier = read_chosen(out)  # a resume steers with the knobs the out was started with
+    chosen = main_choices(validated_from, models) if validated_from else earlier or {}
+    if earlier is not None and chosen != earlier:
         raise ValueError(
             f"{out} steered with the knobs {earlier}; --validated-from gives {chosen}. Pass another --out."
         )
-    chosen = earlier if earlier is not None and not chosen else chosen
     todo, cells = select(exp, columns, targets)
     refused = [c.key for c in todo if c not in spread_columns(exp, chosen)]
     if refused:
