@@ -1002,7 +1002,16 @@ def test_a_tuned_column_over_policy_seeds_steers_with_the_knob_the_main_experime
     )  # fmt: skip
     with pytest.raises(ValueError, match="validated-from"):
         run(None)  # a tuned knob is never chosen per policy, nor silently defaulted
+    record = json.loads((main / "validation" / "results.json").read_text())  # a goal-conditioned network's row:
+    goal_row = json.loads(json.dumps(next(iter(record["runs"].values()))))  # its own weights as its policy
+    goal_row["method"], goal_row["provenance"]["models"]["policy"] = "cfg", "f" * 16
+    record["runs"]["cfg-drawer_open-s1"] = goal_row
+    (main / "validation" / "results.json").write_text(json.dumps(record))
+    record = json.loads((main / "validation" / "settings.json").read_text())
+    record["grids"]["cfg"], record["settings"]["cfg"] = {"chosen": 1.0}, 1.0
+    (main / "validation" / "settings.json").write_text(json.dumps(record))
     run(main)
+    assert policy_seeds.read_chosen(out) == {"itps": chosen}  # the base policy's knobs only
     row = json.loads((policy_seeds.seed_dir(out, 0) / "results.json").read_text())["runs"]["itps-drawer_open"]
     assert row["provenance"]["settings"]["scale"] == chosen  # the main experiment's choice
     assert (

@@ -66,9 +66,11 @@ def spread_columns(exp: Experiment, chosen: dict | None = None) -> list[Column]:
     ]
 
 
-def main_choices(main_out: Path, models) -> dict[str, float]:
-    """The knobs the main experiment chose on validation (``<main_out>/validation/settings.json``); refused
-    unless every validation row was rolled out with this stack's main base policy and encoder."""
+def main_choices(exp: Experiment, main_out: Path, models) -> dict[str, float]:
+    """The knobs the main experiment chose on validation (``<main_out>/validation/settings.json``) for the
+    columns that sample the base policy; refused unless every validation row of those was rolled out with
+    this stack's main base policy and encoder. (A goal-conditioned network's rows, CFG's, record its own
+    weights as their policy: they are neither checked nor taken.)"""
     from ...eval import ResultsFile
 
     path = Path(main_out) / "validation"
@@ -79,9 +81,11 @@ def main_choices(main_out: Path, models) -> dict[str, float]:
     record = json.loads((path / "settings.json").read_text())
     main = {k: models.fingerprints()[k] for k in ("policy", "encoder")}
     rows = ResultsFile(path / "results.json").rows.values() if (path / "results.json").is_file() else []
+    rows = [r for r in rows if r["method"] not in GOAL_POLICIES]
     if not rows or any({k: r["provenance"]["models"].get(k) for k in main} != main for r in rows):
         raise ValueError(f"--validated-from {main_out}: its validation was not run with this stack's main base policy.")
-    return {k: record["settings"][k] for k in record["grids"]}
+    steered = {c.key for c in exp.columns if c.method not in GOAL_POLICIES}
+    return {k: record["settings"][k] for k in record["grids"] if k in steered}
 
 
 def run_over_policies(
@@ -115,7 +119,7 @@ def run_over_policies(
 
     out = Path(out)
     earlier = read_chosen(out)  # a resume steers with the knobs the out was started with
-    chosen = main_choices(validated_from, models) if validated_from else earlier or {}
+    chosen = main_choices(exp, validated_from, models) if validated_from else earlier or {}
     if earlier is not None and chosen != earlier:
         raise ValueError(
             f"{out} steered with the knobs {earlier}; --validated-from gives {chosen}. Pass another --out."
