@@ -79,7 +79,8 @@ def main_choices(exp: Experiment, main_out: Path, models) -> dict[str, float]:
             f"--validated-from {main_out}: no validation/settings.json (run the experiment there first)."
         )
     record = json.loads((path / "settings.json").read_text())
-    main = {k: models.fingerprints()[k] for k in ("policy", "encoder")}
+    fingerprints = models.fingerprints()  # hashes every weight: once
+    main = {k: fingerprints[k] for k in ("policy", "encoder")}
     rows = ResultsFile(path / "results.json").rows.values() if (path / "results.json").is_file() else []
     rows = [r for r in rows if r["method"] not in GOAL_POLICIES]
     if not rows or any({k: r["provenance"]["models"].get(k) for k in main} != main for r in rows):
