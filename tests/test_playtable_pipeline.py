@@ -1,5 +1,6 @@
 """The play-table pipeline at test size: data -> encoder -> cached features -> policy -> dynamics -> eval."""
 
+import dataclasses
 import json
 import shutil
 
@@ -982,6 +983,11 @@ def test_an_experiment_over_policy_seeds_steers_each_seeds_own_policy_and_report
         policy_seeds.run_over_policies(
             exp, models, out, settings, (0,), policy_steps=2, policy_down_dims=(8, 16), columns=["base"]
         )
+    policy_seeds.write_spread(dataclasses.replace(exp, by_column=True), out, settings, 3, (8, 16))
+    lines = (out / "results.md").read_text().splitlines()  # the ablations' layout: a line per variant
+    assert "| variant | drawer_open | button_on | mean (2 targets) |" in lines
+    line = next(x for x in lines if x.startswith(f"| {paper.DYNAGUIDE.label} |"))
+    assert line.count("[") == 3 and line.count(",") == 3  # both targets and the mean: two policies' values each
 
 
 def test_a_tuned_column_over_policy_seeds_steers_with_the_knob_the_main_experiment_chose(tiny_root, tmp_path):

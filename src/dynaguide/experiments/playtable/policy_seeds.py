@@ -224,8 +224,9 @@ def _cell_worker(models, policy_root: Path, run, job: dict) -> None:
 
 def write_spread(exp: Experiment, out: Path, settings: dict, policy_steps: int, down_dims) -> None:
     """results.md: every cell any policy under ``out`` finished, the mean ± standard deviation over the
-    policies that finished it, with each policy's value ("–": not finished); the mean row averages each
-    policy's mean over the table's targets (a policy missing one is left out). plot.png: the same as bars."""
+    policies that finished it, with each policy's value ("–": not finished), a line per target (per column
+    for ``by_column`` experiments: the ablations); the mean averages each policy's mean over the table's
+    targets (a policy missing one is left out). plot.png: the same as bars."""
     from ...atomic import atomic_write_bytes
     from ...eval import ResultsFile, grouped_bars, mean_sd
     from .wall_time import total_line
@@ -248,25 +249,29 @@ def write_spread(exp: Experiment, out: Path, settings: dict, policy_steps: int, 
         "between training runs, not a standard error) [each policy's success, seeds in order]. Each policy's "
         "own table, with standard errors: policy-seed<k>/results.md.",
         "",
-        "| target | " + " | ".join(c.label for c in columns) + " |",
-        "|---|" + "|".join("--:" for _ in columns) + "|",
     ]
-    bars = {}
+    grid, bars = {}, {}  # (target, column) -> the cell's text; -> (mean, s.d.) for the plot
     for t in targets:
-        line = []
         for c in columns:
             vs = done(c, t)
-            line.append(cell(vs, [value(k, c, t) for k in found]) if vs else "–")
+            grid[(t.name, c.key)] = cell(vs, [value(k, c, t) for k in found]) if vs else "–"
             if vs:
                 bars[(t.name, c.label)] = mean_sd(vs)
-        lines.append(f"| {t.name} | " + " | ".join(line) + " |")
-    means = []
+    means = {}
     for c in columns:  # each policy's mean over the targets, then their spread (policies missing a cell: left out)
         per_policy = [[value(k, c, t) for t in targets if c.applies_to(t)] for k in found]
         shown = [sum(v) / len(v) if v and None not in v else None for v in per_policy]
         vs = [v for v in shown if v is not None]
-        means.append(cell(vs, shown) if vs else "–")
-    lines.append(f"| **mean** ({len(targets)} targets) | " + " | ".join(means) + " |")
+        means[c.key] = cell(vs, shown) if vs else "–"
+    if exp.by_column:  # one line per column (the ablations' variants), targets across
+        table = [["variant", *(t.name for t in targets), f"mean ({len(targets)} targets)"]]
+        table += [[c.label, *(grid[(t.name, c.key)] for t in targets), means[c.key]] for c in columns]
+    else:
+        table = [["target", *(c.label for c in columns)]]
+        table += [[t.name, *(grid[(t.name, c.key)] for c in columns)] for t in targets]
+        table += [[f"**mean** ({len(targets)} targets)", *(means[c.key] for c in columns)]]
+    lines += ["| " + " | ".join(table[0]) + " |", "|---|" + "|".join("--:" for _ in table[0][1:]) + "|"]
+    lines += ["| " + " | ".join(row) + " |" for row in table[1:]]
     settings_line = {k: settings[k] for k in ("scale", "sigma", "repeats") if k in settings}
     every = [r for rs in rows.values() for r in rs.values()]
     n = sorted({r["n_rollouts"] for r in every})
