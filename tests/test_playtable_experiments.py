@@ -46,7 +46,7 @@ def test_an_experiment_steered_by_another_dynamics_model_changes_only_the_column
         uses = before.method in ("dynaguide", "rank")
         assert after.dynamics == ("dynamics_narrow" if uses else "dynamics")
         target = exp.targets[0]
-        settings = {"scale": 32.0, "sigma": 1.0, "repeats": 4, "itps": 1.0}
+        settings = {"scale": 32.0, "sigma": 1.0, "repeats": 4, "itps": 1.0, "dynaguide-repeat-tuned": 8.0}
         recorded = narrow.run(after, target, settings).settings()
         assert recorded.get("dynamics") == ("dynamics_narrow" if uses else None)  # rows cannot be mistaken
 
@@ -88,6 +88,9 @@ def test_a_sampling_mode_variant_steers_at_the_scale_validated_for_its_column():
     assert (renoise.scale, renoise.mode) == (16.0, "renoise")
     assert (repeat.scale, repeat.mode, repeat.goal_kind) == (16.0, "repeat", "scene")
     assert exp.run(paper.REPEAT, target, settings).scale == 32.0  # the demo-final repeat keeps DynaGuide's s
+    exp1 = paper.EXPERIMENTS["exp1"]  # the repeat of its own s: what its validation chose, not DynaGuide's
+    tuned = exp1.run(paper.REPEAT_TUNED, exp1.targets[0], {**settings, paper.REPEAT_TUNED.key: 8.0})
+    assert (tuned.scale, tuned.mode) == (8.0, "repeat") and paper.REPEAT_TUNED.key in exp1.grids
 
 
 def test_the_change_only_columns_have_no_cell_on_avoid_only_targets():

@@ -145,6 +145,11 @@ class Experiment:
 BASE = Column("base", "base", "base")
 DYNAGUIDE = Column("dynaguide", "DynaGuide", "dynaguide")
 REPEAT = Column("dynaguide-repeat", "DynaGuide (authors' repeat)", "dynaguide", mode="repeat")
+# the authors' `repeat` with an s of its own, chosen on validation (REPEAT borrows `renoise`'s, and at one s
+# `repeat` guides about M times harder: M guided steps at each noise level, none re-noised)
+REPEAT_TUNED = Column(
+    "dynaguide-repeat-tuned", "DynaGuide (authors' repeat), its own s", "dynaguide", mode="repeat", tuned="scale"
+)
 RANK = Column("rank4", "sampling + ranking (N=4)", "rank", num_samples=4)
 GC = Column("gc", "GC", "gc")
 ITPS = Column("itps", "position guidance (ITPS)", "itps", tuned="scale")
@@ -233,9 +238,12 @@ EXPERIMENTS: dict[str, Experiment] = {
         "exp1",
         "Exp 1 — articulated targets (goal set: 20 held-out demo finals of the target)",
         [Target(b, (b,), reset_target=b) for b in ARTICULATED],
-        [BASE, DYNAGUIDE, REPEAT, RANK, GC, ITPS],
+        [BASE, DYNAGUIDE, REPEAT, REPEAT_TUNED, RANK, GC, ITPS],
         [Target(b, (b,), reset_target=b) for b in ("drawer_open", "button_on")],  # DynaGuide's validation targets
-        grids={"itps": (10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0)},
+        grids={
+            "itps": (10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0),
+            "dynaguide-repeat-tuned": (4.0, 8.0, 16.0, 32.0, 64.0),
+        },
         paper=_exp1_paper,
         videos=("dynaguide-switch_on", "itps-switch_on", "rank4-switch_on"),
     ),
