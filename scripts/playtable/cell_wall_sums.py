@@ -4,7 +4,7 @@
 
 Rows reused from another results file are skipped (they were computed once, elsewhere). The rows were
 measured under whatever else ran on the cores at the time, so a sum is that experiment's serial cost
-as it happened, not an idle-machine figure. The ``*_e2e`` directories were run end to end in two workers on an
+as it happened, not an idle-machine figure. The ``*_e2e`` directories (and ``exp2_budget``, Exp 2 again on a faster host) were run end to end in two workers on an
 idle machine (``ablations_e2e`` in part in one worker beside a training job; its ``wall_time.json`` records each
 invocation's workers): their sum beside their ``wall_time.json`` shows what the workers saved.
 
@@ -20,7 +20,15 @@ from pathlib import Path
 from dynaguide.experiments.playtable.paper import EXPERIMENTS
 
 RESULTS = Path("results/playtable")
-END_TO_END = ("exp1_e2e", "exp2_e2e", "exp3_e2e", "exp4_e2e", "ablations_e2e")
+# each end-to-end run's directory and its experiment
+END_TO_END = {
+    "exp1_e2e": "exp1",
+    "exp2_e2e": "exp2",
+    "exp3_e2e": "exp3",
+    "exp4_e2e": "exp4",
+    "ablations_e2e": "ablations",
+    "exp2_budget": "exp2",
+}
 
 
 def runs(name: str) -> dict:
@@ -51,8 +59,8 @@ for name in ("exp1", "exp2", "exp3", "exp4"):
             by_method.setdefault(row["method"], []).append(row.get("wall_s") or 0.0)
     print_groups(name, {m: by_method[m] for m in GOAL_CONDITIONED if m in by_method})
 
-for name in END_TO_END:
-    exp = EXPERIMENTS[name.removesuffix("_e2e")]
+for name, experiment in END_TO_END.items():
+    exp = EXPERIMENTS[experiment]
     column_of = {exp.cell_name(c, t): c.key for c in exp.columns for t in exp.targets}
     by_column: dict[str, list[float]] = {}
     for cell, row in runs(name).items():
