@@ -18,7 +18,8 @@ def cells(directory: str) -> dict:
     for path in sorted(Path(directory).rglob("results.json")):
         for name, row in json.loads(path.read_text())["runs"].items():
             if "reused_from" not in row:
-                rows[f"{path.parent.relative_to(directory)}/{name}"] = row
+                where = path.parent.relative_to(directory)
+                rows[name if where == Path(".") else f"{where}/{name}"] = row
     return rows
 
 
