@@ -18,19 +18,23 @@ if [ -e "$root" ]; then
     exit 2
 fi
 if [ -e "$out" ]; then
-    echo "OUT $out exists; pass a new directory or resume its phases by hand (docs/results.md)" >&2
+    echo "OUT $out exists; pass a new directory (this script writes the results there)" >&2
     exit 2
 fi
 assets=$(python -c "import dynaguide, pathlib; print(pathlib.Path(dynaguide.__file__).parent / 'assets' / 'playtable')")
 phases="$root/phases.txt"
 start_all=$(date +%s)
 
-phase() {  # phase NAME COMMAND...: run it and append its wall time to phases.txt
+record() {  # record NAME STARTED: append NAME's start, end (now) and seconds to phases.txt
+    echo "$1 $(date -u -d "@$2" +%FT%TZ) $(date -u +%FT%TZ) $(($(date +%s) - $2)) s" >> "$phases"
+}
+
+phase() {  # phase NAME COMMAND...: run it and record its wall time
     local name=$1 started
     shift
     started=$(date +%s)
     "$@"
-    echo "$name $(date -u -d "@$started" +%FT%TZ) $(date -u +%FT%TZ) $(($(date +%s) - started)) s" >> "$phases"
+    record "$name" "$started"
 }
 
 train_two() {  # the four variants in two training processes, as docs/results.md measured them
@@ -47,5 +51,5 @@ phase collect_features dynaguide playtable-train --root "$root" --threads 1 --st
 phase train_variants train_two
 phase cells dynaguide experiment ablations --root "$root" --out "$out" --workers 2 --compact --threads 1 \
     --rollouts 50 --num-envs 50
-echo "total $(date -u -d "@$start_all" +%FT%TZ) $(date -u +%FT%TZ) $(($(date +%s) - start_all)) s" >> "$phases"
+record total "$start_all"
 cp "$phases" "$out/phases.txt"

@@ -4,8 +4,9 @@
 
 Rows reused from another results file are skipped (they were computed once, elsewhere). The rows were
 measured under whatever else ran on the cores at the time, so a sum is that experiment's serial cost
-as it happened, not an idle-machine figure. The ``*_e2e`` directories (and ``exp2_budget`` and ``ablations_scratch``, on a faster host) were run end to end in two workers on an
-idle machine (``ablations_e2e`` in part in one worker beside a training job; its ``wall_time.json`` records each
+as it happened, not an idle-machine figure. The ``*_e2e`` directories (and ``exp2_budget`` and
+``ablations_scratch``, on a faster host) were run end to end in two workers on an idle machine
+(``ablations_e2e`` in part in one worker beside a training job; its ``wall_time.json`` records each
 invocation's workers): their sum beside their ``wall_time.json`` shows what the workers saved.
 
 Then, for the goal-conditioned baselines (whose networks are not shipped), the evaluation cells of each
