@@ -51,18 +51,21 @@ def test_an_experiment_steered_by_another_dynamics_model_changes_only_the_column
         assert recorded.get("dynamics") == ("dynamics_narrow" if uses else None)  # rows cannot be mistaken
 
 
-def test_exp5_only_options_are_refused_elsewhere_before_any_work(tmp_path):
+def test_exp5_only_options_are_refused_elsewhere_before_any_work(tmp_path, capsys):
     from dynaguide.cli import main
 
     out = tmp_path / "out"
-    for extra in (
-        ["--policy-steps", "100"],  # a budget, but no --policy-seeds to train with it
-        ["--policy-down-dims", "8", "16"],
-        ["--levels", "1"],
-        ["--levels", "1", "--policy-seeds", "1"],
-        ["--validated-from", str(tmp_path)],  # a main validation's knobs, but no policies to steer with them
+    for extra, named in (
+        (["--policy-steps", "100"], "--policy-seeds too"),  # a budget, but no --policy-seeds to train with it
+        (["--policy-down-dims", "8", "16"], "--policy-seeds too"),
+        (["--levels", "1"], "--levels applies to exp5 only"),
+        (["--levels", "1", "--policy-seeds", "1"], "--levels applies to exp5 only"),
+        (["--validated-from", str(tmp_path)], "--validated-from applies"),  # knobs, but no policies to steer
+        (["--validate-per-policy"], "--validate-per-policy applies"),  # nor policies to choose them with
+        (["--validate-per-policy", "--validated-from", str(tmp_path), "--policy-seeds", "0"], "pass one of them"),
     ):
         assert main(["experiment", "exp1", "--root", str(tmp_path / "none"), "--out", str(out), *extra]) != 0
+        assert named in capsys.readouterr().err
     assert not out.exists()  # refused before the out dir or the stack is touched
 
 

@@ -1040,6 +1040,57 @@ def test_a_tuned_column_over_policy_seeds_steers_with_the_knob_the_main_experime
         run(other)
 
 
+def test_a_tuned_column_over_policy_seeds_can_be_validated_again_with_each_policy(tiny_root, tmp_path):
+    """``--validate-per-policy``: each seed's grid rolled out with its own policy on the validation resets
+    (in workers), each seed choosing from its own rows and steering its cells with that choice; never mixed
+    with the main experiment's knobs in one out."""
+    from dynaguide.experiments.playtable import paper, policy_seeds
+    from dynaguide.experiments.playtable.runs import VALIDATION_SEEDS
+
+    target = paper.Target("drawer_open", ("drawer_open",), reset_target="drawer_open")
+    exp = paper.Experiment("tiny-each", "tiny", [target], [paper.BASE, paper.ITPS], [target], {"itps": (3.0, 7.0)})
+    settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1}
+    models = P.PlayTableModels.load(tiny_root)
+    out = tmp_path / "each"
+    run = lambda workers, **kw: policy_seeds.run_over_policies(
+        exp, models, out, settings, (0, 1), policy_steps=3, policy_down_dims=(8, 16), rollouts=2, num_envs=2,
+        progress=False, columns=["itps"], workers=workers, per_policy=True, validation_rollouts=2, **kw,
+    )  # fmt: skip
+    run(2)
+    rows = {k: json.loads((policy_seeds.seed_dir(out, k) / "validation" / "results.json").read_text())["runs"]
+            for k in (0, 1)}  # fmt: skip
+    for k in (0, 1):  # each seed's grid, with its own policy, on the validation resets
+        assert set(rows[k]) == {"itps-drawer_open-s3", "itps-drawer_open-s7"}
+        assert {r["provenance"]["models"]["policy"] for r in rows[k].values()} == {
+            next(iter(json.loads((policy_seeds.seed_dir(out, k) / "results.json").read_text())["runs"].values()))[
+                "provenance"
+            ]["models"]["policy"]
+        }
+        assert all(r["provenance"]["seeds"][0] == VALIDATION_SEEDS for r in rows[k].values())
+    assert (
+        rows[0]["itps-drawer_open-s3"]["provenance"]["models"]["policy"]
+        != (rows[1]["itps-drawer_open-s3"]["provenance"]["models"]["policy"])
+    )
+    # seed 1's rows made to favour 7: it chooses 7 from its own rows, seed 0 keeps the tie-break's 3
+    results = policy_seeds.seed_dir(out, 1) / "validation" / "results.json"
+    record = json.loads(results.read_text())
+    row = record["runs"]["itps-drawer_open-s7"]
+    row["distribution"] = {label: float(label == "drawer_open") for label in {*row["distribution"], "drawer_open"}}
+    row["stderr"] = {label: 0.0 for label in row["distribution"]}
+    results.write_text(json.dumps(record))
+    (results.parent / "settings.json").unlink()
+    (policy_seeds.seed_dir(out, 1) / "results.json").unlink()
+    run(1)
+    assert policy_seeds.choices_per_policy(out) == {0: {"itps": 3.0}, 1: {"itps": 7.0}}
+    for k, scale in ((0, 3.0), (1, 7.0)):
+        row = json.loads((policy_seeds.seed_dir(out, k) / "results.json").read_text())["runs"]["itps-drawer_open"]
+        assert row["provenance"]["settings"]["scale"] == scale
+    report = (out / "results.md").read_text()
+    assert "each policy's own validation" in report and 'seed 1: {"itps": 7.0}' in report
+    with pytest.raises(ValueError, match="validate-per-policy"):  # a resume keeps the out's way of choosing
+        policy_seeds.run_over_policies(exp, models, out, settings, (0,), policy_steps=3, columns=["base"])
+
+
 def test_distill_records_steered_rollouts_and_fine_tunes_on_the_stacks_features(tiny_root, tmp_path):
     from dynaguide.envs.playtable.vec_env import PlayTableVecEnv
     from dynaguide.experiments.playtable.distill import RECORD_SEEDS, distill_runs, recorded_features

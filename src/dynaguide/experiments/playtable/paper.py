@@ -336,6 +336,19 @@ def _ratio(scores: dict[str, float], columns: list[Column]) -> str:
     return f"{scores['dynaguide'] / best:.2f}×" if best > 0 else "∞"
 
 
+def grid_runs(exp: Experiment, column: Column, settings: dict) -> tuple[list[Target], dict[float, list[PlayTableRun]]]:
+    """A tuned column's validation cells: the validation targets it applies to, and per value of its grid
+    the runs on those targets."""
+    targets = [t for t in exp.validation_targets if column.applies_to(t)]
+    if not targets:
+        raise ValueError(
+            f"{exp.name}: the tuned column {column.key!r} applies to none of the validation targets "
+            f"{[t.name for t in exp.validation_targets]}; give the experiment a validation target it applies to."
+        )
+    grid = exp.grids[column.key]
+    return targets, {v: [exp.run(column, t, {**settings, column.key: v}, "validation") for t in targets] for v in grid}
+
+
 def validate(
     exp: Experiment,
     models,
@@ -362,13 +375,7 @@ def validate(
         if not column.tuned:
             continue
         grid = exp.grids[column.key]
-        targets = [t for t in exp.validation_targets if column.applies_to(t)]
-        if not targets:
-            raise ValueError(
-                f"{exp.name}: the tuned column {column.key!r} applies to none of the validation targets "
-                f"{[t.name for t in exp.validation_targets]}; give the experiment a validation target it applies to."
-            )
-        runs = {v: [exp.run(column, t, {**settings, column.key: v}, "validation") for t in targets] for v in grid}
+        targets, runs = grid_runs(exp, column, settings)
         evaluate(
             models,
             [r for rs in runs.values() for r in rs],
@@ -661,6 +668,13 @@ def cmd_experiment(args) -> int:
     over_policies = args.policy_seeds and args.name != "exp5"  # never into the main policy's results
     if args.validated_from and not over_policies:
         raise ValueError("--validated-from applies to exp1-exp4 with --policy-seeds; pass --policy-seeds too.")
+    if args.validate_per_policy and not over_policies:
+        raise ValueError("--validate-per-policy applies to exp1-exp4 with --policy-seeds; pass --policy-seeds too.")
+    if args.validate_per_policy and args.validated_from:
+        raise ValueError(
+            "--validate-per-policy chooses the tuned knobs on each policy's own validation, --validated-from takes "
+            "the main experiment's: pass one of them."
+        )
     set_threads(args.threads)
     out = Path(args.out or f"results/playtable/{args.name}" + ("_policies" if over_policies else ""))
     check_out_dir(out, resume=args.resume, overwrite=args.overwrite)
@@ -713,6 +727,8 @@ def cmd_experiment(args) -> int:
             workers=args.workers,
             reuse=[Path(p) for p in args.reuse],
             validated_from=Path(args.validated_from) if args.validated_from else None,
+            per_policy=args.validate_per_policy,
+            validation_rollouts=args.validation_rollouts,
         )
         print((out / "results.md").read_text())
         return 0
@@ -819,6 +835,12 @@ def add_commands(subparsers) -> None:
         default=None,
         help="with --policy-seeds: the main experiment's results directory (e.g. results/playtable/exp3); its "
         "tuned columns then steer with the knob it chose on validation with the main policy",
+    )
+    p.add_argument(
+        "--validate-per-policy",
+        action="store_true",
+        help="with --policy-seeds: choose each tuned column's knob again with every seed's own base policy, on "
+        "the experiment's validation targets and resets (<out>/policy-seed<k>/validation/)",
     )
     p.add_argument(
         "--workers",

@@ -16,11 +16,15 @@ Each policy's cells go to ``<out>/policy-seed<k>/`` (``results.json``, the exper
 policies and each policy's value; ``<out>/plot.png`` shows the same as bars. Columns whose knob is
 chosen on validation (``Column.tuned``, ``Column.scale_of``) are refused unless ``--validated-from`` names
 the main experiment's results: then they steer with the knob that experiment chose with the main policy
-(``<dir>/validation/settings.json``), taken as given the way DynaGuide's s is, and not chosen again.
+(``<dir>/validation/settings.json``), taken as given the way DynaGuide's s is, and not chosen again —
+or, with ``per_policy`` (``--validate-per-policy``), the knob is chosen again with each seed's own policy,
+on the experiment's validation targets and resets (``<out>/policy-seed<k>/validation/``), and that
+policy's cells steer with its own choice.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -38,8 +42,8 @@ from .exp5 import (
     record_training,
     train_level,
 )
-from .paper import Column, Experiment, invalid_rollouts, select, success, write_report
-from .runs import EVALUATION_SEEDS
+from .paper import Column, Experiment, grid_runs, invalid_rollouts, select, success, validate, write_report
+from .runs import EVALUATION_SEEDS, VALIDATION_SEEDS
 
 ALL_DATA = 100.0  # Exp 5's level with switch_on at its full share: the main collection's schedule
 
@@ -107,31 +111,46 @@ def run_over_policies(
     workers: int = 1,
     reuse: list[Path] = (),
     validated_from: Path | None = None,
+    per_policy: bool = False,
+    validation_rollouts: int = 40,
 ) -> Path:
     """Train (resumable) a base policy per seed, evaluate the chosen cells with each, report the spread.
 
     Resumable at every cell. ``workers`` > 1: the trainings, then every (policy, cell), in that many
     one-thread processes. ``reuse``: results files whose rows serve a cell when their provenance (its
-    policy's weights included) equals the cell's, e.g. Exp 5's level-100 rows for switch_on. Each call's
-    wall time, by phase, is appended to ``out/wall_time.json``."""
+    policy's weights included) equals the cell's, e.g. Exp 5's level-100 rows for switch_on. ``per_policy``:
+    the tuned columns' knobs chosen per seed (``validate_each``, ``validation_rollouts`` a cell) instead of
+    taken from ``validated_from``. Each call's wall time, by phase, is appended to ``out/wall_time.json``."""
     from ...eval import ResultsFile
     from .runs import evaluate
     from .wall_time import recorded
 
     out = Path(out)
     earlier = read_chosen(out)  # a resume steers with the knobs the out was started with
+    if per_policy and (validated_from or earlier is not None):
+        raise ValueError(
+            f"{out}: its tuned knobs are "
+            + ("the main experiment's" if earlier is not None else "taken from --validated-from")
+            + "; choose them per policy (--validate-per-policy) into another --out."
+        )
+    if not per_policy and choices_per_policy(out):
+        raise ValueError(
+            f"{out} chose its knobs on each policy's own validation; resume it with --validate-per-policy."
+        )
     chosen = main_choices(exp, validated_from, models) if validated_from else earlier or {}
     if earlier is not None and chosen != earlier:
         raise ValueError(
             f"{out} steered with the knobs {earlier}; --validated-from gives {chosen}. Pass another --out."
         )
     todo, cells = select(exp, columns, targets)
-    refused = [c.key for c in todo if c not in spread_columns(exp, chosen)]
+    known = {c.key: None for c in exp.columns if c.tuned} if per_policy else chosen
+    refused = [c.key for c in todo if c not in spread_columns(exp, known)]
     if refused:
         raise ValueError(
             f"--policy-seeds: the columns {refused} of {exp.name} either choose a knob on validation (pass "
-            "--validated-from with the main experiment's results to take the knob it chose) or do not sample "
-            f"the base policy; pass --columns from {[c.key for c in spread_columns(exp, chosen)]}."
+            "--validated-from with the main experiment's results to take the knob it chose, or "
+            "--validate-per-policy to choose it with each policy) or do not sample the base policy; pass "
+            f"--columns from {[c.key for c in spread_columns(exp, known)]}."
         )
     if not seeds or min(seeds) < 0:
         raise ValueError(f"policy seeds must be seeds >= 0, got {seeds!r}.")
@@ -145,37 +164,85 @@ def run_over_policies(
 
         atomic_write_json(out / CHOSEN, {"from": str(validated_from), "settings": chosen})
     settings = {**settings, **chosen}
-    runs = exp.runs(todo, cells, settings)
+    steered = {k: seed_settings(out, k, settings) for k in seeds}  # each seed's knobs (per policy: once chosen)
     job = dict(
         n_rollouts=rollouts, seed_base=EVALUATION_SEEDS, num_envs=num_envs, video_runs=set(), command=command,
         compact=compact, reuse=list(reuse),
     )  # fmt: skip
-    count = lambda: sum(len(ResultsFile(seed_dir(out, k) / "results.json").rows) for k in seeds)
+    files = lambda k: (seed_dir(out, k) / "results.json", seed_dir(out, k) / "validation" / "results.json")
+    count = lambda: sum(len(ResultsFile(f).rows) for k in seeds for f in files(k))
     try:
         with recorded(out, command, count, workers=workers, compact=compact) as phase:
             with phase("policies"):
                 roots = train_policies(models, out, seeds, policy_steps, policy_down_dims, command, workers, progress)
+            if per_policy and any(c.tuned for c in todo):
+                with phase("validation"):
+                    tuned = dataclasses.replace(exp, columns=[c for c in todo if c.tuned])
+                    job_v = {**job, "n_rollouts": validation_rollouts, "reuse": []}
+                    steered = validate_each(tuned, models, roots, out, settings, command, workers, progress, job_v)
+            runs = {k: exp.runs(todo, cells, steered[k]) for k in seeds}
             with phase("evaluation"):
                 if workers > 1:
-                    from .workers import run_in_workers
-
-                    tasks = [
-                        (_cell_worker, [r], (roots[k], r, {**job, "out_dir": seed_dir(out, k)}))
-                        for k in seeds
-                        for r in runs
-                    ]
-                    run_in_workers(models, tasks, workers, progress)
+                    cells_in_workers(models, roots, runs, out, job, workers, progress)
                 for k in seeds:  # here: what no worker did (everything, with one worker) and each table
-                    evaluate(level_models(models, roots[k]), runs, seed_dir(out, k), progress=progress, **job)
+                    evaluate(level_models(models, roots[k]), runs[k], seed_dir(out, k), progress=progress, **job)
     finally:  # the cells finished so far are reported even when a call fails or is interrupted
         for k in seeds:
             if (seed_dir(out, k) / "results.json").exists():
-                write_report(exp, seed_dir(out, k), settings)
+                write_report(exp, seed_dir(out, k), seed_settings(out, k, settings))
         write_spread(exp, out, settings, policy_steps, policy_down_dims)
     return out / "results.md"
 
 
 CHOSEN = "validated_from.json"  # in out: the main experiment's chosen knobs its tuned columns steer with
+
+
+def validate_each(
+    exp: Experiment,
+    models,
+    roots: dict[int, Path],
+    out: Path,
+    settings: dict,
+    command: str,
+    workers: int,
+    progress: bool,
+    job: dict,
+) -> dict[int, dict]:
+    """Each seed's knobs for ``exp``'s tuned columns chosen as the main experiment chooses them
+    (``paper.validate``: grid, validation targets, validation resets) but with that seed's base policy,
+    into ``<out>/policy-seed<k>/validation/``; returns each seed's settings. ``job``: ``n_rollouts`` a
+    cell, and the evaluation's other arguments."""
+    rollouts, num_envs = job["n_rollouts"], min(job["num_envs"], job["n_rollouts"])
+    if workers > 1:  # every seed's grid in the workers; validate() below then finds each row and chooses
+        job = {**job, "seed_base": VALIDATION_SEEDS, "num_envs": num_envs}
+        grid = [r for c in exp.columns for rs in grid_runs(exp, c, settings)[1].values() for r in rs]
+        cells_in_workers(models, roots, {k: grid for k in roots}, out, job, workers, progress, "validation")
+    return {
+        k: validate(
+            exp,
+            level_models(models, root),
+            seed_dir(out, k),
+            settings,
+            rollouts,
+            num_envs,
+            command,
+            progress,
+            compact=job["compact"],
+        )
+        for k, root in roots.items()
+    }
+
+
+def choices_per_policy(out: Path) -> dict[int, dict[str, float]]:
+    """The knobs each seed's own validation under ``out`` chose (seeds validated per policy only)."""
+    found = {k: seed_dir(out, k) / "validation" / "settings.json" for k in seeds_found(out)}
+    found = {k: json.loads(p.read_text()) for k, p in found.items() if p.is_file()}
+    return {k: {key: r["settings"][key] for key in r["grids"]} for k, r in found.items()}
+
+
+def seed_settings(out: Path, seed: int, settings: dict) -> dict:
+    """The settings the cells of ``seed`` steer with: ``settings`` with its own validation's choices, if any."""
+    return {**settings, **choices_per_policy(out).get(seed, {})}
 
 
 def read_chosen(out: Path) -> dict | None:
@@ -215,6 +282,19 @@ def _train_worker(models, out: Path, seed: int, policy_steps: int, down_dims, co
         _train(models, out, seed, policy_steps, down_dims, command, progress=True)
 
 
+def cells_in_workers(
+    models, roots: dict[int, Path], runs: dict[int, list], out: Path, job: dict, workers: int, progress: bool, sub=""
+) -> None:
+    """Each seed's ``runs`` in one-thread worker processes, with that seed's base policy, their rows into
+    ``<out>/policy-seed<k>/<sub>``."""
+    from .workers import run_in_workers
+
+    tasks = [
+        (_cell_worker, [r], (roots[k], r, {**job, "out_dir": seed_dir(out, k) / sub})) for k in roots for r in runs[k]
+    ]
+    run_in_workers(models, tasks, workers, progress)
+
+
 def _cell_worker(models, policy_root: Path, run, job: dict) -> None:
     """One cell with the base policy of ``policy_root`` in a worker process (no table: the parent writes it)."""
     from .runs import evaluate_in_worker
@@ -235,8 +315,9 @@ def write_spread(exp: Experiment, out: Path, settings: dict, policy_steps: int, 
     rows = {k: ResultsFile(seed_dir(out, k) / "results.json").rows for k in found}
     value = lambda k, c, t: success(r, t) if (r := rows[k].get(exp.cell_name(c, t))) else None
     done = lambda c, t: [v for k in found if (v := value(k, c, t)) is not None]
-    chosen = read_chosen(out) or {}
-    columns = [c for c in spread_columns(exp, chosen) if any(done(c, t) for t in exp.targets)]
+    chosen, each_policy = read_chosen(out) or {}, choices_per_policy(out)
+    known = {key: None for knobs in each_policy.values() for key in knobs} | chosen
+    columns = [c for c in spread_columns(exp, known) if any(done(c, t) for t in exp.targets)]
     targets = [t for t in exp.targets if any(done(c, t) for c in columns)]
     each = lambda vs: ", ".join("–" if v is None else f"{v:.2f}" for v in vs)
     cell = lambda vs, shown: f"{mean_sd(vs)[0]:.2f} ± {mean_sd(vs)[1]:.2f} [{each(shown)}]"
@@ -285,6 +366,13 @@ def write_spread(exp: Experiment, out: Path, settings: dict, policy_steps: int, 
             f" Knobs chosen on validation with the main base policy, taken as given: {json.dumps(chosen)}."
             if chosen
             else ""
+        )
+        + (
+            " Knobs chosen on each policy's own validation resets (policy-seed<k>/validation/): "
+            + "; ".join(f"seed {k}: {json.dumps(v)}" for k, v in sorted(each_policy.items()))
+            + "."
+            if each_policy
+            else ""
         ),
     ]
     cost = []
@@ -302,4 +390,4 @@ def write_spread(exp: Experiment, out: Path, settings: dict, policy_steps: int, 
         grouped_bars([t.name for t in targets], [c.label for c in columns], bars, out / "plot.png", title)
 
 
-__all__ = ["run_over_policies", "seed_dir", "write_spread"]
+__all__ = ["run_over_policies", "seed_dir", "validate_each", "write_spread"]
