@@ -4,8 +4,8 @@
 
 Rows reused from another results file are skipped (they were computed once, elsewhere). The rows were
 measured under whatever else ran on the cores at the time, so a sum is that experiment's serial cost
-as it happened, not an idle-machine figure. The ``*_e2e`` directories (and ``exp2_budget`` and
-``ablations_scratch``, on a faster host) were run end to end in two workers on an idle machine
+as it happened, not an idle-machine figure. The ``*_e2e`` directories (and ``exp2_budget``,
+``ablations_scratch`` and ``exp5_budget``, on a faster host) were run end to end in two workers on an idle machine
 (``ablations_e2e`` in part in one worker beside a training job; its ``wall_time.json`` records each
 invocation's workers): their sum beside their ``wall_time.json`` shows what the workers saved.
 
@@ -42,7 +42,7 @@ def print_groups(name: str, groups: dict[str, list[float]]) -> None:
         print(f"{name} {group}: {len(walls)} cells, {sum(walls) / 60:.1f} min of cell wall time summed")
 
 
-for name in ("exp1", "exp2", "exp3", "exp4", "ablations", "exp5_2h", *END_TO_END):
+for name in ("exp1", "exp2", "exp3", "exp4", "ablations", "exp5_2h", "exp5_budget", *END_TO_END):
     total, cells, compacted = 0.0, 0, 0
     for path in sorted((RESULTS / name).rglob("results.json")):
         for row in json.loads(path.read_text())["runs"].values():
