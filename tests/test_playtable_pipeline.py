@@ -1089,6 +1089,21 @@ def test_a_tuned_column_over_policy_seeds_can_be_validated_again_with_each_polic
     assert "each policy's own validation" in report and 'seed 1: {"itps": 7.0}' in report
     with pytest.raises(ValueError, match="validate-per-policy"):  # a resume keeps the out's way of choosing
         policy_seeds.run_over_policies(exp, models, out, settings, (0,), policy_steps=3, columns=["base"])
+    # a wider grid into another out: the earlier out's validation rows serve the cells they match (seed 1's
+    # favoured 7 included, so it is taken, not rolled out again); only the new value is rolled out
+    wide = dataclasses.replace(exp, grids={"itps": (1.0, 3.0, 7.0)})
+    earlier = [policy_seeds.seed_dir(out, k) / "validation" / "results.json" for k in (0, 1)]
+    out = tmp_path / "wide"
+    policy_seeds.run_over_policies(
+        wide, models, out, settings, (0, 1), policy_steps=3, policy_down_dims=(8, 16), rollouts=2, num_envs=2,
+        progress=False, columns=["itps"], workers=1, per_policy=True, validation_rollouts=2, reuse=earlier,
+    )  # fmt: skip
+    for k in (0, 1):
+        grid = json.loads((policy_seeds.seed_dir(out, k) / "validation" / "results.json").read_text())["runs"]
+        assert {name: "reused_from" in row for name, row in grid.items()} == {
+            "itps-drawer_open-s1": False, "itps-drawer_open-s3": True, "itps-drawer_open-s7": True,
+        }  # fmt: skip
+    assert policy_seeds.choices_per_policy(out)[1] == {"itps": 7.0}
 
 
 def test_distill_records_steered_rollouts_and_fine_tunes_on_the_stacks_features(tiny_root, tmp_path):

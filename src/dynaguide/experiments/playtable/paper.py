@@ -266,7 +266,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         [Target(b, (b,), reset_target=b, goal_kind="underspecified") for b in ARTICULATED],
         [BASE, DYNAGUIDE_TUNED, RANK, GC, GC_HER],
         [Target(b, (b,), reset_target=b, goal_kind="underspecified") for b in ("drawer_open", "button_on")],
-        grids={"dynaguide": (16.0, 32.0, 64.0, 128.0)},
+        grids={"dynaguide": (4.0, 8.0, 16.0, 32.0, 64.0, 128.0)},  # widened below 16: the smaller policies chose 16
         paper=_exp3_paper,
         videos=("dynaguide-switch_on", "gc-switch_on"),
     ),

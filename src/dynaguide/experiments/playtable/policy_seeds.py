@@ -178,7 +178,7 @@ def run_over_policies(
             if per_policy and any(c.tuned for c in todo):
                 with phase("validation"):
                     tuned = dataclasses.replace(exp, columns=[c for c in todo if c.tuned])
-                    job_v = {**job, "n_rollouts": validation_rollouts, "reuse": []}
+                    job_v = {**job, "n_rollouts": validation_rollouts}  # reused rows match their resets too
                     steered = validate_each(tuned, models, roots, out, settings, command, workers, progress, job_v)
             runs = {k: exp.runs(todo, cells, steered[k]) for k in seeds}
             with phase("evaluation"):
@@ -211,7 +211,8 @@ def validate_each(
     """Each seed's knobs for ``exp``'s tuned columns chosen as the main experiment chooses them
     (``paper.validate``: grid, validation targets, validation resets) but with that seed's base policy,
     into ``<out>/policy-seed<k>/validation/``; returns each seed's settings. ``job``: ``n_rollouts`` a
-    cell, and the evaluation's other arguments."""
+    cell, and the evaluation's other arguments; its ``reuse`` files serve a grid cell whose provenance (the
+    seed's policy, the validation resets) a row there has, e.g. an earlier out's validation on a narrower grid."""
     rollouts, num_envs = job["n_rollouts"], min(job["num_envs"], job["n_rollouts"])
     if workers > 1:  # every seed's grid in the workers; validate() below then finds each row and chooses
         job = {**job, "seed_base": VALIDATION_SEEDS, "num_envs": num_envs}
@@ -227,6 +228,7 @@ def validate_each(
             num_envs,
             command,
             progress,
+            reuse=job["reuse"],
             compact=job["compact"],
         )
         for k, root in roots.items()
