@@ -13,7 +13,7 @@ TORCH = ("torch", "torchvision", "diffusers", "transformers", "accelerate")
 
 LAYERS = [  # bottom first
     {"atomic", "argtypes", "outdir", "envs", "data", "eval"},  # no torch
-    {"artifact", "train_state", "training", "threads", "torchvision_compat", "guidance"},
+    {"artifact", "train_state", "training", "threads", "host", "torchvision_compat", "guidance"},
     {"encoders"},
     {"dynamics", "policy"},
     {"adapters", "datasets", "baselines", "bench", "models"},

@@ -71,6 +71,7 @@ def test_exp5_only_options_are_refused_elsewhere_before_any_work(tmp_path, capsy
 
 def test_a_training_record_keeps_each_stage_once_with_its_latest_time(tmp_path):
     from dynaguide.experiments.playtable.exp5 import record_training
+    from dynaguide.host import host
 
     seconds = lambda: json.loads((tmp_path / "training.json").read_text())["seconds"]
     record_training(tmp_path, {"collect": 5.0, "features": 3.0}, 3, (8, 16), "first")
@@ -80,6 +81,8 @@ def test_a_training_record_keeps_each_stage_once_with_its_latest_time(tmp_path):
     assert seconds() == {"collect": 5.0, "features": 3.0, "policy": 60.0}
     record_training(tmp_path, {"policy": 10.0}, 3, (8, 16), "root rebuilt")  # trained again from scratch
     assert seconds() == {"collect": 5.0, "features": 3.0, "policy": 10.0}  # not the 70 s of two trainings
+    # the host that trained it: its weights depend on the CPU (another one can give another fingerprint)
+    assert json.loads((tmp_path / "training.json").read_text())["host"] == host()
 
 
 def test_a_sampling_mode_variant_steers_at_the_scale_validated_for_its_column():

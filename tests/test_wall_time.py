@@ -3,6 +3,7 @@ import json
 import pytest
 
 from dynaguide.experiments.playtable import wall_time
+from dynaguide.host import host
 
 
 def test_each_invocation_is_appended_with_its_phases_and_cells_and_an_interrupt_is_kept(tmp_path):
@@ -20,6 +21,8 @@ def test_each_invocation_is_appended_with_its_phases_and_cells_and_an_interrupt_
     assert (first["command"], first["workers"], first["cells_written"], first["interrupted"]) == ("first", 2, 5, False)
     assert set(first["seconds"]) == {"validation", "evaluation"}
     assert (second["cells_written"], second["interrupted"]) == (1, True)
+    # each names its host: the CPU and the instructions torch runs on change wall times and trained weights
+    assert first["host"] == host() and first["host"]["cpu"] and first["host"]["torch_cpu_capability"]
     line = wall_time.total_line(tmp_path)
     assert "over 2 invocations" in line and "6 cells written" in line and "validation" in line
 

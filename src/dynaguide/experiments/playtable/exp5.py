@@ -277,13 +277,14 @@ def record_training(level_out: Path, seconds: dict[str, float], policy_steps: in
     finished call records), so it was run again from scratch (its root rebuilt), not resumed. A stage killed
     and resumed counts only its resumed part."""
     from ...atomic import atomic_write_bytes
+    from ...host import host  # the weights trained depend on it (dynaguide.host)
 
     level_out.mkdir(parents=True, exist_ok=True)
     record = level_out / "training.json"
     earlier = json.loads(record.read_text())["seconds"] if record.exists() else {}
     if seconds or not record.exists():
         merged = {**earlier, **seconds}
-        entry = {**budget_record(policy_steps, down_dims), "seconds": merged, "command": command}
+        entry = {**budget_record(policy_steps, down_dims), "seconds": merged, "command": command, "host": host()}
         atomic_write_bytes(record, (json.dumps(entry, indent=1) + "\n").encode())
 
 

@@ -1,9 +1,9 @@
 """The wall time of an experiment's commands, kept beside its results in ``<out>/wall_time.json``.
 
 An experiment is often run in several invocations (a resume after an interrupt, ``--columns`` one at a
-time). Each invocation appends one entry: its command, when it started and ended, the seconds of each
-phase, how many cells it wrote (rolled out, or reused from another results file), and whether it was
-interrupted. What an experiment cost on this
+time). Each invocation appends one entry: its command, its host (``dynaguide.host``), when it started and
+ended, the seconds of each phase, how many cells it wrote (rolled out, or reused from another results file),
+and whether it was interrupted. What an experiment cost on this
 machine is then read off its directory (``total_line``), not reconstructed from logs.
 """
 
@@ -29,8 +29,9 @@ def recorded(out: Path, command: str, count_cells: Callable[[], int], **facts) -
     phase. ``count_cells()``: the cells finished under ``out``, counted before and after. The entry is
     appended on every exit, an interrupt included (then ``"interrupted": true``)."""
     from ...atomic import atomic_write_json
+    from ...host import host
 
-    entry = {"command": command, "started": _now(), **facts, "seconds": {}}
+    entry = {"command": command, "started": _now(), "host": host(), **facts, "seconds": {}}
     t0, cells_before = time.time(), count_cells()
 
     @contextlib.contextmanager
