@@ -286,7 +286,7 @@ EXPERIMENTS: dict[str, Experiment] = {
         grids={
             "dynaguide": (16.0, 32.0, 64.0, 128.0),
             "cfg": (1.0, 2.0, 4.0),
-            "dynaguide-to-change": (16.0, 32.0, 64.0, 128.0),
+            "dynaguide-to-change": (4.0, 8.0, 16.0, 32.0, 64.0, 128.0, 256.0),  # widened: policies chose 16 and 128
         },
         paper={
             ("button-or-switch", "dynaguide"): "≈0.80",
