@@ -51,7 +51,8 @@ def main(first: str, second: str) -> None:
     sums = {}
     for where in trained:
         sa, sb = (json.loads((Path(d) / where / "training.json").read_text())["seconds"] for d in (first, second))
-        weights = "yes" if policies(a, where) == policies(b, where) and len(policies(a, where)) == 1 else "no"
+        pa, pb = policies(a, where), policies(b, where)
+        weights = "yes" if pa == pb and len(pa) == 1 else "no"
         for stage in (s for s in sa if s in sb):
             print(f"{where}/{stage} | {sa[stage]:.0f} | {sb[stage]:.0f} | {sa[stage] / sb[stage]:.2f} | {weights}")
             sums.setdefault(stage, [0.0, 0.0])

@@ -374,7 +374,6 @@ def validate(
     for column in exp.columns:
         if not column.tuned:
             continue
-        grid = exp.grids[column.key]
         targets, runs = grid_runs(exp, column, settings)
         evaluate(
             models,
@@ -392,7 +391,7 @@ def validate(
         )
         rows = ResultsFile(out / "validation" / "results.json").rows
         mean = {v: sum(success(rows[r.name], t) for r, t in zip(rs, targets)) / len(rs) for v, rs in runs.items()}
-        chosen[column.key] = max(grid, key=lambda v: (mean[v], -v))
+        chosen[column.key] = max(runs, key=lambda v: (mean[v], -v))  # runs: keyed by the grid's values
         report[column.key] = {"chosen": chosen[column.key], "mean_success": {f"{v:g}": m for v, m in mean.items()}}
     atomic_write_json(
         path,
