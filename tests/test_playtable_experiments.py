@@ -97,6 +97,9 @@ def test_a_sampling_mode_variant_steers_at_the_scale_validated_for_its_column():
     exp1 = paper.EXPERIMENTS["exp1"]  # the repeat of its own s: what its validation chose, not DynaGuide's
     tuned = exp1.run(paper.REPEAT_TUNED, exp1.targets[0], {**settings, paper.REPEAT_TUNED.key: 8.0})
     assert (tuned.scale, tuned.mode) == (8.0, "repeat") and paper.REPEAT_TUNED.key in exp1.grids
+    own = exp.run(paper.REPEAT_SCENE_TUNED, target, {**settings, paper.REPEAT_SCENE_TUNED.key: 64.0})
+    assert (own.scale, own.mode, own.goal_kind) == (64.0, "repeat", "scene")  # Exp 2's repeat of its own s
+    assert exp.grids[paper.REPEAT_SCENE_TUNED.key] == exp.grids[paper.DYNAGUIDE_SCENE.key]
 
 
 def test_the_change_only_columns_have_no_cell_on_avoid_only_targets():

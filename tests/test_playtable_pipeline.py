@@ -256,6 +256,11 @@ def test_eval_and_diagnose_commands_end_to_end(tiny_root, tmp_path):
     assert set(rows) == {"base-drawer_open", "dynaguide-drawer_open"}
     assert rows["base-drawer_open"]["config"]["reset_target"] == "drawer_open"
     assert (out / "distribution.png").exists() and (out / "videos" / "base-drawer_open.gif").exists()
+    # a second call adding other runs to the directory summarises every row in it, not only its own
+    again = argv[: argv.index("--seek")] + ["--seek", "door_left", "--rollouts", "1", "--num-envs", "1"]
+    assert main(again + ["--repeats", "1", "--scale", "1", "--video-runs", "--resume"]) == 0
+    table = (out / "results.md").read_text()
+    assert all(f"| {name} |" in table for name in [*rows, "base-door_left", "dynaguide-door_left"])
     # DynaGuide without a scale is refused (no silent default), and the base alone runs without one
     assert (
         main(

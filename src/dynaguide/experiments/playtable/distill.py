@@ -112,7 +112,7 @@ def cmd_distill(args) -> int:
 
 
 def write_report(out: Path, names: list[str]) -> None:
-    """results.md and distribution.png of the three rows together (each evaluate call wrote its own)."""
+    """results.md and distribution.png of the three rows, in the order base, distilled, DynaGuide."""
     from ...atomic import atomic_write_bytes
     from ...eval import ResultsFile, bar_plot, markdown_table
 

@@ -174,6 +174,15 @@ REPEAT_SCENE = Column(
     scale_of=DYNAGUIDE_SCENE.key,
     goal_kind=SCENE_GOALS,
 )
+# the same with an s of its own, chosen on validation: the like-for-like comparison of the two modes
+REPEAT_SCENE_TUNED = Column(
+    "dynaguide-scene-repeat-tuned",
+    "DynaGuide (authors' repeat), scene goals, its own s",
+    "dynaguide",
+    mode="repeat",
+    tuned="scale",
+    goal_kind=SCENE_GOALS,
+)
 
 _exp1_paper = {
     ("button_on", "dynaguide"): "0.70",
@@ -252,12 +261,13 @@ EXPERIMENTS: dict[str, Experiment] = {
         "Exp 2 — movable objects: lift a block (goal set: 20 held-out demo finals of the lift; scene goals: 20 "
         "renders of the lift in the reset's own scene)",
         [Target(b, (b,), reset_target=b) for b in LIFTS],
-        [BASE, DYNAGUIDE, REPEAT, RANK, GC, ITPS, DYNAGUIDE_SCENE, REPEAT_SCENE, RANK_SCENE],
+        [BASE, DYNAGUIDE, REPEAT, RANK, GC, ITPS, DYNAGUIDE_SCENE, REPEAT_SCENE, REPEAT_SCENE_TUNED, RANK_SCENE],
         [Target("lift_red", ("lift_red",), reset_target="lift_red")],  # λ of ITPS, s of scene goals: on lifts
         grids={
             "itps": (10.0, 30.0, 100.0, 300.0, 1000.0, 3000.0),
-            "dynaguide-scene": (4.0, 8.0, 16.0, 32.0, 64.0, 128.0),
-        },  # widened below 16: 16 won on 16 … 128
+            "dynaguide-scene": (4.0, 8.0, 16.0, 32.0, 64.0, 128.0),  # widened below 16: 16 won on 16 … 128
+            "dynaguide-scene-repeat-tuned": (4.0, 8.0, 16.0, 32.0, 64.0, 128.0),  # renoise's grid: like for like
+        },
         videos=("dynaguide-lift_red", "rank4-lift_red", "dynaguide-scene-lift_red"),
     ),
     "exp3": Experiment(

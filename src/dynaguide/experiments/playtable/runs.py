@@ -450,7 +450,8 @@ def evaluate(
     ``workers`` > 1: the runs that need rollouts go to that many one-thread processes
     (``workers.run_in_workers``: each reloads the stack from ``models.config.root`` and refuses other
     weights); their rows land in the one results file under its lock. ``summary``: write the table
-    and plot of ``runs`` (``results.md``, ``distribution.png``).
+    and plot of every row in the results file (``results.md``, ``distribution.png``), so a call that
+    adds some runs to a directory does not replace its summary with one of those runs alone.
     """
     from ...eval import ResultsFile, bar_plot, markdown_table, rollout, rollout_row, save_rollout_gif
 
@@ -507,7 +508,7 @@ def evaluate(
     if summary:
         from ...atomic import atomic_write_bytes
 
-        rows = {r.name: results.get(r.name) for r in runs if results.has(r.name)}
+        rows = ResultsFile(out_dir / "results.json").rows  # re-read: other processes may have added rows
         bar_plot(rows, out_dir / "distribution.png", title="play table: first behaviour")
         atomic_write_bytes(out_dir / "results.md", (markdown_table(rows) + "\n").encode())
     return out_dir / "results.json"
