@@ -450,10 +450,9 @@ def evaluate(
     ``workers`` > 1: the runs that need rollouts go to that many one-thread processes
     (``workers.run_in_workers``: each reloads the stack from ``models.config.root`` and refuses other
     weights); their rows land in the one results file under its lock. ``summary``: write the table
-    and plot of every row in the results file (``results.md``, ``distribution.png``), so a call that
-    adds some runs to a directory does not replace its summary with one of those runs alone.
+    and plot of every row in the results file (``summarise``).
     """
-    from ...eval import ResultsFile, bar_plot, markdown_table, rollout, rollout_row, save_rollout_gif
+    from ...eval import ResultsFile, rollout, rollout_row, save_rollout_gif
 
     out_dir = Path(out_dir)
     results = ResultsFile(out_dir / "results.json")
@@ -506,12 +505,19 @@ def evaluate(
         if env is not None:
             env.close()
     if summary:
-        from ...atomic import atomic_write_bytes
-
-        rows = ResultsFile(out_dir / "results.json").rows  # re-read: other processes may have added rows
-        bar_plot(rows, out_dir / "distribution.png", title="play table: first behaviour")
-        atomic_write_bytes(out_dir / "results.md", (markdown_table(rows) + "\n").encode())
+        summarise(out_dir)
     return out_dir / "results.json"
+
+
+def summarise(out_dir: Path) -> None:
+    """``results.md`` and ``distribution.png`` of every row in ``out_dir/results.json`` (read afresh: other
+    processes may have added rows), so a call that adds runs to a directory keeps the others in its summary."""
+    from ...atomic import atomic_write_bytes
+    from ...eval import ResultsFile, bar_plot, markdown_table
+
+    rows = ResultsFile(Path(out_dir) / "results.json").rows
+    bar_plot(rows, Path(out_dir) / "distribution.png", title="play table: first behaviour")
+    atomic_write_bytes(Path(out_dir) / "results.md", (markdown_table(rows) + "\n").encode())
 
 
 def _plan(models, run, results, earlier, seeds, compact, video_runs, video_rollouts):
