@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import textwrap
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
@@ -233,8 +234,8 @@ def grouped_bars(
     ax.set_ylim(0, 1.05)
     ax.set_ylabel(ylabel)
     ax.legend(fontsize=7, ncol=min(len(bars), 4), loc="upper center", bbox_to_anchor=(0.5, -0.1), frameon=False)
-    if title:
-        ax.set_title(title, fontsize=10)
+    if title:  # wrapped to the figure's width (about 12 characters an inch at this size): a long one is not cut
+        ax.set_title(textwrap.fill(title, max(40, int(fig.get_figwidth() * 12))), fontsize=10)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
