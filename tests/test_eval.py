@@ -21,6 +21,7 @@ from dynaguide.eval import (
     markdown_table,
     rollout,
     save_rollout_gif,
+    stacked_distribution,
     summarize,
     tile_rollouts,
     write_gif,
@@ -449,6 +450,16 @@ def test_bar_plot_writes_a_png(tmp_path):
     image = iio.imread(path)
     assert image.ndim == 3 and image.shape[0] > 200 and image.shape[1] > 300
     assert len(np.unique(image.reshape(-1, image.shape[-1]), axis=0)) > 10  # not a blank canvas
+
+
+def test_stacked_distribution_writes_one_panel_per_entry_and_refuses_nothing_to_show(tmp_path):
+    rows = _rows()
+    panels = {"first": dict(list(rows.items())[:2]), "second": dict(list(rows.items())[2:]), "empty": {}}
+    image = iio.imread(stacked_distribution(panels, tmp_path / "plots" / "stacked.png", title="corridor"))
+    assert image.ndim == 3 and image.shape[1] > image.shape[0]  # panels side by side
+    assert len(np.unique(image.reshape(-1, image.shape[-1]), axis=0)) > 10  # not a blank canvas
+    with pytest.raises(ValueError, match="every panel is empty"):
+        stacked_distribution({"a": {}}, tmp_path / "none.png")
 
 
 def test_cli_eval_report(tmp_path, capsys):

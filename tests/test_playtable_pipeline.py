@@ -623,7 +623,7 @@ def test_a_change_only_column_is_validated_and_evaluated_on_the_targets_that_see
     avoid = paper.Target("no-door", avoid=("door_left", "door_right"))
     exp = paper.Experiment(
         "tiny", "tiny", [seek, avoid], [paper.BASE, paper.DYNAGUIDE_TO_CHANGE], [avoid, seek],
-        grids={"dynaguide-to-change": (1.0, 2.0)},
+        grids={"dynaguide-to-change": (1.0, 2.0)}, stacked=True,
     )  # fmt: skip
     settings = {"scale": 1.0, "sigma": 1.0, "repeats": 1}
     out = tmp_path / "exp"
@@ -646,6 +646,7 @@ def test_a_change_only_column_is_validated_and_evaluated_on_the_targets_that_see
     grid = json.loads((out / "validation" / "settings.json").read_text())["grids"]["dynaguide-to-change"]
     assert grid["mean_success"] == {"1": 0.0, "2": 0.0}  # scored against the button, not against no-door
     assert "| no-door |" in (out / "results.md").read_text()
+    assert (out / "stacked.png").stat().st_size > 0  # each cell's whole distribution, Exp 4's stacked plots
 
 
 def test_underspecified_goals_are_built_and_steer_with_their_own_fingerprint(tiny_root):

@@ -5,7 +5,16 @@ Talks to environments and policies only through the ``VecEnv`` / ``ChunkPolicy``
 ``docs/interfaces.md``; imports no model code.
 """
 
-from .report import add_commands, bar_plot, grouped_bars, markdown_table, pivot_plot, pivot_table, success_stderr
+from .report import (
+    add_commands,
+    bar_plot,
+    grouped_bars,
+    markdown_table,
+    pivot_plot,
+    pivot_table,
+    stacked_distribution,
+    success_stderr,
+)
 from .results import ResultsFile, make_row, rollout_row
 from .rollout import ChunkPolicy, EpisodeStart, RolloutResult, RolloutVideo, VecEnv, rollout
 from .stats import NO_BEHAVIOUR, binomial_stderr, mean_sd, summarize
@@ -26,6 +35,7 @@ __all__ = [
     "mean_sd",
     "rollout_row",
     "grouped_bars",
+    "stacked_distribution",
     "markdown_table",
     "pivot_plot",
     "pivot_table",

@@ -142,6 +142,53 @@ def bar_plot(
     return path
 
 
+def stacked_distribution(panels: Mapping[str, Rows], path: str | os.PathLike, title: str | None = None) -> Path:
+    """One panel per entry of ``panels`` (e.g. a target), one stacked bar per row in it (e.g. a method).
+
+    Each bar is a row's whole first-behaviour distribution, stacked in label order: it shows where the
+    rollouts went, not only how many reached the target. The segments that count as the row's success are
+    edged in black. Each label keeps one colour across panels. Written as PNG (parent directories created).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Patch
+
+    panels = {name: _as_rows(rows) for name, rows in panels.items() if rows}
+    if not panels:
+        raise ValueError("stacked_distribution: every panel is empty; pass at least one panel with rows.")
+    labels = all_labels({f"{name}/{run}": row for name, rows in panels.items() for run, row in rows.items()})
+    colours = _label_colours(labels)
+    bars = max(len(rows) for rows in panels.values())
+    fig_width = min(max(5.0, 1.0 + len(panels) * (0.45 * bars + 0.6)), 40.0)
+    fig, axes = plt.subplots(1, len(panels), figsize=(fig_width, 4.8), dpi=110, sharey=True, squeeze=False)
+    for ax, (name, rows) in zip(axes[0], panels.items()):
+        for i, row in enumerate(rows.values()):
+            success, bottom = set(target_labels(row)), 0.0
+            for label in labels:
+                p = row["distribution"].get(label, 0.0)
+                if p > 0:
+                    edge = ("black", 1.2) if label in success else ("white", 0.4)
+                    ax.bar(i, p, bottom=bottom, width=0.8, color=colours[label], edgecolor=edge[0], linewidth=edge[1])
+                    bottom += p
+        ax.set_xticks(range(len(rows)), list(rows), rotation=60, ha="right", fontsize=7)
+        ax.set_title(name, fontsize=9)
+        ax.set_ylim(0.0, 1.0)
+    axes[0][0].set_ylabel("fraction of rollouts (first behaviour)")
+    handles = [Patch(color=colours[label], label=label) for label in labels]
+    handles.append(Patch(facecolor="white", edgecolor="black", linewidth=1.2, label="counts as success"))
+    fig.legend(handles=handles, fontsize=7, ncol=min(len(handles), 7), loc="lower center", frameon=False)
+    if title:
+        fig.suptitle(textwrap.fill(title, max(40, int(fig_width * 12))), fontsize=10)
+    fig.tight_layout(rect=(0.0, 0.1, 1.0, 1.0))
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, format="png")
+    plt.close(fig)
+    return path
+
+
 def success_stderr(row: Mapping[str, Any]) -> float:
     """Standard error of a row's success rate (binomial over its rollouts)."""
     return binomial_stderr(float(row["success"]), int(row["n_rollouts"]))

@@ -91,6 +91,7 @@ class Experiment:
     paper: dict[tuple[str, str], str] = field(default_factory=dict)  # (target, column key) -> the paper's number
     videos: tuple[str, ...] = ()  # run names that get a GIF
     by_column: bool = False  # results.md: one line per column (the ablations' variants), targets across
+    stacked: bool = False  # also stacked.png: each cell's whole first-behaviour distribution (Exp 4's plots)
 
     def cell_name(self, column: Column, target: Target) -> str:
         if column.method == "base":
@@ -307,6 +308,7 @@ EXPERIMENTS: dict[str, Experiment] = {
             ("switch-or-button-or-door", "cfg"): "0.69",
         },
         videos=("dynaguide-button-or-switch", "dynaguide-no-drawer"),
+        stacked=True,
     ),
     "ablations": Experiment(
         "ablations",
@@ -504,7 +506,7 @@ def write_report(exp: Experiment, out: Path, settings: dict) -> None:
     """results.md (one line per target, one column per method, the paper's number in brackets; one line
     per column for ``by_column`` experiments) and plot.png."""
     from ...atomic import atomic_write_bytes
-    from ...eval import ResultsFile, binomial_stderr, grouped_bars
+    from ...eval import ResultsFile, binomial_stderr, grouped_bars, stacked_distribution
     from .wall_time import total_line
 
     rows = ResultsFile(out / "results.json").rows
@@ -540,6 +542,11 @@ def write_report(exp: Experiment, out: Path, settings: dict) -> None:
     grouped_bars([t.name for t in exp.targets], [c.label for c in exp.columns], values, out / "plot.png", exp.title)
     if exp.by_column:
         _frontier_plot(exp, cells, scores, out / "frontier.png")
+    if exp.stacked:
+        panels = {
+            t.name: {c.key: cells[(t.name, c.key)] for c in exp.columns if cells[(t.name, c.key)]} for t in exp.targets
+        }
+        stacked_distribution(panels, out / "stacked.png", exp.title)
 
 
 def _labels(exp: Experiment) -> dict[str, str]:
