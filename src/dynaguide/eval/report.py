@@ -180,7 +180,7 @@ def stacked_distribution(panels: Mapping[str, Rows], path: str | os.PathLike, ti
     handles.append(Patch(facecolor="white", edgecolor="black", linewidth=1.2, label="counts as success"))
     fig.legend(handles=handles, fontsize=7, ncol=min(len(handles), 7), loc="lower center", frameon=False)
     if title:
-        fig.suptitle(textwrap.fill(title, max(40, int(fig_width * 12))), fontsize=10)
+        fig.suptitle(_wrapped(title, fig_width), fontsize=10)
     fig.tight_layout(rect=(0.0, 0.1, 1.0, 1.0))
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -281,8 +281,8 @@ def grouped_bars(
     ax.set_ylim(0, 1.05)
     ax.set_ylabel(ylabel)
     ax.legend(fontsize=7, ncol=min(len(bars), 4), loc="upper center", bbox_to_anchor=(0.5, -0.1), frameon=False)
-    if title:  # wrapped to the figure's width (about 12 characters an inch at this size): a long one is not cut
-        ax.set_title(textwrap.fill(title, max(40, int(fig.get_figwidth() * 12))), fontsize=10)
+    if title:
+        ax.set_title(_wrapped(title, fig.get_figwidth()), fontsize=10)
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -293,6 +293,12 @@ def grouped_bars(
 
 def _tick(run: str, row: Mapping[str, Any]) -> str:
     return f"{run}\ntarget: {row['target']}\nn={row['n_rollouts']}"
+
+
+def _wrapped(title: str, fig_width: float) -> str:
+    """``title`` in lines that fit a figure ``fig_width`` inches wide (about 12 characters an inch at font
+    size 10), so a long one is not cut at the figure's edges."""
+    return textwrap.fill(title, max(40, int(fig_width * 12)))
 
 
 def _label_colours(labels: Sequence[str]) -> dict[str, Any]:

@@ -56,7 +56,7 @@ def cmd_distill(args) -> int:
     from ...training import TrainConfig
     from .commands import SHIPPED, read_settings
     from .pipeline import PlayTableModels, drop_pixels, env_config
-    from .runs import EVALUATION_SEEDS, evaluate, make_runner
+    from .runs import EVALUATION_SEEDS, evaluate, make_runner, summarise
 
     if args.target not in BEHAVIOURS:
         raise ValueError(f"--target must be one of {list(BEHAVIOURS)}, got {args.target!r}.")
@@ -101,25 +101,16 @@ def cmd_distill(args) -> int:
         command=command,
         reuse=[Path(p) for p in args.reuse],
         compact=True,
+        summary=False,  # one summary of the three rows below, not one per call
     )
     evaluate(models, [base_run, steered_run], out, video_runs=set(), **common)
     evaluate(
         dataclasses.replace(models, policy=distilled), [distilled_run], out, video_runs={distilled_run.name}, **common
     )
-    write_report(out, [base_run.name, distilled_run.name, steered_run.name])
+    names = [base_run.name, distilled_run.name, steered_run.name]
+    summarise(out, names, title="play table: base, distilled, DynaGuide")
     print((out / "results.md").read_text())
     return 0
-
-
-def write_report(out: Path, names: list[str]) -> None:
-    """results.md and distribution.png of the three rows, in the order base, distilled, DynaGuide."""
-    from ...atomic import atomic_write_bytes
-    from ...eval import ResultsFile, bar_plot, markdown_table
-
-    results = ResultsFile(out / "results.json")
-    rows = {name: results.get(name) for name in names if results.has(name)}
-    bar_plot(rows, out / "distribution.png", title="play table: base, distilled, DynaGuide")
-    atomic_write_bytes(out / "results.md", (markdown_table(rows) + "\n").encode())
 
 
 def add_command(subparsers) -> None:

@@ -509,15 +509,19 @@ def evaluate(
     return out_dir / "results.json"
 
 
-def summarise(out_dir: Path) -> None:
+def summarise(out_dir: Path, names: list[str] | None = None, title: str = "play table: first behaviour") -> None:
     """``results.md`` and ``distribution.png`` of every row in ``out_dir/results.json`` (read afresh: other
-    processes may have added rows), so a call that adds runs to a directory keeps the others in its summary."""
+    processes may have added rows), so a call that adds runs to a directory keeps the others in its summary.
+    ``names``: only these rows, in this order."""
     from ...atomic import atomic_write_bytes
     from ...eval import ResultsFile, bar_plot, markdown_table
 
-    rows = ResultsFile(Path(out_dir) / "results.json").rows
-    bar_plot(rows, Path(out_dir) / "distribution.png", title="play table: first behaviour")
-    atomic_write_bytes(Path(out_dir) / "results.md", (markdown_table(rows) + "\n").encode())
+    out_dir = Path(out_dir)
+    rows = ResultsFile(out_dir / "results.json").rows
+    if names is not None:
+        rows = {name: rows[name] for name in names if name in rows}
+    bar_plot(rows, out_dir / "distribution.png", title=title)
+    atomic_write_bytes(out_dir / "results.md", (markdown_table(rows) + "\n").encode())
 
 
 def _plan(models, run, results, earlier, seeds, compact, video_runs, video_rollouts):
